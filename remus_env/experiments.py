@@ -1,0 +1,188 @@
+"""Excitations and the seed paper's eight identification experiments.
+
+An :class:`Excitation` is three signals (:mod:`remus_env.signals`) in physical units: propeller
+[rpm], rudder [rad], stern plane [rad]. An :class:`Experiment` adds the record length, the
+sample time and the initial state. :func:`paper_experiment` builds experiments 1..8 of the seed
+paper (Table 2) for any record length; :data:`EXPERIMENT_NAMES` lists them.
+
+Protocol (seed paper, ``reference/paper-protocol.md`` sections 2 and 5). The paper gives the
+structure -- a chirp for the first half of the record, then a step or a ramp, 2000 s, sampled
+every 1.5 s -- and nothing else. Our choices, and why:
+
+- **Chirp**: linear, 0.005 -> 0.1 Hz over the first half (the band of the vehicle's slow
+  sway/yaw and heave/pitch motions, well below the 1/3 Hz Nyquist rate of 1.5 s sampling).
+  Amplitudes: propeller +/-250 rpm about 1500 rpm; fins +/-8 deg about 0 (below the ~12 deg
+  stall angle and the 13.6 deg limit).
+- **All surfaces** (4, 8): the three inputs are decorrelated -- rudder up-chirp, stern plane
+  down-chirp (0.1 -> 0.005 Hz), propeller over a narrower, lower band (0.003 -> 0.05 Hz) --
+  never three identical chirps.
+- **Step** (5-8) at half time: propeller -> 1800 rpm; fins -> +10 deg. Beyond the chirp's
+  amplitude, as the paper's validation data are "beyond the range of training data".
+- **Ramp** (1-4): linear from the chirp centre at half time to the end value at the end:
+  propeller 1500 -> 1900 rpm; fins 0 -> +12 deg.
+- **Held inputs**: propeller 1500 rpm, fins 0 deg.
+- **Initial state**: u = 1.5436 m/s (the surge-only steady speed at 1500 rpm), depth 50 m,
+  everything else 0.
+- **Open loop** (the paper): the signals are the actuator commands, applied with a zero-order
+  hold every ``control_period`` (0.1 s) and point-sampled every 1.5 s.
+
+What open loop means for this vehicle: the Appendix B model is open-loop unstable
+(``reference/remus100-model.md`` section 10), so in every experiment the vehicle leaves level
+flight within a minute and settles into a descending spiral (pitch 25-45 deg, surge 0.4-1.5 m/s,
+depth growing by hundreds of metres; the model has no depth dependence, so the velocities
+stay physical). The excitation rides on that motion. ``mode="closed"`` holds depth and heading
+with an autopilot instead. README.md reports the envelope each experiment reaches.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+
+from .signals import Chirp, Constant, Ramp, Sequence, Signal, Step, signal_from_dict
+
+DEG = math.pi / 180.0
+INPUTS = ("propeller", "rudder", "stern")
+
+#: paper Table 2: number -> (name, excited inputs, second-half shape)
+EXPERIMENT_NAMES: dict[int, str] = {
+    1: "chirp+ramp propeller",
+    2: "chirp+ramp rudder",
+    3: "chirp+ramp stern plane",
+    4: "chirp+ramp all surfaces",
+    5: "chirp+step propeller",
+    6: "chirp+step rudder",
+    7: "chirp+step stern plane",
+    8: "chirp+step all surfaces",
+}
+
+#: our protocol choices (see the module docstring); recorded in every dataset's metadata
+PROTOCOL: dict[str, Any] = {
+    "hold": {"propeller": 1500.0, "rudder": 0.0, "stern": 0.0},
+    "chirp": {
+        "method": "linear",
+        "band_hz": [0.005, 0.1],
+        "amplitude": {"propeller": 250.0, "rudder": 8.0 * DEG, "stern": 8.0 * DEG},
+        "per_input_all_surfaces": {"propeller": [0.003, 0.05], "rudder": [0.005, 0.1], "stern": [0.1, 0.005]},
+    },
+    "step": {"propeller": 1800.0, "rudder": 10.0 * DEG, "stern": 10.0 * DEG},
+    "ramp_end": {"propeller": 1900.0, "rudder": 12.0 * DEG, "stern": 12.0 * DEG},
+    "initial_depth": 50.0,
+    "sample_time": 1.5,
+    "record_seconds": 2000.0,
+}
+
+
+@dataclass(frozen=True)
+class Excitation:
+    """Physical command signals: propeller [rpm], rudder [rad], stern plane [rad]."""
+
+    propeller: Signal = field(default_factory=lambda: Constant(1500.0))
+    rudder: Signal = field(default_factory=lambda: Constant(0.0))
+    stern: Signal = field(default_factory=lambda: Constant(0.0))
+
+    def __call__(self, t: "float | np.ndarray") -> np.ndarray:
+        """Commands at time(s) ``t``: shape (3,) for a float, (len(t), 3) for an array."""
+        values = [np.asarray(sig(t), dtype=np.float64) for sig in (self.propeller, self.rudder, self.stern)]
+        return np.stack(values, axis=-1)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {name: getattr(self, name).to_dict() for name in INPUTS}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "Excitation":
+        unknown = set(d) - set(INPUTS)
+        if unknown:
+            raise ValueError(f"excitation has unknown inputs {sorted(unknown)}; expected {INPUTS}")
+        return cls(**{name: signal_from_dict(d[name]) for name in INPUTS if name in d})
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """An identification run: what to apply, for how long, sampled how often, from where.
+
+    :param name: file-friendly name, e.g. ``"exp4_chirp_ramp_all"``
+    :param title: the paper's name, e.g. ``"chirp+ramp all surfaces"``
+    :param excitation: the command signals
+    :param record_seconds: length of the record [s]
+    :param sample_time: dataset sample time [s]
+    :param initial_state: 12-state at t = 0
+    :param number: paper experiment number (1..8) or 0 for a custom one
+    """
+
+    name: str
+    title: str
+    excitation: Excitation
+    record_seconds: float = 2000.0
+    sample_time: float = 1.5
+    initial_state: tuple[float, ...] = (1.5436049, 0, 0, 0, 0, 0, 0, 0, 50.0, 0, 0, 0)
+    number: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "title": self.title, "number": self.number,
+                "record_seconds": self.record_seconds, "sample_time": self.sample_time,
+                "initial_state": list(self.initial_state), "excitation": self.excitation.to_dict()}
+
+
+def _chirp(inp: str, half: float, band: "list[float] | None" = None) -> Chirp:
+    c = PROTOCOL["chirp"]
+    f0, f1 = band or c["band_hz"]
+    return Chirp(amplitude=c["amplitude"][inp], f0=f0, f1=f1, duration=half,
+                 offset=PROTOCOL["hold"][inp], start=0.0, method=c["method"])
+
+
+def excitation_for(inputs: "tuple[str, ...]", shape: str, record_seconds: float) -> Excitation:
+    """Chirp over the first half on ``inputs``, then ``shape`` ("step" or "ramp") on them.
+
+    :param inputs: subset of ``("propeller", "rudder", "stern")``
+    :param shape: ``"step"`` or ``"ramp"``
+    :param record_seconds: record length [s]; the switch is at half of it
+    """
+    if shape not in ("step", "ramp"):
+        raise ValueError(f"shape must be 'step' or 'ramp', got {shape!r}")
+    half = 0.5 * float(record_seconds)
+    bands = PROTOCOL["chirp"]["per_input_all_surfaces"] if len(inputs) > 1 else {}
+    signals: dict[str, Signal] = {}
+    for inp in INPUTS:
+        hold = PROTOCOL["hold"][inp]
+        if inp not in inputs:
+            signals[inp] = Constant(hold)
+            continue
+        if shape == "step":
+            second: Signal = Step(time=half, before=hold, after=PROTOCOL["step"][inp])
+        else:
+            second = Ramp(start=half, end=float(record_seconds), v0=hold, v1=PROTOCOL["ramp_end"][inp])
+        signals[inp] = Sequence(((0.0, _chirp(inp, half, bands.get(inp))), (half, second)))
+    return Excitation(**signals)
+
+
+def paper_experiment(number: int, record_seconds: float = 2000.0, sample_time: float = 1.5) -> Experiment:
+    """The seed paper's experiment ``number`` (1..8) for a record of ``record_seconds``."""
+    if number not in EXPERIMENT_NAMES:
+        raise ValueError(f"experiment must be 1..8, got {number!r}")
+    shape = "ramp" if number <= 4 else "step"
+    inputs = {1: ("propeller",), 2: ("rudder",), 3: ("stern",), 4: INPUTS}[(number - 1) % 4 + 1]
+    which = "all" if len(inputs) > 1 else {"propeller": "propeller", "rudder": "rudder", "stern": "stern"}[inputs[0]]
+    state = [0.0] * 12
+    state[0] = 1.5436049  # sqrt(3.86 / 1.62): surge-only steady speed at 1500 rpm
+    state[8] = PROTOCOL["initial_depth"]
+    return Experiment(
+        name=f"exp{number}_chirp_{shape}_{which}",
+        title=EXPERIMENT_NAMES[number],
+        excitation=excitation_for(inputs, shape, record_seconds),
+        record_seconds=float(record_seconds),
+        sample_time=float(sample_time),
+        initial_state=tuple(state),
+        number=number,
+    )
+
+
+def sensitivity_experiment(record_seconds: float, sample_time: float = 1.5) -> Experiment:
+    """Training-size study (paper section 4.3): chirp then ramp on all inputs, any length."""
+    e = paper_experiment(4, record_seconds, sample_time)
+    return Experiment(name=f"sensitivity_{int(record_seconds)}s", title=f"chirp+ramp all surfaces, {record_seconds:g} s",
+                      excitation=e.excitation, record_seconds=e.record_seconds, sample_time=sample_time,
+                      initial_state=e.initial_state, number=0)

@@ -1,0 +1,282 @@
+"""A batch of REMUS 100 vehicles: actions, actuators, integration, sensors and blow-up checks.
+
+:class:`Remus100Simulator` is what both Gymnasium envs drive: ``Remus100Env`` is a batch of
+one, ``Remus100VectorEnv`` a batch of N. It owns the physical state, maps normalised actions to
+physical commands, integrates the dynamics (:func:`remus_env.dynamics.integrate`) and makes
+the float32 observations. Tasks (reward, termination) live in :mod:`remus_env.tasks`.
+
+Action mapping (normalised action ``a`` in [-1, 1]^3, clipped; NaN/inf raise ``ValueError``)::
+
+    rpm     = max_rpm * (a[0] + 1) / 2      in [0, max_rpm]
+    delta_r = max_fin * a[1]                in [-max_fin, max_fin]   (+: trailing edge to port, nose to port)
+    delta_s = max_fin * a[2]                in [-max_fin, max_fin]   (+: trailing edge down, dives)
+"""
+
+from __future__ import annotations
+
+import math
+
+from typing import Any, Mapping, Sequence
+
+import numba
+import numpy as np
+
+from .dynamics import N_ACT, N_STATE, integrate, pack_params
+from .params import Remus100Params, resolve_params
+
+OBSERVATION_NAMES = ("u", "v", "w", "p", "q", "r", "x", "y", "z", "phi", "theta", "psi")
+COMMAND_NAMES = ("rpm", "delta_r", "delta_s")
+OBSERVATION_UNITS = ("m/s", "m/s", "m/s", "rad/s", "rad/s", "rad/s", "m", "m", "m", "rad", "rad", "rad")
+COMMAND_UNITS = ("rpm", "rad", "rad")
+
+#: a state beyond these magnitudes has blown up: |u,v,w| [m/s], |p,q,r| [rad/s], |phi| [rad]
+#: and |theta| [rad] (the Euler kinematics are singular at 90 deg of pitch)
+BLOW_UP_SPEED = 50.0
+BLOW_UP_RATE = 50.0
+BLOW_UP_PITCH = math.radians(85.0)
+
+#: default actuator time constants when ``actuator_lag=True`` [s]: propeller (Fossen's
+#: remus100.py, 1.0 s), rudder and stern plane (0.1 s)
+DEFAULT_LAGS = {"rpm": 1.0, "rudder": 0.1, "stern": 0.1}
+
+CRUISE_RPM = 1500.0
+DEFAULT_DEPTH = 10.0
+
+
+@numba.njit(cache=True)
+def _actions_to_commands(a, max_rpm, max_fin, out):
+    """Clip (n, 3) actions to [-1, 1] in place and map them to [rpm, delta_r, delta_s] in ``out``."""
+    for i in range(a.shape[0]):
+        for k in range(3):
+            a[i, k] = min(1.0, max(-1.0, a[i, k]))
+        out[i, 0] = 0.5 * (a[i, 0] + 1.0) * max_rpm[i]
+        out[i, 1] = a[i, 1] * max_fin[i]
+        out[i, 2] = a[i, 2] * max_fin[i]
+
+
+@numba.njit(cache=True)
+def _blown_up(s, before, out):
+    """out[i] = vehicle i blew up (non-finite, beyond the BLOW_UP_* bounds); restore it if so."""
+    any_bad = False
+    for i in range(s.shape[0]):
+        bad = False
+        for j in range(12):
+            if not math.isfinite(s[i, j]):
+                bad = True
+        for j in range(3):
+            if abs(s[i, j]) > BLOW_UP_SPEED or abs(s[i, 3 + j]) > BLOW_UP_RATE:
+                bad = True
+        if abs(s[i, 10]) > BLOW_UP_PITCH:
+            bad = True
+        out[i] = bad
+        if bad:
+            any_bad = True
+            for j in range(12):
+                s[i, j] = before[i, j]
+    return any_bad
+
+
+def cruise_speed(params: Remus100Params, rpm: float = CRUISE_RPM) -> float:
+    """Surge-only steady speed sqrt(X_prop(rpm) / -Xuu) [m/s]; 1.5436 m/s at 1500 rpm."""
+    thrust, _ = params.thrust_torque(rpm)
+    return float(np.sqrt(max(thrust, 0.0) / -params.Xuu))
+
+
+def default_state(params: Remus100Params, depth: float = DEFAULT_DEPTH) -> np.ndarray:
+    """Straight, level cruise at 1500 rpm: u = :func:`cruise_speed`, z = ``depth``, all else 0."""
+    s = np.zeros(N_STATE)
+    s[0] = cruise_speed(params)
+    s[8] = depth
+    return s
+
+
+def _lag_constants(actuator_lag: Any) -> np.ndarray:
+    if actuator_lag is None or actuator_lag is False:
+        return np.zeros(N_ACT)
+    if actuator_lag is True:
+        lag = DEFAULT_LAGS
+    elif isinstance(actuator_lag, Mapping):
+        unknown = set(actuator_lag) - set(DEFAULT_LAGS)
+        if unknown:
+            raise ValueError(f"actuator_lag keys must be among {sorted(DEFAULT_LAGS)}, got {sorted(unknown)}")
+        lag = {**DEFAULT_LAGS, **actuator_lag}
+    else:
+        values = np.asarray(actuator_lag, dtype=float)
+        if values.shape != (N_ACT,):
+            raise ValueError(f"actuator_lag must be a bool, a dict or 3 time constants, got {actuator_lag!r}")
+        lag = dict(zip(DEFAULT_LAGS, values))
+    T = np.array([lag["rpm"], lag["rudder"], lag["stern"]], dtype=float)
+    if not np.all(np.isfinite(T)) or np.any(T < 0):
+        raise ValueError(f"actuator time constants must be finite and >= 0, got {T.tolist()}")
+    return T
+
+
+def _noise_std(sensor_noise: Any) -> "np.ndarray | None":
+    if sensor_noise is None:
+        return None
+    if isinstance(sensor_noise, Mapping):
+        unknown = set(sensor_noise) - set(OBSERVATION_NAMES)
+        if unknown:
+            raise ValueError(f"sensor_noise keys must be observation names {OBSERVATION_NAMES}, got {sorted(unknown)}")
+        std = np.array([float(sensor_noise.get(k, 0.0)) for k in OBSERVATION_NAMES])
+    else:
+        std = np.asarray(sensor_noise, dtype=float)
+        if std.shape != (N_STATE,):
+            raise ValueError(f"sensor_noise must be a dict or 12 standard deviations, got shape {std.shape}")
+    if not np.all(np.isfinite(std)) or np.any(std < 0):
+        raise ValueError(f"sensor_noise standard deviations must be finite and >= 0, got {std.tolist()}")
+    return std if np.any(std > 0) else None
+
+
+def _current_vector(current: Any, n: int) -> np.ndarray:
+    Vc = np.zeros((n, 3))
+    if current is not None:
+        c = np.asarray(current, dtype=float)
+        if c.shape not in ((3,), (n, 3)) or not np.all(np.isfinite(c)):
+            raise ValueError(f"current must be 3 finite NED components [m/s], got {current!r}")
+        Vc[:] = c
+    return Vc
+
+
+class Remus100Simulator:
+    """``n`` REMUS 100 vehicles integrated together.
+
+    :param num_vehicles: batch size n
+    :param dt: control period [s]; commands are held (ZOH) over it
+    :param integration_step: largest internal RK4 step [s] (default 0.02 s)
+    :param params: parameter set name, dict of overrides, or :class:`Remus100Params`
+    :param current: constant NED ocean current [m/s] (3 values) or None
+    :param sensor_noise: None, 12 standard deviations, or a dict {observation name: std}
+    :param actuator_lag: False/None (instantaneous, Prestero), True (:data:`DEFAULT_LAGS`),
+        a dict with keys ``rpm``, ``rudder``, ``stern`` or 3 time constants [s]
+    """
+
+    def __init__(
+        self,
+        num_vehicles: int = 1,
+        dt: float = 0.1,
+        integration_step: float = 0.02,
+        params: Any = None,
+        current: "Sequence[float] | None" = None,
+        sensor_noise: Any = None,
+        actuator_lag: Any = None,
+    ) -> None:
+        if int(num_vehicles) < 1:
+            raise ValueError(f"num_vehicles must be >= 1, got {num_vehicles}")
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        if not (np.isfinite(integration_step) and integration_step > 0):
+            raise ValueError(f"integration_step must be positive, got {integration_step!r}")
+        self.n = int(num_vehicles)
+        self.dt = float(dt)
+        self.integration_step = float(integration_step)
+        self.lag = _lag_constants(actuator_lag)
+        self.noise_std = _noise_std(sensor_noise)
+        self.current = _current_vector(current, self.n)
+        self.set_params([resolve_params(params)])
+        self.state = np.tile(default_state(self.params), (self.n, 1))
+        self.act = np.tile([CRUISE_RPM, 0.0, 0.0], (self.n, 1))
+        self.command = self.act.copy()
+        self.time = np.zeros(self.n)
+        self._work = np.empty((self.n, 6, 15))
+        self._before = np.empty((self.n, N_STATE))
+
+    # ------------------------------------------------------------------ parameters
+    def set_params(self, params_list: "Sequence[Any]", index: "np.ndarray | None" = None) -> None:
+        """Use several parameter sets (domain randomisation): vehicle i gets ``params_list[index[i]]``.
+
+        :param params_list: parameter specs (names, override dicts or :class:`Remus100Params`)
+        :param index: (n,) indices into ``params_list``; default ``i % len(params_list)``
+        """
+        plist = [resolve_params(p) for p in params_list]
+        if not plist:
+            raise ValueError("params_list is empty")
+        self.params_list = plist
+        self.params = plist[0]
+        self._coef, self._Minv = pack_params(plist)
+        idx = np.arange(self.n) % len(plist) if index is None else np.asarray(index, dtype=np.int64)
+        if idx.shape != (self.n,) or idx.min() < 0 or idx.max() >= len(plist):
+            raise ValueError(f"index must hold {self.n} indices into params_list")
+        self._pidx = np.ascontiguousarray(idx, dtype=np.int64)
+        self.max_fin = np.array([p.max_fin for p in plist])[self._pidx]
+        self.max_rpm = np.array([p.max_rpm for p in plist])[self._pidx]
+
+    def set_current(self, current: Any) -> None:
+        """Set the NED current [m/s]: 3 values for all vehicles or an (n, 3) array."""
+        self.current = _current_vector(current, self.n)
+
+    # ------------------------------------------------------------------ actions
+    def action_to_physical(self, action: np.ndarray) -> np.ndarray:
+        """Normalised action(s) (3,) or (n, 3) -> physical [rpm, delta_r, delta_s] (clipped to [-1, 1])."""
+        a = np.array(action, dtype=np.float64, ndmin=2)
+        if a.shape[-1] != N_ACT or a.ndim != 2 or a.shape[0] not in (1, self.n):
+            raise ValueError(f"action must have shape (3,) or ({self.n}, 3), got {np.shape(action)}")
+        c = np.empty(a.shape)
+        k = a.shape[0]
+        _actions_to_commands(a, self.max_rpm[:k], self.max_fin[:k], c)
+        return c.reshape(np.shape(action))
+
+    def physical_to_action(self, command: np.ndarray) -> np.ndarray:
+        """Physical command(s) (..., 3) -> normalised action (saturated to the actuator range)."""
+        c = np.asarray(command, dtype=np.float64)
+        a = np.empty(c.shape)
+        max_rpm = self.max_rpm if c.ndim == 2 else self.max_rpm[0]
+        max_fin = self.max_fin if c.ndim == 2 else self.max_fin[0]
+        a[..., 0] = 2.0 * c[..., 0] / max_rpm - 1.0
+        a[..., 1] = c[..., 1] / max_fin
+        a[..., 2] = c[..., 2] / max_fin
+        return np.clip(a, -1.0, 1.0).astype(np.float32)
+
+    def validate_action(self, action: Any) -> np.ndarray:
+        """Check an (n, 3) action batch: shape and finiteness, with errors naming the problem."""
+        a = np.array(action, dtype=np.float64)
+        if a.shape != (self.n, N_ACT):
+            want = f"({N_ACT},)" if self.n == 1 else f"({self.n}, {N_ACT})"
+            raise ValueError(f"action must have shape {want} [propeller, rudder, stern plane], got {np.shape(action)}")
+        if not np.isfinite(a).all():
+            raise ValueError(f"action contains NaN or inf: {np.asarray(action).tolist()}")
+        return a
+
+    # ------------------------------------------------------------------ state
+    def set_state(self, index: np.ndarray, states: np.ndarray, command: "np.ndarray | None" = None) -> None:
+        """Place vehicles ``index`` at ``states`` (k, 12) with actuators at ``command`` (k, 3)."""
+        self.state[index] = states
+        cmd = np.array([CRUISE_RPM, 0.0, 0.0]) if command is None else command
+        self.act[index] = cmd
+        self.command[index] = cmd
+        self.time[index] = 0.0
+
+    def step(self, command: np.ndarray) -> np.ndarray:
+        """Hold physical ``command`` (n, 3) for one period; returns a (n,) bool mask of blow-ups.
+
+        Vehicles that blow up (non-finite or beyond the ``BLOW_UP_*`` bounds) are put back at
+        their state before the step, so that no observation is ever NaN.
+        """
+        self.command[:] = command
+        return self._advance()
+
+    def step_actions(self, actions: np.ndarray) -> np.ndarray:
+        """Like :meth:`step` for normalised ``actions`` (n, 3), clipped in place to [-1, 1]."""
+        _actions_to_commands(actions, self.max_rpm, self.max_fin, self.command)
+        return self._advance()
+
+    def _advance(self) -> np.ndarray:
+        np.copyto(self._before, self.state)
+        integrate(self.state, self.act, self.command, self._coef, self._Minv, self._pidx,
+                  self.current, self.lag, self.dt, self.integration_step, self._work)
+        self.time += self.dt
+        blown = np.empty(self.n, dtype=np.bool_)
+        _blown_up(self.state, self._before, blown)
+        return blown
+
+    def observe(self, rng: "np.random.Generator | None" = None) -> np.ndarray:
+        """float32 observations (n, 12), with sensor noise drawn from ``rng`` if configured."""
+        if self.noise_std is None:
+            return self.state.astype(np.float32)
+        noise = rng.normal(size=self.state.shape) * self.noise_std
+        return (self.state + noise).astype(np.float32)
+
+    @property
+    def applied_command(self) -> np.ndarray:
+        """Actuator values at the end of the last step (n, 3) (= command without lags)."""
+        return self.act
