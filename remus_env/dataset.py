@@ -19,10 +19,12 @@ under the final names (which the loader reports), never a partial file.
 from __future__ import annotations
 
 import hashlib
+import math
 import json
 import os
 import tempfile
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -210,12 +212,17 @@ def load_dataset(path: "str | os.PathLike[str]") -> Dataset:
     missing = [k for k in REQUIRED_META if k not in meta]
     if missing:
         raise DatasetError(f"{where}: sidecar lacks {missing}")
+    dt = meta["sample_time"]
+    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not (math.isfinite(dt) and dt > 0):
+        raise DatasetError(f"{where}: sample_time must be a positive number of seconds, got {dt!r}")
+    if isinstance(meta["n_samples"], bool) or not isinstance(meta["n_samples"], int):
+        raise DatasetError(f"{where}: n_samples must be an integer, got {meta['n_samples']!r}")
     if meta["channels"] != channel_metadata():
         raise DatasetError(f"{where}: channels {meta['channels']} do not match the expected {channel_metadata()}")
     try:
         with np.load(npz_path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as e:
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError) as e:
         raise DatasetError(f"{where}: corrupt or truncated arrays ({type(e).__name__}: {e})") from None
     _validate_arrays(arrays, where)
     if arrays_sha256(arrays) != meta["arrays_sha256"]:
@@ -223,7 +230,7 @@ def load_dataset(path: "str | os.PathLike[str]") -> Dataset:
     n = arrays["t"].shape[0]
     if n != meta["n_samples"]:
         raise DatasetError(f"{where}: {n} samples but the sidecar says {meta['n_samples']}")
-    dt = float(meta["sample_time"])
+    dt = float(dt)
     if n > 1 and not np.allclose(np.diff(arrays["t"]), dt, rtol=1e-9, atol=1e-9):
         raise DatasetError(f"{where}: sample times are not spaced by the sidecar's sample_time {dt} s")
     return Dataset(arrays["t"], arrays["commands"], arrays["states"], meta, arrays.get("demanded"))

@@ -105,7 +105,7 @@ def sincos(x):
 
 
 # ----------------------------------------------------------------------------- force terms
-@numba.njit(cache=True, inline="always", fastmath=_FASTMATH)
+@numba.njit(cache=True, inline="always", fastmath=_FASTMATH, error_model="numpy")
 def rigid_body_forces(u, v, w, p, q, r, c):
     """-C_RB(nu) nu: the rigid-body terms of eq. 3.8 not in the mass matrix (general r_G)."""
     m, xG, yG, zG = c.m, c.x_G, c.y_G, c.z_G
@@ -118,7 +118,7 @@ def rigid_body_forces(u, v, w, p, q, r, c):
     return X, Y, Z, K, M, N
 
 
-@numba.njit(cache=True, inline="always", fastmath=_FASTMATH)
+@numba.njit(cache=True, inline="always", fastmath=_FASTMATH, error_model="numpy")
 def hydrodynamic_forces(u, v, w, p, q, r, c):
     """Appendix B damping, lift and added-mass cross terms (section 4.3, Prestero eq. 6.7)."""
     X = c.Xuu * u * abs(u) + c.Xwq * w * q + c.Xqq * q * q + c.Xvr * v * r + c.Xrr * r * r
@@ -134,7 +134,7 @@ def hydrodynamic_forces(u, v, w, p, q, r, c):
     return X, Y, Z, K, M, N
 
 
-@numba.njit(cache=True, inline="always", fastmath=_FASTMATH)
+@numba.njit(cache=True, inline="always", fastmath=_FASTMATH, error_model="numpy")
 def restoring_forces(sphi, cphi, sth, cth, c):
     """Gravity at r_G and buoyancy at r_B on the right-hand side (section 4.4)."""
     WmB = c.W - c.B
@@ -150,7 +150,7 @@ def restoring_forces(sphi, cphi, sth, cth, c):
     return X, Y, Z, K, M, N
 
 
-@numba.njit(cache=True, inline="always", fastmath=_FASTMATH)
+@numba.njit(cache=True, inline="always", fastmath=_FASTMATH, error_model="numpy")
 def control_forces(u, n, delta_r, delta_s, c):
     """Fin lift (Yuudr u^2 delta_r, ...) and propeller thrust/torque (X_prop, K_prop)."""
     uu = u * u
@@ -164,7 +164,7 @@ def control_forces(u, n, delta_r, delta_s, c):
     return X, Y, Z, K, M, N
 
 
-@numba.njit(cache=True, inline="always", fastmath=_FASTMATH)
+@numba.njit(cache=True, inline="always", fastmath=_FASTMATH, error_model="numpy")
 def kinematics(u, v, w, p, q, r, sphi, cphi, sth, cth, spsi, cpsi):
     """eta_dot for zyx Euler angles: [x_dot, y_dot, z_dot] = R(Theta) [u, v, w] (section 4.5)."""
     xd = cpsi * cth * u + (-spsi * cphi + cpsi * sth * sphi) * v + (spsi * sphi + cpsi * cphi * sth) * w
@@ -176,7 +176,7 @@ def kinematics(u, v, w, p, q, r, sphi, cphi, sth, cth, spsi, cpsi):
     return xd, yd, zd, phid, thd, psid
 
 
-@numba.njit(cache=True, inline="always", fastmath=_FASTMATH)
+@numba.njit(cache=True, inline="always", fastmath=_FASTMATH, error_model="numpy")
 def derivative(s, cmd, c, Minv, Vc, T, out):
     """Time derivative of one vehicle's 15-vector ``s`` (12 states + 3 actuators) into ``out``.
 
@@ -219,7 +219,7 @@ def derivative(s, cmd, c, Minv, Vc, T, out):
         out[12 + k] = (cmd[k] - s[12 + k]) / T[k] if T[k] > 0.0 else 0.0
 
 
-@numba.njit(cache=True, inline="always", fastmath=_FASTMATH)
+@numba.njit(cache=True, inline="always", fastmath=_FASTMATH, error_model="numpy")
 def rk4_vehicle(i, state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work):
     """RK4 with a zero-order hold: ``n_sub`` steps of ``h`` for vehicle ``i`` (in place)."""
     c = coef[pidx[i]]
@@ -247,13 +247,13 @@ def rk4_vehicle(i, state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work):
         act[i, k] = s[12 + k] if T[k] > 0.0 else ci[k]
 
 
-@numba.njit(cache=True, fastmath=_FASTMATH)
+@numba.njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
 def _integrate_serial(state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work):
     for i in range(state.shape[0]):
         rk4_vehicle(i, state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work)
 
 
-@numba.njit(cache=True, fastmath=_FASTMATH, parallel=True)
+@numba.njit(cache=True, fastmath=_FASTMATH, error_model="numpy", parallel=True)
 def _integrate_parallel(state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work):
     for i in numba.prange(state.shape[0]):
         rk4_vehicle(i, state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work)

@@ -206,22 +206,31 @@ class Remus100Simulator:
         self.current = _current_vector(current, self.n)
 
     # ------------------------------------------------------------------ actions
+    def _limits(self, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+        """(max_rpm, max_fin) broadcastable to ``shape[:-1]``: per vehicle for an (n, 3) batch,
+        else those of vehicle 0 (the parameter set of a single env)."""
+        if len(shape) == 2 and shape[0] == self.n:
+            return self.max_rpm, self.max_fin
+        return np.full(shape[:-1], self.max_rpm[0]), np.full(shape[:-1], self.max_fin[0])
+
     def action_to_physical(self, action: np.ndarray) -> np.ndarray:
-        """Normalised action(s) (3,) or (n, 3) -> physical [rpm, delta_r, delta_s] (clipped to [-1, 1])."""
-        a = np.array(action, dtype=np.float64, ndmin=2)
-        if a.shape[-1] != N_ACT or a.ndim != 2 or a.shape[0] not in (1, self.n):
-            raise ValueError(f"action must have shape (3,) or ({self.n}, 3), got {np.shape(action)}")
-        c = np.empty(a.shape)
-        k = a.shape[0]
-        _actions_to_commands(a, self.max_rpm[:k], self.max_fin[:k], c)
-        return c.reshape(np.shape(action))
+        """Normalised action(s) (..., 3) -> physical [rpm, delta_r, delta_s] (clipped to [-1, 1])."""
+        a = np.array(action, dtype=np.float64)
+        if a.ndim == 0 or a.shape[-1] != N_ACT:
+            raise ValueError(f"action must have shape (..., 3) [propeller, rudder, stern plane], got {a.shape}")
+        max_rpm, max_fin = self._limits(a.shape)
+        flat = a.reshape(-1, N_ACT)
+        c = np.empty_like(flat)
+        _actions_to_commands(flat, np.ravel(max_rpm), np.ravel(max_fin), c)
+        return c.reshape(a.shape)
 
     def physical_to_action(self, command: np.ndarray) -> np.ndarray:
-        """Physical command(s) (..., 3) -> normalised action (saturated to the actuator range)."""
+        """Physical command(s) (..., 3) -> normalised float32 action (saturated to the actuator range)."""
         c = np.asarray(command, dtype=np.float64)
+        if c.ndim == 0 or c.shape[-1] != N_ACT:
+            raise ValueError(f"command must have shape (..., 3) [rpm, delta_r, delta_s], got {c.shape}")
+        max_rpm, max_fin = self._limits(c.shape)
         a = np.empty(c.shape)
-        max_rpm = self.max_rpm if c.ndim == 2 else self.max_rpm[0]
-        max_fin = self.max_fin if c.ndim == 2 else self.max_fin[0]
         a[..., 0] = 2.0 * c[..., 0] / max_rpm - 1.0
         a[..., 1] = c[..., 1] / max_fin
         a[..., 2] = c[..., 2] / max_fin

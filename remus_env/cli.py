@@ -1,0 +1,82 @@
+"""The simulator side of the ``remus`` command line: ``remus collect``.
+
+The ``remus`` entry point lives in :mod:`surrogates.cli` (it also trains and evaluates
+learned models); this module only adds the ``collect`` sub-command, so that :mod:`remus_env`
+never imports :mod:`surrogates`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from .experiments import EXPERIMENT_NAMES, PROTOCOL, paper_experiment
+
+
+def add_collect_parser(subparsers: "argparse._SubParsersAction") -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "collect",
+        help="record the seed paper's identification experiments (1..8) as datasets",
+        description="Run the paper's excitation experiments on Remus100-v0 and write "
+                    "DIR/NAME.npz + DIR/NAME.json (+ DIR/NAME.png) per experiment.",
+    )
+    p.add_argument("--experiment", default=None, help="1..8, a comma list such as 1,4,8, or 'all'")
+    p.add_argument("--out", default=None, help="output folder (created if missing)")
+    p.add_argument("--seed", type=int, default=0, help="seed for sensor noise/randomisation (default 0)")
+    p.add_argument("--mode", choices=("open", "closed"), default="open",
+                   help="open loop (paper) or closed loop (depth/heading autopilot + excitation)")
+    p.add_argument("--record-seconds", type=float, default=PROTOCOL["record_seconds"],
+                   help="record length [s] (default 2000; the switch from chirp to step/ramp is at half)")
+    p.add_argument("--sample-time", type=float, default=PROTOCOL["sample_time"], help="sample time [s] (default 1.5)")
+    p.add_argument("--params", default=None, help="parameter set name (default prestero_appendixB)")
+    p.add_argument("--no-plots", action="store_true", help="do not write the PNG figure of each dataset")
+    p.add_argument("--list", action="store_true", help="list the experiments and exit")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run_collect)
+    return p
+
+
+def parse_experiments(text: str) -> list[int]:
+    if text.strip().lower() == "all":
+        return sorted(EXPERIMENT_NAMES)
+    try:
+        numbers = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise SystemExit(f"remus collect: --experiment must be 1..8, a comma list or 'all', got {text!r}") from None
+    bad = [n for n in numbers if n not in EXPERIMENT_NAMES]
+    if bad or not numbers:
+        raise SystemExit(f"remus collect: unknown experiment(s) {bad or text!r}; choose from 1..8 or 'all'")
+    return numbers
+
+
+def run_collect(args: argparse.Namespace) -> int:
+    if args.list:
+        for n, name in EXPERIMENT_NAMES.items():
+            e = paper_experiment(n)
+            print(f"{n}  {e.name:28s} {name}")
+        return 0
+    if args.experiment is None or args.out is None:
+        raise SystemExit("remus collect: --experiment and --out are required (or use --list)")
+    from .collect import collect_batch, envelope_usage
+    from .plots import plot_dataset
+
+    numbers = parse_experiments(args.experiment)
+    experiments = [paper_experiment(n, args.record_seconds, args.sample_time) for n in numbers]
+    out = Path(args.out)
+    t0 = time.perf_counter()
+    datasets = collect_batch(experiments, mode=args.mode, seed=args.seed, params=args.params,
+                             progress=not args.quiet)
+    for ds in datasets:
+        path = ds.save(out)
+        if not args.no_plots:
+            plot_dataset(ds, out / f"{ds.name}.png")
+        use = envelope_usage(ds)
+        worst = max(use, key=use.get)
+        v = ds.velocities
+        ended = f", ended at {ds.meta['terminated']['time']:.1f} s ({ds.meta['terminated']['reason']})" \
+            if ds.meta.get("terminated") else ""
+        print(f"{path}: {len(ds)} samples x {ds.sample_time:g} s, {args.mode} loop, "
+              f"u {v[:, 0].min():.2f}..{v[:, 0].max():.2f} m/s, envelope use {use[worst]:.0%} ({worst}){ended}")
+    print(f"collected {len(datasets)} dataset(s) in {time.perf_counter() - t0:.1f} s -> {out}/")
+    return 0

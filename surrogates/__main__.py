@@ -1,0 +1,7 @@
+"""``python -m surrogates`` is the ``remus`` command line."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())
