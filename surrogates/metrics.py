@@ -1,0 +1,75 @@
+"""Accuracy and calibration metrics of free-run simulations (``reference/paper-protocol.md``
+section 4.1, ``reference/mogp-math.md`` section 10).
+
+Per output i over the evaluated samples t = 1..N, with e = y - mu:
+
+- ``rmse`` = sqrt(mean e^2); ``mae`` = mean |e|;
+- ``sse`` = sum e^2 -- the seed paper's "PRESS" (no leave-one-out, no division by N);
+- ``nlpd`` = mean [1/2 log(2 pi s^2) + e^2 / (2 s^2)], s^2 the predictive variance with noise;
+- ``coverage_2sigma`` = fraction with |e| <= 2 s (nominal 95.45 %);
+- ``fit_percent`` = 100 (1 - ||e|| / ||y - mean(y)||) (MATLAB ``compare``; NRMSE by the std).
+
+Averages over the six outputs are plain means of the per-output values (the paper's way).
+Everything is computed in normalised units (the training scaler's [-1, 1]) and in physical
+units. ``press_loo`` (true leave-one-out PRESS) is a property of a GP, not of a free run: see
+:meth:`surrogates.mogp.MOGP.press_loo`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .narx import VELOCITY_NAMES
+from .simulate import FreeRun
+
+METRICS = ("rmse", "mae", "sse", "nlpd", "coverage_2sigma", "fit_percent")
+
+
+def _per_output(y: np.ndarray, mu: np.ndarray, var: "np.ndarray | None") -> dict[str, np.ndarray]:
+    e = y - mu
+    out = {
+        "rmse": np.sqrt(np.mean(e ** 2, axis=0)),
+        "mae": np.mean(np.abs(e), axis=0),
+        "sse": np.sum(e ** 2, axis=0),
+        "fit_percent": 100.0 * (1.0 - np.linalg.norm(e, axis=0) / np.maximum(np.linalg.norm(y - y.mean(0), axis=0), 1e-300)),
+    }
+    if var is not None:
+        s2 = np.maximum(var, 1e-300)
+        out["nlpd"] = np.mean(0.5 * np.log(2 * np.pi * s2) + e ** 2 / (2 * s2), axis=0)
+        out["coverage_2sigma"] = np.mean(np.abs(e) <= 2.0 * np.sqrt(s2), axis=0)
+    return out
+
+
+def evaluate(run: FreeRun, split: str = "all", train_fraction: float = 0.5) -> dict[str, Any]:
+    """Metrics of a free run, as DESIGN.md lays them out.
+
+    :param run: from :func:`surrogates.simulate.simulate`
+    :param split: ``"all"`` (the whole record after the initialisation window, as the paper),
+        ``"validation"`` (the second part) or ``"train"``
+    :param train_fraction: where the validation part starts
+    :returns: ``{"metrics": {...}, "per_output": {"u": {...}, ...}, "physical": {"metrics": ...,
+        "per_output": ...}, "range": ..., "diverged": bool, "diverged_step": ...}``
+    """
+    n = len(run.t)
+    k = int(round(train_fraction * n))
+    lo, hi = {"all": (run.start, n), "validation": (max(k, run.start), n), "train": (run.start, k)}[split]
+    stop = hi if run.diverged_step is None else min(hi, run.diverged_step)
+    result: dict[str, Any] = {"range": {"split": split, "start": lo, "stop": hi, "samples": hi - lo,
+                                        "evaluated": max(0, stop - lo)},
+                              "diverged": bool(run.diverged), "diverged_step": run.diverged_step,
+                              "propagation": run.propagation}
+    for units, (y, mu, var) in {"normalised": (run.truth, run.mean, run.var),
+                                "physical": (run.truth_phys, run.mean_phys, run.var_phys)}.items():
+        sl = slice(lo, stop)
+        per = _per_output(y[sl], mu[sl], var[sl] if run.has_variance else None)
+        if run.diverged and stop < hi:  # errors past the divergence are unbounded
+            per = {key: np.full(6, np.inf if key in ("rmse", "mae", "sse", "nlpd") else np.nan) for key in per}
+        avg = {key: float(np.mean(v)) for key, v in per.items()}
+        per_out = {name: {key: float(v[i]) for key, v in per.items()} for i, name in enumerate(VELOCITY_NAMES)}
+        if units == "normalised":
+            result["metrics"], result["per_output"] = avg, per_out
+        else:
+            result["physical"] = {"metrics": avg, "per_output": per_out}
+    return result

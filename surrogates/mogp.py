@@ -1,0 +1,637 @@
+"""Multi-output Gaussian process in NARX form: exact (Cholesky) and sparse (PITC / FITC).
+
+Written as the textbook writes it (Rasmussen & Williams 2006, Alg. 2.1; ``reference/mogp-math.md``):
+
+    K_y   = K + blockdiag(sigma_1^2 I, ..., sigma_D^2 I)            stacked output-major, n = D N
+    L     = chol(K_y)             (relative jitter 1e-8 mean(diag K), x10 up to 1e-5, with a warning)
+    alpha = K_y^-1 y
+    NLL   = 1/2 y^T alpha + sum_i log L_ii + n/2 log 2 pi              (section 5.6)
+    dNLL/dtheta = 1/2 tr(W dK_y/dtheta),   W = K_y^-1 - alpha alpha^T  (the "W trick")
+
+Training maximises the log marginal likelihood with L-BFGS-B over log-widths, log-noise and
+signed sensitivities inside box bounds (section 5.4), from a data-driven start (median
+heuristic widths, leading-eigenvector sensitivities, noise 1 % of the variance), in two
+stages: (1) the uncoupled model (one GP per output, cheap: D factorisations of N x N) with
+random restarts; (2) the coupled model from the best stage-1 solution. The gradient uses the
+W trick: autograd only traverses the kernel construction, never the Cholesky.
+
+Prediction (section 7.1): mean K_* alpha, latent covariance k_** - V^T V with V = L^-1 K_*^T,
+and the observation covariance adding the noise; all D x D per point.
+
+Leave-one-out (section 7.2): with P = K_y^-1 (exact models), per time step i the block
+residuals r_-i = P_BB^-1 [P y]_B and covariances P_BB^-1.
+
+Sparse (section 8): inducing points Z on the latent of the gg kernel (SE latent with widths
+lu): K_fu, K_uu in the same standardised scaling, PITC (block-diagonal correction per output)
+or FITC (diagonal), Woodbury marginal likelihood, predictive mean K_*u A^-1 K_uf Sigma'^-1 y.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import asdict, dataclass, field
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import torch
+
+from remus_env.dataset import Dataset
+
+from .kernels import (Hyper, _sqdist as _sq, assemble, assemble_symmetric, components, cross_blocks, mean_jacobian,
+                      pair_blocks, prior_cov, upper_pairs)
+from .narx import N_OUT, NARXConfig, Scaler, training_data
+
+torch.set_default_dtype(torch.float64)
+LOG_2PI = math.log(2.0 * math.pi)
+
+
+class CholeskyError(RuntimeError):
+    """K_y could not be factorised even with the largest jitter."""
+
+
+def robust_cholesky(K: torch.Tensor, rel_jitter: float = 1e-8, max_rel_jitter: float = 1e-5,
+                    name: str = "K_y") -> tuple[torch.Tensor, float]:
+    """Cholesky with escalating relative jitter (x10 per try); warns when more than the first
+    jitter was needed. ``K`` is left unchanged.
+
+    :returns: (L, jitter added)
+    """
+    scale = float(K.diagonal().mean())
+    jitter = rel_jitter * scale
+    diag = K.diagonal()
+    original = diag.clone()
+    try:
+        while True:
+            diag.copy_(original + jitter)
+            L, info = torch.linalg.cholesky_ex(K)
+            if int(info) == 0:
+                if jitter > rel_jitter * scale * 1.01:
+                    warnings.warn(f"{name}: Cholesky needed jitter {jitter:.3g} ({jitter / scale:.1g} x mean diagonal)",
+                                  RuntimeWarning, stacklevel=2)
+                return L, jitter
+            jitter *= 10.0
+            if jitter > max_rel_jitter * scale * 1.01:
+                raise CholeskyError(f"{name} is not positive definite even with jitter {jitter / 10:.3g}")
+    finally:
+        diag.copy_(original)
+
+
+# ----------------------------------------------------------------------------- parameters
+@dataclass
+class ParamSpec:
+    """One block of the flat parameter vector: name, shape, log-transformed or not, bounds."""
+
+    name: str
+    shape: tuple[int, ...]
+    log: bool
+    lower: np.ndarray
+    upper: np.ndarray
+
+    @property
+    def size(self) -> int:
+        return int(np.prod(self.shape))
+
+
+@dataclass
+class MOGPConfig:
+    """Structure and training settings of a :class:`MOGP` (stored with the model).
+
+    :param narx: NARX lags and layout
+    :param Q: number of latent functions
+    :param ard: one width per output and input dimension (True) or one per output (False)
+    :param coupled: False gives the independent-GP baseline (no cross-covariances)
+    :param independent_term: add a per-output independent SE term (multigp ``includeInd``)
+    :param inference: ``"exact"``, ``"pitc"`` or ``"fitc"``
+    :param num_inducing: inducing points for sparse inference
+    :param restarts: random restarts of the uncoupled stage (the best is kept)
+    :param max_iter: L-BFGS-B iterations of the coupled stage
+    :param max_iter_independent: L-BFGS-B iterations per restart of the uncoupled stage
+    :param noise_floor: lower bound of the noise variances (scaled units)
+    :param seed: seed of the restarts and the inducing-point selection
+    """
+
+    narx: NARXConfig = field(default_factory=NARXConfig)
+    Q: int = 1
+    ard: bool = True
+    coupled: bool = True
+    independent_term: bool = False
+    inference: str = "exact"
+    num_inducing: int = 200
+    restarts: int = 3
+    max_iter: int = 40
+    max_iter_independent: int = 100
+    noise_floor: float = 1e-6
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.inference not in ("exact", "pitc", "fitc"):
+            raise ValueError(f"inference must be 'exact', 'pitc' or 'fitc', got {self.inference!r}")
+        if self.Q < 1:
+            raise ValueError(f"Q must be >= 1, got {self.Q}")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["narx"] = self.narx.to_dict()
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "MOGPConfig":
+        d = dict(d)
+        d["narx"] = NARXConfig(**d["narx"])
+        return cls(**d)
+
+
+class MOGP:
+    """Convolved multi-output GP of the six body velocities (see the module docstring).
+
+    Typical use::
+
+        model = MOGP(MOGPConfig()).fit([train_dataset])
+        pred = model.predict(X)          # X: (B, 27) scaled regressors
+        pred["mean"], pred["cov_y"]      # (B, 6), (B, 6, 6)
+    """
+
+    kind = "mogp"
+
+    def __init__(self, config: "MOGPConfig | None" = None) -> None:
+        self.config = config or MOGPConfig()
+        self.narx = self.config.narx
+        self.scaler: "Scaler | None" = None
+        self.hyper: "Hyper | None" = None
+        self.history: list[float] = []
+        self.train_seconds = 0.0
+
+    @property
+    def name(self) -> str:
+        if not self.config.coupled:
+            return "independent_gp"
+        return "mogp" if self.config.inference == "exact" else f"mogp_{self.config.inference}"
+
+    # ------------------------------------------------------------------ data
+    def _set_data(self, X: np.ndarray, Y: np.ndarray) -> None:
+        if X.ndim != 2 or X.shape[1] != self.narx.n_regressors:
+            raise ValueError(f"regressors must have {self.narx.n_regressors} columns, got shape {X.shape}")
+        if Y.shape != (X.shape[0], N_OUT):
+            raise ValueError(f"targets must have shape ({X.shape[0]}, {N_OUT}), got {Y.shape}")
+        if not (np.isfinite(X).all() and np.isfinite(Y).all()):
+            raise ValueError("NaN or inf in the training regressors or targets")
+        self.cols = torch.as_tensor(self.narx.columns())
+        self.X_full = torch.as_tensor(X, dtype=torch.float64)
+        self.X = self.X_full[:, self.cols].permute(1, 0, 2).contiguous()  # (D, N, p)
+        self.Y = torch.as_tensor(Y, dtype=torch.float64)
+        self.y = self.Y.T.reshape(-1)  # output-major stacking
+
+    def _inputs(self, X: "np.ndarray | torch.Tensor") -> torch.Tensor:
+        """Full regressors (B, 6 ny + 3 nu) -> per-output inputs (D, B, p)."""
+        X = torch.as_tensor(X, dtype=torch.float64)
+        if X.ndim != 2 or X.shape[1] != self.narx.n_regressors:
+            raise ValueError(f"prediction inputs must have shape (B, {self.narx.n_regressors}), got {tuple(X.shape)}")
+        return X[:, self.cols].permute(1, 0, 2)
+
+    # ------------------------------------------------------------------ parameters
+    def _specs(self, init: Hyper) -> list[ParamSpec]:
+        c = self.config
+        D, Q, p = N_OUT, c.Q, init.ell.shape[-1]
+        w = p if c.ard else 1
+        ell0 = np.log(init.ell.detach().numpy())
+        specs = [ParamSpec("ell", (Q, D, w), True, ell0[..., :w] - math.log(100.0), ell0[..., :w] + math.log(100.0)),
+                 ParamSpec("S", (Q, D), False, np.full((Q, D), -10.0), np.full((Q, D), 10.0)),
+                 ParamSpec("noise", (D,), True, np.full(D, math.log(c.noise_floor)), np.full(D, math.log(10.0)))]
+        if init.ell_u is not None:
+            lu0 = np.log(init.ell_u.detach().numpy())
+            specs.append(ParamSpec("ell_u", (Q, w), True, lu0[..., :w] - math.log(100.0), lu0[..., :w] + math.log(100.0)))
+        if init.ind_var is not None:
+            m0 = np.log(init.ind_ell.detach().numpy())
+            specs.append(ParamSpec("ind_var", (D,), True, np.full(D, math.log(1e-6)), np.full(D, math.log(10.0))))
+            specs.append(ParamSpec("ind_ell", (D, w), True, m0[..., :w] - math.log(100.0), m0[..., :w] + math.log(100.0)))
+        return specs
+
+    def _pack(self, h: Hyper, specs: list[ParamSpec]) -> np.ndarray:
+        parts = []
+        for s in specs:
+            v = getattr(h, s.name).detach().numpy()
+            v = np.log(v) if s.log else v
+            parts.append(v[..., : s.shape[-1]].reshape(-1) if s.name in ("ell", "ell_u", "ind_ell") else v.reshape(-1))
+        return np.concatenate(parts)
+
+    def _unpack(self, theta: torch.Tensor, specs: list[ParamSpec], p: int) -> Hyper:
+        values: dict[str, torch.Tensor] = {}
+        i = 0
+        for s in specs:
+            v = theta[i: i + s.size].reshape(s.shape)
+            i += s.size
+            v = torch.exp(v) if s.log else v
+            if s.name in ("ell", "ell_u", "ind_ell") and s.shape[-1] == 1:
+                v = v.expand(*s.shape[:-1], p)
+            values[s.name] = v
+        return Hyper(**values)
+
+    def _bounds(self, specs: list[ParamSpec]) -> list[tuple[float, float]]:
+        lo = np.concatenate([np.ravel(s.lower) for s in specs])
+        hi = np.concatenate([np.ravel(s.upper) for s in specs])
+        return list(zip(lo, hi))
+
+    # ------------------------------------------------------------------ initialisation
+    def initial_hyper(self, rng: np.random.Generator, perturb: float = 0.0) -> Hyper:
+        """Data-driven start (section 5.5): median-heuristic widths x sqrt(p), S from the leading
+        eigenvector of the target covariance, noise at 1 % of each output's variance."""
+        c = self.config
+        D, N, p = self.X.shape
+        Xs = self.X[0].numpy()
+        idx = rng.choice(N, size=min(N, 400), replace=False)
+        diffs = np.abs(Xs[idx][:, None, :] - Xs[idx][None, :, :])
+        med = np.median(diffs.reshape(-1, p), axis=0)
+        med = np.where(med > 1e-6, med, 1.0)
+        ell_eff = med * math.sqrt(p)
+        if c.inference == "exact":
+            ell = np.tile(ell_eff / math.sqrt(2.0), (c.Q, D, 1))  # ggwhite: l_d^2 = l_eff^2 / 2
+            ell_u = None
+        else:  # gg: split the effective width between smoothing kernel and latent
+            ell = np.tile(ell_eff / 2.0, (c.Q, D, 1))
+            ell_u = np.tile(ell_eff / math.sqrt(2.0), (c.Q, 1))
+        if not c.ard:
+            ell[:] = np.exp(np.log(ell).mean(axis=-1, keepdims=True))
+            if ell_u is not None:
+                ell_u[:] = np.exp(np.log(ell_u).mean(axis=-1, keepdims=True))
+        Y = self.Y.numpy()
+        var = Y.var(axis=0)
+        lam, vec = np.linalg.eigh(np.cov(Y.T))
+        v1 = vec[:, -1] * np.sign(vec[:, -1].sum() or 1.0)
+        S = np.zeros((c.Q, D))
+        S[0] = np.sign(np.where(v1 == 0, 1.0, v1)) * np.sqrt(var)
+        for q in range(1, c.Q):
+            S[q] = 0.3 * np.sqrt(var) * rng.choice([-1.0, 1.0], size=D)
+        noise = np.maximum(0.01 * var, 10 * c.noise_floor)
+        if perturb > 0:
+            ell = ell * np.exp(perturb * rng.normal(size=ell.shape))
+            noise = noise * np.exp(perturb * rng.normal(size=noise.shape))
+        t = lambda a: None if a is None else torch.as_tensor(a, dtype=torch.float64)  # noqa: E731
+        ind_var = ind_ell = None
+        if c.independent_term:
+            ind_var, ind_ell = 0.1 * var, ell_eff[None, :].repeat(D, 0)
+        return Hyper(t(ell), t(S), t(noise), t(ell_u), t(ind_var), t(ind_ell))
+
+    # ------------------------------------------------------------------ objective
+    def _noise_diag(self, h: Hyper) -> torch.Tensor:
+        N = self.X.shape[1]
+        return h.noise.repeat_interleave(N)
+
+    def _nll_exact(self, h: Hyper, coupled: bool, need_grad: bool) -> float:
+        """NLL; if ``need_grad``, back-propagates 1/2 sum(W * K_y) into ``h``'s leaves."""
+        comps = components(h, coupled)
+        N = self.X.shape[1]
+        if coupled:
+            # only the D(D+1)/2 distinct blocks carry gradients; sum(W * K_y) counts the
+            # off-diagonal ones twice (W and K_y are symmetric)
+            d, e = upper_pairs(N_OUT)
+            Kb = pair_blocks(self.X, comps, d, e)
+            noise = self._noise_diag(h)
+            with torch.no_grad():
+                Ky = assemble_symmetric(Kb.detach(), d, e, N_OUT)
+                Ky.diagonal().add_(noise.detach())
+                L, _ = robust_cholesky(Ky)
+                del Ky
+                alpha = torch.cholesky_solve(self.y[:, None], L)[:, 0]
+                nll = 0.5 * self.y @ alpha + torch.log(L.diagonal()).sum() + 0.5 * self.y.numel() * LOG_2PI
+                if need_grad:
+                    W = torch.cholesky_inverse(L)
+                    W.sub_(torch.outer(alpha, alpha))
+                    Wd = W.reshape(N_OUT, N, N_OUT, N)
+                    weight = torch.where(d == e, 1.0, 2.0)[:, None, None]
+                    Wb = torch.stack([Wd[int(i), :, int(j), :] for i, j in zip(d, e)]) * weight
+                    Wdiag = W.diagonal().clone()
+                    del W, Wd
+            if need_grad:
+                (0.5 * ((Wb * Kb).sum() + (Wdiag * noise).sum())).backward()
+            return float(nll)
+        # uncoupled: D independent N x N problems
+        Kd = cross_blocks(self.X, self.X, comps, diagonal_only=True) + h.noise[:, None, None] * torch.eye(N)
+        Yd = self.Y.T  # (D, N)
+        total = 0.0
+        Ws = []
+        with torch.no_grad():
+            for d in range(N_OUT):
+                L, _ = robust_cholesky(Kd[d].detach(), name=f"K_y[{d}]")
+                alpha = torch.cholesky_solve(Yd[d][:, None], L)[:, 0]
+                total += float(0.5 * Yd[d] @ alpha + torch.log(L.diagonal()).sum() + 0.5 * N * LOG_2PI)
+                if need_grad:
+                    Ws.append(torch.cholesky_inverse(L) - torch.outer(alpha, alpha))
+        if need_grad:
+            (0.5 * (torch.stack(Ws) * Kd).sum()).backward()
+        return total
+
+    def _nll_sparse(self, h: Hyper, Z: torch.Tensor) -> torch.Tensor:
+        """PITC/FITC negative log marginal likelihood (Woodbury form, section 8.2); autograd."""
+        Kff_d, Kfu, Kuu = self._sparse_blocks(h, Z)
+        D, N, _ = self.X.shape
+        Luu, _ = robust_cholesky(Kuu, name="K_uu")
+        V = torch.linalg.solve_triangular(Luu, Kfu.T, upper=False)  # (QM, DN): Q_ff = V^T V
+        Vd = V.reshape(V.shape[0], D, N)
+        noise = h.noise
+        nll = 0.5 * self.y.numel() * LOG_2PI
+        Sinv_Kfu, Sinv_y, logdet = [], [], 0.0
+        for d in range(D):
+            Qdd = Vd[:, d].T @ Vd[:, d]
+            corr = Kff_d[d] - Qdd
+            if self.config.inference == "fitc":
+                corr = torch.diag(corr.diagonal())
+            Sd = corr + noise[d] * torch.eye(N)
+            Ld, _ = robust_cholesky(Sd, name=f"Sigma'[{d}]")
+            logdet = logdet + 2.0 * torch.log(Ld.diagonal()).sum()
+            Sinv_Kfu.append(torch.cholesky_solve(Kfu[d * N:(d + 1) * N], Ld))
+            Sinv_y.append(torch.cholesky_solve(self.Y[:, d:d + 1], Ld)[:, 0])
+        SKfu = torch.cat(Sinv_Kfu)  # Sigma'^-1 K_fu (DN, QM)
+        Sy = torch.cat(Sinv_y)
+        A = Kuu + Kfu.T @ SKfu
+        LA, _ = robust_cholesky(A, name="A")
+        b = Kfu.T @ Sy
+        c = torch.cholesky_solve(b[:, None], LA)[:, 0]
+        logdet = logdet + 2.0 * torch.log(LA.diagonal()).sum() - 2.0 * torch.log(Luu.diagonal()).sum()
+        quad = self.y @ Sy - b @ c
+        return nll + 0.5 * (logdet + quad)
+
+    def _sparse_blocks(self, h: Hyper, Z: torch.Tensor):
+        """Diagonal blocks K_{f_d f_d} (D, N, N), K_fu (DN, QM), K_uu (QM, QM) (section 8.1)."""
+        comps = components(h, coupled=True)
+        Kff_d = cross_blocks(self.X, self.X, comps, diagonal_only=True)
+        Kfu = self._Kfu(self.X, h, Z)
+        Kuu = torch.block_diag(*[torch.exp(-0.5 * _sq(Z[q] / h.ell_u[q], Z[q] / h.ell_u[q])) for q in range(h.Q)])
+        return Kff_d, Kfu, Kuu
+
+    @staticmethod
+    def _Kfu(X: torch.Tensor, h: Hyper, Z: torch.Tensor) -> torch.Tensor:
+        """k_{f_d u_q}(x, z) = S_dq prod_j (2l^2+lu^2)^1/4 lu^1/2 / (l^2+lu^2)^1/2 exp(-1/2 sum (x-z)^2/(l^2+lu^2))."""
+        D, N, p = X.shape
+        cols = []
+        for q in range(h.Q):
+            l2, lu2 = h.ell[q] ** 2, h.ell_u[q] ** 2  # (D, p), (p,)
+            C = l2 + lu2
+            logc = (0.25 * torch.log(2 * l2 + lu2) + 0.25 * torch.log(lu2) - 0.5 * torch.log(C)).sum(-1)  # (D,)
+            s = torch.rsqrt(C)[:, None, :]
+            K = (h.S[q] * torch.exp(logc))[:, None, None] * torch.exp(-0.5 * _sq(X * s, Z[q][None] * s))  # (D, N, M)
+            cols.append(K.reshape(D * N, -1))
+        return torch.cat(cols, dim=1)
+
+    # ------------------------------------------------------------------ training
+    def fit(self, data: "Sequence[Dataset] | tuple[np.ndarray, np.ndarray]", scaler: "Scaler | None" = None,
+            callback: "Callable[[int, float], None] | None" = None) -> "MOGP":
+        """Train on datasets (their NARX regressors) or on ``(X, Y)`` already scaled.
+
+        :param data: training datasets (e.g. first halves) or a tuple (X (N, p), Y (N, 6))
+        :param scaler: for ``(X, Y)`` input, the scaler that produced them (stored with the model)
+        :param callback: called as ``callback(evaluation, nll)`` after every objective evaluation
+        """
+        import time
+
+        t0 = time.perf_counter()
+        if isinstance(data, tuple):
+            X, Y = data
+            self.scaler = scaler
+        else:
+            X, Y, self.scaler = training_data(list(data), self.narx, scaler)
+        self._set_data(np.asarray(X, float), np.asarray(Y, float))
+        if self.X.shape[1] < 2 * self.narx.n_regressors // 3 + 2:
+            raise ValueError(f"too little data: {self.X.shape[1]} regressor rows for {self.narx.n_regressors} inputs")
+        rng = np.random.default_rng(self.config.seed)
+        self.history = []
+        if self.config.inference == "exact":
+            best = None
+            for r in range(max(1, self.config.restarts)):
+                h0 = self.initial_hyper(rng, perturb=0.0 if r == 0 else 0.5)
+                h, nll = self._optimise(h0, coupled=False, max_iter=self.config.max_iter_independent, callback=callback)
+                if best is None or nll < best[1]:
+                    best = (h, nll)
+            h = best[0]
+            if self.config.coupled:
+                h = self._with_coupling_signs(h)
+                h, _ = self._optimise(h, coupled=True, max_iter=self.config.max_iter, callback=callback)
+            self.hyper = h
+        else:
+            self.Z = self._inducing(rng)
+            h0 = self.initial_hyper(rng)
+            self.hyper, _ = self._optimise(h0, coupled=True, max_iter=self.config.max_iter, callback=callback, sparse=True)
+        self._precompute()
+        self.train_seconds = time.perf_counter() - t0
+        return self
+
+    def _with_coupling_signs(self, h: Hyper) -> Hyper:
+        """Stage 2 start: stage-1 widths/noise, |S| from stage 1 with the signs of the leading
+        eigenvector of the target covariance (so that K(0) ~ S S^T matches it)."""
+        lam, vec = np.linalg.eigh(np.cov(self.Y.numpy().T))
+        v1 = vec[:, -1] * np.sign(vec[:, -1].sum() or 1.0)
+        S = h.S.detach().clone()
+        S[0] = S[0].abs() * torch.as_tensor(np.where(v1 >= 0, 1.0, -1.0))
+        return Hyper(h.ell.detach(), S, h.noise.detach(), None if h.ell_u is None else h.ell_u.detach(),
+                     None if h.ind_var is None else h.ind_var.detach(), None if h.ind_ell is None else h.ind_ell.detach())
+
+    def _inducing(self, rng: np.random.Generator) -> torch.Tensor:
+        """Inducing inputs on each latent: k-means++ seeded centres of the training inputs (fixed)."""
+        X = self.X[0].numpy()
+        M = min(self.config.num_inducing, X.shape[0])
+        centres = [X[rng.integers(X.shape[0])]]
+        d2 = ((X - centres[0]) ** 2).sum(1)
+        for _ in range(M - 1):
+            i = rng.choice(X.shape[0], p=d2 / d2.sum()) if d2.sum() > 0 else rng.integers(X.shape[0])
+            centres.append(X[i])
+            d2 = np.minimum(d2, ((X - X[i]) ** 2).sum(1))
+        Z = np.array(centres)
+        for _ in range(10):  # Lloyd iterations
+            lab = ((X[:, None, :] - Z[None]) ** 2).sum(-1).argmin(1)
+            for m in range(M):
+                if (lab == m).any():
+                    Z[m] = X[lab == m].mean(0)
+        return torch.as_tensor(np.tile(Z, (self.config.Q, 1, 1)))
+
+    def _optimise(self, h0: Hyper, coupled: bool, max_iter: int, callback=None, sparse: bool = False):
+        from scipy.optimize import minimize
+
+        specs = self._specs(h0)
+        p = self.X.shape[-1]
+        theta0 = self._pack(h0, specs)
+        bounds = self._bounds(specs)
+        theta0 = np.clip(theta0, [b[0] for b in bounds], [b[1] for b in bounds])
+        best = {"nll": np.inf, "theta": theta0}
+
+        def fun(theta: np.ndarray):
+            t = torch.tensor(theta, dtype=torch.float64, requires_grad=True)
+            h = self._unpack(t, specs, p)
+            try:
+                if sparse:
+                    nll_t = self._nll_sparse(h, self.Z)
+                    nll_t.backward()
+                    nll = float(nll_t)
+                else:
+                    nll = self._nll_exact(h, coupled, need_grad=True)
+            except CholeskyError as e:
+                warnings.warn(f"objective evaluation failed ({e}); returning a large value", RuntimeWarning)
+                return 1e25, np.zeros_like(theta)
+            grad = t.grad.numpy().copy()
+            if not np.all(np.isfinite(grad)) or not math.isfinite(nll):
+                return 1e25, np.zeros_like(theta)
+            if nll < best["nll"]:
+                best["nll"], best["theta"] = nll, theta.copy()
+            self.history.append(nll)
+            if callback is not None:
+                callback(len(self.history), nll)
+            return nll, grad
+
+        minimize(fun, theta0, jac=True, method="L-BFGS-B", bounds=bounds,
+                 options={"maxiter": max_iter, "maxfun": int(max_iter * 1.5) + 10})
+        with torch.no_grad():
+            h = self._unpack(torch.as_tensor(best["theta"]), specs, p)
+        h = Hyper(*(None if v is None else v.detach().clone().contiguous() for v in
+                    (h.ell, h.S, h.noise, h.ell_u, h.ind_var, h.ind_ell)))
+        return h, best["nll"]
+
+    # ------------------------------------------------------------------ prediction
+    def _precompute(self) -> None:
+        """Cache L and alpha (exact) or the Woodbury factors (sparse) for prediction."""
+        h = self.hyper
+        self.comps = [(C.detach(), P.detach()) for C, P in components(h, self.config.coupled)]
+        self.kss = prior_cov(self.comps)
+        D, N, _ = self.X.shape
+        with torch.no_grad():
+            if self.config.inference == "exact":
+                if self.config.coupled:
+                    Ky = assemble(cross_blocks(self.X, self.X, self.comps)) + torch.diag(self._noise_diag(h))
+                    self.L, self.jitter = robust_cholesky(Ky)
+                    self.alpha = torch.cholesky_solve(self.y[:, None], self.L)[:, 0]
+                else:
+                    Kd = cross_blocks(self.X, self.X, self.comps, diagonal_only=True) + h.noise[:, None, None] * torch.eye(N)
+                    Ls = [robust_cholesky(Kd[d], name=f"K_y[{d}]")[0] for d in range(D)]
+                    self.L = torch.stack(Ls)
+                    self.alpha = torch.cat([torch.cholesky_solve(self.Y[:, d:d + 1], Ls[d])[:, 0] for d in range(D)])
+                    self.jitter = 0.0
+            else:
+                Kff_d, Kfu, Kuu = self._sparse_blocks(h, self.Z)
+                Luu, _ = robust_cholesky(Kuu, name="K_uu")
+                V = torch.linalg.solve_triangular(Luu, Kfu.T, upper=False).reshape(-1, D, N)
+                S_blocks = []
+                for d in range(D):
+                    corr = Kff_d[d] - V[:, d].T @ V[:, d]
+                    if self.config.inference == "fitc":
+                        corr = torch.diag(corr.diagonal())
+                    S_blocks.append(robust_cholesky(corr + h.noise[d] * torch.eye(N), name=f"Sigma'[{d}]")[0])
+                SKfu = torch.cat([torch.cholesky_solve(Kfu[d * N:(d + 1) * N], S_blocks[d]) for d in range(D)])
+                Sy = torch.cat([torch.cholesky_solve(self.Y[:, d:d + 1], S_blocks[d])[:, 0] for d in range(D)])
+                A = Kuu + Kfu.T @ SKfu
+                self.LA, _ = robust_cholesky(A, name="A")
+                self.Luu = Luu
+                self.w = torch.cholesky_solve((Kfu.T @ Sy)[:, None], self.LA)[:, 0]  # A^-1 K_uf Sigma'^-1 y
+                self.jitter = 0.0
+
+    def _kstar(self, Xs: torch.Tensor) -> torch.Tensor:
+        """Exact cross-covariance blocks (D, D, B, N) or diagonal (D, B, N) when uncoupled."""
+        return cross_blocks(Xs, self.X, self.comps, diagonal_only=not self.config.coupled)
+
+    @torch.no_grad()
+    def predict_mean(self, X: "np.ndarray | torch.Tensor") -> torch.Tensor:
+        """Predictive mean only (B, D): K_* alpha, without the variance's triangular solve."""
+        if self.hyper is None:
+            raise RuntimeError("the model is not trained; call fit() or load()")
+        Xs = self._inputs(X)
+        D, N = Xs.shape[0], self.X.shape[1]
+        if self.config.inference != "exact":
+            Ksu = self._Kfu(Xs, self.hyper, self.Z).reshape(D, Xs.shape[1], -1).permute(1, 0, 2)
+            return Ksu @ self.w
+        if self.config.coupled:
+            return torch.einsum("debi,ei->bd", self._kstar(Xs), self.alpha.reshape(D, N))
+        return torch.einsum("dbi,di->bd", self._kstar(Xs), self.alpha.reshape(D, N))
+
+    @torch.no_grad()
+    def predict(self, X: "np.ndarray | torch.Tensor", full_cov: bool = True) -> dict[str, torch.Tensor]:
+        """Predictive distribution of the next-step (scaled) velocities at regressors ``X`` (B, p).
+
+        :returns: ``mean`` (B, D), ``var_f``/``var_y`` (B, D) without/with noise, and with
+            ``full_cov`` the D x D ``cov_f``/``cov_y`` (B, D, D)
+        """
+        if self.hyper is None:
+            raise RuntimeError("the model is not trained; call fit() or load()")
+        Xs = self._inputs(X)  # (D, B, p)
+        D, B, _ = Xs.shape
+        N = self.X.shape[1]
+        if self.config.inference != "exact":
+            return self._predict_sparse(Xs, full_cov)
+        if self.config.coupled:
+            Ks = self._kstar(Xs)  # (D, D, B, N)
+            mean = torch.einsum("debi,ei->bd", Ks, self.alpha.reshape(D, N))
+            KsT = Ks.permute(1, 3, 2, 0).reshape(D * N, B * D)  # columns (b, d)
+            V = torch.linalg.solve_triangular(self.L, KsT, upper=False).reshape(D * N, B, D)
+            cov_f = self.kss[None] - torch.einsum("nbd,nbe->bde", V, V)
+        else:
+            Ks = self._kstar(Xs)  # (D, B, N)
+            mean = torch.einsum("dbi,di->bd", Ks, self.alpha.reshape(D, N))
+            V = torch.linalg.solve_triangular(self.L, Ks.transpose(1, 2), upper=False)  # (D, N, B)
+            var = self.kss.diagonal()[None] - (V * V).sum(1).T
+            cov_f = torch.diag_embed(var)
+        return self._package(mean, cov_f, full_cov)
+
+    def _predict_sparse(self, Xs: torch.Tensor, full_cov: bool) -> dict[str, torch.Tensor]:
+        D, B, _ = Xs.shape
+        Ksu = self._Kfu(Xs, self.hyper, self.Z).reshape(D, B, -1).permute(1, 0, 2)  # (B, D, QM)
+        mean = Ksu @ self.w
+        a = torch.linalg.solve_triangular(self.Luu, Ksu.reshape(B * D, -1).T, upper=False)  # K_uu^-1/2 K_u*
+        c = torch.linalg.solve_triangular(self.LA, Ksu.reshape(B * D, -1).T, upper=False)  # A^-1/2 K_u*
+        a, c = a.T.reshape(B, D, -1), c.T.reshape(B, D, -1)
+        cov_f = self.kss[None] - a @ a.transpose(1, 2) + c @ c.transpose(1, 2)
+        return self._package(mean, cov_f, full_cov)
+
+    def _package(self, mean: torch.Tensor, cov_f: torch.Tensor, full_cov: bool) -> dict[str, torch.Tensor]:
+        cov_f = 0.5 * (cov_f + cov_f.transpose(1, 2))
+        idx = torch.arange(cov_f.shape[-1])
+        cov_f[:, idx, idx] = cov_f[:, idx, idx].clamp_min(1e-10)  # cancellation floor (section 7.1)
+        cov_y = cov_f + torch.diag(self.hyper.noise)[None]
+        out = {"mean": mean, "var_f": cov_f.diagonal(dim1=1, dim2=2).clone(),
+               "var_y": cov_y.diagonal(dim1=1, dim2=2).clone()}
+        if full_cov:
+            out["cov_f"], out["cov_y"] = cov_f, cov_y
+        return out
+
+    @torch.no_grad()
+    def mean_jacobian(self, X: "np.ndarray | torch.Tensor") -> torch.Tensor:
+        """d mean / d (full regressor) (B, D, 6 ny + 3 nu), analytic (exact inference only)."""
+        if self.config.inference != "exact":
+            raise NotImplementedError("the analytic mean Jacobian is implemented for exact inference")
+        Xs = self._inputs(X).permute(1, 0, 2)  # (B, D, p)
+        D, N, _ = self.X.shape
+        Jd = mean_jacobian(Xs, self.X, self.alpha.reshape(D, N), self.comps, self.config.coupled)
+        J = torch.zeros(Xs.shape[0], D, self.narx.n_regressors)
+        for d in range(D):
+            J[:, d, self.cols[d]] = Jd[:, d]
+        return J
+
+    # ------------------------------------------------------------------ diagnostics
+    def nll(self) -> float:
+        """Negative log marginal likelihood at the trained hyperparameters."""
+        with torch.no_grad():
+            if self.config.inference == "exact":
+                return self._nll_exact(self.hyper, self.config.coupled, need_grad=False)
+            return float(self._nll_sparse(self.hyper, self.Z))
+
+    @torch.no_grad()
+    def loo(self) -> dict[str, torch.Tensor]:
+        """Closed-form leave-one-time-step-out residuals (N, D) and covariances (N, D, D)
+        (``reference/mogp-math.md`` section 7.2, block version; exact inference)."""
+        if self.config.inference != "exact":
+            raise NotImplementedError("leave-one-out is implemented for exact inference")
+        D, N, _ = self.X.shape
+        if self.config.coupled:
+            P = torch.cholesky_inverse(self.L)
+            Py = (P @ self.y).reshape(D, N).T  # (N, D)
+            idx = torch.arange(N)[:, None] + N * torch.arange(D)[None, :]  # (N, D) stacked indices
+            PBB = P[idx[:, :, None], idx[:, None, :]]  # (N, D, D)
+            cov = torch.linalg.inv(PBB)
+            r = (cov @ Py[:, :, None])[:, :, 0]
+        else:
+            Ps = torch.stack([torch.cholesky_inverse(self.L[d]) for d in range(D)])
+            Py = torch.stack([Ps[d] @ self.Y[:, d] for d in range(D)], 1)
+            diag = torch.stack([Ps[d].diagonal() for d in range(D)], 1)
+            r = Py / diag
+            cov = torch.diag_embed(1.0 / diag)
+        return {"residual": r, "cov": cov}
+
+    def press_loo(self) -> np.ndarray:
+        """True PRESS per output: sum over time steps of the squared LOO residuals (scaled units)."""
+        return (self.loo()["residual"] ** 2).sum(0).numpy()
+
