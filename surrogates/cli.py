@@ -3,6 +3,8 @@
     remus collect --experiment 1..8|all --out DIR [--seed S] [--mode open|closed]
                   [--record-seconds T] [--sample-time DT]
     remus collect --list
+    remus train --model mogp|independent-gp|mogp-pitc|mogp-fitc --data FILE.. --out DIR
+    remus evaluate --model DIR --data FILE --propagation naive|mc|taylor --out DIR
 
 Each sub-command explains itself with ``--help``. torch is only imported by the commands that
 need it, so ``remus --help`` is instant.
@@ -25,7 +27,138 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"remus100-gym {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     add_collect_parser(sub)
+    add_train_parser(sub)
+    add_evaluate_parser(sub)
     return parser
+
+
+MODEL_CHOICES = ("mogp", "independent-gp", "mogp-pitc", "mogp-fitc")
+
+
+def add_train_parser(sub) -> None:
+    p = sub.add_parser("train", help="train a surrogate on the training split of datasets",
+                       description="Fit a model on the first part (--split) of each dataset and write a "
+                                   "model directory (model.json + tensors.pt) that load() and the "
+                                   "surrogate env accept.")
+    p.add_argument("--model", required=True, choices=MODEL_CHOICES)
+    p.add_argument("--data", required=True, nargs="+", help="dataset files (.npz or .json)")
+    p.add_argument("--out", required=True, help="model directory to write")
+    p.add_argument("--split", type=float, default=0.5, help="training fraction of each record (default 0.5)")
+    p.add_argument("--layout", choices=("all", "own"), default="all", help="NARX regressors (default all)")
+    p.add_argument("--lags", type=int, default=3, help="output and input lags (default 3)")
+    p.add_argument("--restarts", type=int, default=3, help="restarts of the uncoupled stage (default 3)")
+    p.add_argument("--max-iter", type=int, default=40, help="L-BFGS-B iterations of the coupled/sparse stage")
+    p.add_argument("--inducing", type=int, default=200, help="inducing points (sparse models)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=run_train)
+
+
+def add_evaluate_parser(sub) -> None:
+    p = sub.add_parser("evaluate", help="free-run a trained model over a dataset and write metrics + figures",
+                       description="Simulate the model free-run over the whole record (true commands, its "
+                                   "own outputs fed back) and write OUT/metrics.json and +/-2 sigma figures.")
+    p.add_argument("--model", required=True, help="model directory")
+    p.add_argument("--data", required=True, help="dataset file")
+    p.add_argument("--propagation", choices=("naive", "mc", "taylor"), default="naive")
+    p.add_argument("--particles", type=int, default=100, help="Monte Carlo particles (default 100)")
+    p.add_argument("--split", choices=("validation", "all"), default="validation",
+                   help="samples the headline metrics cover (default: the validation part)")
+    p.add_argument("--train-fraction", type=float, default=0.5)
+    p.add_argument("--out", required=True)
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=run_evaluate)
+
+
+def _load_datasets(paths):
+    from remus_env.dataset import DatasetError, load_dataset
+
+    try:
+        return [load_dataset(p) for p in paths]
+    except DatasetError as e:
+        raise SystemExit(f"remus: {e}") from None
+
+
+def run_train(args) -> int:
+    import time
+
+    from remus_env.dataset import split_dataset
+
+    from .mogp import MOGP, MOGPConfig
+    from .narx import NARXConfig
+
+    datasets = _load_datasets(args.data)
+    train = [split_dataset(d, args.split)[0] for d in datasets]
+    narx = NARXConfig(output_lags=args.lags, input_lags=args.lags, layout=args.layout)
+    kind = args.model
+    config = MOGPConfig(narx=narx, coupled=kind != "independent-gp",
+                        inference={"mogp-pitc": "pitc", "mogp-fitc": "fitc"}.get(kind, "exact"),
+                        restarts=args.restarts, max_iter=args.max_iter, num_inducing=args.inducing, seed=args.seed)
+    model = MOGP(config)
+    bar = None
+    if not args.quiet:
+        from tqdm.auto import tqdm
+
+        total = config.max_iter + (config.restarts * config.max_iter_independent if config.inference == "exact" else 0)
+        bar = tqdm(total=total, desc=f"train {kind}", unit="eval", disable=None)
+
+    def progress(i: int, nll: float) -> None:
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(log_lik=f"{-nll:.1f}")
+
+    t0 = time.perf_counter()
+    try:
+        model.fit(train, callback=progress)
+    except ValueError as e:
+        raise SystemExit(f"remus train: {e}") from None
+    finally:
+        if bar is not None:
+            bar.close()
+    out = model.save(args.out)
+    print(f"{out}: {model.name} trained on {sum(len(d) for d in train)} samples of {len(train)} record(s) "
+          f"in {time.perf_counter() - t0:.1f} s, log marginal likelihood {-model.nll():.2f}")
+    return 0
+
+
+def run_evaluate(args) -> int:
+    import json
+    from pathlib import Path
+
+    from .metrics import evaluate
+    from .persistence import ModelFileError, load
+    from .plots import plot_freerun, plot_one_step
+    from .simulate import simulate
+
+    try:
+        model = load(args.model)
+    except ModelFileError as e:
+        raise SystemExit(f"remus evaluate: {e}") from None
+    (ds,) = _load_datasets([args.data])
+    run = simulate(model, ds, args.propagation, particles=args.particles, seed=args.seed)
+    result = evaluate(run, args.split, args.train_fraction)
+    result_all = evaluate(run, "all", args.train_fraction)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    doc = {"model": model.name, "propagation": args.propagation, "dataset": ds.name, **result,
+           "whole_record": {k: result_all[k] for k in ("metrics", "physical", "range")}}
+    if hasattr(model, "press_loo") and model.config.inference == "exact":
+        doc["press_loo"] = {"per_output": dict(zip(("u", "v", "w", "p", "q", "r"), map(float, model.press_loo()))),
+                            "note": "leave-one-time-step-out on the training rows, normalised units"}
+    from remus_env.dataset import _atomic_write
+
+    text = json.dumps(doc, indent=2, allow_nan=True) + "\n"
+    _atomic_write(out / "metrics.json", lambda f: f.write(text.encode()))
+    title = f"{model.name} on {ds.name}: free run, {args.propagation} propagation"
+    plot_freerun(run, out / f"freerun_{args.propagation}.png", title, args.train_fraction)
+    if hasattr(model, "predict"):
+        plot_one_step(model, ds, out / "one_step.png", f"{model.name} on {ds.name}: one-step-ahead", args.train_fraction)
+    m = result["metrics"]
+    print(f"{out / 'metrics.json'}: {model.name} {args.propagation} on {ds.name} ({args.split}): "
+          f"rmse {m['rmse']:.4g}, mae {m['mae']:.4g}, sse {m['sse']:.4g}"
+          + (f", coverage {m['coverage_2sigma']:.1%}, nlpd {m['nlpd']:.3g}" if "nlpd" in m else "")
+          + (f", DIVERGED at step {result['diverged_step']}" if result["diverged"] else ""))
+    return 0
 
 
 def main(argv: "list[str] | None" = None) -> int:

@@ -40,7 +40,7 @@ from remus_env.dataset import Dataset
 
 from .kernels import (Hyper, _sqdist as _sq, assemble, assemble_symmetric, components, cross_blocks, mean_jacobian,
                       pair_blocks, prior_cov, upper_pairs)
-from .narx import N_OUT, NARXConfig, Scaler, training_data
+from .narx import N_OUT, VELOCITY_NAMES, VELOCITY_UNITS, NARXConfig, Scaler, training_data
 
 torch.set_default_dtype(torch.float64)
 LOG_2PI = math.log(2.0 * math.pi)
@@ -75,6 +75,15 @@ def robust_cholesky(K: torch.Tensor, rel_jitter: float = 1e-8, max_rel_jitter: f
                 raise CholeskyError(f"{name} is not positive definite even with jitter {jitter / 10:.3g}")
     finally:
         diag.copy_(original)
+
+
+def _differentiable_cholesky(K: torch.Tensor, name: str) -> torch.Tensor:
+    """chol(K + jitter I) with the jitter found by :func:`robust_cholesky`; differentiable
+    (plain torch Cholesky) when ``K`` requires grad."""
+    L, jitter = robust_cholesky(K.detach().clone(), name=name)
+    if not K.requires_grad:
+        return L
+    return torch.linalg.cholesky(K + jitter * torch.eye(K.shape[-1], dtype=K.dtype))
 
 
 # ----------------------------------------------------------------------------- parameters
@@ -312,7 +321,7 @@ class MOGP:
         Ws = []
         with torch.no_grad():
             for d in range(N_OUT):
-                L, _ = robust_cholesky(Kd[d].detach(), name=f"K_y[{d}]")
+                L, _ = robust_cholesky(Kd[d].detach().clone(), name=f"K_y[{d}]")
                 alpha = torch.cholesky_solve(Yd[d][:, None], L)[:, 0]
                 total += float(0.5 * Yd[d] @ alpha + torch.log(L.diagonal()).sum() + 0.5 * N * LOG_2PI)
                 if need_grad:
@@ -323,33 +332,45 @@ class MOGP:
 
     def _nll_sparse(self, h: Hyper, Z: torch.Tensor) -> torch.Tensor:
         """PITC/FITC negative log marginal likelihood (Woodbury form, section 8.2); autograd."""
-        Kff_d, Kfu, Kuu = self._sparse_blocks(h, Z)
-        D, N, _ = self.X.shape
-        Luu, _ = robust_cholesky(Kuu, name="K_uu")
-        V = torch.linalg.solve_triangular(Luu, Kfu.T, upper=False)  # (QM, DN): Q_ff = V^T V
-        Vd = V.reshape(V.shape[0], D, N)
-        noise = h.noise
-        nll = 0.5 * self.y.numel() * LOG_2PI
-        Sinv_Kfu, Sinv_y, logdet = [], [], 0.0
-        for d in range(D):
-            Qdd = Vd[:, d].T @ Vd[:, d]
-            corr = Kff_d[d] - Qdd
-            if self.config.inference == "fitc":
-                corr = torch.diag(corr.diagonal())
-            Sd = corr + noise[d] * torch.eye(N)
-            Ld, _ = robust_cholesky(Sd, name=f"Sigma'[{d}]")
-            logdet = logdet + 2.0 * torch.log(Ld.diagonal()).sum()
-            Sinv_Kfu.append(torch.cholesky_solve(Kfu[d * N:(d + 1) * N], Ld))
-            Sinv_y.append(torch.cholesky_solve(self.Y[:, d:d + 1], Ld)[:, 0])
-        SKfu = torch.cat(Sinv_Kfu)  # Sigma'^-1 K_fu (DN, QM)
-        Sy = torch.cat(Sinv_y)
-        A = Kuu + Kfu.T @ SKfu
-        LA, _ = robust_cholesky(A, name="A")
+        Kfu, Kuu, Luu, solve, logdet = self._sparse_factors(h, Z)
+        Sy = solve(self.y)
+        A = Kuu + Kfu.T @ solve(Kfu)
+        LA = _differentiable_cholesky(A, "A")
         b = Kfu.T @ Sy
         c = torch.cholesky_solve(b[:, None], LA)[:, 0]
         logdet = logdet + 2.0 * torch.log(LA.diagonal()).sum() - 2.0 * torch.log(Luu.diagonal()).sum()
-        quad = self.y @ Sy - b @ c
-        return nll + 0.5 * (logdet + quad)
+        return 0.5 * self.y.numel() * LOG_2PI + 0.5 * (logdet + self.y @ Sy - b @ c)
+
+    def _sparse_factors(self, h: Hyper, Z: torch.Tensor):
+        """K_fu, K_uu, chol(K_uu), a solver for Sigma' = D + noise, and log|Sigma'|.
+
+        PITC: D = blockdiag_d[K_{f_d f_d} - Q_dd] (D factorisations of N x N);
+        FITC: D = diag[K_ff - Q_ff], computed without any N x N matrix (O(D N M^2)).
+        """
+        D, N, _ = self.X.shape
+        Kfu = self._Kfu(self.X, h, Z)
+        Kuu = torch.block_diag(*[torch.exp(-0.5 * _sq(Z[q] / h.ell_u[q], Z[q] / h.ell_u[q])) for q in range(h.Q)])
+        Luu = _differentiable_cholesky(Kuu, "K_uu")
+        V = torch.linalg.solve_triangular(Luu, Kfu.T, upper=False)  # (QM, DN): Q_ff = V^T V
+        noise = h.noise.repeat_interleave(N)
+        if self.config.inference == "fitc":
+            kss = prior_cov(components(h, coupled=True)).diagonal().repeat_interleave(N)
+            diag = (kss - (V * V).sum(0)).clamp_min(0.0) + noise
+            return Kfu, Kuu, Luu, (lambda B: B / (diag if B.ndim == 1 else diag[:, None])), torch.log(diag).sum()
+        Kff_d = cross_blocks(self.X, self.X, components(h, coupled=True), diagonal_only=True)
+        Vd = V.reshape(V.shape[0], D, N)
+        Ls, logdet = [], 0.0
+        for d in range(D):
+            Sd = Kff_d[d] - Vd[:, d].T @ Vd[:, d] + h.noise[d] * torch.eye(N)
+            Ld = _differentiable_cholesky(Sd, f"Sigma'[{d}]")
+            Ls.append(Ld)
+            logdet = logdet + 2.0 * torch.log(Ld.diagonal()).sum()
+
+        def solve(B: torch.Tensor) -> torch.Tensor:
+            B2 = B.reshape(D, N, -1)
+            return torch.cat([torch.cholesky_solve(B2[d], Ls[d]) for d in range(D)]).reshape(B.shape)
+
+        return Kfu, Kuu, Luu, solve, logdet
 
     def _sparse_blocks(self, h: Hyper, Z: torch.Tensor):
         """Diagonal blocks K_{f_d f_d} (D, N, N), K_fu (DN, QM), K_uu (QM, QM) (section 8.1)."""
@@ -389,7 +410,10 @@ class MOGP:
             X, Y = data
             self.scaler = scaler
         else:
-            X, Y, self.scaler = training_data(list(data), self.narx, scaler)
+            data = list(data)
+            X, Y, self.scaler = training_data(data, self.narx, scaler)
+            self.trained_on = [d.name for d in data]
+            self.sample_time = data[0].sample_time
         self._set_data(np.asarray(X, float), np.asarray(Y, float))
         if self.X.shape[1] < 2 * self.narx.n_regressors // 3 + 2:
             raise ValueError(f"too little data: {self.X.shape[1]} regressor rows for {self.narx.n_regressors} inputs")
@@ -504,21 +528,10 @@ class MOGP:
                     self.alpha = torch.cat([torch.cholesky_solve(self.Y[:, d:d + 1], Ls[d])[:, 0] for d in range(D)])
                     self.jitter = 0.0
             else:
-                Kff_d, Kfu, Kuu = self._sparse_blocks(h, self.Z)
-                Luu, _ = robust_cholesky(Kuu, name="K_uu")
-                V = torch.linalg.solve_triangular(Luu, Kfu.T, upper=False).reshape(-1, D, N)
-                S_blocks = []
-                for d in range(D):
-                    corr = Kff_d[d] - V[:, d].T @ V[:, d]
-                    if self.config.inference == "fitc":
-                        corr = torch.diag(corr.diagonal())
-                    S_blocks.append(robust_cholesky(corr + h.noise[d] * torch.eye(N), name=f"Sigma'[{d}]")[0])
-                SKfu = torch.cat([torch.cholesky_solve(Kfu[d * N:(d + 1) * N], S_blocks[d]) for d in range(D)])
-                Sy = torch.cat([torch.cholesky_solve(self.Y[:, d:d + 1], S_blocks[d])[:, 0] for d in range(D)])
-                A = Kuu + Kfu.T @ SKfu
+                Kfu, Kuu, self.Luu, solve, _ = self._sparse_factors(h, self.Z)
+                A = Kuu + Kfu.T @ solve(Kfu)
                 self.LA, _ = robust_cholesky(A, name="A")
-                self.Luu = Luu
-                self.w = torch.cholesky_solve((Kfu.T @ Sy)[:, None], self.LA)[:, 0]  # A^-1 K_uf Sigma'^-1 y
+                self.w = torch.cholesky_solve((Kfu.T @ solve(self.y))[:, None], self.LA)[:, 0]  # A^-1 K_uf Sigma'^-1 y
                 self.jitter = 0.0
 
     def _kstar(self, Xs: torch.Tensor) -> torch.Tensor:
@@ -635,3 +648,57 @@ class MOGP:
         """True PRESS per output: sum over time steps of the squared LOO residuals (scaled units)."""
         return (self.loo()["residual"] ** 2).sum(0).numpy()
 
+
+    # ------------------------------------------------------------------ persistence
+    def state(self) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
+        """(metadata, tensors) describing the trained model (see :mod:`surrogates.persistence`)."""
+        if self.hyper is None:
+            raise RuntimeError("the model is not trained")
+        tensors = {"X": self.X_full, "Y": self.Y, "ell": self.hyper.ell, "S": self.hyper.S, "noise": self.hyper.noise}
+        for name in ("ell_u", "ind_var", "ind_ell"):
+            if getattr(self.hyper, name) is not None:
+                tensors[name] = getattr(self.hyper, name)
+        if self.config.inference != "exact":
+            tensors["Z"] = self.Z
+        meta = {"kind": self.name, "config": self.config.to_dict(),
+                "scaler": None if self.scaler is None else self.scaler.to_dict(),
+                "outputs": list(VELOCITY_NAMES), "units": list(VELOCITY_UNITS),
+                "training": {"rows": int(self.X.shape[1]), "train_seconds": self.train_seconds,
+                             "nll": self.nll(), "datasets": getattr(self, "trained_on", []),
+                             "sample_time": getattr(self, "sample_time", None)},
+                "predictive_variance": "var_y/cov_y include the noise variance; var_f/cov_f are latent"}
+        return meta, tensors
+
+    def save(self, directory) -> "Any":
+        """Write the model to ``directory`` (``model.json`` + ``tensors.pt``)."""
+        from .persistence import save_model_files
+
+        meta, tensors = self.state()
+        return save_model_files(directory, meta, tensors)
+
+    @classmethod
+    def from_state(cls, meta: dict[str, Any], tensors: dict[str, torch.Tensor], where: str = "model") -> "MOGP":
+        from .persistence import ModelFileError
+
+        try:
+            config = MOGPConfig.from_dict(meta["config"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise ModelFileError(f"{where}: incompatible MOGP configuration ({e})") from None
+        model = cls(config)
+        try:
+            model.scaler = None if meta.get("scaler") is None else Scaler.from_dict(meta["scaler"])
+            model._set_data(tensors["X"].numpy(), tensors["Y"].numpy())
+            model.hyper = Hyper(tensors["ell"], tensors["S"], tensors["noise"], tensors.get("ell_u"),
+                                tensors.get("ind_var"), tensors.get("ind_ell"))
+            if config.inference != "exact":
+                model.Z = tensors["Z"]
+            expected = (config.Q, N_OUT, model.X.shape[-1])
+            if tuple(model.hyper.ell.shape) != expected:
+                raise ValueError(f"widths have shape {tuple(model.hyper.ell.shape)}, expected {expected}")
+        except (KeyError, ValueError) as e:
+            raise ModelFileError(f"{where}: tensors do not fit the configuration ({e})") from None
+        model.train_seconds = float(meta.get("training", {}).get("train_seconds", 0.0))
+        model.trained_on = meta.get("training", {}).get("datasets", [])
+        model.sample_time = meta.get("training", {}).get("sample_time")
+        model._precompute()
+        return model

@@ -138,7 +138,8 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
             window = np.concatenate([mu, window[:-N_OUT]])
         X = np.array(inputs)
         for i in range(0, len(X), 256):
-            cov[L + i: L + i + 256] = model.predict(X[i: i + 256])["cov_y"].numpy()
+            j = min(i + 256, len(X))
+            cov[L + i: L + j] = model.predict(X[i:j])["cov_y"].numpy()
     elif propagation == "mc":
         gen = torch.Generator().manual_seed(int(seed))
         W = np.tile(window, (particles, 1))

@@ -1,0 +1,120 @@
+"""MOGP speed and quality on the paper-size problem; prints one JSON object.
+
+Data: the paper's experiment 4 (chirp+ramp on all inputs, 2000 s at 1.5 s, open loop),
+first half for training (664 NARX rows x 6 outputs = 3984 stacked targets, 27 regressors).
+
+- ``train``: wall time of exact MOGP training (defaults of ``MOGPConfig``), of the independent-GP
+  baseline and of sparse PITC with 200 inducing points.
+- ``step``: one free-run step with variance at paper size: a single ``predict`` (full 6x6
+  covariance, B = 1), the amortised per-step time of a whole naive free run (means first,
+  covariances batched), and one 256-particle Monte Carlo step; medians of repeats.
+- ``quality``: free-run over the whole record, metrics on the validation half (and whole
+  record) for naive, Taylor and Monte Carlo propagation; MOGP vs independent GP NLPD.
+
+Run: ``python benchmarks/bench_mogp.py [--quick] [--particles 100] [--out FILE]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import sys
+import time
+
+import numpy as np
+import torch
+
+
+def median_time(fn, repeats: int) -> float:
+    fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def log(msg: str) -> None:
+    print(f"[bench_mogp {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def main(argv: "list[str] | None" = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="600 s record instead of 2000 s")
+    parser.add_argument("--particles", type=int, default=50, help="particles of the quality MC run")
+    parser.add_argument("--out", default=None, help="also write the JSON here")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(2)
+
+    from remus_env.collect import collect
+    from remus_env.dataset import split_dataset
+    from remus_env.experiments import paper_experiment
+    from surrogates.metrics import evaluate
+    from surrogates.mogp import MOGP, MOGPConfig
+    from surrogates.narx import regressors
+    from surrogates.simulate import simulate
+
+    record = 600.0 if args.quick else 2000.0
+    data = collect(paper_experiment(4, record_seconds=record))
+    train, _ = split_dataset(data)
+    result: dict = {"benchmark": "mogp", "record_seconds": record,
+                    "machine": {"platform": platform.platform(), "torch": torch.__version__,
+                                "threads": torch.get_num_threads()}}
+
+    models = {}
+    timing = {}
+    for name, cfg in (("mogp", MOGPConfig()), ("independent_gp", MOGPConfig(coupled=False)),
+                      ("mogp_pitc", MOGPConfig(inference="pitc", num_inducing=200, max_iter=40))):
+        t0 = time.perf_counter()
+        models[name] = MOGP(cfg).fit([train])
+        timing[name] = {"seconds": time.perf_counter() - t0, "evaluations": len(models[name].history),
+                        "nll": models[name].nll(), "rows": int(models[name].X.shape[1])}
+        log(f"trained {name}: {timing[name]}")
+    timing["bars"] = {"mogp": 120.0, "mogp_pitc": 20.0}
+    result["train"] = timing
+
+    m = models["mogp"]
+    X, _ = regressors(data, m.narx, m.scaler)
+    x1 = X[400:401]
+    xs = np.repeat(X[400:401], 256, axis=0) + 0.01 * np.random.default_rng(0).normal(size=(256, X.shape[1]))
+    t0 = time.perf_counter()
+    run_naive = simulate(m, data, "naive")
+    naive_total = time.perf_counter() - t0
+    steps = len(data) - m.narx.max_lag
+    result["step"] = {
+        "predict_one_point_full_cov_ms": 1e3 * median_time(lambda: m.predict(x1), 15),
+        "predict_mean_one_point_ms": 1e3 * median_time(lambda: m.predict_mean(x1), 15),
+        "naive_free_run_amortised_ms_per_step": 1e3 * naive_total / steps,
+        "mc_256_particles_step_ms": 1e3 * median_time(lambda: m.predict(xs), 3),
+        "sparse_predict_one_point_full_cov_ms": 1e3 * median_time(lambda: models["mogp_pitc"].predict(x1), 15),
+        "bars_ms": {"one_step_with_variance_exact": 2.0, "mc_256_step": 20.0},
+    }
+
+    quality = {}
+    for name in ("mogp", "independent_gp"):
+        model = models[name]
+        for prop in ("naive", "taylor", "mc"):
+            t0 = time.perf_counter()
+            run = run_naive if (name == "mogp" and prop == "naive") else simulate(model, data, prop, particles=args.particles)
+            seconds = time.perf_counter() - t0
+            log(f"free run {name}/{prop}: {seconds:.1f} s")
+            quality[f"{name}/{prop}"] = {"validation": evaluate(run, "validation")["metrics"],
+                                         "whole_record": evaluate(run, "all")["metrics"],
+                                         "seconds": seconds, "diverged": run.diverged}
+    quality["mogp_pitc/naive"] = {"validation": evaluate(simulate(models["mogp_pitc"], data, "naive"), "validation")["metrics"]}
+    quality["press_loo"] = {name: models[name].press_loo().tolist() for name in ("mogp", "independent_gp")}
+    quality["bars"] = {"coverage_2sigma_validation": [0.85, 0.99], "mogp_nlpd_better_than_independent": True}
+    result["quality"] = quality
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.out:
+        with open(args.out, "w") as f:
+            f.write(text + "\n")
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,124 @@
+"""Model directories: ``model.json`` (metadata) + ``tensors.pt`` (a flat dict of tensors).
+
+Nothing is pickled: tensors are saved as a plain ``dict[str, Tensor]`` and read back with
+``torch.load(..., weights_only=True)``; everything else (kind, configuration, scaler,
+training record, package version, tensor shapes and a SHA-256 of the tensors) is JSON.
+Files are written to temporary names and renamed, tensors first. :func:`load` checks the
+schema, the version, the kind and the checksum and rebuilds the model, or raises
+:class:`ModelFileError` saying what is wrong.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+SCHEMA = "remus100-gym/model"
+SCHEMA_VERSION = 1
+
+
+class ModelFileError(ValueError):
+    """A model directory is missing, corrupt, from another schema or of the wrong kind."""
+
+
+def tensors_sha256(tensors: dict[str, torch.Tensor]) -> str:
+    h = hashlib.sha256()
+    for key in sorted(tensors):
+        t = tensors[key].detach().contiguous().cpu()
+        h.update(f"{key}|{t.dtype}|{tuple(t.shape)}|".encode())
+        h.update(t.numpy().tobytes())
+    return h.hexdigest()
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def save_model_files(directory: "str | os.PathLike[str]", meta: dict[str, Any],
+                     tensors: dict[str, torch.Tensor]) -> Path:
+    """Write ``directory/tensors.pt`` then ``directory/model.json`` atomically."""
+    from remus_env import __version__
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    tensors = {k: v.detach().contiguous().cpu() for k, v in tensors.items()}
+    buf = io.BytesIO()
+    torch.save(tensors, buf)
+    meta = {**meta, "schema": SCHEMA, "schema_version": SCHEMA_VERSION, "package_version": __version__,
+            "tensors": {k: {"shape": list(v.shape), "dtype": str(v.dtype)} for k, v in tensors.items()},
+            "tensors_sha256": tensors_sha256(tensors)}
+    _atomic_write_bytes(directory / "tensors.pt", buf.getvalue())
+    _atomic_write_bytes(directory / "model.json", (json.dumps(meta, indent=2, allow_nan=False) + "\n").encode())
+    return directory
+
+
+def load_model_files(directory: "str | os.PathLike[str]") -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
+    """Read and verify a model directory; returns (metadata, tensors)."""
+    directory = Path(directory)
+    where = f"model {directory}"
+    if not directory.is_dir():
+        raise ModelFileError(f"{where}: directory not found")
+    meta_path, tensor_path = directory / "model.json", directory / "tensors.pt"
+    if not meta_path.exists():
+        raise ModelFileError(f"{where}: model.json is missing (not a model directory?)")
+    if not tensor_path.exists():
+        raise ModelFileError(f"{where}: tensors.pt is missing")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ModelFileError(f"{where}: model.json is not valid JSON ({e})") from None
+    if not isinstance(meta, dict) or meta.get("schema") != SCHEMA:
+        raise ModelFileError(f"{where}: model.json is not a {SCHEMA} file (schema {meta.get('schema') if isinstance(meta, dict) else None!r})")
+    if meta.get("schema_version") != SCHEMA_VERSION:
+        raise ModelFileError(f"{where}: schema_version {meta.get('schema_version')!r}; this version of "
+                             f"remus100-gym reads version {SCHEMA_VERSION}")
+    for key in ("kind", "tensors_sha256", "tensors"):
+        if key not in meta:
+            raise ModelFileError(f"{where}: model.json lacks {key!r}")
+    try:
+        tensors = torch.load(tensor_path, weights_only=True, map_location="cpu")
+    except Exception as e:  # corrupt zip, truncated file, pickled objects refused by weights_only
+        raise ModelFileError(f"{where}: tensors.pt is corrupt or not a plain tensor file ({type(e).__name__}: {e})") from None
+    if not isinstance(tensors, dict) or not all(isinstance(v, torch.Tensor) for v in tensors.values()):
+        raise ModelFileError(f"{where}: tensors.pt must hold a dict of tensors")
+    if set(tensors) != set(meta["tensors"]):
+        raise ModelFileError(f"{where}: tensors {sorted(tensors)} do not match model.json {sorted(meta['tensors'])}")
+    if tensors_sha256(tensors) != meta["tensors_sha256"]:
+        raise ModelFileError(f"{where}: tensors do not match model.json's checksum (files from different saves?)")
+    return meta, tensors
+
+
+def load(directory: "str | os.PathLike[str]"):
+    """Load any saved model (MOGP, independent GP, RNN1, RNN2, GRU) from its directory."""
+    meta, tensors = load_model_files(directory)
+    kind = meta["kind"]
+    if kind in ("mogp", "independent_gp", "mogp_pitc", "mogp_fitc"):
+        from .mogp import MOGP
+
+        return MOGP.from_state(meta, tensors, where=str(directory))
+    try:
+        from .rnn import model_from_state
+    except ImportError:
+        model_from_state = None
+    if model_from_state is not None:
+        model = model_from_state(meta, tensors)
+        if model is not None:
+            return model
+    raise ModelFileError(f"model {directory}: unknown model kind {kind!r}")
