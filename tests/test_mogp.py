@@ -221,6 +221,16 @@ def test_ggwhite_blocks_match_formula_and_assemblies_agree() -> None:
     K2 = kernels.assemble(kernels.cross_blocks(mo.X, mo.X, comps))
     np.testing.assert_allclose(K1.numpy(), K2.numpy(), rtol=1e-12, atol=1e-14)
     assert len(d) == D * (D + 1) // 2
+    # the independent term adds s_d^2 exp(-1/2 sum tau^2 / m_d^2) to the diagonal blocks only
+    hi = random_hyper(rng, P1, ind=True)
+    Ki = full_K(m, hi).numpy()
+    for d in range(D):
+        for e in range(D):
+            exp_blk = ggwhite_block(X, X, float(hi.S[0, d]), float(hi.S[0, e]), hi.ell[0, d].numpy(),
+                                    hi.ell[0, e].numpy())
+            if d == e:
+                exp_blk = exp_blk + se_ard(X, X, float(hi.ind_var[d]), hi.ind_ell[d].numpy())
+            np.testing.assert_allclose(Ki[d * N:(d + 1) * N, e * N:(e + 1) * N], exp_blk, rtol=1e-12, atol=1e-14)
 
 
 # ----------------------------------------------------------------------------- 3. PSD
@@ -362,8 +372,9 @@ def test_w_trick_gradient(coupled: bool, Q: int, gg: bool, ind: bool) -> None:
     """Section 5.6/12.5: the W-trick gradient equals plain autograd through Cholesky (1e-8) and
     central finite differences in log space for the positive parameters (1e-5)."""
     rng = np.random.default_rng(20 + Q + 2 * gg + 4 * ind + 8 * coupled)
-    p = 4
-    narx = NARXConfig(output_lags=1, input_lags=1, layout="own")  # p_d = 1 + 3 = 4 inputs per output
+    # own layout (p_d = 1 + 3 = 4 inputs, different per output) for the coupled cases, full (9) otherwise
+    narx = NARXConfig(output_lags=1, input_lags=1, layout="own" if coupled else "all")
+    p = narx.columns().shape[1]
     X, Y = random_data(rng, 40, narx.n_regressors)
     h0 = random_hyper(rng, p, Q=Q, gg=gg, ind=ind, lo=0.5, hi=2.0, noise=(0.08, 0.2))
     m = fixed_model(X, Y, h0, narx=narx, coupled=coupled)
@@ -525,6 +536,32 @@ def test_mc_and_taylor_agree_on_nearly_linear_model(linear_model, feedback: str,
     assert np.all(mc.var[:s] == 0.0)
 
 
+def test_mc_first_step_samples_the_joint_predictive() -> None:
+    """From the true initial window, the first Monte Carlo step is a sample of the joint 6 x 6
+    predictive: its mean and full covariance (off-diagonals included, strongly correlated here by a
+    Q = 1 coupled model) match predict() within Monte Carlo error."""
+    rng = np.random.default_rng(55)
+    A = 0.8 * np.eye(D)
+    B = 0.4 * rng.normal(size=(D, 3))
+    train = _linear_record(rng, 41, A, B, "train", noise=0.1)
+    test = _linear_record(rng, 3, A, B, "test")
+    scaler = Scaler.fit([train])
+    X, Y = regressors(train, NARX1, scaler)
+    h = Hyper(t64(np.full((1, D, P1), 1.5)), t64(rng.choice([-1.0, 1.0], (1, D))), t64(np.full(D, 1e-2)))
+    m = fixed_model(X, Y, h, coupled=True)
+    m.scaler = scaler
+    P = 4000
+    mc = simulate(m, test, "mc", particles=P, seed=1)
+    x0 = np.concatenate([mc.truth[0], scaler.scale_commands(test.commands)[0]])[None]
+    pred = m.predict(x0)
+    Cf, Cy = pred["cov_f"][0].numpy(), pred["cov_y"][0].numpy()
+    corr = Cf / np.sqrt(np.outer(np.diag(Cf), np.diag(Cf)))
+    assert np.abs(corr[~np.eye(D, dtype=bool)]).min() > 0.5  # the check below is about real correlations
+    se = np.sqrt((np.outer(np.diag(Cf), np.diag(Cf)) + Cf ** 2) / P)  # standard error of a sample covariance
+    assert np.all(np.abs(mc.cov[1] - Cy) <= 5 * se)
+    assert np.all(np.abs(mc.mean[1] - pred["mean"][0].numpy()) <= 5 * np.sqrt(np.diag(Cf) / P))
+
+
 def test_naive_variance_below_taylor(linear_model) -> None:
     """Section 9.2/9.4: naive and Taylor share the mean-fed trajectory; naive variance is the
     one-step variance, so naive <= Taylor elementwise, with equality at the first step."""
@@ -588,8 +625,17 @@ def test_sparse_correction_psd() -> None:
     """Section 8.1/12.7: K_ff - K_fu K_uu^-1 K_uf is PSD per diagonal block (and in full): the
     gg cross-covariances use the same standardisation as K_ff and K_uu."""
     rng = np.random.default_rng(60)
-    for Q in (1, 2, 1):
-        m, h, X, Y = _sparse_setup(rng, Q=Q)
+    setups = [_sparse_setup(rng, Q=Q) for Q in (1, 2, 1)]
+    # inducing points on the training inputs with smoothing widths short against the latent's:
+    # Q_ff is then close to K_ff, so any inconsistent scaling of K_fu or K_uu shows up as a
+    # negative eigenvalue
+    X, Y = random_data(rng, 40, P1)
+    lu = np.exp(rng.uniform(math.log(0.8), math.log(2.5), size=(1, P1)))
+    h = Hyper(t64(0.3 * lu[:, None, :] * np.ones((1, D, 1))), t64(rng.uniform(0.5, 1.5, (1, D))),
+              t64(np.full(D, 0.1)), t64(lu))
+    setups.append((fixed_model(X, Y, h, Z=t64(X[None]), inference="pitc"), h, X, Y))
+    for m, h, X, Y in setups:
+        Q = h.Q
         Kff_d, Kfu, Kuu = m._sparse_blocks(h, m.Z)
         Kuu = Kuu + 1e-10 * torch.eye(Kuu.shape[0])
         Qff = (Kfu @ torch.linalg.solve(Kuu, Kfu.T)).numpy()
@@ -719,7 +765,8 @@ def test_training_decreases_nll_and_finds_negative_coupling() -> None:
     nll0 = probe._nll_exact(h0, True, need_grad=False)
     nll_fit = m.nll()
     assert np.isfinite(nll_fit) and nll_fit < nll0 - 1.0
-    assert min(m.history) == pytest.approx(nll_fit, rel=1e-9) or nll_fit <= min(m.history) + 1e-9
+    assert nll_fit == pytest.approx(m._nll_exact(m.hyper, True, need_grad=False), rel=1e-12)
+    assert len(m.history) > 5
     S = m.hyper.S[0].numpy()
     assert S[0] * S[1] < 0
     assert abs(S[0]) > 0.3 and abs(S[1]) > 0.3
