@@ -112,7 +112,10 @@ def channel_metadata() -> dict[str, Any]:
             "states": {"names": list(OBSERVATION_NAMES), "units": list(OBSERVATION_UNITS)}}
 
 
-def _atomic_write(path: Path, write) -> None:
+def atomic_write(path: Path, write) -> None:
+    """Write a file through ``write(fileobj)`` to a temporary name in the same folder, fsync
+    it and rename it into place: readers see the old file or the whole new one, never a part."""
+    path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
@@ -139,9 +142,9 @@ def save_dataset(ds: Dataset, directory: "str | os.PathLike[str]") -> Path:
     if missing:
         raise ValueError(f"dataset {ds.name!r}: metadata lacks {missing}")
     npz_path, json_path = directory / f"{ds.name}.npz", directory / f"{ds.name}.json"
-    _atomic_write(npz_path, lambda f: np.savez_compressed(f, **arrays))
+    atomic_write(npz_path, lambda f: np.savez_compressed(f, **arrays))
     text = json.dumps(meta, indent=2, sort_keys=True, allow_nan=False) + "\n"
-    _atomic_write(json_path, lambda f: f.write(text.encode()))
+    atomic_write(json_path, lambda f: f.write(text.encode()))
     ds.meta = meta
     return npz_path
 

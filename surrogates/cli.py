@@ -3,7 +3,7 @@
     remus collect --experiment 1..8|all --out DIR [--seed S] [--mode open|closed]
                   [--record-seconds T] [--sample-time DT]
     remus collect --list
-    remus train --model mogp|independent-gp|mogp-pitc|mogp-fitc --data FILE.. --out DIR
+    remus train --model mogp|independent-gp|mogp-pitc|mogp-fitc|rnn1|rnn2|gru --data FILE.. --out DIR
     remus evaluate --model DIR --data FILE --propagation naive|mc|taylor --out DIR
 
 Each sub-command explains itself with ``--help``. torch is only imported by the commands that
@@ -32,7 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-MODEL_CHOICES = ("mogp", "independent-gp", "mogp-pitc", "mogp-fitc")
+MODEL_CHOICES = ("mogp", "independent-gp", "mogp-pitc", "mogp-fitc", "rnn1", "rnn2", "gru")
 
 
 def add_train_parser(sub) -> None:
@@ -49,6 +49,7 @@ def add_train_parser(sub) -> None:
     p.add_argument("--restarts", type=int, default=3, help="restarts of the uncoupled stage (default 3)")
     p.add_argument("--max-iter", type=int, default=40, help="L-BFGS-B iterations of the coupled/sparse stage")
     p.add_argument("--inducing", type=int, default=200, help="inducing points (sparse models)")
+    p.add_argument("--epochs", type=int, default=None, help="training epochs of the networks (default: the model's)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=run_train)
@@ -91,21 +92,26 @@ def run_train(args) -> int:
     train = [split_dataset(d, args.split)[0] for d in datasets]
     narx = NARXConfig(output_lags=args.lags, input_lags=args.lags, layout=args.layout)
     kind = args.model
-    config = MOGPConfig(narx=narx, coupled=kind != "independent-gp",
-                        inference={"mogp-pitc": "pitc", "mogp-fitc": "fitc"}.get(kind, "exact"),
-                        restarts=args.restarts, max_iter=args.max_iter, num_inducing=args.inducing, seed=args.seed)
-    model = MOGP(config)
+    if kind in ("rnn1", "rnn2", "gru"):
+        model, total, unit = _network(kind, narx, args)
+    else:
+        config = MOGPConfig(narx=narx, coupled=kind != "independent-gp",
+                            inference={"mogp-pitc": "pitc", "mogp-fitc": "fitc"}.get(kind, "exact"),
+                            restarts=args.restarts, max_iter=args.max_iter, num_inducing=args.inducing, seed=args.seed)
+        model = MOGP(config)
+        total = config.max_iter + (config.restarts * config.max_iter_independent if config.inference == "exact" else 0)
+        unit = "eval"
     bar = None
     if not args.quiet:
         from tqdm.auto import tqdm
 
-        total = config.max_iter + (config.restarts * config.max_iter_independent if config.inference == "exact" else 0)
-        bar = tqdm(total=total, desc=f"train {kind}", unit="eval", disable=None)
+        bar = tqdm(total=total, desc=f"train {kind}", unit=unit, disable=None)
 
-    def progress(i: int, nll: float) -> None:
+    def progress(i: int, loss: float) -> None:
         if bar is not None:
-            bar.update(1)
-            bar.set_postfix(log_lik=f"{-nll:.1f}")
+            bar.n = min(int(i), total)
+            bar.set_postfix(log_lik=f"{-loss:.1f}") if unit == "eval" else bar.set_postfix(loss=f"{loss:.3g}")
+            bar.refresh()
 
     t0 = time.perf_counter()
     try:
@@ -116,9 +122,29 @@ def run_train(args) -> int:
         if bar is not None:
             bar.close()
     out = model.save(args.out)
+    score = f"log marginal likelihood {-model.nll():.2f}" if hasattr(model, "nll") else \
+        f"final training loss {model.history[-1]:.4g}" if getattr(model, "history", None) else ""
     print(f"{out}: {model.name} trained on {sum(len(d) for d in train)} samples of {len(train)} record(s) "
-          f"in {time.perf_counter() - t0:.1f} s, log marginal likelihood {-model.nll():.2f}")
+          f"in {time.perf_counter() - t0:.1f} s, {score}")
     return 0
+
+
+def _network(kind: str, narx, args):
+    """An untrained RNN1/RNN2/GRU with the CLI's seed and epochs; (model, total epochs, unit)."""
+    import dataclasses
+
+    from .rnn import make_model
+
+    model = make_model(kind)
+    changes = {"seed": args.seed, "narx": narx}
+    if args.epochs is not None:
+        if kind == "gru":
+            changes["epochs"] = args.epochs
+        else:
+            changes["lm"] = dataclasses.replace(model.config.lm, epochs=args.epochs)
+    model = make_model(kind, dataclasses.replace(model.config, **changes))
+    total = getattr(model, "total_epochs", None) or 1
+    return model, int(total), "epoch"
 
 
 def run_evaluate(args) -> int:
@@ -145,10 +171,10 @@ def run_evaluate(args) -> int:
     if hasattr(model, "press_loo") and model.config.inference == "exact":
         doc["press_loo"] = {"per_output": dict(zip(("u", "v", "w", "p", "q", "r"), map(float, model.press_loo()))),
                             "note": "leave-one-time-step-out on the training rows, normalised units"}
-    from remus_env.dataset import _atomic_write
+    from remus_env.dataset import atomic_write
 
     text = json.dumps(doc, indent=2, allow_nan=True) + "\n"
-    _atomic_write(out / "metrics.json", lambda f: f.write(text.encode()))
+    atomic_write(out / "metrics.json", lambda f: f.write(text.encode()))
     title = f"{model.name} on {ds.name}: free run, {args.propagation} propagation"
     plot_freerun(run, out / f"freerun_{args.propagation}.png", title, args.train_fraction)
     if hasattr(model, "predict"):

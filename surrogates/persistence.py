@@ -14,11 +14,12 @@ import hashlib
 import io
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
+
+from remus_env.dataset import atomic_write
 
 SCHEMA = "remus100-gym/model"
 SCHEMA_VERSION = 1
@@ -37,20 +38,6 @@ def tensors_sha256(tensors: dict[str, torch.Tensor]) -> str:
     return h.hexdigest()
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def save_model_files(directory: "str | os.PathLike[str]", meta: dict[str, Any],
                      tensors: dict[str, torch.Tensor]) -> Path:
     """Write ``directory/tensors.pt`` then ``directory/model.json`` atomically."""
@@ -64,8 +51,9 @@ def save_model_files(directory: "str | os.PathLike[str]", meta: dict[str, Any],
     meta = {**meta, "schema": SCHEMA, "schema_version": SCHEMA_VERSION, "package_version": __version__,
             "tensors": {k: {"shape": list(v.shape), "dtype": str(v.dtype)} for k, v in tensors.items()},
             "tensors_sha256": tensors_sha256(tensors)}
-    _atomic_write_bytes(directory / "tensors.pt", buf.getvalue())
-    _atomic_write_bytes(directory / "model.json", (json.dumps(meta, indent=2, allow_nan=False) + "\n").encode())
+    text = json.dumps(meta, indent=2, allow_nan=False) + "\n"
+    atomic_write(directory / "tensors.pt", lambda f: f.write(buf.getvalue()))
+    atomic_write(directory / "model.json", lambda f: f.write(text.encode()))
     return directory
 
 

@@ -317,13 +317,13 @@ class _Network:
         datasets = list(datasets)
         if not datasets:
             raise ValueError("no training data")
+        L = self.init_window
         for d in datasets:
             check_dataset(d, self.narx)
+        splits = [_split_point(len(d), self.config.val_fraction, L, d.name) for d in datasets]
         self.scaler = Scaler.fit(datasets)
-        L = self.init_window
         out = []
-        for d in datasets:
-            n_fit = _split_point(len(d), self.config.val_fraction, L, d.name)
+        for d, n_fit in zip(datasets, splits):
             v = torch.as_tensor(self.scaler.scale_velocities(d.velocities), dtype=F64)
             c = torch.as_tensor(self.scaler.scale_commands(d.commands), dtype=F64)
             out.append(_Record(v, c, n_fit, d))
@@ -439,7 +439,8 @@ class _Network:
         model.history = [math.inf if v is None else float(v) for v in training.get("history", [])]
         model.trained_on = training.get("datasets", [])
         model.sample_time = training.get("sample_time")
-        model.training = {"restarts": training.get("restarts", []), "selected": training.get("selected_restart")}
+        model.training = {"restarts": training.get("restarts", []), "selected": training.get("selected_restart"),
+                          "val_score": math.inf if training.get("val_score") is None else float(training["val_score"])}
         return model
 
     # ------------------------------------------------------------------ per network
@@ -591,8 +592,8 @@ class RNN1(_LMNetwork):
         for rec in records:
             X, Y = (torch.as_tensor(a, dtype=F64) for a in regressors(rec.dataset, self.narx, self.scaler))
             i = rec.n_fit - L  # row i predicts sample i + L
-            parts["Xf"].append(X[:i]), parts["Yf"].append(Y[:i])
-            parts["Xv"].append(X[i:]), parts["Yv"].append(Y[i:])
+            for key, part in (("Xf", X[:i]), ("Yf", Y[:i]), ("Xv", X[i:]), ("Yv", Y[i:])):
+                parts[key].append(part)
         return tuple(torch.cat(parts[k]) for k in ("Xf", "Yf", "Xv", "Yv"))
 
     def _train_once(self, records, gen, callback):

@@ -426,7 +426,7 @@ def test_crash_during_npz_write_keeps_old_dataset(saved: Path, monkeypatch: pyte
 
 def _crash_on_sidecar(monkeypatch: pytest.MonkeyPatch) -> None:
     """The .npz write succeeds; the sidecar write dies half way (power cut after the first rename)."""
-    real: Callable[..., None] = dataset_mod._atomic_write
+    real: Callable[..., None] = dataset_mod.atomic_write
     calls: list[Path] = []
 
     def atomic_write(path: Path, write: Callable[[Any], None]) -> None:
@@ -441,7 +441,7 @@ def _crash_on_sidecar(monkeypatch: pytest.MonkeyPatch) -> None:
 
         real(path, half)
 
-    monkeypatch.setattr(dataset_mod, "_atomic_write", atomic_write)
+    monkeypatch.setattr(dataset_mod, "atomic_write", atomic_write)
 
 
 def test_crash_before_sidecar_new_name(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
