@@ -348,8 +348,7 @@ class MOGP:
         FITC: D = diag[K_ff - Q_ff], computed without any N x N matrix (O(D N M^2)).
         """
         D, N, _ = self.X.shape
-        Kfu = self._Kfu(self.X, h, Z)
-        Kuu = torch.block_diag(*[torch.exp(-0.5 * _sq(Z[q] / h.ell_u[q], Z[q] / h.ell_u[q])) for q in range(h.Q)])
+        Kff_d, Kfu, Kuu = self._sparse_blocks(h, Z, with_kff=self.config.inference == "pitc")
         Luu = _differentiable_cholesky(Kuu, "K_uu")
         V = torch.linalg.solve_triangular(Luu, Kfu.T, upper=False)  # (QM, DN): Q_ff = V^T V
         noise = h.noise.repeat_interleave(N)
@@ -357,7 +356,6 @@ class MOGP:
             kss = prior_cov(components(h, coupled=True)).diagonal().repeat_interleave(N)
             diag = (kss - (V * V).sum(0)).clamp_min(0.0) + noise
             return Kfu, Kuu, Luu, (lambda B: B / (diag if B.ndim == 1 else diag[:, None])), torch.log(diag).sum()
-        Kff_d = cross_blocks(self.X, self.X, components(h, coupled=True), diagonal_only=True)
         Vd = V.reshape(V.shape[0], D, N)
         Ls, logdet = [], 0.0
         for d in range(D):
@@ -372,10 +370,9 @@ class MOGP:
 
         return Kfu, Kuu, Luu, solve, logdet
 
-    def _sparse_blocks(self, h: Hyper, Z: torch.Tensor):
-        """Diagonal blocks K_{f_d f_d} (D, N, N), K_fu (DN, QM), K_uu (QM, QM) (section 8.1)."""
-        comps = components(h, coupled=True)
-        Kff_d = cross_blocks(self.X, self.X, comps, diagonal_only=True)
+    def _sparse_blocks(self, h: Hyper, Z: torch.Tensor, with_kff: bool = True):
+        """Diagonal blocks K_{f_d f_d} (D, N, N) (or None), K_fu (DN, QM), K_uu (QM, QM) (section 8.1)."""
+        Kff_d = cross_blocks(self.X, self.X, components(h, coupled=True), diagonal_only=True) if with_kff else None
         Kfu = self._Kfu(self.X, h, Z)
         Kuu = torch.block_diag(*[torch.exp(-0.5 * _sq(Z[q] / h.ell_u[q], Z[q] / h.ell_u[q])) for q in range(h.Q)])
         return Kff_d, Kfu, Kuu
