@@ -62,10 +62,12 @@ def evaluate(run: FreeRun, split: str = "all", train_fraction: float = 0.5) -> d
                               "propagation": run.propagation}
     for units, (y, mu, var) in {"normalised": (run.truth, run.mean, run.var),
                                 "physical": (run.truth_phys, run.mean_phys, run.var_phys)}.items():
-        sl = slice(lo, stop)
-        per = _per_output(y[sl], mu[sl], var[sl] if run.has_variance else None)
         if run.diverged and stop < hi:  # errors past the divergence are unbounded
-            per = {key: np.full(6, np.inf if key in ("rmse", "mae", "sse", "nlpd") else np.nan) for key in per}
+            keys = METRICS if run.has_variance else ("rmse", "mae", "sse", "fit_percent")
+            per = {key: np.full(6, np.inf if key in ("rmse", "mae", "sse", "nlpd") else np.nan) for key in keys}
+        else:
+            sl = slice(lo, stop)
+            per = _per_output(y[sl], mu[sl], var[sl] if run.has_variance else None)
         avg = {key: float(np.mean(v)) for key, v in per.items()}
         per_out = {name: {key: float(v[i]) for key, v in per.items()} for i, name in enumerate(VELOCITY_NAMES)}
         if units == "normalised":

@@ -18,8 +18,11 @@ or huge) and ``simulate`` reports ``diverged``.
   back through the same lag layout).
 - :class:`RNN2` (item 22, ``model.rnn2``): Elman network, h_k = sigmoid(W_x c + W_h h_{k-1}
   + b), y_k = W_o h_k + b_o, 40 hidden units; Levenberg-Marquardt through time on the whole
-  training sequence (residuals = simulated outputs minus truth, Jacobian by autograd through
-  the unrolled recursion).
+  training sequence (residuals = simulated outputs minus truth). The Jacobian of the unrolled
+  recursion is exact, by forward sensitivities (:meth:`RNN2.sequence_jacobian`, O(T) cost);
+  plain autograd of the unrolled sequence gives the same matrix (checked in the tests) but
+  costs O(T^2): ~10 s (``jacfwd``) to ~30 s (``jacrev``) per Jacobian at paper size, against
+  ~0.7 s, which would make 200 LM epochs take hours.
 - :class:`GRU` [ours]: ``torch.nn.GRU`` on [c, previous predicted velocity], 64 hidden units,
   linear head; Adam with truncated backpropagation through time on a multi-step free-run loss.
 
@@ -45,8 +48,9 @@ from __future__ import annotations
 
 import math
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 import torch
@@ -97,6 +101,25 @@ class ParamLayout:
                if tuple(tensors[k].shape) != tuple(expected[k])]
         if bad:
             raise ModelFileError(f"{where}: tensor shapes do not fit the configuration: {', '.join(bad)}")
+
+
+@contextmanager
+def one_thread() -> Iterator[None]:
+    """Run a block on one intra-op thread, then restore the setting.
+
+    Recurrences are chains of small operations: extra threads only add synchronisation, and
+    on a loaded machine each parallel region waits for a descheduled thread (measured on a
+    busy 2-core machine: RNN2 epochs 12x, RNN1 epochs 4x slower with 2 threads than with 1).
+    """
+    n = torch.get_num_threads()
+    if n == 1:
+        yield
+        return
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)
 
 
 def _uniform(gen: torch.Generator, shape: tuple[int, ...], bound: float, dtype: torch.dtype = F64) -> torch.Tensor:
@@ -338,6 +361,9 @@ class _Network:
         :param datasets: training records
         :param callback: ``callback(epoch, loss)`` after every epoch; epochs count on across
             restarts (at most :attr:`total_epochs`), the loss is the training MSE (scaled units)
+        :returns: ``self``; ``history`` is the kept restart's training MSE per epoch (LM nets:
+            ``history[0]`` before the first step; GRU: mean over each epoch's batches),
+            ``training`` the restarts' seeds, epochs, stop reasons and validation scores
         """
         t0 = time.perf_counter()
         records = self._records(datasets)
@@ -363,7 +389,7 @@ class _Network:
         """Free-run MSE over the validation blocks (the fitting part where there is none)."""
         L = self.init_window
         errs = []
-        with torch.no_grad():
+        with torch.no_grad(), one_thread():
             for rec in records:
                 out = self._run(params, rec.c, rec.v[:L])
                 lo = rec.n_fit if rec.n_fit < rec.n else L
@@ -390,7 +416,7 @@ class _Network:
             raise ValueError(f"initial velocities must have shape ({L}, {N_OUT}), got {v0.shape}")
         if c.shape[0] < L:
             raise ValueError(f"{c.shape[0]} command samples are fewer than the initialisation window {L}")
-        with torch.no_grad():
+        with torch.no_grad(), one_thread():
             out = self._run(self._params(), torch.as_tensor(c, dtype=F64), torch.as_tensor(v0, dtype=F64))
         return out.to(F64).numpy().copy()
 
@@ -736,11 +762,13 @@ class RNN2(_LMNetwork):
         L = self.init_window
 
         def jacobian(theta: torch.Tensor) -> torch.Tensor:
-            return torch.cat([self.sequence_jacobian(theta, r.c, r.v[L - 1], r.n_fit)[1] for r in records])
+            with one_thread():
+                return torch.cat([self.sequence_jacobian(theta, r.c, r.v[L - 1], r.n_fit)[1] for r in records])
 
         def residuals(theta: torch.Tensor) -> torch.Tensor:
-            return torch.cat([(self.simulate_sequence(theta, r.c, r.v[L - 1], r.n_fit) - r.v[L:r.n_fit]).reshape(-1)
-                              for r in records])
+            with one_thread():
+                return torch.cat([(self.simulate_sequence(theta, r.c, r.v[L - 1], r.n_fit) - r.v[L:r.n_fit]).reshape(-1)
+                                  for r in records])
 
         def validation(theta: torch.Tensor) -> float:
             return self._validation_score(theta, records)
@@ -853,6 +881,12 @@ class GRU(_Network):
         return (torch.stack(cs, 1).to(F32), torch.stack(ws).to(F32), torch.stack(ys, 1).to(F32))
 
     def _train_once(self, records, gen, callback):
+        with one_thread():  # small recurrent ops: see :func:`one_thread`
+            return self._adam(records, gen, callback)
+
+    def _adam(self, records: Sequence[_Record], gen: torch.Generator,
+              callback: "Callback | None") -> tuple[_GRUNet, dict[str, Any]]:
+        """One seeded Adam training on random free-run windows; keeps the best validation epoch."""
         cfg = self.config
         net = self._new_net(gen)
         starts, T = self._windows(records)
