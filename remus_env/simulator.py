@@ -284,8 +284,3 @@ class Remus100Simulator:
             return self.state.astype(np.float32)
         noise = rng.normal(size=self.state.shape) * self.noise_std
         return (self.state + noise).astype(np.float32)
-
-    @property
-    def applied_command(self) -> np.ndarray:
-        """Actuator values at the end of the last step (n, 3) (= command without lags)."""
-        return self.act
