@@ -35,7 +35,7 @@ test-slow: $(STAMP)
 demo: $(STAMP)
 	MPLBACKEND=Agg $(PY) examples/open_loop_manoeuvre.py --out $(DEMO_OUT)
 	$(VENV)/bin/remus collect --experiment 4 --out $(DEMO_OUT)/data --quiet
-	$(VENV)/bin/remus train --model mogp --data $(DEMO_OUT)/data/exp4_chirp_ramp_all.npz --out $(DEMO_OUT)/mogp
+	$(VENV)/bin/remus train --model mogp --restarts 1 --data $(DEMO_OUT)/data/exp4_chirp_ramp_all.npz --out $(DEMO_OUT)/mogp
 	$(VENV)/bin/remus evaluate --model $(DEMO_OUT)/mogp --data $(DEMO_OUT)/data/exp4_chirp_ramp_all.npz --propagation taylor --out $(DEMO_OUT)/evaluation
 	@echo "demo: results in $(DEMO_OUT)/ (open_loop_manoeuvre.png, data/, mogp/, evaluation/metrics.json and figures)"
 
