@@ -17,7 +17,7 @@ Per network and experiment:
 With ``--seeds N`` every network is trained N times (seeds 0, 100, 200, ...) and the mean and
 sample (n - 1) standard deviation of the metrics are added.
 
-Run: ``python benchmarks/bench_rnn.py [--all] [--quick] [--kinds rnn1,rnn2,gru] [--seeds 1]
+Run: ``python benchmarks/bench_rnn.py [--all | --experiments 1,8] [--quick] [--kinds rnn1,rnn2,gru] [--seeds 1]
 [--threads 2] [--out FILE]``.
 """
 
@@ -101,6 +101,7 @@ def summarise(runs: list[dict]) -> dict:
 def main(argv: "list[str] | None" = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--all", action="store_true", help="experiments 1, 4 and 8 instead of 4 only")
+    parser.add_argument("--experiments", default=None, help="comma-separated paper experiments (overrides --all)")
     parser.add_argument("--quick", action="store_true", help="600 s record instead of 2000 s")
     parser.add_argument("--kinds", default="rnn1,rnn2,gru", help="comma-separated networks")
     parser.add_argument("--seeds", type=int, default=1, help="trainings per network (seeds 0, 100, ...)")
@@ -121,7 +122,10 @@ def main(argv: "list[str] | None" = None) -> dict:
                                 "threads": torch.get_num_threads()},
                     "experiments": {}}
     t_all = time.perf_counter()
-    for number in ((1, 4, 8) if args.all else (4,)):
+    numbers = (1, 4, 8) if args.all else (4,)
+    if args.experiments:
+        numbers = tuple(int(x) for x in args.experiments.split(","))
+    for number in numbers:
         data = collect(paper_experiment(number, record_seconds=record))
         train, _ = split_dataset(data)
         exp = {"samples": len(data), "train_samples": len(train)}
