@@ -163,8 +163,19 @@ def _mse_or_inf(pred: torch.Tensor, truth: torch.Tensor) -> float:
 
 
 # ----------------------------------------------------------------------------- configs
+class _ConfigIO:
+    """to_dict / from_dict shared by the network configs (nested LMConfig and NARXConfig)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]):
+        return cls(**_nested(d))
+
+
 @dataclass(frozen=True)
-class RNN1Config:
+class RNN1Config(_ConfigIO):
     """RNN1 (protocol item 21): NARX MLP trained one step ahead with Levenberg-Marquardt.
 
     :param hidden: logistic-sigmoid hidden layer sizes (paper: two layers, sizes unknown;
@@ -193,16 +204,9 @@ class RNN1Config:
             raise ValueError("RNN1 uses the full NARX regressor: narx.layout must be 'all'")
         _check_common(self)
 
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "RNN1Config":
-        return cls(**_nested(d))
-
 
 @dataclass(frozen=True)
-class RNN2Config:
+class RNN2Config(_ConfigIO):
     """RNN2 (protocol item 22): Elman network trained with Levenberg-Marquardt through time.
 
     :param hidden: logistic-sigmoid hidden units with full recurrence (paper: one layer, size
@@ -226,16 +230,9 @@ class RNN2Config:
             raise ValueError(f"hidden must be >= 1, got {self.hidden}")
         _check_common(self)
 
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "RNN2Config":
-        return cls(**_nested(d))
-
 
 @dataclass(frozen=True)
-class GRUConfig:
+class GRUConfig(_ConfigIO):
     """GRU baseline [ours]: torch.nn.GRU + linear head, Adam, multi-step (free-run) loss.
 
     :param hidden: GRU hidden size (64)
@@ -276,13 +273,6 @@ class GRUConfig:
         if self.epochs < 0 or self.lr <= 0 or self.clip <= 0:
             raise ValueError("epochs must be >= 0, lr and clip > 0")
         _check_common(self)
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "GRUConfig":
-        return cls(**_nested(d))
 
 
 def _check_common(config: Any) -> None:
