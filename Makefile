@@ -1,6 +1,7 @@
 # remus100-gym: the two front-door commands.
 #   make test   create/update .venv, install everything, run the fast test suite
-#   make demo   create/update .venv, run the demo: manoeuvre + collect + train MOGP + free-run (demo-out/)
+#   make demo   create/update .venv, run the demo: a simulator manoeuvre, then `remus reproduce --quick`
+#               (the seed paper's study, reduced) into a fresh demo-out/
 # torch is installed first, pinned to 2.13.0, so that pip takes the CPU build on these
 # machines instead of pulling a multi-GB CUDA build through stable-baselines3.
 
@@ -30,17 +31,18 @@ test: $(STAMP)
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow
 
-# demo: simulator manoeuvre, then the paper's experiment 4 collected, a multi-output GP trained
-# on its first half and free-run over the whole record (about 3-4 minutes on 2 cores)
+# demo: a simulator manoeuvre, then the seed paper's study in its quick form (experiments 4 and 8
+# on 1000 s records, 5 models, the 500/1000/1500 s sensitivity points: collect, train, free-run,
+# report), about 5 minutes on 2 cores. demo-out/ is recreated each time.
 demo: $(STAMP)
+	rm -rf $(DEMO_OUT)
 	MPLBACKEND=Agg $(PY) examples/open_loop_manoeuvre.py --out $(DEMO_OUT)
-	$(VENV)/bin/remus collect --experiment 4 --out $(DEMO_OUT)/data --quiet
-	$(VENV)/bin/remus train --model mogp --restarts 1 --data $(DEMO_OUT)/data/exp4_chirp_ramp_all.npz --out $(DEMO_OUT)/mogp
-	$(VENV)/bin/remus evaluate --model $(DEMO_OUT)/mogp --data $(DEMO_OUT)/data/exp4_chirp_ramp_all.npz --propagation taylor --out $(DEMO_OUT)/evaluation
-	@echo "demo: results in $(DEMO_OUT)/ (open_loop_manoeuvre.png, data/, mogp/, evaluation/metrics.json and figures)"
+	MPLBACKEND=Agg $(VENV)/bin/remus reproduce --quick --out $(DEMO_OUT)/reproduce
+	@echo "demo: report in $(DEMO_OUT)/reproduce/report.md (numbers: results.json, figures: figures/, runs/); manoeuvre: $(DEMO_OUT)/open_loop_manoeuvre.png"
 
+# every benchmark, one after another, into bench-out/bench.json
 bench: $(STAMP)
-	$(PY) benchmarks/bench_env.py
+	MPLBACKEND=Agg $(VENV)/bin/remus bench --out bench-out
 
 clean:
-	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache
+	rm -rf $(VENV) $(DEMO_OUT) bench-out .pytest_cache

@@ -5,6 +5,8 @@
     remus collect --list
     remus train --model mogp|independent-gp|mogp-pitc|mogp-fitc|rnn1|rnn2|gru --data FILE.. --out DIR
     remus evaluate --model DIR --data FILE --propagation naive|mc|taylor --out DIR
+    remus reproduce --out DIR [--quick] [--jobs N] [--resume]
+    remus bench --out DIR [--quick]
 
 Each sub-command explains itself with ``--help``. torch is only imported by the commands that
 need it, so ``remus --help`` is instant.
@@ -29,6 +31,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_collect_parser(sub)
     add_train_parser(sub)
     add_evaluate_parser(sub)
+    add_reproduce_parser(sub)
+    add_bench_parser(sub)
     return parser
 
 
@@ -185,6 +189,78 @@ def run_evaluate(args) -> int:
           + (f", coverage {m['coverage_2sigma']:.1%}, nlpd {m['nlpd']:.3g}" if "nlpd" in m else "")
           + (f", DIVERGED at step {result['diverged_step']}" if result["diverged"] else ""))
     return 0
+
+
+def add_reproduce_parser(sub) -> None:
+    p = sub.add_parser(
+        "reproduce", help="re-run the seed paper's study end to end (tables, figures, sensitivity)",
+        description="Collect the paper's 8 experiments, train MOGP, independent GP, RNN1, RNN2 and GRU on the "
+                    "first half of each, free-run them over the whole record, run the training-size study "
+                    "(500..4000 s) and write OUT/results.json, OUT/report.md and figures. The full study takes "
+                    "about an hour on 2 cores; --quick (experiments 4 and 8 on 1000 s records, 500/1000/1500 s "
+                    "sensitivity, smaller budgets) about 5 minutes. Every finished unit is saved as it completes; "
+                    "--resume skips them.")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--quick", action="store_true", help="the reduced study (make demo)")
+    p.add_argument("--jobs", type=int, default=1, help="units trained in parallel processes (default 1)")
+    p.add_argument("--resume", action="store_true", help="skip units already finished with the same settings")
+    p.add_argument("--threads", type=int, default=None, help="torch threads per job (default: cores / jobs)")
+    p.add_argument("--experiments", type=int, nargs="+", default=None, help="subset of experiments 1..8")
+    p.add_argument("--seeds", type=int, nargs="+", default=None, help="training seeds (default 0)")
+    p.add_argument("--no-sensitivity", action="store_true", help="skip the training-size study")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=run_reproduce)
+
+
+def run_reproduce(args) -> int:
+    import dataclasses
+
+    from .study import FULL, QUICK, run_study
+
+    config = QUICK if args.quick else FULL
+    changes = {}
+    if args.experiments:
+        changes["experiments"] = tuple(args.experiments)
+    if args.seeds:
+        changes["seeds"] = tuple(args.seeds)
+    if args.no_sensitivity:
+        changes["sensitivity_seconds"] = ()
+    if args.jobs < 1:
+        raise SystemExit("remus reproduce: --jobs must be >= 1")
+    try:
+        config = dataclasses.replace(config, **changes)
+    except ValueError as e:
+        raise SystemExit(f"remus reproduce: {e}") from None
+    results = run_study(config, args.out, jobs=args.jobs, resume=args.resume, progress=not args.quiet,
+                        threads=args.threads)
+    failed = sum(a["failed_or_diverged"] for a in results["average"].values())
+    errors = [m for e in results["experiments"] + results["sensitivity"] for m, r in e["models"].items() if r.get("error")]
+    if errors:
+        print(f"remus reproduce: {len(errors)} unit(s) failed; see runs/*/*/result.json; rerun with --resume to retry them")
+        return 1
+    if failed:
+        print(f"remus reproduce: {failed} model run(s) diverged in free run (reported as such)")
+    return 0
+
+
+def add_bench_parser(sub) -> None:
+    p = sub.add_parser("bench", help="run every benchmark and write one JSON with machine information",
+                       description="Run the env, MOGP, RNN and surrogate-env benchmarks (benchmarks/*.py) one "
+                                   "after another (never in parallel: timings on a shared machine are noisy) and "
+                                   "write OUT/bench.json.")
+    p.add_argument("--out", required=True)
+    p.add_argument("--quick", action="store_true", help="short versions of each benchmark")
+    p.add_argument("--only", nargs="+", default=None, help="benchmark names (env mogp rnn surrogate)")
+    p.set_defaults(func=run_bench)
+
+
+def run_bench(args) -> int:
+    from .bench import run_benchmarks
+
+    doc = run_benchmarks(args.out, quick=args.quick, only=args.only)
+    bad = [name for name, r in doc["benchmarks"].items() if "error" in r]
+    print(f"{doc['path']}: {len(doc['benchmarks'])} benchmark(s)" + (f", FAILED: {', '.join(bad)}" if bad else ""))
+    return 1 if bad else 0
 
 
 def main(argv: "list[str] | None" = None) -> int:

@@ -1,0 +1,96 @@
+"""``remus bench``: every benchmark of ``benchmarks/`` in turn, one JSON with machine info.
+
+Each benchmark is a script that prints one JSON object on stdout (``benchmarks/bench_*.py``);
+they run one after another in fresh interpreters (never in parallel: timings on a shared
+2-core machine are noisy, so quote medians and ratios). A benchmark that fails is recorded
+with its error and the tail of its stderr; the others still run. ``OUT/bench.json`` is
+rewritten (atomically) after every benchmark, so an interrupted run keeps what finished.
+The scripts live in the source checkout, beside the packages.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+from remus_env.dataset import atomic_write
+
+from .study import machine_info
+
+BENCHMARKS = {
+    "env": "bench_env.py",
+    "mogp": "bench_mogp.py",
+    "rnn": "bench_rnn.py",
+    "surrogate": "bench_surrogate.py",
+}
+
+
+def benchmarks_dir() -> Path:
+    """``benchmarks/`` of the source checkout."""
+    here = Path(__file__).resolve().parents[1] / "benchmarks"
+    if not here.is_dir():
+        raise FileNotFoundError(f"{here}: remus bench runs the scripts of a source checkout "
+                                "(git clone the project and pip install -e .)")
+    return here
+
+
+def run_benchmarks(out: "str | os.PathLike[str]", quick: bool = False, only: "Sequence[str] | None" = None,
+                   timeout: float = 3600.0) -> dict[str, Any]:
+    """Run the benchmarks named in ``only`` (default all) and write ``out/bench.json``.
+
+    :param out: output folder
+    :param quick: pass ``--quick`` to every benchmark
+    :param only: subset of :data:`BENCHMARKS`
+    :param timeout: seconds per benchmark
+    :returns: the document written, plus its ``path``
+    """
+    names = list(only or BENCHMARKS)
+    unknown = [n for n in names if n not in BENCHMARKS]
+    if unknown:
+        raise SystemExit(f"remus bench: unknown benchmark(s) {unknown}; choose from {list(BENCHMARKS)}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    folder = benchmarks_dir()
+    doc: dict[str, Any] = {"machine": machine_info(), "quick": quick, "benchmarks": {}}
+    path = out / "bench.json"
+    for name in names:
+        script = folder / BENCHMARKS[name]
+        cmd = [sys.executable, str(script)] + (["--quick"] if quick else [])
+        t0 = time.perf_counter()
+        print(f"remus bench: {name} ({' '.join(cmd[1:])}) ...", flush=True)
+        if not script.exists():
+            doc["benchmarks"][name] = {"error": f"{script} not found"}
+        else:
+            try:
+                proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=str(folder.parent))
+                if proc.returncode != 0:
+                    doc["benchmarks"][name] = {"error": f"exit status {proc.returncode}", "stderr": proc.stderr[-4000:]}
+                else:
+                    doc["benchmarks"][name] = _last_json(proc.stdout)
+            except subprocess.TimeoutExpired:
+                doc["benchmarks"][name] = {"error": f"timed out after {timeout:.0f} s"}
+            except ValueError as e:
+                doc["benchmarks"][name] = {"error": f"no JSON on stdout: {e}"}
+        doc["benchmarks"][name]["command"] = " ".join(["python", f"benchmarks/{BENCHMARKS[name]}"] + cmd[2:])
+        doc["benchmarks"][name]["wall_seconds"] = time.perf_counter() - t0
+        text = json.dumps(doc, indent=2) + "\n"
+        atomic_write(path, lambda f: f.write(text.encode()))
+    doc["path"] = str(path)
+    return doc
+
+
+def _last_json(stdout: str) -> dict[str, Any]:
+    """The JSON object a benchmark printed (the whole stdout, or its last ``{``-line onwards)."""
+    text = stdout.strip()
+    try:
+        return json.loads(text)
+    except ValueError:
+        start = text.rfind("\n{")
+        if start < 0:
+            raise
+        return json.loads(text[start + 1:])

@@ -1,0 +1,586 @@
+"""The seed paper's study as a resumable set of work units (``remus reproduce``).
+
+Stages (``reference/paper-protocol.md`` sections 2, 4 and 4.3):
+
+1. **collect**: the eight experiments (2000 s at 1.5 s) and the training-size records (500,
+   1000, 1500, 2000, 4000 s, chirp then ramp on all inputs), open loop, noise-free;
+2. **experiments**: every model of :data:`MODELS` trained on the first half of every
+   experiment and free-run simulated over the whole record (naive propagation, as the paper);
+3. **sensitivity**: the paper's three models on each training-size record, the same way;
+4. **report**: ``results.json`` (DESIGN.md schema), ``report.md`` and figures
+   (:mod:`surrogates.report`).
+
+A *unit* is one (dataset, model, seed): train, simulate, evaluate, draw. Each unit writes
+into its own folder ``runs/<dataset>/<model>_seed<s>/``: the model directory, ``freerun.npz``
+(the free-run arrays the report's figures are drawn from), its figures and, last,
+``result.json``, all atomically. ``result.json`` carries the unit's *fingerprint*, a hash of
+everything its result depends on (the dataset's arrays hash, model kind, budget, seed, NARX
+layout, split, package version); with ``resume=True`` a unit whose ``result.json`` has the
+current fingerprint is skipped. A crash or Ctrl-C loses at most the units in flight; finished
+units and earlier results stay intact. Without ``resume`` every unit is recomputed, each
+result replaced only when its new one is complete. Units with the same fingerprint (the
+2000 s sensitivity record is experiment 4's record) run once.
+
+Budgets [ours] (the paper does not give its optimiser budgets): :data:`FULL` keeps each
+model's own training defaults except one restart/seeded training per unit, so that the
+whole study fits the hour on two cores; :data:`QUICK` (``--quick``, ``make demo``) runs
+experiments 4 and 8 on 1000 s records, the 500/1000/1500 s sensitivity points and smaller
+training budgets, in about five minutes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from remus_env import __version__
+from remus_env.dataset import Dataset, atomic_write, load_dataset, save_dataset, split_dataset
+from remus_env.experiments import EXPERIMENT_NAMES, Experiment, paper_experiment, sensitivity_experiment
+
+#: model keys of results.json, in table order
+MODELS = ("mogp", "independent_gp", "rnn1", "rnn2", "gru")
+#: the models of the paper's training-size study
+SENSITIVITY_MODELS = ("mogp", "rnn1", "rnn2")
+#: human names for tables and legends
+MODEL_TITLES = {"mogp": "MOGP", "independent_gp": "indep. GP", "rnn1": "RNN1", "rnn2": "RNN2", "gru": "GRU"}
+RESULTS_SCHEMA = 1
+#: GP models (have predictive variances, one-step figures and propagation options)
+GP_MODELS = ("mogp", "independent_gp")
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """What ``remus reproduce`` runs (written into ``results.json["config"]``).
+
+    :param experiments: paper experiment numbers (1..8)
+    :param record_seconds: length of the experiment records [s] (paper: 2000)
+    :param sample_time: dataset sample time [s] (paper: 1.5)
+    :param train_fraction: first part of each record used for training (paper: half)
+    :param models: models of the experiment tables
+    :param sensitivity_seconds: record lengths of the training-size study (paper: 500 ... 4000)
+    :param sensitivity_models: models of the training-size study (paper: GP, RNN1, RNN2)
+    :param seeds: training seeds per model and record (metrics are averaged over them)
+    :param data_seed: collection seed (only matters with sensor noise; none here)
+    :param calibration: experiments where the GP models are also simulated with Taylor
+        propagation, to report calibrated (propagated) uncertainty beside the naive one
+    :param budget: per-model training settings (see :func:`make_model`)
+    :param quick: the reduced study
+    """
+
+    experiments: tuple[int, ...] = tuple(range(1, 9))
+    record_seconds: float = 2000.0
+    sample_time: float = 1.5
+    train_fraction: float = 0.5
+    models: tuple[str, ...] = MODELS
+    sensitivity_seconds: tuple[float, ...] = (500.0, 1000.0, 1500.0, 2000.0, 4000.0)
+    sensitivity_models: tuple[str, ...] = SENSITIVITY_MODELS
+    seeds: tuple[int, ...] = (0,)
+    data_seed: int = 0
+    calibration: tuple[int, ...] = (4,)
+    budget: dict[str, dict[str, Any]] = field(default_factory=dict)
+    quick: bool = False
+
+    def __post_init__(self) -> None:
+        bad = [e for e in self.experiments if e not in EXPERIMENT_NAMES]
+        if bad:
+            raise ValueError(f"experiments must be in 1..8, got {bad}")
+        for name in (*self.models, *self.sensitivity_models):
+            if name not in MODELS:
+                raise ValueError(f"unknown model {name!r}; choose from {MODELS}")
+        if not self.seeds:
+            raise ValueError("at least one seed is needed")
+        if not 0.1 <= self.train_fraction <= 0.9:
+            raise ValueError(f"train_fraction must be in [0.1, 0.9], got {self.train_fraction}")
+        if any(s < 100 * self.sample_time for s in (self.record_seconds, *self.sensitivity_seconds)):
+            raise ValueError("records shorter than 100 samples leave too little data to train on")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+#: full study budgets: each model's defaults, one seeded training (restart) per unit
+FULL_BUDGET: dict[str, dict[str, Any]] = {
+    "mogp": {"restarts": 1, "max_iter": 40},
+    "independent_gp": {"restarts": 1},
+    "rnn1": {"restarts": 1},
+    "rnn2": {"restarts": 1},
+    "gru": {"restarts": 1},
+}
+#: quick study budgets (``--quick``)
+QUICK_BUDGET: dict[str, dict[str, Any]] = {
+    "mogp": {"restarts": 1, "max_iter": 25, "max_iter_independent": 60},
+    "independent_gp": {"restarts": 1, "max_iter_independent": 60},
+    "rnn1": {"restarts": 1, "epochs": 60},
+    "rnn2": {"restarts": 1, "epochs": 40},
+    "gru": {"restarts": 1, "epochs": 80},
+}
+
+FULL = StudyConfig(budget=FULL_BUDGET)
+QUICK = StudyConfig(experiments=(4, 8), record_seconds=1000.0, sensitivity_seconds=(500.0, 1000.0, 1500.0),
+                    budget=QUICK_BUDGET, quick=True)
+
+
+def make_model(kind: str, budget: "dict[str, Any] | None" = None, seed: int = 0):
+    """An untrained model of ``kind`` (a key of :data:`MODELS`) with the study's budget.
+
+    Budget keys: GP models ``restarts``, ``max_iter``, ``max_iter_independent``; networks
+    ``restarts`` and ``epochs`` (Levenberg-Marquardt epochs for RNN1/RNN2, Adam epochs for the GRU).
+    """
+    budget = dict(budget or {})
+    if kind in GP_MODELS:
+        from .mogp import MOGP, MOGPConfig
+
+        allowed = {"restarts", "max_iter", "max_iter_independent"}
+        _check_budget(kind, budget, allowed)
+        return MOGP(MOGPConfig(coupled=kind == "mogp", seed=seed, **budget))
+    if kind in ("rnn1", "rnn2", "gru"):
+        from .rnn import make_model as make_network
+
+        _check_budget(kind, budget, {"restarts", "epochs"})
+        model = make_network(kind)
+        changes: dict[str, Any] = {"seed": seed}
+        if "restarts" in budget:
+            changes["restarts"] = int(budget["restarts"])
+        if "epochs" in budget:
+            if kind == "gru":
+                changes["epochs"] = int(budget["epochs"])
+            else:
+                changes["lm"] = dataclasses.replace(model.config.lm, epochs=int(budget["epochs"]))
+        return make_network(kind, dataclasses.replace(model.config, **changes))
+    raise ValueError(f"unknown model {kind!r}; choose from {MODELS}")
+
+
+def _check_budget(kind: str, budget: dict[str, Any], allowed: set[str]) -> None:
+    unknown = set(budget) - allowed
+    if unknown:
+        raise ValueError(f"budget of {kind}: unknown keys {sorted(unknown)}; allowed {sorted(allowed)}")
+
+
+# --------------------------------------------------------------------------- datasets
+def study_experiments(config: StudyConfig) -> tuple[list[Experiment], list[Experiment]]:
+    """(paper experiments, training-size records) of the study."""
+    exps = [paper_experiment(n, config.record_seconds, config.sample_time) for n in config.experiments]
+    if config.record_seconds != 2000.0:  # keep the names honest about the record length
+        exps = [dataclasses.replace(e, name=f"{e.name}_{int(config.record_seconds)}s") for e in exps]
+    sens = [sensitivity_experiment(s, config.sample_time) for s in config.sensitivity_seconds]
+    return exps, sens
+
+
+def collect_datasets(config: StudyConfig, data_dir: Path, progress: bool = True) -> dict[str, Path]:
+    """Collect every record of the study into ``data_dir``; returns ``{name: path}``.
+
+    Collection is cheap (seconds), so it is always redone; a file already there is left
+    untouched when its arrays are identical, otherwise replaced atomically (and every unit
+    trained on it gets a new fingerprint).
+    """
+    from remus_env.collect import collect_batch
+
+    exps, sens = study_experiments(config)
+    groups: dict[float, list[Experiment]] = {}
+    for e in exps + sens:
+        groups.setdefault(e.record_seconds, []).append(e)
+    paths: dict[str, Path] = {}
+    data_dir.mkdir(parents=True, exist_ok=True)
+    bar = _bar(len(exps) + len(sens), "collect", "record", progress)
+    for _, batch in sorted(groups.items()):
+        for ds in collect_batch(batch, seed=config.data_seed):
+            path = data_dir / f"{ds.name}.npz"
+            old = _try_load(path)
+            if old is None or old.meta.get("arrays_sha256") != _arrays_sha(ds):
+                path = save_dataset(ds, data_dir)
+            paths[ds.name] = Path(path)
+            bar.update(1)
+    bar.close()
+    return paths
+
+
+def _arrays_sha(ds: Dataset) -> str:
+    from remus_env.dataset import arrays_sha256
+
+    return arrays_sha256({k: np.ascontiguousarray(v, dtype=np.float64) for k, v in ds.arrays().items()})
+
+
+def _try_load(path: Path) -> "Dataset | None":
+    from remus_env.dataset import DatasetError
+
+    if not path.exists():
+        return None
+    try:
+        return load_dataset(path)
+    except DatasetError:
+        return None
+
+
+# --------------------------------------------------------------------------- units
+@dataclass(frozen=True)
+class Unit:
+    """One (record, model, seed): train on the first part, free-run the whole record."""
+
+    dataset: str
+    path: str
+    model: str
+    seed: int
+    budget: dict[str, Any]
+    train_fraction: float
+    taylor: bool
+    fingerprint: str
+
+    @property
+    def folder(self) -> str:
+        return f"runs/{self.dataset}/{self.model}_seed{self.seed}"
+
+
+@dataclass
+class Plan:
+    """The units of each stage (``"experiments"``, ``"sensitivity"``) and, for every
+    (record, model, seed) of the study, the unit that holds its result: a unit whose
+    fingerprint already appears earlier is not repeated but shared."""
+
+    stages: dict[str, list[Unit]]
+    index: dict[tuple[str, str, int], Unit]
+
+    @property
+    def units(self) -> list[Unit]:
+        return [u for us in self.stages.values() for u in us]
+
+
+def plan_units(config: StudyConfig, paths: dict[str, Path]) -> Plan:
+    """Plan the study's units on the collected records ``paths``."""
+    exps, sens = study_experiments(config)
+    shas = {name: load_dataset(p).meta["arrays_sha256"] for name, p in paths.items()}
+    seen: dict[str, Unit] = {}
+    plan = Plan({"experiments": [], "sensitivity": []}, {})
+    for stage, records, models in (("experiments", exps, config.models), ("sensitivity", sens, config.sensitivity_models)):
+        for e in records:
+            for model in models:
+                for seed in config.seeds:
+                    budget = dict(config.budget.get(model, {}))
+                    taylor = model in GP_MODELS and stage == "experiments" and e.number in config.calibration
+                    fp = _fingerprint({"sha": shas[e.name], "model": model, "seed": seed, "budget": budget,
+                                       "train_fraction": config.train_fraction, "taylor": taylor,
+                                       "version": __version__})
+                    if fp not in seen:
+                        seen[fp] = Unit(e.name, str(paths[e.name]), model, seed, budget, config.train_fraction, taylor, fp)
+                        plan.stages[stage].append(seen[fp])
+                    plan.index[(e.name, model, seed)] = seen[fp]
+    return plan
+
+
+def _fingerprint(d: dict[str, Any]) -> str:
+    return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def unit_done(out: Path, unit: Unit) -> bool:
+    """Whether ``unit`` has a complete result with the current fingerprint under ``out``."""
+    result = read_result(out, unit)
+    return result is not None and result.get("fingerprint") == unit.fingerprint and "error" not in result
+
+
+def read_result(out: Path, unit: Unit) -> "dict[str, Any] | None":
+    path = out / unit.folder / "result.json"
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def run_unit(unit: Unit, out: str, threads: "int | None" = None) -> dict[str, Any]:
+    """Train, simulate, evaluate and draw one unit; writes its folder and returns the result.
+
+    Exceptions are caught and written as ``{"error": ...}`` so that one failing unit does
+    not stop the study (the report marks it).
+    """
+    import torch
+
+    if threads:
+        torch.set_num_threads(int(threads))
+    folder = Path(out) / unit.folder
+    folder.mkdir(parents=True, exist_ok=True)
+    base = {"fingerprint": unit.fingerprint, "dataset": unit.dataset, "model": unit.model, "seed": unit.seed,
+            "budget": unit.budget, "train_fraction": unit.train_fraction}
+    try:
+        result = {**base, **_train_and_evaluate(unit, folder)}
+    except Exception as e:  # noqa: BLE001 - recorded, reported, never silent
+        result = {**base, "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}
+    _write_json(folder / "result.json", result)
+    return result
+
+
+def _train_and_evaluate(unit: Unit, folder: Path) -> dict[str, Any]:
+    from .metrics import evaluate
+    from .plots import plot_freerun, plot_one_step
+    from .simulate import simulate
+
+    ds = load_dataset(unit.path)
+    train, _ = split_dataset(ds, unit.train_fraction)
+    model = make_model(unit.model, unit.budget, unit.seed)
+    t0 = time.perf_counter()
+    model.fit([train])
+    train_seconds = time.perf_counter() - t0
+    model.save(folder / "model")
+    t0 = time.perf_counter()
+    run = simulate(model, ds, "naive")
+    simulate_seconds = time.perf_counter() - t0
+    result: dict[str, Any] = {
+        "train_seconds": train_seconds, "simulate_seconds": simulate_seconds, "samples": len(ds),
+        "train_samples": len(train), "threads": _threads(),
+        "naive": {"all": evaluate(run, "all", unit.train_fraction),
+                  "validation": evaluate(run, "validation", unit.train_fraction)},
+    }
+    arrays = {"t": run.t, "truth": run.truth_phys, "mean": run.mean_phys, "var": run.var_phys}
+    if hasattr(model, "nll"):
+        result["log_marginal_likelihood"] = -float(model.nll())
+        result["press_loo"] = [float(x) for x in model.press_loo()]
+    if unit.taylor:
+        t0 = time.perf_counter()
+        taylor = simulate(model, ds, "taylor")
+        result["taylor"] = {"all": evaluate(taylor, "all", unit.train_fraction),
+                            "validation": evaluate(taylor, "validation", unit.train_fraction),
+                            "simulate_seconds": time.perf_counter() - t0}
+        arrays.update(taylor_mean=taylor.mean_phys, taylor_var=taylor.var_phys)
+        plot_freerun(taylor, folder / "freerun_taylor.png", f"{model.name} on {ds.name}: free run, Taylor propagation",
+                     unit.train_fraction)
+    atomic_write(folder / "freerun.npz", lambda f: np.savez(f, **arrays))
+    plot_freerun(run, folder / "freerun_naive.png", f"{model.name} on {ds.name}: free run (naive)", unit.train_fraction)
+    if hasattr(model, "predict"):
+        plot_one_step(model, ds, folder / "one_step.png",
+                      f"{model.name} on {ds.name}: training fit and validation (one step ahead)", unit.train_fraction)
+    return result
+
+
+def _threads() -> int:
+    import torch
+
+    return int(torch.get_num_threads())
+
+
+def _write_json(path: Path, doc: Any) -> None:
+    text = json.dumps(_finite(doc), indent=2) + "\n"
+    atomic_write(path, lambda f: f.write(text.encode()))
+
+
+def _finite(x: Any) -> Any:
+    """JSON without NaN/Infinity: non-finite floats become null (a diverged run says so)."""
+    if isinstance(x, float) or isinstance(x, np.floating):
+        return float(x) if np.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
+# --------------------------------------------------------------------------- driver
+def estimate_seconds(units: Sequence[Unit], cores: int) -> float:
+    """Rough wall time of ``units`` [s] from per-model costs measured on a 2-core machine at
+    paper size (664 training rows), scaled with the training-set size."""
+    per_model = {"mogp": 100.0, "independent_gp": 35.0, "rnn1": 30.0, "rnn2": 45.0, "gru": 40.0}
+    exponent = {"mogp": 2.5, "independent_gp": 2.0}
+    total = 0.0
+    for u in units:
+        n = load_dataset(u.path).meta["n_samples"] * u.train_fraction
+        scale = (n / 667.0) ** exponent.get(u.model, 1.0)
+        budget = 1.0
+        if "epochs" in u.budget:
+            budget = u.budget["epochs"] / {"rnn1": 200.0, "rnn2": 200.0, "gru": 300.0}[u.model]
+        total += 8.0 + per_model[u.model] * scale * budget
+    return total * 2.0 / max(2, cores)
+
+
+def run_study(config: StudyConfig, out: "str | os.PathLike[str]", jobs: int = 1, resume: bool = False,
+              progress: bool = True, log: Callable[[str], None] = print, threads: "int | None" = None) -> dict[str, Any]:
+    """Run (or resume) the whole study into ``out`` and write ``results.json`` and ``report.md``.
+
+    :param config: what to run (:data:`FULL`, :data:`QUICK` or a custom one)
+    :param out: output folder
+    :param jobs: units trained in parallel (processes); torch threads are split between them
+    :param resume: skip units already finished with the same fingerprint
+    :param progress: tqdm bars (one per stage)
+    :param log: where the stage messages go
+    :param threads: torch threads per job (default: the cores divided between the jobs)
+    :returns: the ``results.json`` document
+    """
+    from .report import write_report
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    cores = os.cpu_count() or 1
+    paths = collect_datasets(config, out / "data", progress)
+    plan = plan_units(config, paths)
+    todo = {s: [u for u in us if not (resume and unit_done(out, u))] for s, us in plan.stages.items()}
+    n_all = len(plan.units)
+    n_todo = sum(map(len, todo.values()))
+    eta = estimate_seconds([u for us in todo.values() for u in us], min(cores, max(2, jobs)))
+    log(f"remus reproduce: {n_all} units ({n_all - n_todo} already done), {jobs} job(s) on {cores} cores; "
+        f"rough estimate {eta / 60:.0f} min ({'quick' if config.quick else 'full'} study)")
+    for stage, units in todo.items():
+        _run_stage(stage, units, out, jobs, threads or max(1, cores // jobs), progress)
+    results = collect_results(config, out, plan, wall_seconds=time.perf_counter() - t_start)
+    _write_json(out / "results.json", results)
+    report = write_report(results, out)
+    failed = [f"{e['dataset']}/{m}" for e in results["experiments"] + results["sensitivity"]
+              for m, r in e["models"].items() if r.get("error")]
+    log(f"remus reproduce: {out / 'results.json'} and {report} written in {results['wall_seconds'] / 60:.1f} min"
+        + (f"; FAILED units: {', '.join(failed)}" if failed else ""))
+    return results
+
+
+def _run_stage(stage: str, units: list[Unit], out: Path, jobs: int, threads: int, progress: bool) -> None:
+    if not units:
+        return
+    bar = _bar(len(units), stage, "unit", progress)
+    # largest first, so that parallel workers finish together
+    units = sorted(units, key=lambda u: -load_dataset(u.path).meta["n_samples"] * (3 if u.model in GP_MODELS else 1))
+    if jobs <= 1:
+        for u in units:
+            bar.set_postfix_str(f"{u.dataset}/{u.model}")
+            run_unit(u, str(out), threads)
+            bar.update(1)
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+            futures = {pool.submit(run_unit, u, str(out), threads): u for u in units}
+            for f in as_completed(futures):
+                u = futures[f]
+                f.result()
+                bar.set_postfix_str(f"{u.dataset}/{u.model}")
+                bar.update(1)
+    bar.close()
+
+
+def _bar(total: int, desc: str, unit: str, enabled: bool):
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, unit=unit, disable=not enabled or None)
+
+
+def _summary(result: "dict[str, Any] | None") -> dict[str, Any]:
+    """The results.json entry of one finished unit: whole-record naive metrics (normalised),
+    their physical-unit values, the validation half, timings and the Taylor variant."""
+    if result is None:
+        return {"error": "missing (not run)"}
+    if "error" in result:
+        return {"error": result["error"]}
+    allr, val = result["naive"]["all"], result["naive"]["validation"]
+    entry: dict[str, Any] = {**allr["metrics"], "train_seconds": result["train_seconds"],
+                             "simulate_seconds": result["simulate_seconds"], "diverged": allr["diverged"],
+                             "train_samples": result["train_samples"],
+                             "physical": allr["physical"]["metrics"],
+                             "validation": {**val["metrics"], "physical": val["physical"]["metrics"]},
+                             "per_output": allr["per_output"]}
+    if "log_marginal_likelihood" in result:
+        entry["log_marginal_likelihood"] = result["log_marginal_likelihood"]
+        entry["press_loo"] = float(np.mean(result["press_loo"]))
+    if "taylor" in result:
+        t = result["taylor"]
+        entry["taylor"] = {**t["all"]["metrics"], "validation": t["validation"]["metrics"],
+                           "simulate_seconds": t["simulate_seconds"]}
+    return entry
+
+
+def _merge_seeds(entries: list[dict[str, Any]], seeds: Sequence[int]) -> dict[str, Any]:
+    """One model entry from its seeds: the mean of each metric, plus per-seed values and the
+    sample standard deviation when there are several seeds."""
+    if len(entries) == 1:
+        return {**entries[0], "seeds": list(seeds)}
+    good = [e for e in entries if "error" not in e]
+    if len(good) < len(entries):
+        return {"error": "; ".join(e["error"] for e in entries if "error" in e), "seeds": list(seeds)}
+    merged = dict(good[0])
+    for key in ("rmse", "mae", "sse", "nlpd", "coverage_2sigma", "fit_percent", "train_seconds"):
+        vals = [e.get(key) for e in good]
+        if all(v is not None for v in vals):
+            merged[key] = float(np.mean(vals))
+            merged.setdefault("seed_std", {})[key] = float(np.std(vals, ddof=1))
+            merged.setdefault("per_seed", {})[key] = [float(v) for v in vals]
+        else:
+            merged[key] = None
+    merged["diverged"] = any(e.get("diverged") for e in good)
+    merged["seeds"] = list(seeds)
+    return merged
+
+
+def collect_results(config: StudyConfig, out: Path, plan: Plan, wall_seconds: float = 0.0) -> dict[str, Any]:
+    """Assemble ``results.json`` (DESIGN.md schema) from the finished units' results."""
+    exps, sens = study_experiments(config)
+
+    def entry(name: str, model: str) -> dict[str, Any]:
+        items = [_summary(read_result(out, plan.index[(name, model, seed)])) for seed in config.seeds]
+        return _merge_seeds(items, config.seeds)
+
+    experiments = [{"id": e.number, "name": EXPERIMENT_NAMES[e.number], "dataset": e.name,
+                    "record_seconds": e.record_seconds, "models": {m: entry(e.name, m) for m in config.models}}
+                   for e in exps]
+    sensitivity = [{"record_seconds": e.record_seconds, "dataset": e.name,
+                    "models": {m: entry(e.name, m) for m in config.sensitivity_models}} for e in sens]
+    return {"schema": RESULTS_SCHEMA, "experiments": experiments, "average": _averages(experiments, config.models),
+            "sensitivity": sensitivity,
+            "config": {**config.to_dict(), "package_version": __version__,
+                       "protocol": {e.name: e.to_dict() for e in exps + sens},
+                       "units": {f"{k[0]}/{k[1]}/seed{k[2]}": u.folder for k, u in plan.index.items()},
+                       "metrics": "free run (naive propagation) over the whole record after the 3-sample "
+                                  "initialisation window; normalised units (training-half min-max scaling to "
+                                  "[-1, 1]) at the top level, physical units under 'physical'"},
+            "machine": machine_info(), "wall_seconds": wall_seconds}
+
+
+def _averages(experiments: list[dict[str, Any]], models: Sequence[str]) -> dict[str, Any]:
+    """Arithmetic mean and sample (n - 1) standard deviation over the experiments, per model,
+    normalised and physical. A model that diverged or failed anywhere gets null averages and
+    the count, plus the mean over its finite experiments under ``finite_only``."""
+    out: dict[str, Any] = {}
+    for m in models:
+        entries = [e["models"][m] for e in experiments]
+        doc: dict[str, Any] = {"experiments": len(entries)}
+        for units in ("normalised", "physical"):
+            target = doc if units == "normalised" else doc.setdefault("physical", {})
+            for key in ("rmse", "mae", "sse", "nlpd", "coverage_2sigma"):
+                vals = [(e if units == "normalised" else e.get("physical", {})).get(key) for e in entries]
+                if all(v is None for v in vals):
+                    continue
+                finite = [v for v in vals if v is not None and np.isfinite(v)]
+                complete = len(finite) == len(vals)
+                target[key] = float(np.mean(finite)) if complete and finite else None
+                target.setdefault("std", {})[key] = float(np.std(finite, ddof=1)) if complete and len(finite) > 1 else None
+                if not complete:
+                    target.setdefault("finite_only", {})[key] = {"mean": float(np.mean(finite)) if finite else None,
+                                                                  "n": len(finite)}
+        doc["train_seconds"] = float(np.sum([e.get("train_seconds") or 0.0 for e in entries]))
+        doc["failed_or_diverged"] = int(sum(1 for e in entries if e.get("error") or e.get("diverged")))
+        out[m] = doc
+    return out
+
+
+def machine_info() -> dict[str, Any]:
+    """Where the numbers were measured."""
+    import platform
+
+    info: dict[str, Any] = {"platform": platform.platform(), "python": platform.python_version(),
+                            "cpu_count": os.cpu_count(), "processor": platform.processor() or platform.machine()}
+    try:
+        import torch
+
+        info["torch"] = torch.__version__
+        info["torch_threads"] = torch.get_num_threads()
+    except ImportError:  # pragma: no cover
+        pass
+    try:
+        with open("/proc/meminfo") as f:
+            info["memory_gib"] = round(int(f.readline().split()[1]) / 2 ** 20, 1)
+    except OSError:
+        pass
+    return info
