@@ -26,6 +26,7 @@ from remus_env.dataset import atomic_write
 from .paper_results import PAPER, PAPER_AVERAGE, PAPER_MODELS, paper_value, sample_std
 from .study import MODEL_TITLES
 
+METRIC_SHORT = {"rmse": "RMSE", "mae": "MAE", "sse": "PRESS (sse)"}
 METRIC_TITLES = {"rmse": "RMSE", "mae": "MAE", "sse": "PRESS (sum of squared free-run errors, `sse`)"}
 
 
@@ -118,12 +119,12 @@ def claims(results: dict[str, Any]) -> list[str]:
         for metric in ("rmse", "mae", "sse"):
             vals = {m: avg[m].get(metric) for m in have}
             if any(v is None for v in vals.values()):
-                out.append(f"- Average {metric.upper()}: not comparable (a model diverged or failed on some experiment: "
+                out.append(f"- Average {METRIC_SHORT[metric]}: not comparable (a model diverged or failed on some experiment: "
                            + ", ".join(f"{MODEL_TITLES[m]} {_avg_cell(avg[m], metric)}" for m in have) + ").")
                 continue
             best = min(vals, key=vals.get)
             verdict = "**confirmed**" if best == "mogp" else "**not confirmed**"
-            out.append(f"- Paper: the GP has the lowest average {metric.upper()}. Here: "
+            out.append(f"- Paper: the GP has the lowest average {METRIC_SHORT[metric]}. Here: "
                        + ", ".join(f"{MODEL_TITLES[m]} {_fmt(v)}" for m, v in vals.items())
                        + f" → {verdict} (lowest: {MODEL_TITLES[best]}).")
     sens = results["sensitivity"]

@@ -257,6 +257,9 @@ def plan_units(config: StudyConfig, paths: dict[str, Path]) -> Plan:
     """Plan the study's units on the collected records ``paths``."""
     exps, sens = study_experiments(config)
     shas = {name: load_dataset(p).meta["arrays_sha256"] for name, p in paths.items()}
+    # records that get the Taylor-propagated run too (a sensitivity record equal to one of
+    # them shares its unit)
+    calibrated = {shas[e.name] for e in exps if e.number in config.calibration}
     seen: dict[str, Unit] = {}
     plan = Plan({"experiments": [], "sensitivity": []}, {})
     for stage, records, models in (("experiments", exps, config.models), ("sensitivity", sens, config.sensitivity_models)):
@@ -264,7 +267,7 @@ def plan_units(config: StudyConfig, paths: dict[str, Path]) -> Plan:
             for model in models:
                 for seed in config.seeds:
                     budget = dict(config.budget.get(model, {}))
-                    taylor = model in GP_MODELS and stage == "experiments" and e.number in config.calibration
+                    taylor = model in GP_MODELS and shas[e.name] in calibrated
                     fp = _fingerprint({"sha": shas[e.name], "model": model, "seed": seed, "budget": budget,
                                        "train_fraction": config.train_fraction, "taylor": taylor,
                                        "version": __version__})
@@ -382,20 +385,25 @@ def _finite(x: Any) -> Any:
 
 
 # --------------------------------------------------------------------------- driver
-def estimate_seconds(units: Sequence[Unit], cores: int) -> float:
-    """Rough wall time of ``units`` [s] from per-model costs measured on a 2-core machine at
-    paper size (664 training rows), scaled with the training-set size."""
+def unit_cost(unit: Unit) -> float:
+    """Rough single-job wall time of ``unit`` [s] on a 2-core machine: per-model costs measured
+    at paper size (667 training samples), scaled with the training-set size and budget."""
     per_model = {"mogp": 100.0, "independent_gp": 35.0, "rnn1": 30.0, "rnn2": 45.0, "gru": 40.0}
     exponent = {"mogp": 2.5, "independent_gp": 2.0}
-    total = 0.0
-    for u in units:
-        n = load_dataset(u.path).meta["n_samples"] * u.train_fraction
-        scale = (n / 667.0) ** exponent.get(u.model, 1.0)
-        budget = 1.0
-        if "epochs" in u.budget:
-            budget = u.budget["epochs"] / {"rnn1": 200.0, "rnn2": 200.0, "gru": 300.0}[u.model]
-        total += 8.0 + per_model[u.model] * scale * budget
-    return total * 2.0 / max(2, cores)
+    n = load_dataset(unit.path).meta["n_samples"] * unit.train_fraction
+    scale = (n / 667.0) ** exponent.get(unit.model, 1.0)
+    if unit.model in GP_MODELS:
+        scale *= unit.budget.get("max_iter", 40) / 40.0 if unit.model == "mogp" else 1.0
+    elif "epochs" in unit.budget:
+        scale *= unit.budget["epochs"] / {"rnn1": 200.0, "rnn2": 200.0, "gru": 300.0}[unit.model]
+    return 8.0 + per_model[unit.model] * scale
+
+
+def estimate_seconds(units: Sequence[Unit], cores: int) -> float:
+    """Rough wall time of ``units`` [s]: the total cost (measured on 2 cores) shared by the
+    machine's cores, or the largest single unit if that is longer."""
+    costs = [unit_cost(u) for u in units]
+    return max([sum(costs) * 2.0 / max(cores, 2)] + costs) if costs else 0.0
 
 
 def run_study(config: StudyConfig, out: "str | os.PathLike[str]", jobs: int = 1, resume: bool = False,
@@ -422,11 +430,10 @@ def run_study(config: StudyConfig, out: "str | os.PathLike[str]", jobs: int = 1,
     todo = {s: [u for u in us if not (resume and unit_done(out, u))] for s, us in plan.stages.items()}
     n_all = len(plan.units)
     n_todo = sum(map(len, todo.values()))
-    eta = estimate_seconds([u for us in todo.values() for u in us], min(cores, max(2, jobs)))
+    eta = estimate_seconds([u for us in todo.values() for u in us], cores)
     log(f"remus reproduce: {n_all} units ({n_all - n_todo} already done), {jobs} job(s) on {cores} cores; "
         f"rough estimate {eta / 60:.0f} min ({'quick' if config.quick else 'full'} study)")
-    for stage, units in todo.items():
-        _run_stage(stage, units, out, jobs, threads or max(1, cores // jobs), progress)
+    _run_units(todo, out, jobs, threads or max(1, cores // jobs), progress)
     results = collect_results(config, out, plan, wall_seconds=time.perf_counter() - t_start)
     _write_json(out / "results.json", results)
     report = write_report(results, out)
@@ -437,35 +444,39 @@ def run_study(config: StudyConfig, out: "str | os.PathLike[str]", jobs: int = 1,
     return results
 
 
-def _run_stage(stage: str, units: list[Unit], out: Path, jobs: int, threads: int, progress: bool) -> None:
+def _run_units(stages: dict[str, list[Unit]], out: Path, jobs: int, threads: int, progress: bool) -> None:
+    """Run every unit, the most expensive first (so that parallel jobs finish together), with
+    one progress bar per stage."""
+    units = sorted(((u, stage) for stage, us in stages.items() for u in us), key=lambda x: -unit_cost(x[0]))
     if not units:
         return
-    bar = _bar(len(units), stage, "unit", progress)
-    # largest first, so that parallel workers finish together
-    units = sorted(units, key=lambda u: -load_dataset(u.path).meta["n_samples"] * (3 if u.model in GP_MODELS else 1))
+    bars = {stage: _bar(len(us), stage, "unit", progress, position) for position, (stage, us) in enumerate(stages.items()) if us}
+
+    def done(unit: Unit, stage: str) -> None:
+        bars[stage].set_postfix_str(f"{unit.dataset}/{unit.model}")
+        bars[stage].update(1)
+
     if jobs <= 1:
-        for u in units:
-            bar.set_postfix_str(f"{u.dataset}/{u.model}")
+        for u, stage in units:
             run_unit(u, str(out), threads)
-            bar.update(1)
+            done(u, stage)
     else:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
         with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
-            futures = {pool.submit(run_unit, u, str(out), threads): u for u in units}
+            futures = {pool.submit(run_unit, u, str(out), threads): (u, stage) for u, stage in units}
             for f in as_completed(futures):
-                u = futures[f]
                 f.result()
-                bar.set_postfix_str(f"{u.dataset}/{u.model}")
-                bar.update(1)
-    bar.close()
+                done(*futures[f])
+    for bar in bars.values():
+        bar.close()
 
 
-def _bar(total: int, desc: str, unit: str, enabled: bool):
+def _bar(total: int, desc: str, unit: str, enabled: bool, position: "int | None" = None):
     from tqdm.auto import tqdm
 
-    return tqdm(total=total, desc=desc, unit=unit, disable=not enabled or None)
+    return tqdm(total=total, desc=desc, unit=unit, disable=not enabled or None, position=position)
 
 
 def _summary(result: "dict[str, Any] | None") -> dict[str, Any]:
