@@ -15,7 +15,9 @@ units' ``freerun.npz`` files:
 
 from __future__ import annotations
 
+import json
 import os
+import sys
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -89,6 +91,23 @@ def _paper_mean(metric: str, model: str, ids: Sequence[int]) -> "float | None":
 def _paper_std(metric: str, model: str, ids: Sequence[int]) -> "float | None":
     vals = [paper_value(metric, model, i) for i in ids]
     return float(np.std(vals, ddof=1)) if len(vals) > 1 and None not in vals else None
+
+
+def summary_table(results: dict[str, Any]) -> str:
+    """Averages over the experiments, one row per model, beside the paper's averages
+    (normalised units; the paper's units are not stated)."""
+    avg = results["average"]
+    ids = sorted(e["id"] for e in results["experiments"])
+    full = ids == list(range(1, 9))
+    lines = ["| model | RMSE | MAE | PRESS (sse) | ±2σ coverage (naive) | paper RMSE | paper MAE | paper PRESS |",
+             "|---|---|---|---|---|---|---|---|"]
+    for m, a in avg.items():
+        ours = [_avg_cell(a, k).strip("*") for k in ("rmse", "mae", "sse")]
+        cov = _pct(a.get("coverage_2sigma")) if "coverage_2sigma" in a else "— (no variance)"
+        paper = [(_fmt(PAPER_AVERAGE[k][m]) if full else _fmt(_paper_mean(k, m, ids))) if m in PAPER_MODELS else "—"
+                 for k in ("rmse", "mae", "sse")]
+        lines.append(f"| {MODEL_TITLES[m]} | " + " | ".join(ours + [cov] + paper) + " |")
+    return "\n".join(lines)
 
 
 def sensitivity_table(results: dict[str, Any], units: str = "normalised") -> str:
@@ -218,7 +237,9 @@ def write_report(results: dict[str, Any], out: "str | os.PathLike[str]") -> Path
         lines += ["**This is the quick study**: fewer experiments, shorter records and smaller training budgets than "
                   "the paper, so its numbers are not comparable with the paper's columns beyond their order of "
                   "magnitude. Run `remus reproduce --out DIR` for the full study.", ""]
-    lines += ["## Does this run confirm the paper?", "", *claims(results), ""]
+    lines += ["## Does this run confirm the paper?", "", *claims(results), "",
+              f"Averages over experiments {', '.join(map(str, sorted(e['id'] for e in results['experiments'])))} "
+              "(free run over the whole record, normalised units):", "", summary_table(results), ""]
     for metric in ("rmse", "mae", "sse"):
         lines += [f"## {METRIC_TITLES[metric]}: normalised units", "", metric_table(results, metric), ""]
     for metric in ("rmse", "mae", "sse"):
@@ -299,3 +320,21 @@ def _sensitivity_figure(results: dict[str, Any], path: Path) -> str:
     fig.tight_layout()
     save_figure(fig, path)
     return "figures/sensitivity.png"
+
+
+def main(argv: "Sequence[str] | None" = None) -> int:
+    """``python -m surrogates.report DIR``: rewrite DIR/report.md and the figures from
+    DIR/results.json, and print the summary table (for the README)."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if len(args) != 1:
+        print("usage: python -m surrogates.report DIR", file=sys.stderr)
+        return 2
+    out = Path(args[0])
+    results = json.loads((out / "results.json").read_text())
+    print(f"{write_report(results, out)}\n")
+    print(summary_table(results))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
