@@ -112,12 +112,19 @@ def channel_metadata() -> dict[str, Any]:
             "states": {"names": list(OBSERVATION_NAMES), "units": list(OBSERVATION_UNITS)}}
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def atomic_write(path: Path, write) -> None:
     """Write a file through ``write(fileobj)`` to a temporary name in the same folder, fsync
     it and rename it into place: readers see the old file or the whole new one, never a part."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual permissions
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()

@@ -556,3 +556,18 @@ def test_saving_twice_gives_same_checksum(tmp_path: Path) -> None:
     first, second = read_meta(tmp_path / "one" / "demo.npz"), read_meta(tmp_path / "two" / "demo.npz")
     assert first["arrays_sha256"] == second["arrays_sha256"]
     assert (tmp_path / "one" / "demo.json").read_bytes() == (tmp_path / "two" / "demo.json").read_bytes()
+
+
+def test_atomic_write_gives_usual_permissions(tmp_path: Path) -> None:
+    """Files written atomically get 0666 minus the umask, not mkstemp's private 0600."""
+    import os
+
+    from remus_env.dataset import atomic_write
+
+    old = os.umask(0o022)
+    try:
+        atomic_write(tmp_path / "a.txt", lambda f: f.write(b"x"))
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o644
+    assert (tmp_path / "a.txt").read_bytes() == b"x"
