@@ -102,12 +102,19 @@ def summary_table(results: dict[str, Any]) -> str:
     lines = ["| model | RMSE | MAE | PRESS (sse) | ±2σ coverage (naive) | paper RMSE | paper MAE | paper PRESS |",
              "|---|---|---|---|---|---|---|---|"]
     for m, a in avg.items():
-        ours = [_avg_cell(a, k).strip("*") for k in ("rmse", "mae", "sse")]
+        ours = [_avg_cell(a, k).strip("*") + _spread(a, k) for k in ("rmse", "mae", "sse")]
         cov = _pct(a.get("coverage_2sigma")) if "coverage_2sigma" in a else "— (no variance)"
         paper = [(_fmt(PAPER_AVERAGE[k][m]) if full else _fmt(_paper_mean(k, m, ids))) if m in PAPER_MODELS else "—"
                  for k in ("rmse", "mae", "sse")]
         lines.append(f"| {MODEL_TITLES[m]} | " + " | ".join(ours + [cov] + paper) + " |")
     return "\n".join(lines)
+
+
+def _spread(avg: dict[str, Any], key: str) -> str:
+    """' ± s (n seeds)' where the average has a seed-to-seed standard deviation."""
+    std = (avg.get("seed_std") or {}).get(key)
+    n = len((avg.get("per_seed") or {}).get(key) or [])
+    return f" ± {_fmt(std)} ({n} seeds)" if std is not None and n > 1 else ""
 
 
 def sensitivity_table(results: dict[str, Any], units: str = "normalised") -> str:
@@ -144,7 +151,7 @@ def claims(results: dict[str, Any]) -> list[str]:
             best = min(vals, key=vals.get)
             verdict = "**confirmed**" if best == "mogp" else "**not confirmed**"
             out.append(f"- Paper: the GP has the lowest average {METRIC_SHORT[metric]}. Here: "
-                       + ", ".join(f"{MODEL_TITLES[m]} {_fmt(v)}" for m, v in vals.items())
+                       + ", ".join(f"{MODEL_TITLES[m]} {_fmt(v)}{_spread(avg[m], metric)}" for m, v in vals.items())
                        + f" → {verdict} (lowest: {MODEL_TITLES[best]}).")
     sens = results["sensitivity"]
     if len(sens) >= 2 and all(m in sens[0]["models"] for m in ("mogp", "rnn1", "rnn2")):
@@ -187,7 +194,8 @@ def _pct(x: "float | None") -> str:
 
 def timing_table(results: dict[str, Any]) -> str:
     models = list(results["average"])
-    lines = ["| model | total training time [s] | experiments failed or diverged |", "|---|---|---|"]
+    lines = ["| model | total training time over the experiments [s] (mean per seed) | experiments failed or diverged |",
+             "|---|---|---|"]
     for m in models:
         a = results["average"][m]
         lines.append(f"| {MODEL_TITLES[m]} | {a['train_seconds']:.0f} | {a['failed_or_diverged']} |")
@@ -237,7 +245,13 @@ def write_report(results: dict[str, Any], out: "str | os.PathLike[str]") -> Path
         lines += ["**This is the quick study**: fewer experiments, shorter records and smaller training budgets than "
                   "the paper, so its numbers are not comparable with the paper's columns beyond their order of "
                   "magnitude. Run `remus reproduce --out DIR` for the full study.", ""]
+    seeds = [len(a.get("per_seed", {}).get("rmse") or [1]) for a in results["average"].values()]
     lines += ["## Does this run confirm the paper?", "", *claims(results), "",
+              f"Networks: {max(seeds)} seeded training(s) per record, tables show their mean (± the seed-to-seed "
+              "standard deviation of the average); the GPs are fitted once per record. Where the margin "
+              "between two models is within that spread, one seed could reverse the order." if max(seeds) > 1 else
+              "One seeded training per model and record: where two models are close, another seed could reverse "
+              "their order.", "",
               f"Averages over experiments {', '.join(map(str, sorted(e['id'] for e in results['experiments'])))} "
               "(free run over the whole record, normalised units):", "", summary_table(results), ""]
     for metric in ("rmse", "mae", "sse"):

@@ -68,7 +68,8 @@ class StudyConfig:
     :param models: models of the experiment tables
     :param sensitivity_seconds: record lengths of the training-size study (paper: 500 ... 4000)
     :param sensitivity_models: models of the training-size study (paper: GP, RNN1, RNN2)
-    :param seeds: training seeds per model and record (metrics are averaged over them)
+    :param seeds: training seeds of the networks per record (metrics are averaged over them;
+        the GPs are fitted once, with the first seed: see :func:`seeds_for`)
     :param data_seed: collection seed (only matters with sensor noise; none here)
     :param calibration: experiments where the GP models are also simulated with Taylor
         propagation, to report calibrated (propagated) uncertainty beside the naive one
@@ -265,8 +266,8 @@ def plan_units(config: StudyConfig, paths: dict[str, Path]) -> Plan:
     for stage, records, models in (("experiments", exps, config.models), ("sensitivity", sens, config.sensitivity_models)):
         for e in records:
             for model in models:
-                for seed in config.seeds:
-                    budget = dict(config.budget.get(model, {}))
+                budget = dict(config.budget.get(model, {}))
+                for seed in seeds_for(config, model):
                     taylor = model in GP_MODELS and shas[e.name] in calibrated
                     fp = _fingerprint({"sha": shas[e.name], "model": model, "seed": seed, "budget": budget,
                                        "train_fraction": config.train_fraction, "taylor": taylor,
@@ -276,6 +277,17 @@ def plan_units(config: StudyConfig, paths: dict[str, Path]) -> Plan:
                         plan.stages[stage].append(seen[fp])
                     plan.index[(e.name, model, seed)] = seen[fp]
     return plan
+
+
+def seeds_for(config: StudyConfig, model: str) -> tuple[int, ...]:
+    """The training seeds of ``model``: all of ``config.seeds`` for the networks, whose random
+    initial weights make their results vary from seed to seed; only the first for the GPs
+    [ours]. A GP fit with one restart starts from the data (median heuristic, whose only
+    randomness is the 400-row subsample it takes the median over) and an exact GP fit costs
+    minutes, so its seed-to-seed spread is not bought with the study's hour."""
+    if model in GP_MODELS:
+        return config.seeds[:1]
+    return tuple(config.seeds)
 
 
 def _fingerprint(d: dict[str, Any]) -> str:
@@ -503,23 +515,37 @@ def _summary(result: "dict[str, Any] | None") -> dict[str, Any]:
     return entry
 
 
+SEED_KEYS = ("rmse", "mae", "sse", "nlpd", "coverage_2sigma", "fit_percent")
+
+
 def _merge_seeds(entries: list[dict[str, Any]], seeds: Sequence[int]) -> dict[str, Any]:
-    """One model entry from its seeds: the mean of each metric, plus per-seed values and the
-    sample standard deviation when there are several seeds."""
+    """One model entry from its seeds: the mean over seeds of every metric (normalised,
+    ``physical`` and ``validation``) and of ``train_seconds``; with several seeds also
+    ``per_seed`` values and their sample standard deviation ``seed_std`` (normalised). A
+    metric that is null (diverged) for any seed is null; ``diverged`` is true if any seed
+    diverged. Per-output values are those of the first seed."""
     if len(entries) == 1:
         return {**entries[0], "seeds": list(seeds)}
     good = [e for e in entries if "error" not in e]
     if len(good) < len(entries):
         return {"error": "; ".join(e["error"] for e in entries if "error" in e), "seeds": list(seeds)}
+
+    def mean_of(dicts: list[dict[str, Any]], keys: Sequence[str]) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for key in keys:
+            vals = [d.get(key) for d in dicts]
+            if all(v is None for v in vals) and not any(key in d for d in dicts):
+                continue
+            out[key] = float(np.mean(vals)) if all(v is not None for v in vals) else None
+        return out
+
     merged = dict(good[0])
-    for key in ("rmse", "mae", "sse", "nlpd", "coverage_2sigma", "fit_percent", "train_seconds"):
-        vals = [e.get(key) for e in good]
-        if all(v is not None for v in vals):
-            merged[key] = float(np.mean(vals))
-            merged.setdefault("seed_std", {})[key] = float(np.std(vals, ddof=1))
-            merged.setdefault("per_seed", {})[key] = [float(v) for v in vals]
-        else:
-            merged[key] = None
+    merged.update(mean_of(good, SEED_KEYS + ("train_seconds", "simulate_seconds")))
+    merged["physical"] = mean_of([e["physical"] for e in good], SEED_KEYS)
+    merged["validation"] = {**mean_of([e["validation"] for e in good], SEED_KEYS),
+                            "physical": mean_of([e["validation"]["physical"] for e in good], SEED_KEYS)}
+    merged["per_seed"] = {k: [e.get(k) for e in good] for k in SEED_KEYS if k in good[0]}
+    merged["seed_std"] = {k: (float(np.std(v, ddof=1)) if None not in v else None) for k, v in merged["per_seed"].items()}
     merged["diverged"] = any(e.get("diverged") for e in good)
     merged["seeds"] = list(seeds)
     return merged
@@ -530,8 +556,8 @@ def collect_results(config: StudyConfig, out: Path, plan: Plan, wall_seconds: fl
     exps, sens = study_experiments(config)
 
     def entry(name: str, model: str) -> dict[str, Any]:
-        items = [_summary(read_result(out, plan.index[(name, model, seed)])) for seed in config.seeds]
-        return _merge_seeds(items, config.seeds)
+        seeds = seeds_for(config, model)
+        return _merge_seeds([_summary(read_result(out, plan.index[(name, model, seed)])) for seed in seeds], seeds)
 
     experiments = [{"id": e.number, "name": EXPERIMENT_NAMES[e.number], "dataset": e.name,
                     "record_seconds": e.record_seconds, "models": {m: entry(e.name, m) for m in config.models}}
@@ -570,6 +596,14 @@ def _averages(experiments: list[dict[str, Any]], models: Sequence[str]) -> dict[
                 if not complete:
                     target.setdefault("finite_only", {})[key] = {"mean": float(np.mean(finite)) if finite else None,
                                                                   "n": len(finite)}
+        per_seed = [e.get("per_seed") for e in entries]
+        if all(per_seed):  # the average over experiments, seed by seed, and its spread
+            doc["per_seed"], doc["seed_std"] = {}, {}
+            for key in ("rmse", "mae", "sse"):
+                runs = np.array([[np.nan if v is None else v for v in p[key]] for p in per_seed], float)  # (exp, seed)
+                avg_by_seed = runs.mean(axis=0)
+                doc["per_seed"][key] = [float(v) if np.isfinite(v) else None for v in avg_by_seed]
+                doc["seed_std"][key] = float(np.std(avg_by_seed, ddof=1)) if np.all(np.isfinite(avg_by_seed)) else None
         doc["train_seconds"] = float(np.sum([e.get("train_seconds") or 0.0 for e in entries]))
         doc["failed_or_diverged"] = int(sum(1 for e in entries if e.get("error") or e.get("diverged")))
         out[m] = doc

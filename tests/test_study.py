@@ -161,7 +161,8 @@ def test_fingerprint_follows_settings(tmp_path):
     fa = {u.model: u.fingerprint for u in a}
     fb = {u.model: u.fingerprint for u in b}
     assert fa["rnn1"] != fb["rnn1"] and fa["mogp"] == fb["mogp"]
-    assert len(c) == 2 * len(a)
+    networks = [u for u in a if u.model not in ("mogp", "independent_gp")]
+    assert len(c) == len(a) + len(networks)  # a second seed for the networks only
 
 
 def test_bad_config_and_budget():
@@ -213,3 +214,25 @@ def test_bench_collects_json_and_errors(tmp_path, monkeypatch):
     assert doc["path"] == str(tmp_path / "out" / "bench.json")
     with pytest.raises(SystemExit, match="unknown benchmark"):
         bench.run_benchmarks(tmp_path / "out", only=["nope"])
+
+
+def test_network_seeds_are_averaged_and_gps_fitted_once(tmp_path):
+    cfg = dataclasses.replace(TINY, experiments=(4, 8), models=("mogp", "rnn1"), sensitivity_seconds=(), calibration=(),
+                              seeds=(0, 1))
+    results = run_study(cfg, tmp_path, progress=False, log=lambda s: None)
+    assert sorted(p.parent.name for p in tmp_path.glob("runs/exp4*/*/result.json")) == ["mogp_seed0", "rnn1_seed0", "rnn1_seed1"]
+    for e in results["experiments"]:
+        r = e["models"]["rnn1"]
+        assert r["seeds"] == [0, 1] and len(r["per_seed"]["rmse"]) == 2
+        assert r["rmse"] == pytest.approx(np.mean(r["per_seed"]["rmse"]), rel=1e-12)
+        assert r["seed_std"]["rmse"] == pytest.approx(np.std(r["per_seed"]["rmse"], ddof=1), rel=1e-12)
+        folder = tmp_path / "runs" / e["dataset"]
+        phys = [json.loads((folder / f"rnn1_seed{s}" / "result.json").read_text())["naive"]["all"]["physical"]["metrics"]["mae"]
+                for s in (0, 1)]
+        assert r["physical"]["mae"] == pytest.approx(np.mean(phys), rel=1e-12)
+        assert e["models"]["mogp"]["seeds"] == [0]
+    avg = results["average"]["rnn1"]
+    by_seed = [np.mean([e["models"]["rnn1"]["per_seed"]["rmse"][s] for e in results["experiments"]]) for s in (0, 1)]
+    assert avg["per_seed"]["rmse"] == pytest.approx(by_seed, rel=1e-12)
+    assert avg["seed_std"]["rmse"] == pytest.approx(np.std(by_seed, ddof=1), rel=1e-12)
+    assert "(2 seeds)" in (tmp_path / "report.md").read_text()
