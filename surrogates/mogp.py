@@ -42,7 +42,6 @@ from .kernels import (Hyper, _sqdist as _sq, assemble, assemble_symmetric, compo
                       pair_blocks, prior_cov, upper_pairs)
 from .narx import N_OUT, VELOCITY_NAMES, VELOCITY_UNITS, NARXConfig, Scaler, training_data
 
-torch.set_default_dtype(torch.float64)
 LOG_2PI = math.log(2.0 * math.pi)
 
 
@@ -606,7 +605,7 @@ class MOGP:
         Xs = self._inputs(X).permute(1, 0, 2)  # (B, D, p)
         D, N, _ = self.X.shape
         Jd = mean_jacobian(Xs, self.X, self.alpha.reshape(D, N), self.comps, self.config.coupled)
-        J = torch.zeros(Xs.shape[0], D, self.narx.n_regressors)
+        J = torch.zeros(Xs.shape[0], D, self.narx.n_regressors, dtype=torch.float64)
         for d in range(D):
             J[:, d, self.cols[d]] = Jd[:, d]
         return J

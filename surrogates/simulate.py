@@ -20,9 +20,12 @@ the uncertainty propagated through the lags is that of the latent function; the 
 recorded velocities. ``feedback="noisy"`` propagates the noisy predictive instead.
 
 Models: anything with ``narx`` (:class:`~surrogates.narx.NARXConfig`), ``scaler`` and
-``predict(X) -> {"mean", "cov_f", "cov_y"}`` (and ``mean_jacobian(X)`` for Taylor) runs through
-the NARX loop here; a model with ``free_run(commands_scaled, initial_velocities_scaled)``
-(recurrent networks, which carry their own state) runs its own recursion, naive only.
+``predict(X) -> {"mean", "cov_f", "cov_y"}`` (and ``mean_jacobian(X)`` for Taylor), or a NARX
+network with ``one_step(X)`` (RNN1, naive only), runs through the NARX recursion of
+:class:`surrogates.propagation.Propagator` -- the same step-by-step code the surrogate env and
+the batched rollout use, so an env episode driven by a record's commands reproduces this free
+run. A model with only ``free_run(commands_scaled, initial_velocities_scaled)`` (RNN2, GRU:
+recurrent networks carrying their own hidden state) runs its own recursion, naive only.
 Divergence (non-finite or |scaled value| > 1e3) stops the run and is reported, never NaN
 silently.
 """
@@ -38,9 +41,9 @@ import torch
 from remus_env.dataset import Dataset
 
 from .narx import N_OUT, check_dataset
+from .propagation import DIVERGENCE_BOUND, PROPAGATIONS, Propagator, has_variance, is_narx_model
 
-PROPAGATIONS = ("naive", "mc", "taylor")
-DIVERGENCE_BOUND = 1e3
+__all__ = ["FreeRun", "simulate", "PROPAGATIONS", "DIVERGENCE_BOUND"]
 
 
 @dataclass
@@ -84,7 +87,7 @@ class FreeRun:
 
 
 def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles: int = 100,
-             seed: int = 0, feedback: str = "latent") -> FreeRun:
+             seed: int = 0, feedback: str = "latent", predictor: Any = None) -> FreeRun:
     """Free-run ``model`` over the whole of ``dataset`` with the given uncertainty propagation.
 
     :param model: a trained NARX model (MOGP) or a recurrent model (see the module docstring)
@@ -93,6 +96,8 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
     :param particles: Monte Carlo particles
     :param seed: Monte Carlo seed
     :param feedback: ``"latent"`` or ``"noisy"`` (see the module docstring)
+    :param predictor: object whose ``predict``/``predict_mean``/``mean_jacobian`` are used instead
+        of the model's (e.g. :func:`surrogates.fast_gp.fast_predictor`); default the model
     """
     if propagation not in PROPAGATIONS:
         raise ValueError(f"propagation must be one of {PROPAGATIONS}, got {propagation!r}")
@@ -101,98 +106,53 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
     scaler = model.scaler
     truth = scaler.scale_velocities(dataset.velocities)
     cmds = scaler.scale_commands(dataset.commands)
-    if not hasattr(model, "predict"):
+    if not is_narx_model(model):  # a recurrent network carrying its own state
         if propagation != "naive":
             raise ValueError(f"{type(model).__name__} has no predictive variance: only propagation='naive'")
         return _recurrent(model, dataset, truth, cmds)
+    if not has_variance(model) and propagation != "naive":
+        raise ValueError(f"{type(model).__name__} has no predictive variance: only propagation='naive'")
     narx = model.narx
     check_dataset(dataset, narx)
     n, L = len(dataset), narx.max_lag
-    ny = narx.output_lags
+    ny, nu = narx.output_lags, narx.input_lags
+    first = narx.command_offsets()[0]  # 1 ("previous") or 0 ("current")
     mean = np.full((n, N_OUT), np.nan)
     cov = np.full((n, N_OUT, N_OUT), np.nan)
     mean[:L] = truth[:L]
     cov[:L] = 0.0
-    offsets = list(narx.command_offsets())
-    delta = narx.target == "delta"
-    key = "cov_f" if feedback == "latent" else "cov_y"
-    noise = np.diag(model.hyper.noise.numpy()) if feedback == "latent" else 0.0
-
-    def command_part(k: int, batch: int) -> np.ndarray:
-        return np.tile(np.concatenate([cmds[k - j] for j in offsets]), (batch, 1))
-
-    window = np.concatenate([truth[L - j] for j in range(1, ny + 1)])  # [v_{k-1}, ..., v_{k-ny}]
+    gen = torch.Generator().manual_seed(int(seed)) if propagation == "mc" else None
+    prop = Propagator(model, 1, propagation, particles, gen, feedback, predictor)
+    prop.start(np.stack([truth[L - j] for j in range(1, ny + 1)])[None],
+               np.array([cmds[L - first - j] for j in range(1, nu)]).reshape(1, nu - 1, 3))
     diverged_at = None
-    if propagation == "naive":
-        # the variance does not feed back: run the means first, then all covariances in one
-        # batched (BLAS-3) pass at the mean-fed inputs
-        inputs = []
-        for k in range(L, n):
-            x = np.concatenate([window, command_part(k, 1)[0]])[None]
-            mu = model.predict_mean(x)[0].numpy() + (window[:N_OUT] if delta else 0.0)
-            inputs.append(x[0])
-            mean[k] = mu
-            if _diverged(mu):
-                diverged_at = k
-                break
-            window = np.concatenate([mu, window[:-N_OUT]])
+    # naive: the variance does not feed back, so run the means first and evaluate all
+    # covariances afterwards at the same (mean-fed) regressors in one batched (BLAS-3) pass
+    batched_cov = propagation == "naive" and prop.variance
+    inputs = []
+    for k in range(L, n):
+        step = prop.step(cmds[k - first][None], need_cov=not batched_cov)
+        mean[k] = step.mean[0]
+        if step.cov is not None:
+            cov[k] = step.cov[0]
+        if batched_cov:
+            inputs.append(step.inputs[0])
+        if step.diverged[0]:
+            diverged_at = k
+            break
+    if batched_cov and inputs:
         X = np.array(inputs)
+        pred = model if predictor is None else predictor
         for i in range(0, len(X), 256):
             j = min(i + 256, len(X))
-            cov[L + i: L + j] = model.predict(X[i:j])["cov_y"].numpy()
-    elif propagation == "mc":
-        gen = torch.Generator().manual_seed(int(seed))
-        W = np.tile(window, (particles, 1))
-        for k in range(L, n):
-            x = np.concatenate([W, command_part(k, particles)], axis=1)
-            pred = model.predict(x)
-            Sig = pred[key]
-            Sig = 0.5 * (Sig + Sig.transpose(1, 2)) + 1e-12 * torch.eye(N_OUT)
-            chol, info = torch.linalg.cholesky_ex(Sig)
-            if bool((info != 0).any()):  # fall back to the diagonal where a covariance is singular
-                chol = torch.where((info != 0)[:, None, None], torch.diag_embed(Sig.diagonal(dim1=1, dim2=2).clamp_min(0).sqrt()), chol)
-            xi = torch.randn(particles, N_OUT, 1, generator=gen)
-            v = (pred["mean"] + (chol @ xi)[:, :, 0]).numpy() + (W[:, :N_OUT] if delta else 0.0)
-            mean[k] = v.mean(0)
-            cov[k] = np.cov(v.T) + noise
-            if _diverged(v):
-                diverged_at = k
-                break
-            W = np.concatenate([v, W[:, :-N_OUT]], axis=1)
-    else:  # taylor
-        m_s = window.copy()
-        S_s = np.zeros((ny * N_OUT, ny * N_OUT))
-        for k in range(L, n):
-            x = np.concatenate([m_s, command_part(k, 1)[0]])[None]
-            pred = model.predict(x)
-            J = model.mean_jacobian(x)[0].numpy()[:, : ny * N_OUT]  # (6, 18)
-            if delta:
-                J[:, :N_OUT] += np.eye(N_OUT)
-            mu = pred["mean"][0].numpy() + (m_s[:N_OUT] if delta else 0.0)
-            S_v = pred[key][0].numpy() + J @ S_s @ J.T
-            C_sv = S_s @ J.T  # cov(lags, v_k)
-            mean[k], cov[k] = mu, S_v + noise
-            if _diverged(mu):
-                diverged_at = k
-                break
-            keep = (ny - 1) * N_OUT
-            S_new = np.empty_like(S_s)
-            S_new[:N_OUT, :N_OUT] = S_v
-            S_new[:N_OUT, N_OUT:] = C_sv[:keep].T
-            S_new[N_OUT:, :N_OUT] = C_sv[:keep]
-            S_new[N_OUT:, N_OUT:] = S_s[:keep, :keep]
-            m_s = np.concatenate([mu, m_s[:keep]])
-            S_s = 0.5 * (S_new + S_new.T)
+            cov[L + i: L + j] = pred.predict(X[i:j])["cov_y"].numpy()
+    has_var = prop.variance
     run = FreeRun(dataset.t.copy(), mean, np.diagonal(cov, axis1=1, axis2=2).copy(), cov, truth, scaler, L,
-                  propagation, True, diverged_at is not None, diverged_at,
+                  propagation, has_var, diverged_at is not None, diverged_at,
                   {"particles": particles if propagation == "mc" else None, "feedback": feedback, "seed": seed})
     if diverged_at is not None:
         run.mean[diverged_at:], run.cov[diverged_at:], run.var[diverged_at:] = np.nan, np.nan, np.nan
     return run
-
-
-def _diverged(x: np.ndarray) -> bool:
-    return not np.all(np.isfinite(x)) or float(np.max(np.abs(x))) > DIVERGENCE_BOUND
 
 
 def _recurrent(model: Any, dataset: Dataset, truth: np.ndarray, cmds: np.ndarray) -> FreeRun:

@@ -38,8 +38,6 @@ from surrogates.mogp import MOGP, MOGPConfig  # noqa: E402
 from surrogates.narx import N_OUT, NARXConfig, Scaler, regressors  # noqa: E402
 from surrogates.simulate import simulate  # noqa: E402
 
-torch.set_default_dtype(torch.float64)
-
 D = N_OUT
 NARX1 = NARXConfig(output_lags=1, input_lags=1)  # full width 6 + 3 = 9
 P1 = NARX1.n_regressors

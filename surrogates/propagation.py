@@ -1,0 +1,263 @@
+"""The one free-run recursion of NARX models, stepped one sample at a time for a batch of runs.
+
+:class:`Propagator` is what :func:`surrogates.simulate.simulate`, the surrogate env
+(:mod:`surrogates.surrogate_env`), its vector env and :func:`surrogates.rollout.rollout` all
+step, so that a free run over a record and an env episode driven by the same commands are the
+same computation. Everything here is in the model's scaled units (``reference/mogp-math.md``
+section 9).
+
+Bookkeeping (section 9.1). The regressor predicting v_k is
+``x = [v_{k-1}, ..., v_{k-ny}, c_{k-o}, ..., c_{k-o-nu+1}]`` with ``o = 1`` for
+``command_lags="previous"`` (paper) and ``o = 0`` for ``"current"``. The propagator holds the
+velocity part (a mean window, or particles, or a Gaussian) and the ``nu - 1`` older commands;
+:meth:`Propagator.step` takes the newest command ``c_{k-o}``, predicts v_k and shifts both
+windows. With ``"previous"`` lags that is the env's semantics: the command held over
+[t_{k-1}, t_k) gives the velocity at t_k.
+
+Propagation:
+
+- ``"naive"``: mean feedback; the covariance is the one-step predictive covariance ``cov_y`` at
+  the mean-fed regressor. It does not feed back, so ``step(..., need_cov=False)`` skips it and
+  :func:`~surrogates.simulate.simulate` evaluates it afterwards at the same regressors in one
+  batched pass (``Step.inputs``).
+- ``"mc"``: ``particles`` lag windows per run, sampled jointly across outputs from the full
+  D x D predictive covariance with ``generator`` (a ``torch.Generator``); reported as the
+  particles' mean and sample covariance (plus the noise covariance with latent feedback).
+- ``"taylor"``: first-order Taylor propagation of a Gaussian over the ny * 6 lagged velocities
+  with the analytic mean Jacobian, keeping the cross-covariances between lags.
+
+``feedback="latent"`` (default) propagates the latent covariance through the lags; the
+reported covariance always includes the noise variance, i.e. it is the predictive distribution
+of the recorded velocity. ``feedback="noisy"`` propagates ``cov_y`` instead.
+
+Models: a GP-like model with ``predict(X) -> {"mean", "cov_f", "cov_y"}``, ``predict_mean``,
+``mean_jacobian`` (Taylor) and ``hyper.noise``; or a deterministic NARX network with
+``one_step(X)`` (RNN1: naive only, zero covariance). Divergence (non-finite or
+|scaled value| > :data:`DIVERGENCE_BOUND`) is reported per run in ``Step.diverged``; a diverged
+run's windows are left at their last finite values so it never poisons the others.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from .narx import N_CMD, N_OUT
+
+PROPAGATIONS = ("naive", "mc", "taylor")
+FEEDBACKS = ("latent", "noisy")
+DIVERGENCE_BOUND = 1e3
+
+
+@dataclass
+class Step:
+    """One step of :meth:`Propagator.step` for B runs (scaled units).
+
+    :param mean: (B, 6) predicted (particle-mean) velocities
+    :param cov: (B, 6, 6) reported predictive covariance (with noise), or None when not computed
+    :param diverged: (B,) bool, runs whose prediction left the bound at this step
+    :param inputs: (B, p) the regressors used (naive/Taylor: at the mean window; MC: None)
+    """
+
+    mean: np.ndarray
+    cov: "np.ndarray | None"
+    diverged: np.ndarray
+    inputs: "np.ndarray | None"
+
+
+def has_variance(model: Any) -> bool:
+    """True for models with a predictive distribution (``predict``), False for ``one_step`` nets."""
+    return hasattr(model, "predict")
+
+
+def is_narx_model(model: Any) -> bool:
+    """True if the model can be stepped here: NARX regressors and ``predict`` or ``one_step``."""
+    return hasattr(model, "narx") and hasattr(model, "scaler") and (hasattr(model, "predict") or hasattr(model, "one_step"))
+
+
+def diverged_rows(v: np.ndarray) -> np.ndarray:
+    """(B,) bool: any value of the row (or of its trailing axes) non-finite or beyond the bound."""
+    flat = v.reshape(v.shape[0], -1)
+    with np.errstate(invalid="ignore"):  # NaN compares False; isfinite catches it
+        return ~np.isfinite(flat).all(axis=1) | (np.abs(flat).max(axis=1) > DIVERGENCE_BOUND)
+
+
+class Propagator:
+    """Batched free-run recursion of a NARX model (see the module docstring).
+
+    :param model: a NARX model (MOGP-like with ``predict``, or RNN1-like with ``one_step``)
+    :param batch: number of independent runs B
+    :param propagation: ``"naive"``, ``"mc"`` or ``"taylor"``
+    :param particles: Monte Carlo particles per run
+    :param generator: ``torch.Generator`` for the Monte Carlo draws (default: seeded 0)
+    :param feedback: ``"latent"`` or ``"noisy"``
+    :param predictor: object providing the prediction methods (default ``model``; e.g.
+        :func:`surrogates.fast_gp.fast_predictor` of it)
+    """
+
+    def __init__(self, model: Any, batch: int = 1, propagation: str = "naive", particles: int = 100,
+                 generator: "torch.Generator | None" = None, feedback: str = "latent",
+                 predictor: Any = None) -> None:
+        if propagation not in PROPAGATIONS:
+            raise ValueError(f"propagation must be one of {PROPAGATIONS}, got {propagation!r}")
+        if feedback not in FEEDBACKS:
+            raise ValueError(f"feedback must be 'latent' or 'noisy', got {feedback!r}")
+        if not is_narx_model(model):
+            raise ValueError(f"{type(model).__name__} is not a NARX model (needs narx, scaler and predict or one_step)")
+        self.model = model
+        self.predictor = model if predictor is None else predictor
+        self.variance = has_variance(model)
+        if not self.variance and propagation != "naive":
+            raise ValueError(f"{type(model).__name__} has no predictive variance: only propagation='naive'")
+        if propagation == "mc" and int(particles) < 2:
+            raise ValueError(f"Monte Carlo needs at least 2 particles, got {particles}")
+        if propagation == "taylor" and not hasattr(self.predictor, "mean_jacobian"):
+            raise ValueError(f"{type(model).__name__} has no mean_jacobian: Taylor propagation is not available")
+        narx = model.narx
+        self.narx = narx
+        self.B = int(batch)
+        self.propagation = propagation
+        self.particles = int(particles) if propagation == "mc" else 1
+        self.generator = generator if generator is not None else torch.Generator().manual_seed(0)
+        self.feedback = feedback
+        self.ny, self.nu = narx.output_lags, narx.input_lags
+        self.delta = narx.target == "delta"
+        self.key = "cov_f" if feedback == "latent" else "cov_y"
+        self.noise = (np.diag(model.hyper.noise.numpy()) if feedback == "latent" else np.zeros((N_OUT, N_OUT))) \
+            if self.variance else np.zeros((N_OUT, N_OUT))
+        ns = self.ny * N_OUT
+        self.mean_window = np.zeros((self.B, ns))  # [v_{k-1}, ..., v_{k-ny}] (means)
+        self.cmd_window = np.zeros((self.B, (self.nu - 1) * N_CMD))  # [c_{k-o-1}, ..., c_{k-o-nu+1}]
+        if propagation == "mc":
+            self.particle_windows = np.zeros((self.B, self.particles, ns))
+        if propagation == "taylor":
+            self.window_cov = np.zeros((self.B, ns, ns))
+
+    # ------------------------------------------------------------------ state
+    @property
+    def velocity_lags(self) -> int:
+        """ny: past velocities the window holds."""
+        return self.ny
+
+    @property
+    def command_history(self) -> int:
+        """nu - 1: older commands held besides the one passed to :meth:`step`."""
+        return self.nu - 1
+
+    def start(self, velocities: np.ndarray, commands: np.ndarray, rows: "np.ndarray | slice | None" = None) -> None:
+        """Set the lag windows of ``rows`` (default all) from known values (zero uncertainty).
+
+        :param velocities: (k, ny, 6) scaled, newest first: [v_{k-1}, ..., v_{k-ny}]
+        :param commands: (k, nu - 1, 3) scaled, newest first: [c_{k-o-1}, ..., c_{k-o-nu+1}]
+        :param rows: which runs to (re)start
+        """
+        rows = slice(None) if rows is None else rows
+        v = np.asarray(velocities, dtype=float)
+        c = np.asarray(commands, dtype=float)
+        k = self.mean_window[rows].shape[0]
+        if v.shape != (k, self.ny, N_OUT):
+            raise ValueError(f"velocity window must have shape ({k}, {self.ny}, {N_OUT}), got {v.shape}")
+        if c.shape != (k, self.nu - 1, N_CMD):
+            raise ValueError(f"command history must have shape ({k}, {self.nu - 1}, {N_CMD}), got {c.shape}")
+        self.mean_window[rows] = v.reshape(k, -1)
+        self.cmd_window[rows] = c.reshape(k, -1)
+        if self.propagation == "mc":
+            self.particle_windows[rows] = v.reshape(k, 1, -1)
+        if self.propagation == "taylor":
+            self.window_cov[rows] = 0.0
+
+    # ------------------------------------------------------------------ step
+    def step(self, command: np.ndarray, need_cov: bool = True) -> Step:
+        """Predict the next velocities of all runs from their windows and the newest command.
+
+        :param command: (B, 3) scaled command c_{k-o} (the one held up to the predicted sample)
+        :param need_cov: naive only: False skips the covariance (it does not feed back)
+        """
+        c = np.asarray(command, dtype=float)
+        if c.shape != (self.B, N_CMD):
+            raise ValueError(f"command must have shape ({self.B}, {N_CMD}), got {c.shape}")
+        cmd_part = np.concatenate([c, self.cmd_window], axis=1)  # [c_{k-o}, ..., c_{k-o-nu+1}]
+        if self.propagation == "mc":
+            out = self._step_mc(cmd_part)
+        elif self.propagation == "taylor":
+            out = self._step_taylor(cmd_part)
+        else:
+            out = self._step_naive(cmd_part, need_cov)
+        keep = N_CMD * (self.nu - 2) if self.nu > 1 else 0
+        if self.nu > 1:
+            self.cmd_window = np.concatenate([c, self.cmd_window[:, :keep]], axis=1)
+        return out
+
+    def _absolute_mean(self, x: np.ndarray, window: np.ndarray) -> np.ndarray:
+        """Predicted mean velocities (B, 6) at regressors ``x`` (deltas added back)."""
+        if not self.variance:
+            return self.model.one_step(x)  # RNN1 adds the delta itself
+        return self.predictor.predict_mean(x).numpy() + (window[:, :N_OUT] if self.delta else 0.0)
+
+    def _shift(self, window: np.ndarray, new: np.ndarray) -> np.ndarray:
+        return np.concatenate([new, window[..., :-N_OUT]], axis=-1)
+
+    def _step_naive(self, cmd_part: np.ndarray, need_cov: bool) -> Step:
+        W = self.mean_window
+        x = np.concatenate([W, cmd_part], axis=1)
+        cov = None
+        if self.variance and need_cov:
+            pred = self.predictor.predict(x)
+            mu = pred["mean"].numpy() + (W[:, :N_OUT] if self.delta else 0.0)
+            cov = pred["cov_y"].numpy()
+        else:
+            mu = self._absolute_mean(x, W)
+            if need_cov:  # a deterministic network: no predictive variance
+                cov = np.zeros((self.B, N_OUT, N_OUT))
+        bad = diverged_rows(mu)
+        self.mean_window = np.where(bad[:, None], W, self._shift(W, mu))
+        return Step(mu, cov, bad, x)
+
+    def _step_mc(self, cmd_part: np.ndarray) -> Step:
+        B, P = self.B, self.particles
+        W = self.particle_windows  # (B, P, ns)
+        x = np.concatenate([W, np.broadcast_to(cmd_part[:, None, :], (B, P, cmd_part.shape[1]))], axis=2)
+        pred = self.predictor.predict(x.reshape(B * P, -1))
+        Sig = pred[self.key]
+        Sig = 0.5 * (Sig + Sig.transpose(1, 2)) + 1e-12 * torch.eye(N_OUT, dtype=torch.float64)
+        chol, info = torch.linalg.cholesky_ex(Sig)
+        if bool((info != 0).any()):  # fall back to the diagonal where a covariance is singular
+            diag = torch.diag_embed(Sig.diagonal(dim1=1, dim2=2).clamp_min(0).sqrt())
+            chol = torch.where((info != 0)[:, None, None], diag, chol)
+        xi = torch.randn(B * P, N_OUT, 1, generator=self.generator, dtype=torch.float64)
+        v = (pred["mean"] + (chol @ xi)[:, :, 0]).numpy().reshape(B, P, N_OUT)
+        if self.delta:
+            v = v + W[:, :, :N_OUT]
+        mean = v.mean(axis=1)
+        dev = v - mean[:, None, :]
+        cov = np.einsum("bpi,bpj->bij", dev, dev) / (P - 1) + self.noise
+        bad = diverged_rows(v)
+        self.particle_windows = np.where(bad[:, None, None], W, self._shift(W, v))
+        return Step(mean, cov, bad, None)
+
+    def _step_taylor(self, cmd_part: np.ndarray) -> Step:
+        ms, Ss = self.mean_window, self.window_cov
+        ns = self.ny * N_OUT
+        x = np.concatenate([ms, cmd_part], axis=1)
+        pred = self.predictor.predict(x)
+        J = self.predictor.mean_jacobian(x).numpy()[:, :, :ns]  # (B, 6, ns)
+        if self.delta:
+            J[:, :, :N_OUT] += np.eye(N_OUT)
+        mu = pred["mean"].numpy() + (ms[:, :N_OUT] if self.delta else 0.0)
+        JT = J.transpose(0, 2, 1)
+        S_v = pred[self.key].numpy() + J @ Ss @ JT
+        C_sv = Ss @ JT  # cov(lags, v_k) (B, ns, 6)
+        bad = diverged_rows(mu)
+        keep = (self.ny - 1) * N_OUT
+        S_new = np.empty_like(Ss)
+        S_new[:, :N_OUT, :N_OUT] = S_v
+        S_new[:, :N_OUT, N_OUT:] = C_sv[:, :keep].transpose(0, 2, 1)
+        S_new[:, N_OUT:, :N_OUT] = C_sv[:, :keep]
+        S_new[:, N_OUT:, N_OUT:] = Ss[:, :keep, :keep]
+        S_new = 0.5 * (S_new + S_new.transpose(0, 2, 1))
+        self.mean_window = np.where(bad[:, None], ms, self._shift(ms, mu))
+        self.window_cov = np.where(bad[:, None, None], Ss, S_new)
+        return Step(mu, S_v + self.noise, bad, x)
