@@ -14,7 +14,7 @@ trained once and cached in ``--model-dir`` (about 100-160 s on 2 cores); a spars
 - ``rollout``: :func:`surrogates.rollout.rollout` of 256 candidates x 20 steps: means only
   (``variance=False``, what the CEM planner uses) and with the naive variance. Bar: <= 0.5 s.
 
-Run: ``python benchmarks/bench_surrogate.py --model-dir bench-out/surrogate [--threads 1] [--out FILE]``.
+Run: ``python benchmarks/bench_surrogate.py --model-dir bench-out/surrogate [--threads 1] [--quick] [--out FILE]``.
 """
 
 from __future__ import annotations
@@ -137,7 +137,10 @@ def main(argv: "list[str] | None" = None) -> dict:
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1)")
     parser.add_argument("--repeats", type=int, default=50, help="timed env steps per measurement")
     parser.add_argument("--out", default=None, help="also write the JSON here")
+    parser.add_argument("--quick", action="store_true", help="10 repeats, no exact rollout with variance (~10 s)")
     args = parser.parse_args(argv)
+    if args.quick:
+        args.repeats = min(args.repeats, 10)
     torch.set_num_threads(args.threads)
     exact, pitc, data_file = cached_models(Path(args.model_dir))
     result: dict = {"benchmark": "surrogate",
@@ -165,7 +168,7 @@ def main(argv: "list[str] | None" = None) -> dict:
             "exact_means_s": rollout_time(exact, 3, variance=False),
             "pitc_means_s": rollout_time(pitc, 3, variance=False),
             "pitc_with_variance_s": rollout_time(pitc, 3, variance=True),
-            "exact_with_variance_s": rollout_time(exact, 1, variance=True),
+            "exact_with_variance_s": None if args.quick else rollout_time(exact, 1, variance=True),
             "bar_s": 0.5}
     roll["exact_means_meets_bar"] = roll["exact_means_s"] <= roll["bar_s"]
     result["rollout"] = roll
