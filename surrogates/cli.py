@@ -50,7 +50,7 @@ def add_train_parser(sub) -> None:
     p.add_argument("--split", type=float, default=0.5, help="training fraction of each record (default 0.5)")
     p.add_argument("--layout", choices=("all", "own"), default="all", help="NARX regressors (default all)")
     p.add_argument("--lags", type=int, default=3, help="output and input lags (default 3)")
-    p.add_argument("--restarts", type=int, default=3, help="restarts of the uncoupled stage (default 3)")
+    p.add_argument("--restarts", type=int, default=1, help="starts of the GP's uncoupled stage (default 1)")
     p.add_argument("--max-iter", type=int, default=40, help="L-BFGS-B iterations of the coupled/sparse stage")
     p.add_argument("--inducing", type=int, default=200, help="inducing points (sparse models)")
     p.add_argument("--epochs", type=int, default=None, help="training epochs of the networks (default: the model's)")

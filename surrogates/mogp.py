@@ -112,7 +112,9 @@ class MOGPConfig:
     :param independent_term: add a per-output independent SE term (multigp ``includeInd``)
     :param inference: ``"exact"``, ``"pitc"`` or ``"fitc"``
     :param num_inducing: inducing points for sparse inference
-    :param restarts: random restarts of the uncoupled stage (the best is kept)
+    :param restarts: starts of the uncoupled stage, the best kept: the first from the data
+        (median heuristic), the others perturbed at random. Default 1 [ours]: at paper size each
+        extra start costs 20-30 s of training; ``remus reproduce`` uses one
     :param max_iter: L-BFGS-B iterations of the coupled stage
     :param max_iter_independent: L-BFGS-B iterations per restart of the uncoupled stage
     :param noise_floor: lower bound of the noise variances (scaled units)
@@ -126,7 +128,7 @@ class MOGPConfig:
     independent_term: bool = False
     inference: str = "exact"
     num_inducing: int = 200
-    restarts: int = 3
+    restarts: int = 1
     max_iter: int = 40
     max_iter_independent: int = 100
     noise_floor: float = 1e-6
