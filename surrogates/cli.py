@@ -197,7 +197,7 @@ def add_reproduce_parser(sub) -> None:
         description="Collect the paper's 8 experiments, train MOGP, independent GP, RNN1, RNN2 and GRU on the "
                     "first half of each, free-run them over the whole record, run the training-size study "
                     "(500..4000 s) and write OUT/results.json, OUT/report.md and figures. The full study takes "
-                    "about an hour on 2 cores; --quick (experiments 4 and 8 on 1000 s records, 500/1000/1500 s "
+                    "about an hour on 2 cores; --quick (experiments 4 and 8 on 1000 s records, 400/700/1000 s "
                     "sensitivity, smaller budgets) about 5 minutes. Every finished unit is saved as it completes; "
                     "--resume skips them.")
     p.add_argument("--out", required=True, help="output folder")

@@ -24,7 +24,7 @@ result replaced only when its new one is complete. Units with the same fingerpri
 Budgets [ours] (the paper does not give its optimiser budgets): :data:`FULL` keeps each
 model's own training defaults except one restart/seeded training per unit, so that the
 whole study fits the hour on two cores; :data:`QUICK` (``--quick``, ``make demo``) runs
-experiments 4 and 8 on 1000 s records, the 500/1000/1500 s sensitivity points and smaller
+experiments 4 and 8 on 1000 s records, the 400/700/1000 s sensitivity points and smaller
 training budgets, in about five minutes.
 """
 
@@ -126,7 +126,7 @@ QUICK_BUDGET: dict[str, dict[str, Any]] = {
 }
 
 FULL = StudyConfig(budget=FULL_BUDGET)
-QUICK = StudyConfig(experiments=(4, 8), record_seconds=1000.0, sensitivity_seconds=(500.0, 1000.0, 1500.0),
+QUICK = StudyConfig(experiments=(4, 8), record_seconds=1000.0, sensitivity_seconds=(400.0, 700.0, 1000.0),
                     budget=QUICK_BUDGET, quick=True)
 
 
