@@ -33,7 +33,7 @@ test-slow: $(STAMP)
 
 # demo: a simulator manoeuvre, then the seed paper's study in its quick form (experiments 4 and 8
 # on 1000 s records, 5 models, the 400/700/1000 s sensitivity points: collect, train, free-run,
-# report), about 5 minutes on 2 cores. demo-out/ is recreated each time.
+# report), about 3 minutes on 2 cores. demo-out/ is recreated each time.
 demo: $(STAMP)
 	rm -rf $(DEMO_OUT)
 	MPLBACKEND=Agg $(PY) examples/open_loop_manoeuvre.py --out $(DEMO_OUT)

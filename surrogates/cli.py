@@ -198,7 +198,7 @@ def add_reproduce_parser(sub) -> None:
                     "first half of each, free-run them over the whole record, run the training-size study "
                     "(500..4000 s) and write OUT/results.json, OUT/report.md and figures. The full study takes "
                     "about an hour on 2 cores; --quick (experiments 4 and 8 on 1000 s records, 400/700/1000 s "
-                    "sensitivity, smaller budgets) about 5 minutes. Every finished unit is saved as it completes; "
+                    "sensitivity, smaller budgets) about 3 minutes. Every finished unit is saved as it completes; "
                     "--resume skips them.")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--quick", action="store_true", help="the reduced study (make demo)")
@@ -206,7 +206,7 @@ def add_reproduce_parser(sub) -> None:
     p.add_argument("--resume", action="store_true", help="skip units already finished with the same settings")
     p.add_argument("--threads", type=int, default=None, help="torch threads per job (default: cores / jobs)")
     p.add_argument("--experiments", type=int, nargs="+", default=None, help="subset of experiments 1..8")
-    p.add_argument("--seeds", type=int, nargs="+", default=None, help="training seeds (default 0)")
+    p.add_argument("--seeds", type=int, nargs="+", default=None, help="training seeds of the networks (default 0); the GPs are fitted once")
     p.add_argument("--no-sensitivity", action="store_true", help="skip the training-size study")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run_reproduce)

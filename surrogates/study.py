@@ -25,7 +25,7 @@ Budgets [ours] (the paper does not give its optimiser budgets): :data:`FULL` kee
 model's own training defaults except one restart/seeded training per unit, so that the
 whole study fits the hour on two cores; :data:`QUICK` (``--quick``, ``make demo``) runs
 experiments 4 and 8 on 1000 s records, the 400/700/1000 s sensitivity points and smaller
-training budgets, in about five minutes.
+training budgets, in about three minutes.
 """
 
 from __future__ import annotations
