@@ -237,8 +237,10 @@ def write_report(results: dict[str, Any], out: "str | os.PathLike[str]") -> Path
         f"{kind.capitalize()} study: experiments {', '.join(map(str, cfg['experiments']))} on "
         f"{cfg['record_seconds']:g} s records at {cfg['sample_time']:g} s, first {cfg['train_fraction']:.0%} for training, "
         f"free run over the whole record (naive propagation, as the paper); seeds {cfg['seeds']}; "
-        f"package {cfg['package_version']}; {results['wall_seconds'] / 60:.1f} min on {results['machine'].get('cpu_count')} "
-        f"cores. Every number below is read from `results.json`; the paper's numbers are its Tables 3–5.",
+        f"package {cfg['package_version']}; {results['wall_seconds'] / 60:.1f} min of wall time in the last "
+        f"(possibly resumed) invocation on {results['machine'].get('cpu_count')} cores, "
+        f"{results.get('unit_seconds', 0.0) / 60:.1f} min of training and simulation summed over all units. "
+        f"Every number below is read from `results.json`; the paper's numbers are its Tables 3–5.",
         "",
     ]
     if cfg.get("quick"):

@@ -572,7 +572,19 @@ def collect_results(config: StudyConfig, out: Path, plan: Plan, wall_seconds: fl
                        "metrics": "free run (naive propagation) over the whole record after the 3-sample "
                                   "initialisation window; normalised units (training-half min-max scaling to "
                                   "[-1, 1]) at the top level, physical units under 'physical'"},
-            "machine": machine_info(), "wall_seconds": wall_seconds}
+            "machine": machine_info(), "wall_seconds": wall_seconds,
+            "unit_seconds": _unit_seconds(out, plan)}
+
+
+def _unit_seconds(out: Path, plan: Plan) -> float:
+    """Training + simulation seconds summed over every finished unit (whatever invocation ran
+    it; ``wall_seconds`` covers only the last, possibly resumed, invocation)."""
+    total = 0.0
+    for u in plan.units:
+        r = read_result(out, u) or {}
+        total += (r.get("train_seconds") or 0.0) + (r.get("simulate_seconds") or 0.0) + \
+            ((r.get("taylor") or {}).get("simulate_seconds") or 0.0)
+    return total
 
 
 def _averages(experiments: list[dict[str, Any]], models: Sequence[str]) -> dict[str, Any]:
