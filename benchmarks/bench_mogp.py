@@ -78,8 +78,9 @@ def main(argv: "list[str] | None" = None) -> dict:
 
     m = models["mogp"]
     X, _ = regressors(data, m.narx, m.scaler)
-    x1 = X[400:401]
-    xs = np.repeat(X[400:401], 256, axis=0) + 0.01 * np.random.default_rng(0).normal(size=(256, X.shape[1]))
+    k = min(400, len(X) - 1)  # a validation-half row at paper size; the last row of a --quick record
+    x1 = X[k:k + 1]
+    xs = np.repeat(x1, 256, axis=0) + 0.01 * np.random.default_rng(0).normal(size=(256, X.shape[1]))
     t0 = time.perf_counter()
     run_naive = simulate(m, data, "naive")
     naive_total = time.perf_counter() - t0
