@@ -23,28 +23,17 @@ import argparse
 import json
 import os
 import platform
-import statistics
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
+from timing import median_time
 
 
 def log(msg: str) -> None:
     print(f"[bench_surrogate {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
-
-
-def median_time(fn, repeats: int, warmup: int = 2) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def cached_models(model_dir: Path) -> tuple[Path, Path, Path]:
@@ -90,7 +79,7 @@ def env_step_time(model_dir: Path, repeats: int, **kwargs) -> float:
         if i[0] % 50 == 0:  # stay near the training data
             env.reset()
 
-    return median_time(step, repeats)
+    return median_time(step, repeats, warmup=2)
 
 
 def profile_single_point(model_dir: Path, data_file: Path, repeats: int) -> dict:
@@ -105,10 +94,10 @@ def profile_single_point(model_dir: Path, data_file: Path, repeats: int) -> dict
     x = torch.as_tensor(X[700:701])
     D, N = 6, model.X.shape[1]
     rhs = torch.randn(D * N, D, dtype=torch.float64)
-    kernel = median_time(lambda: fast._exp_blocks(x), repeats)
-    solve = median_time(lambda: torch.linalg.solve_triangular(model.L, rhs, upper=False), repeats)
-    total = median_time(lambda: fast.predict(x), repeats)
-    model_total = median_time(lambda: model.predict(x), repeats)
+    kernel = median_time(lambda: fast._exp_blocks(x), repeats, warmup=2)
+    solve = median_time(lambda: torch.linalg.solve_triangular(model.L, rhs, upper=False), repeats, warmup=2)
+    total = median_time(lambda: fast.predict(x), repeats, warmup=2)
+    model_total = median_time(lambda: model.predict(x), repeats, warmup=2)
     diff = max(float((fast.predict(X[600:664])[k] - model.predict(X[600:664])[k]).abs().max())
                for k in ("mean", "cov_y"))
     jac = float((fast.mean_jacobian(X[600:632]) - model.mean_jacobian(X[600:632])).abs().max())
