@@ -10,6 +10,11 @@ first half for training (664 NARX rows x 6 outputs = 3984 stacked targets, 27 re
   covariances batched), and one 256-particle Monte Carlo step; medians of repeats.
 - ``quality``: free-run over the whole record, metrics on the validation half (and whole
   record) for naive, Taylor and Monte Carlo propagation; MOGP vs independent GP NLPD.
+- ``calibration``: why the validation band is narrow. Per output, one-step (teacher-forced)
+  mean z^2 = (y - mu)^2 / var_y and +-2 sigma coverage on the validation half, against the same
+  on a temporal hold-out *inside* the training half (the GP conditioned on its first 75 % with
+  the trained hyperparameters, tested on the last 25 %); and the fraction of validation
+  commands outside the training range (scaled |c| > 1).
 
 Run: ``python benchmarks/bench_mogp.py [--quick] [--particles 100] [--out FILE]``.
 """
@@ -29,6 +34,33 @@ from timing import median_time
 
 def log(msg: str) -> None:
     print(f"[bench_mogp {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def one_step_calibration(model, data, holdout: float = 0.25) -> dict:
+    """One-step z^2 and coverage on the validation half and on a temporal hold-out inside the
+    training half (see the module docstring); the validation commands' range."""
+    from surrogates.mogp import MOGP
+    from surrogates.narx import N_OUT, regressors
+
+    X, Y = regressors(data, model.narx, model.scaler)
+    half = len(X) // 2  # the NARX rows of the validation half follow the training rows
+
+    def scores(m, Xs, Ys) -> dict:
+        p = m.predict(Xs)
+        z2 = (Ys - p["mean"].numpy()) ** 2 / p["var_y"].numpy()
+        return {"mean_z2": z2.mean(0).tolist(), "median_z2": np.median(z2, 0).tolist(),
+                "coverage_2sigma": (z2 <= 4.0).mean(0).tolist()}
+
+    Xt, Yt = model.X_full.numpy(), model.Y.numpy()
+    k = int(round((1.0 - holdout) * len(Xt)))
+    inner = MOGP(model.config)
+    inner.scaler, inner.hyper = model.scaler, model.hyper
+    inner._set_data(Xt[:k], Yt[:k])
+    inner._precompute()
+    cmd = X[half:, N_OUT * model.narx.output_lags:][:, :3]  # the newest command of each regressor
+    return {"validation": scores(model, X[half:], Y[half:]),
+            "training_holdout": {"conditioned_rows": k, **scores(inner, Xt[k:], Yt[k:])},
+            "validation_commands_outside_training_range": (np.abs(cmd) > 1.0).mean(0).tolist()}
 
 
 def main(argv: "list[str] | None" = None) -> dict:
@@ -80,6 +112,7 @@ def main(argv: "list[str] | None" = None) -> dict:
         "predict_mean_one_point_ms": 1e3 * median_time(lambda: m.predict_mean(x1), 15),
         "naive_free_run_amortised_ms_per_step": 1e3 * naive_total / steps,
         "mc_256_particles_step_ms": 1e3 * median_time(lambda: m.predict(xs), 3),
+        "mc_256_particles_step_ms_pitc": 1e3 * median_time(lambda: models["mogp_pitc"].predict(xs), 15),
         "sparse_predict_one_point_full_cov_ms": 1e3 * median_time(lambda: models["mogp_pitc"].predict(x1), 15),
         "bars_ms": {"one_step_with_variance_exact": 2.0, "mc_256_step": 20.0},
     }
@@ -99,6 +132,7 @@ def main(argv: "list[str] | None" = None) -> dict:
     quality["press_loo"] = {name: models[name].press_loo().tolist() for name in ("mogp", "independent_gp")}
     quality["bars"] = {"coverage_2sigma_validation": [0.85, 0.99], "mogp_nlpd_better_than_independent": True}
     result["quality"] = quality
+    result["calibration"] = {name: one_step_calibration(models[name], data) for name in ("mogp", "independent_gp")}
     text = json.dumps(result, indent=2)
     print(text)
     if args.out:

@@ -6,15 +6,17 @@ trained once and cached in ``--model-dir`` (about 100-160 s on 2 cores); a spars
 (200 inducing points) is cached beside it for comparison.
 
 - ``step``: median wall time of one ``Remus100Surrogate-v0`` step *with variance* (full 6x6
-  covariance in ``info``), naive propagation, through the cached fast predictor
-  (:mod:`surrogates.fast_gp`) and through the model's own ``predict`` (``fast=False``); Taylor
-  and Monte Carlo (32 particles) steps; the same for the PITC model. Bar: <= 2 ms (exact).
+  covariance in ``info``), naive propagation, through the model's prediction engine
+  (:mod:`surrogates.exact_predictor`), with ``--threads`` and with one thread, and through
+  the general block code (``MOGP._use_engine = False``); Taylor and Monte Carlo (32 particles)
+  steps; the same for the PITC model. Bar: <= 2 ms (exact).
 - ``profile``: where one exact single-point prediction spends its time: kernel blocks, the
-  triangular solve with the 3984 x 3984 Cholesky factor, the rest.
+  product with the panels of L^-1 (against a triangular solve with the 3984 x 3984 Cholesky
+  factor), the rest.
 - ``rollout``: :func:`surrogates.rollout.rollout` of 256 candidates x 20 steps: means only
   (``variance=False``, what the CEM planner uses) and with the naive variance. Bar: <= 0.5 s.
 
-Run: ``python benchmarks/bench_surrogate.py --model-dir bench-out/surrogate [--threads 1] [--quick] [--out FILE]``.
+Run: ``python benchmarks/bench_surrogate.py --model-dir bench-out/surrogate [--threads 2] [--quick] [--out FILE]``.
 """
 
 from __future__ import annotations
@@ -62,12 +64,13 @@ def cached_models(model_dir: Path) -> tuple[Path, Path, Path]:
     return exact, pitc, files[0]
 
 
-def env_step_time(model_dir: Path, repeats: int, **kwargs) -> float:
+def env_step_time(model: "Path | object", repeats: int, **kwargs) -> float:
     import gymnasium as gym
 
     import surrogates  # noqa: F401
 
-    env = gym.make("Remus100Surrogate-v0", model=str(model_dir), max_episode_steps=-1, **kwargs)
+    model = str(model) if isinstance(model, Path) else model
+    env = gym.make("Remus100Surrogate-v0", model=model, max_episode_steps=-1, **kwargs)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
     actions = np.column_stack([rng.uniform(0.3, 0.7, 4096), rng.uniform(-0.3, 0.3, (4096, 2))])
@@ -84,29 +87,46 @@ def env_step_time(model_dir: Path, repeats: int, **kwargs) -> float:
 
 def profile_single_point(model_dir: Path, data_file: Path, repeats: int) -> dict:
     from remus_env.dataset import load_dataset
-    from surrogates.fast_gp import fast_predictor
     from surrogates.narx import regressors
     from surrogates.persistence import load
 
     model = load(model_dir)
-    fast = fast_predictor(model)
+    t0 = time.perf_counter()
+    engine = model._exact_engine()
+    build = time.perf_counter() - t0
     X, _ = regressors(load_dataset(data_file), model.narx, model.scaler)
     x = torch.as_tensor(X[700:701])
     D, N = 6, model.X.shape[1]
     rhs = torch.randn(D * N, D, dtype=torch.float64)
-    kernel = median_time(lambda: fast._exp_blocks(x), repeats, warmup=2)
+    kernel = median_time(lambda: engine._exp_blocks(x), repeats, warmup=2)
+    panels = median_time(lambda: engine._solve(rhs), repeats, warmup=2)
     solve = median_time(lambda: torch.linalg.solve_triangular(model.L, rhs, upper=False), repeats, warmup=2)
-    total = median_time(lambda: fast.predict(x), repeats, warmup=2)
-    model_total = median_time(lambda: model.predict(x), repeats, warmup=2)
-    diff = max(float((fast.predict(X[600:664])[k] - model.predict(X[600:664])[k]).abs().max())
-               for k in ("mean", "cov_y"))
-    jac = float((fast.mean_jacobian(X[600:632]) - model.mean_jacobian(X[600:632])).abs().max())
+    total = median_time(lambda: model.predict(x), repeats, warmup=2)
+    ours = [model.predict(X[600:664]), model.mean_jacobian(X[600:632])]
+    model._use_engine = False
+    blocks_total = median_time(lambda: model.predict(x), repeats, warmup=2)
+    theirs = [model.predict(X[600:664]), model.mean_jacobian(X[600:632])]
+    cov_scale = float(theirs[0]["var_f"].min())
     return {"stacked_n": D * N, "cholesky_MB": model.L.numel() * 8 / 1e6,
-            "fast_predict_ms": 1e3 * total, "model_predict_ms": 1e3 * model_total,
-            "kernel_blocks_ms": 1e3 * kernel, "triangular_solve_ms": 1e3 * solve,
-            "other_ms": 1e3 * max(0.0, total - kernel - solve),
-            "solve_GBps": model.L.numel() * 8 / 2 / solve / 1e9,
-            "max_abs_diff_fast_vs_model": {"mean_cov": diff, "jacobian": jac}}
+            "engine_build_s": build, "panels_MB": sum(p.numel() for _, _, p in engine.panels) * 8 / 1e6,
+            "predict_ms": 1e3 * total, "block_code_predict_ms": 1e3 * blocks_total,
+            "kernel_blocks_ms": 1e3 * kernel, "panel_product_ms": 1e3 * panels,
+            "triangular_solve_ms": 1e3 * solve, "other_ms": 1e3 * max(0.0, total - kernel - panels),
+            "max_abs_diff_engine_vs_block_code": {
+                "mean": float((ours[0]["mean"] - theirs[0]["mean"]).abs().max()),
+                "var_f_relative": float(((ours[0]["var_f"] - theirs[0]["var_f"]) / theirs[0]["var_f"]).abs().max()),
+                "cov_f": float((ours[0]["cov_f"] - theirs[0]["cov_f"]).abs().max()),
+                "smallest_var_f": cov_scale,
+                "jacobian": float((ours[1] - theirs[1]).abs().max())}}
+
+
+def block_code_model(model_dir: Path):
+    """The saved model, predicting through the general block code instead of its engine."""
+    from surrogates.persistence import load
+
+    model = load(model_dir)
+    model._use_engine = False
+    return model
 
 
 def rollout_time(model_dir: Path, repeats: int, variance: bool, B: int = 256, T: int = 20) -> float:
@@ -123,7 +143,7 @@ def rollout_time(model_dir: Path, repeats: int, variance: bool, B: int = 256, T:
 def main(argv: "list[str] | None" = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--model-dir", default="bench-out/surrogate", help="cache of the trained models and data")
-    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1)")
+    parser.add_argument("--threads", type=int, default=2, help="torch intra-op threads (default 2: the cores of these machines)")
     parser.add_argument("--repeats", type=int, default=50, help="timed env steps per measurement")
     parser.add_argument("--out", default=None, help="also write the JSON here")
     parser.add_argument("--quick", action="store_true", help="10 repeats, no exact rollout with variance (~10 s)")
@@ -140,13 +160,16 @@ def main(argv: "list[str] | None" = None) -> dict:
     log("env steps")
     step = {
         "exact_naive_ms": 1e3 * env_step_time(exact, r),
-        "exact_naive_model_predict_ms": 1e3 * env_step_time(exact, r, fast=False),
+        "exact_naive_block_code_ms": 1e3 * env_step_time(block_code_model(exact), r),
         "exact_taylor_ms": 1e3 * env_step_time(exact, r, propagation="taylor"),
         "exact_mc32_ms": 1e3 * env_step_time(exact, max(5, r // 5), propagation="mc", particles=32),
         "pitc_naive_ms": 1e3 * env_step_time(pitc, r),
         "pitc_mc32_ms": 1e3 * env_step_time(pitc, r, propagation="mc", particles=32),
         "bar_ms": 2.0,
     }
+    torch.set_num_threads(1)
+    step["exact_naive_1thread_ms"] = 1e3 * env_step_time(exact, r)
+    torch.set_num_threads(args.threads)
     step["exact_meets_bar"] = step["exact_naive_ms"] <= step["bar_ms"]
     result["step"] = step
     log(f"step: {step}")

@@ -16,7 +16,10 @@ random restarts; (2) the coupled model from the best stage-1 solution. The gradi
 W trick: autograd only traverses the kernel construction, never the Cholesky.
 
 Prediction (section 7.1): mean K_* alpha, latent covariance k_** - V^T V with V = L^-1 K_*^T,
-and the observation covariance adding the noise; all D x D per point.
+and the observation covariance adding the noise; all D x D per point. Exact models with the
+``"all"`` layout predict through the cached engine of :mod:`surrogates.exact_predictor`
+(explicit L^-1 in panels); the general block code below serves the others and is the
+reference the engine is tested against.
 
 Leave-one-out (section 7.2): with P = K_y^-1 (exact models), per time step i the block
 residuals r_-i = P_BB^-1 [P y]_B and covariances P_BB^-1.
@@ -24,6 +27,9 @@ residuals r_-i = P_BB^-1 [P y]_B and covariances P_BB^-1.
 Sparse (section 8): inducing points Z on the latent of the gg kernel (SE latent with widths
 lu): K_fu, K_uu in the same standardised scaling, PITC (block-diagonal correction per output)
 or FITC (diagonal), Woodbury marginal likelihood, predictive mean K_*u A^-1 K_uf Sigma'^-1 y.
+Sparse training uses the whitened Woodbury form (B = I + V Sigma'^-1 V^T, V = L_uu^-1 K_uf) with a
+hand-derived gradient (the sparse analogue of the W trick, :meth:`MOGP._nll_sparse_w`); PITC first
+fits the independent GPs that its exact diagonal blocks are (:meth:`MOGP._sparse_start`).
 """
 
 from __future__ import annotations
@@ -38,11 +44,30 @@ import torch
 
 from remus_env.dataset import Dataset
 
+from .exact_predictor import ExactPredictor
 from .kernels import (Hyper, _sqdist as _sq, assemble, assemble_symmetric, components, cross_blocks, mean_jacobian,
                       pair_blocks, prior_cov, upper_pairs)
 from .narx import N_OUT, VELOCITY_NAMES, VELOCITY_UNITS, NARXConfig, Scaler, training_data
 
 LOG_2PI = math.log(2.0 * math.pi)
+
+
+def _one_blas_thread():
+    """Context: numpy's and scipy's OpenBLAS limited to one thread (no-op without threadpoolctl).
+
+    scipy's L-BFGS-B calls OpenBLAS between objective evaluations; its threads then busy-wait
+    and take the 2 cores from torch's OpenMP threads. Measured on sparse training at paper size
+    (2 cores, torch 2 threads): stage-1 evaluations 57 -> 22 ms, PITC evaluations 290 -> 230 ms.
+    torch's own BLAS (MKL, linked into libtorch) is not affected."""
+    import scipy.optimize  # noqa: F401  (load scipy's OpenBLAS first: only loaded libraries are limited)
+
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover
+        import contextlib
+
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 class CholeskyError(RuntimeError):
@@ -116,7 +141,8 @@ class MOGPConfig:
         (median heuristic), the others perturbed at random. Default 1 [ours]: at paper size each
         extra start costs 20-30 s of training; ``remus reproduce`` uses one
     :param max_iter: L-BFGS-B iterations of the coupled stage
-    :param max_iter_independent: L-BFGS-B iterations per restart of the uncoupled stage
+    :param max_iter_independent: L-BFGS-B iterations per restart of the uncoupled stage (exact
+        and PITC; 0 skips it for PITC)
     :param noise_floor: lower bound of the noise variances (scaled units)
     :param seed: seed of the restarts and the inducing-point selection
     """
@@ -163,6 +189,9 @@ class MOGP:
     """
 
     kind = "mogp"
+    #: predict exact "all"-layout models through :class:`~surrogates.exact_predictor.ExactPredictor`
+    #: (False: the general block code, which the tests compare it with)
+    _use_engine = True
 
     def __init__(self, config: "MOGPConfig | None" = None) -> None:
         self.config = config or MOGPConfig()
@@ -332,25 +361,223 @@ class MOGP:
         return total
 
     def _nll_sparse(self, h: Hyper, Z: torch.Tensor) -> torch.Tensor:
-        """PITC/FITC negative log marginal likelihood (Woodbury form, section 8.2); autograd."""
+        """PITC/FITC negative log marginal likelihood (Woodbury form, section 8.2), plain autograd:
+        the reference for :meth:`_nll_sparse_w`, which training uses.
+
+        Whitened: with V = L_uu^-1 K_uf and B = I + V Sigma'^-1 V^T (= L_uu^-1 A L_uu^-T),
+        log|K~| = log|Sigma'| + log|B| and y^T K~^-1 y = y^T Sigma'^-1 y - |L_B^-1 V Sigma'^-1 y|^2.
+        B is far better conditioned than A = K_uu + K_uf Sigma'^-1 K_fu, whose relative jitter
+        (1e-8 of a diagonal of order 1e5 at paper size) swamped K_uu's small eigenvalues and moved
+        the NLL by hundreds of nats."""
         Kfu, Kuu, Luu, solve, logdet = self._sparse_factors(h, Z)
         Sy = solve(self.y)
-        A = Kuu + Kfu.T @ solve(Kfu)
-        LA = _differentiable_cholesky(A, "A")
-        b = Kfu.T @ Sy
-        c = torch.cholesky_solve(b[:, None], LA)[:, 0]
-        logdet = logdet + 2.0 * torch.log(LA.diagonal()).sum() - 2.0 * torch.log(Luu.diagonal()).sum()
-        return 0.5 * self.y.numel() * LOG_2PI + 0.5 * (logdet + self.y @ Sy - b @ c)
+        V = torch.linalg.solve_triangular(Luu, Kfu.T, upper=False)
+        B = V @ solve(V.T) + torch.eye(V.shape[0], dtype=V.dtype)
+        LB = _differentiable_cholesky(B, "B")
+        c = torch.linalg.solve_triangular(LB, (V @ Sy)[:, None], upper=False)
+        logdet = logdet + 2.0 * torch.log(LB.diagonal()).sum()
+        return 0.5 * self.y.numel() * LOG_2PI + 0.5 * (logdet + self.y @ Sy - c.square().sum())
+
+    def _nll_sparse_w(self, h: Hyper, Z: torch.Tensor, need_grad: bool = True) -> float:
+        """PITC/FITC NLL with a hand-derived gradient: the sparse analogue of the W trick.
+
+        Whitened Woodbury form: V = L_uu^-1 K_uf (QM x n), so Q = K_fu K_uu^-1 K_uf = V^T V and
+        K~ = V^T V + Lam with Lam = bd(K_ff - Q) + Sigma (bd: the diagonal blocks for PITC, the
+        diagonal for FITC). With B = I + V Lam^-1 V^T (eigenvalues >= 1; far better conditioned
+        than A = K_uu + K_uf Lam^-1 K_fu, measured cond 6e4 against 1e12-1e14 at paper size):
+
+            log|K~| = log|Lam| + log|B|,   y^T K~^-1 y = y^T Lam^-1 y - |L_B^-1 V Lam^-1 y|^2.
+
+        Gradient, with W = K~^-1 - alpha alpha^T and R = W - bd(W):
+
+            dNLL = sum(R V^T L_uu^-1 * dK_fu) - 1/2 sum(L_uu^-T V R V^T L_uu^-1 * dK_uu)
+                   + 1/2 sum(bd(W) * dK_ff) + 1/2 sum_d tr(W_dd) dsigma_d^2
+
+        where W V^T = Lam^-1 V^T B^-1 - alpha (V alpha)^T and, per output block,
+        W_dd V_d^T = Lam_d^-1 V_d^T (I - B^-1 V_d Lam_d^-1 V_d^T) - alpha_d (V_d alpha_d)^T: no n x n
+        matrix; PITC forms W_dd = Lam_d^-1 - Lam_d^-1 V_d^T B^-1 V_d Lam_d^-1 - alpha_d alpha_d^T
+        (N x N) for dK_ff. The weights G on the kernel matrices are contracted with the analytic
+        derivatives of the SE blocks, sum(G * dK) = sum(G * E) dP + P / (2 C_j^2) sum(G * E * tau_j^2) dC_j
+        with sum(H tau_j^2) = sum_i x_ij^2 (H 1)_i + sum_m z_mj^2 (1^T H)_m - 2 x_j^T H z_j, so
+        autograd only sees the small prefactor / squared-width tensors and K_uu: no Cholesky,
+        solve or N x N element-wise op is taped. If ``need_grad``, gradients accumulate in
+        ``h``'s leaves; returns the NLL.
+        """
+        D, N, p = self.X.shape
+        n = D * N
+        X = self.X
+        pitc = self.config.inference == "pitc"
+        fu = self._kfu_params(h)  # [(prefactor (D,), C (D, p))] per latent, tracked
+        comps = components(h, coupled=True)  # K_ff components, tracked
+        Kuu = self._Kuu(h, Z)  # (QM, QM), tracked (small)
+        idx = torch.arange(D)
+        with torch.no_grad():
+            y = self.y
+            Efu = []
+            for q, (coef, C) in enumerate(fu):
+                sc = torch.rsqrt(C.detach())[:, None, :]
+                Efu.append(torch.exp(-0.5 * _sq(X * sc, Z[q][None] * sc)))  # (D, N, M)
+            Kfu_ = [(coef.detach()[:, None, None] * E).reshape(n, -1) for (coef, _), E in zip(fu, Efu)]
+            Kfu_ = Kfu_[0] if len(Kfu_) == 1 else torch.cat(Kfu_, 1)
+            M = Kfu_.shape[1]
+            Luu, _ = robust_cholesky(Kuu.detach().clone(), name="K_uu")
+            V = torch.linalg.solve_triangular(Luu, Kfu_.T, upper=False)  # (M, n): Q = V^T V
+            if pitc:
+                Eff, Lam = self._diag_blocks(X, comps)
+                Vd = V.reshape(M, D, N).transpose(0, 1)  # (D, M, N)
+                Lam.baddbmm_(Vd.transpose(1, 2), Vd, alpha=-1.0)  # K_ff,dd - Q_dd
+                Lam.diagonal(dim1=1, dim2=2).add_(h.noise.detach()[:, None])
+                for d in range(D):
+                    Lam[d] = robust_cholesky(Lam[d], name=f"Sigma'[{d}]")[0]
+                Ls, Lam = Lam, None  # (D, N, N) Cholesky factors of the Lam_d
+                logdet_lam = 2.0 * torch.log(Ls.diagonal(dim1=1, dim2=2)).sum()
+                # Lam_d^-1 [I, V_d^T, y_d] in one batched solve (see _chol_inverse for why no potri)
+                R = torch.cholesky_solve(torch.cat([torch.eye(N, dtype=y.dtype).expand(D, N, N), Vd.transpose(1, 2),
+                                                    y.reshape(D, N, 1)], 2), Ls)
+                del Ls
+                Li, LVd = R[:, :, :N], R[:, :, N:N + M]  # Lam_d^-1, Lam_d^-1 V_d^T (D, N, M)
+                LV = LVd.reshape(n, M)
+                Sy = R[:, :, -1].reshape(n)
+            else:
+                lam_raw = prior_cov(comps).detach().diagonal().repeat_interleave(N) - (V * V).sum(0)
+                mask = (lam_raw > 0).to(y.dtype)  # where clamped, Lam_ii = noise: no gradient into K_ff, Q
+                lam = lam_raw.clamp_min(0.0) + h.noise.detach().repeat_interleave(N)
+                logdet_lam = torch.log(lam).sum()
+                LV = V.T / lam[:, None]
+                Sy = y / lam
+            Bm = V @ LV
+            Bm.diagonal().add_(1.0)
+            LB, _ = robust_cholesky(Bm, name="B")
+            c = torch.linalg.solve_triangular(LB, (V @ Sy)[:, None], upper=False)  # L_B^-1 V Lam^-1 y
+            logdet = logdet_lam + 2.0 * torch.log(LB.diagonal()).sum()
+            nll = 0.5 * n * LOG_2PI + 0.5 * (logdet + y @ Sy - c.square().sum())
+            if not need_grad:
+                return float(nll)
+            alpha = Sy - LV @ torch.linalg.solve_triangular(LB.T, c, upper=True)[:, 0]  # K~^-1 y
+            Bi = self._chol_inverse(LB)
+            LVBi = LV @ Bi
+            Va = V @ alpha
+            Rv = LVBi - torch.outer(alpha, Va)  # W V^T
+            if pitc:
+                ad = alpha.reshape(D, N)
+                LVBid = LVBi.reshape(D, N, M)
+                T = Vd @ LVd  # (D, M, M): V_d Lam_d^-1 V_d^T
+                WbdV = LVd - LVBid @ T - ad[:, :, None] * (Vd @ ad[:, :, None]).transpose(1, 2)  # W_dd V_d^T
+                Rv -= WbdV.reshape(n, M)
+                Wdd = Li.baddbmm_(torch.cat([LVBid, ad[:, :, None]], 2),
+                                  torch.cat([LVd, ad[:, :, None]], 2).transpose(1, 2), alpha=-1.0)  # (D, N, N): W_dd
+                g_noise = 0.5 * Wdd.diagonal(dim1=1, dim2=2).sum(-1)
+                g_ff = self._diag_block_weights(X, comps, Eff, Wdd)
+                del Eff, Wdd, Li, R
+            else:
+                w = 1.0 / lam - (LVBi * LV).sum(1) - alpha * alpha  # diag(W)
+                Rv -= (mask * w)[:, None] * V.T
+                g_noise = 0.5 * w.reshape(D, N).sum(1)
+                g_kss = 0.5 * (mask * w).reshape(D, N).sum(1)
+            RBt = torch.linalg.solve_triangular(Luu.T, Rv.T, upper=True).T  # R K_fu K_uu^-1 = Rv L_uu^-1
+            VR = torch.linalg.solve_triangular(Luu.T, V @ Rv, upper=True)  # L_uu^-T V R V^T
+            G_uu = torch.linalg.solve_triangular(Luu.T, VR.T, upper=True)  # L_uu^-T V R V^T L_uu^-1 (symmetric)
+            G_uu = -0.25 * (G_uu + G_uu.T)
+            Mq = M // len(fu)
+            g_fu = []  # (dNLL/dprefactor (D,), dNLL/dC (D, p)) per latent
+            for q, ((coef, C), E) in enumerate(zip(fu, Efu)):
+                H = E.mul_(RBt[:, q * Mq:(q + 1) * Mq].reshape(D, N, Mq))  # G_fu * E
+                Zq = Z[q]
+                tau2 = (X * X * H.sum(2)[:, :, None]).sum(1) + H.sum(1) @ (Zq * Zq) - 2.0 * (X * (H @ Zq)).sum(1)
+                g_fu.append((H.sum((1, 2)), 0.5 * coef.detach()[:, None] * tau2 / C.detach() ** 2))
+        s = (G_uu * Kuu).sum() + (g_noise * h.noise).sum()
+        for (coef, C), (g_c, g_C) in zip(fu, g_fu):
+            s = s + (g_c * coef).sum() + (g_C * C).sum()
+        if pitc:
+            for (C, Pm), (g_P, g_C) in zip(comps, g_ff):
+                s = s + (g_P * Pm[idx, idx]).sum() + (g_C * C[idx, idx]).sum()
+        else:
+            s = s + (g_kss * prior_cov(comps).diagonal()).sum()
+        if s.requires_grad:
+            s.backward()
+        return float(nll)
+
+    @staticmethod
+    def _diag_blocks(X: torch.Tensor, comps: list) -> tuple[list[torch.Tensor], torch.Tensor]:
+        """SE factors E (D, N, N) of the diagonal blocks k_dd(X_d, X_d) per component, and the
+        blocks sum_c P_dd E (D, N, N); no autograd."""
+        idx = torch.arange(X.shape[0])
+        Eff, K = [], None
+        with torch.no_grad():
+            for C, Pm in comps:
+                sc = torch.rsqrt(C.detach()[idx, idx])[:, None, :]
+                E = torch.exp(-0.5 * _sq(X * sc, X * sc))
+                Eff.append(E)
+                blk = Pm.detach()[idx, idx][:, None, None] * E
+                K = blk if K is None else K + blk
+        return Eff, K
+
+    @staticmethod
+    def _diag_block_weights(X: torch.Tensor, comps: list, Eff: list[torch.Tensor], W: torch.Tensor) -> list:
+        """For the weights 1/2 W (D, N, N, symmetric) on the diagonal blocks, per component
+        (dNLL/dP_dd (D,), dNLL/dC_dd (D, p)): 1/2 sum(W * E) and P / (4 C^2) sum(W * E * tau^2).
+        Overwrites the E in ``Eff``."""
+        idx = torch.arange(X.shape[0])
+        X2 = X * X
+        out = []
+        with torch.no_grad():
+            for (C, Pm), E in zip(comps, Eff):
+                H = E.mul_(W)
+                h1 = H.sum(2)  # (D, N); H is symmetric
+                tau2 = 2.0 * (X2 * h1[:, :, None]).sum(1) - 2.0 * ((H @ X) * X).sum(1)  # sum H tau_j^2 (D, p)
+                out.append((0.5 * h1.sum(1), 0.25 * Pm.detach()[idx, idx][:, None] * tau2 / C.detach()[idx, idx] ** 2))
+        return out
+
+    def _nll_independent_w(self, h: Hyper, X: torch.Tensor, Y: torch.Tensor) -> float:
+        """NLL of one exact GP per output (the uncoupled model: the diagonal blocks k_dd only) on
+        inputs X (D, N, p) and targets Y (N, D), with the W-trick gradient contracted analytically
+        as in :meth:`_nll_sparse_w` (W_d = K_d^-1 - alpha_d alpha_d^T); the first stage of sparse
+        training. With the gg kernel only C_dd = 2 l_d^2 + lu^2 enters, so it is fitted in the
+        ggwhite form (``ell_u`` None). Gradients accumulate in ``h``'s leaves; returns the NLL."""
+        D, N, _ = X.shape
+        comps = components(h, coupled=False)
+        idx = torch.arange(D)
+        with torch.no_grad():
+            Eff, K = self._diag_blocks(X, comps)
+            K.diagonal(dim1=1, dim2=2).add_(h.noise.detach()[:, None])
+            for d in range(D):
+                K[d] = robust_cholesky(K[d], name=f"K_y[{d}]")[0]
+            y = Y.T.reshape(D, N, 1)
+            R = torch.cholesky_solve(torch.cat([torch.eye(N, dtype=y.dtype).expand(D, N, N), y], 2), K)
+            alpha = R[:, :, -1]
+            nll = 0.5 * (y[:, :, 0] * alpha).sum() + torch.log(K.diagonal(dim1=1, dim2=2)).sum() + 0.5 * D * N * LOG_2PI
+            del K
+            W = R[:, :, :N].baddbmm_(alpha[:, :, None], alpha[:, None, :], alpha=-1.0)  # K_d^-1 - alpha alpha^T
+            g_noise = 0.5 * W.diagonal(dim1=1, dim2=2).sum(-1)
+            g_ff = self._diag_block_weights(X, comps, Eff, W)
+            del Eff, W, R
+        s = (g_noise * h.noise).sum()
+        for (C, Pm), (g_P, g_C) in zip(comps, g_ff):
+            s = s + (g_P * Pm[idx, idx]).sum() + (g_C * C[idx, idx]).sum()
+        if s.requires_grad:
+            s.backward()
+        return float(nll)
+
+    @staticmethod
+    def _chol_inverse(L: torch.Tensor) -> torch.Tensor:
+        """(L L^T)^-1 by ``cholesky_solve`` on the identity (triangular solves, level-3 BLAS).
+        ``torch.cholesky_inverse`` (MKL potri) is faster on an idle machine (4.8 against 8.9 ms
+        at N = 664) but was measured 100x slower (0.8 s at N = 664, 2 threads) whenever another
+        process shares the 2 cores; the solves stay at about 25 ms."""
+        return torch.cholesky_solve(torch.eye(L.shape[-1], dtype=L.dtype), L)
 
     def _sparse_factors(self, h: Hyper, Z: torch.Tensor):
-        """K_fu, K_uu, chol(K_uu), a solver for Sigma' = D + noise, and log|Sigma'|.
+        """K_fu, K_uu (with the jitter its Cholesky needed), chol(K_uu), a solver for
+        Sigma' = D + noise, and log|Sigma'|.
 
         PITC: D = blockdiag_d[K_{f_d f_d} - Q_dd] (D factorisations of N x N);
         FITC: D = diag[K_ff - Q_ff], computed without any N x N matrix (O(D N M^2)).
         """
         D, N, _ = self.X.shape
         Kff_d, Kfu, Kuu = self._sparse_blocks(h, Z, with_kff=self.config.inference == "pitc")
-        Luu = _differentiable_cholesky(Kuu, "K_uu")
+        Lj, jit = robust_cholesky(Kuu.detach().clone(), name="K_uu")
+        Kuu = Kuu + jit * torch.eye(Kuu.shape[0], dtype=Kuu.dtype)  # the matrix factorised, also used in A
+        Luu = torch.linalg.cholesky(Kuu) if Kuu.requires_grad else Lj
         V = torch.linalg.solve_triangular(Luu, Kfu.T, upper=False)  # (QM, DN): Q_ff = V^T V
         noise = h.noise.repeat_interleave(N)
         if self.config.inference == "fitc":
@@ -360,7 +587,8 @@ class MOGP:
         Vd = V.reshape(V.shape[0], D, N)
         Ls, logdet = [], 0.0
         for d in range(D):
-            Sd = Kff_d[d] - Vd[:, d].T @ Vd[:, d] + h.noise[d] * torch.eye(N)
+            # dtype: a 0-d float64 tensor times a float32 eye is float32 (rounded the noise to 3e-8)
+            Sd = Kff_d[d] - Vd[:, d].T @ Vd[:, d] + h.noise[d] * torch.eye(N, dtype=Kff_d.dtype)
             Ld = _differentiable_cholesky(Sd, f"Sigma'[{d}]")
             Ls.append(Ld)
             logdet = logdet + 2.0 * torch.log(Ld.diagonal()).sum()
@@ -375,22 +603,34 @@ class MOGP:
         """Diagonal blocks K_{f_d f_d} (D, N, N) (or None), K_fu (DN, QM), K_uu (QM, QM) (section 8.1)."""
         Kff_d = cross_blocks(self.X, self.X, components(h, coupled=True), diagonal_only=True) if with_kff else None
         Kfu = self._Kfu(self.X, h, Z)
-        Kuu = torch.block_diag(*[torch.exp(-0.5 * _sq(Z[q] / h.ell_u[q], Z[q] / h.ell_u[q])) for q in range(h.Q)])
-        return Kff_d, Kfu, Kuu
+        return Kff_d, Kfu, self._Kuu(h, Z)
+
+    @staticmethod
+    def _kfu_params(h: Hyper) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """Per latent q: the prefactors S_dq prod_j (2l^2+lu^2)^1/4 lu^1/2 / (l^2+lu^2)^1/2 (D,)
+        and the squared widths C = l^2 + lu^2 (D, p) of k_{f_d u_q}."""
+        out = []
+        for q in range(h.Q):
+            l2, lu2 = h.ell[q] ** 2, h.ell_u[q] ** 2  # (D, p), (p,)
+            C = l2 + lu2
+            logc = (0.25 * torch.log(2 * l2 + lu2) + 0.25 * torch.log(lu2) - 0.5 * torch.log(C)).sum(-1)  # (D,)
+            out.append((h.S[q] * torch.exp(logc), C))
+        return out
 
     @staticmethod
     def _Kfu(X: torch.Tensor, h: Hyper, Z: torch.Tensor) -> torch.Tensor:
         """k_{f_d u_q}(x, z) = S_dq prod_j (2l^2+lu^2)^1/4 lu^1/2 / (l^2+lu^2)^1/2 exp(-1/2 sum (x-z)^2/(l^2+lu^2))."""
         D, N, p = X.shape
         cols = []
-        for q in range(h.Q):
-            l2, lu2 = h.ell[q] ** 2, h.ell_u[q] ** 2  # (D, p), (p,)
-            C = l2 + lu2
-            logc = (0.25 * torch.log(2 * l2 + lu2) + 0.25 * torch.log(lu2) - 0.5 * torch.log(C)).sum(-1)  # (D,)
+        for q, (coef, C) in enumerate(MOGP._kfu_params(h)):
             s = torch.rsqrt(C)[:, None, :]
-            K = (h.S[q] * torch.exp(logc))[:, None, None] * torch.exp(-0.5 * _sq(X * s, Z[q][None] * s))  # (D, N, M)
+            K = coef[:, None, None] * torch.exp(-0.5 * _sq(X * s, Z[q][None] * s))  # (D, N, M)
             cols.append(K.reshape(D * N, -1))
         return torch.cat(cols, dim=1)
+
+    def _Kuu(self, h: Hyper, Z: torch.Tensor) -> torch.Tensor:
+        """K_uu (QM, QM): block-diagonal over the latents, exp(-1/2 sum (z-z')^2/lu^2)."""
+        return torch.block_diag(*[torch.exp(-0.5 * _sq(Z[q] / h.ell_u[q], Z[q] / h.ell_u[q])) for q in range(h.Q)])
 
     # ------------------------------------------------------------------ training
     def fit(self, data: "Sequence[Dataset] | tuple[np.ndarray, np.ndarray]", scaler: "Scaler | None" = None,
@@ -419,20 +659,26 @@ class MOGP:
         self.history = []
         if self.config.inference == "exact":
             best = None
-            for r in range(max(1, self.config.restarts)):
-                h0 = self.initial_hyper(rng, perturb=0.0 if r == 0 else 0.5)
-                h, nll = self._optimise(h0, coupled=False, max_iter=self.config.max_iter_independent, callback=callback)
-                if best is None or nll < best[1]:
-                    best = (h, nll)
-            h = best[0]
-            if self.config.coupled:
-                h = self._with_coupling_signs(h)
-                h, _ = self._optimise(h, coupled=True, max_iter=self.config.max_iter, callback=callback)
+            with _one_blas_thread():
+                for r in range(max(1, self.config.restarts)):
+                    h0 = self.initial_hyper(rng, perturb=0.0 if r == 0 else 0.5)
+                    h, nll = self._optimise(h0, coupled=False, max_iter=self.config.max_iter_independent,
+                                            callback=callback)
+                    if best is None or nll < best[1]:
+                        best = (h, nll)
+                h = best[0]
+                if self.config.coupled:
+                    h = self._with_coupling_signs(h)
+                    h, _ = self._optimise(h, coupled=True, max_iter=self.config.max_iter, callback=callback)
             self.hyper = h
         else:
-            self.Z = self._inducing(rng)
-            h0 = self.initial_hyper(rng)
-            self.hyper, _ = self._optimise(h0, coupled=True, max_iter=self.config.max_iter, callback=callback, sparse=True)
+            with _one_blas_thread():
+                self.Z = self._inducing(rng)
+                h0 = self.initial_hyper(rng)
+                if self.config.inference == "pitc" and self.config.max_iter_independent > 0:
+                    h0 = self._sparse_start(h0, rng, callback)
+                self.hyper, _ = self._optimise(h0, coupled=True, max_iter=self.config.max_iter, callback=callback,
+                                               sparse=True)
         self._precompute()
         self.train_seconds = time.perf_counter() - t0
         return self
@@ -465,7 +711,55 @@ class MOGP:
                     Z[m] = X[lab == m].mean(0)
         return torch.as_tensor(np.tile(Z, (self.config.Q, 1, 1)))
 
-    def _optimise(self, h0: Hyper, coupled: bool, max_iter: int, callback=None, sparse: bool = False):
+    #: sparse stage 1 fits the independent GPs on at most this many regressor rows (every k-th row)
+    _sparse_stage1_rows = 400
+    #: share of the smallest effective squared width min_d (2 l_dj^2 + lu_j^2) given to the latent
+    #: when the stage-1 (ggwhite) widths are split into smoothing and latent widths
+    _sparse_latent_share = 0.5
+
+    def _sparse_start(self, h0: Hyper, rng: np.random.Generator, callback=None) -> Hyper:
+        """Stage 1 of sparse training, the counterpart of the exact model's uncoupled stage.
+
+        The PITC covariance keeps every diagonal block exact (Q_dd + K_dd - Q_dd), so its
+        per-output marginals are those of independent GPs with the squared widths
+        C_dd = 2 l_d^2 + lu^2: fit these (ggwhite form, :meth:`_nll_independent_w`, with
+        ``restarts`` starts) on at most ``_sparse_stage1_rows`` rows, then split C_dd into
+        lu^2 = share * min_d C_dd and l_d^2 = (C_dd - lu^2) / 2 and take the coupling signs from
+        the leading eigenvector of the target covariance.
+
+        At paper size (stage 1: 117 evaluations on 332 rows, ~3 s) this start is at NLL -15697
+        (the median-heuristic start: -8049) and 40 PITC iterations reach -16014, against -15740
+        from the median heuristic (about -15918 after 300). Not used for FITC: the fitted widths
+        differ so much between outputs that the standardised K_fu nearly vanishes (its width
+        factor prod_j (2 l^2 + lu^2)^1/4 lu^1/2 / (l^2 + lu^2)^1/2 leaves max |K_fu| ~ 3e-6), and
+        FITC, whose diagonal blocks are not exact, then sits on a flat plateau (NLL +2827; L-BFGS
+        stops after 20 evaluations).
+        """
+        D, N, p = self.X.shape
+        step = max(1, math.ceil(N / self._sparse_stage1_rows))
+        Xs, Ys = self.X[:, ::step].contiguous(), self.Y[::step].contiguous()
+
+        def ggwhite(h: Hyper) -> Hyper:  # the same C_dd: lt^2 = l^2 + lu^2 / 2
+            lt = torch.sqrt(h.ell ** 2 + 0.5 * h.ell_u[:, None, :] ** 2)
+            return Hyper(lt, h.S, h.noise, None, h.ind_var, h.ind_ell)
+
+        best = None
+        for r in range(max(1, self.config.restarts)):
+            start = ggwhite(h0 if r == 0 else self.initial_hyper(rng, perturb=0.5))
+            h, nll = self._optimise(start, coupled=False, max_iter=self.config.max_iter_independent, callback=callback,
+                                    objective=lambda hh: self._nll_independent_w(hh, Xs, Ys))
+            if best is None or nll < best[1]:
+                best = (h, nll)
+        h = best[0]
+        c = 2.0 * h.ell ** 2  # (Q, D, p)
+        lu2 = self._sparse_latent_share * c.min(dim=1).values  # (Q, p)
+        ell = torch.sqrt((c - lu2[:, None, :]) / 2.0)
+        return self._with_coupling_signs(Hyper(ell, h.S, h.noise, torch.sqrt(lu2), h.ind_var, h.ind_ell))
+
+    def _optimise(self, h0: Hyper, coupled: bool, max_iter: int, callback=None, sparse: bool = False,
+                  objective: "Callable[[Hyper], float] | None" = None):
+        """L-BFGS-B from ``h0``; the objective is the exact NLL (``coupled`` or not), the sparse NLL
+        (``sparse``) or ``objective(h)`` (returns the NLL, gradients accumulated in ``h``'s leaves)."""
         from scipy.optimize import minimize
 
         specs = self._specs(h0)
@@ -479,10 +773,10 @@ class MOGP:
             t = torch.tensor(theta, dtype=torch.float64, requires_grad=True)
             h = self._unpack(t, specs, p)
             try:
-                if sparse:
-                    nll_t = self._nll_sparse(h, self.Z)
-                    nll_t.backward()
-                    nll = float(nll_t)
+                if objective is not None:
+                    nll = objective(h)
+                elif sparse:
+                    nll = self._nll_sparse_w(h, self.Z)
                 else:
                     nll = self._nll_exact(h, coupled, need_grad=True)
             except CholeskyError as e:
@@ -525,12 +819,91 @@ class MOGP:
                     self.L = torch.stack(Ls)
                     self.alpha = torch.cat([torch.cholesky_solve(self.Y[:, d:d + 1], Ls[d])[:, 0] for d in range(D)])
                     self.jitter = 0.0
+            elif self.config.inference == "pitc":
+                self._precompute_pic(h)
             else:
                 Kfu, Kuu, self.Luu, solve, _ = self._sparse_factors(h, self.Z)
-                A = Kuu + Kfu.T @ solve(Kfu)
-                self.LA, _ = robust_cholesky(A, name="A")
+                self.LA = self._chol_A(Kfu.T @ solve(Kfu))
                 self.w = torch.cholesky_solve((Kfu.T @ solve(self.y))[:, None], self.LA)[:, 0]  # A^-1 K_uf Sigma'^-1 y
                 self.jitter = 0.0
+        self._engine: "ExactPredictor | None" = None
+
+    def _precompute_pic(self, h: Hyper) -> None:
+        """PITC prediction factors, with the test point in its output's block (PIC).
+
+        PITC's blocks are the outputs: Lambda = blockdiag_d(K_{f_d f_d} - Q_dd + sigma_d^2 I).
+        The inducing-only predictor of section 8.2 (mu_* = K_*u w) treats a test value
+        f_d(x_*) as a block of its own, so only K_fu's 200 inducing points carry the data to
+        it; in 27 dimensions they do not, and that predictor misses even the training targets
+        (one-step RMSE ~0.5 on experiment 4's first half). As in the partially independent
+        conditional (PIC) of Snelson & Ghahramani (AISTATS 2007), f_d(x_*) here joins block d,
+        whose covariances with it are exact, k_dd(x_*, X), and its covariances with the other
+        blocks stay Q_*f. With e_d = k_dd(x_*, X) - Q_{*d, f_d} (nonzero in block d only),
+        C = Q_ff + Lambda and w = A^-1 K_uf Lambda^-1 y, A = K_uu + K_uf Lambda^-1 K_fu:
+
+            mu_*d      = K_{*d,u} w + e_d . beta_d,             beta = Lambda^-1 (y - K_fu w)
+            Sigma_*    = k_** - a^T C^-1 a,                     a_d = K_fu c_d + e_d,  c_d = K_uu^-1 k_{u,*d}
+            a^T C^-1 a = c^T G c + c^T H + H^T c + diag(|L_d^-1 e_d|^2) - R^T A^-1 R
+
+        with G = K_uf Lambda^-1 K_fu, H_d = (Lambda^-1 K_fu)_d^T e_d and R = G c + H (derived
+        here by Woodbury; ``tests/test_mogp.py`` checks it against the dense formulas).
+        Training (the PITC likelihood) is unchanged.
+        """
+        D, N, _ = self.X.shape
+        Kff_d, Kfu, Kuu = self._sparse_blocks(h, self.Z)
+        M = Kfu.shape[1]
+        self.Luu, jit = robust_cholesky(Kuu, name="K_uu")
+        V = torch.linalg.solve_triangular(self.Luu, Kfu.T, upper=False).reshape(M, D, N)  # Q_dd = V_d^T V_d
+        Lam = Kff_d - torch.einsum("mdi,mdj->dij", V, V) + h.noise[:, None, None] * torch.eye(N, dtype=Kfu.dtype)
+        Ls = torch.stack([robust_cholesky(Lam[d], name=f"Lambda[{d}]")[0] for d in range(D)])  # (D, N, N)
+        Kd = Kfu.reshape(D, N, M)
+        P = torch.cholesky_solve(Kd, Ls)  # Lambda_d^-1 K_{f_d u} (D, N, M)
+        G = torch.einsum("dnm,dnk->mk", Kd, P)
+        self.LA = self._chol_A(G)
+        Ly = torch.cholesky_solve(self.y.reshape(D, N, 1), Ls)[..., 0]  # Lambda^-1 y (D, N)
+        self.w = torch.cholesky_solve(torch.einsum("dnm,dn->m", Kd, Ly)[:, None], self.LA)[:, 0]
+        self.pic_beta = torch.cholesky_solve((self.y.reshape(D, N) - Kd @ self.w)[..., None], Ls)[..., 0]
+        self.pic_KufT, self.pic_P, self.pic_G, self.pic_L = Kd.transpose(1, 2).contiguous(), P, G, Ls
+        self.jitter = float(jit)
+
+    def _chol_A(self, G: torch.Tensor) -> torch.Tensor:
+        """A lower factor of A = K_uu + G (G = K_uf Sigma'^-1 K_fu), in the whitened form
+        L_uu chol(I + L_uu^-1 G L_uu^-T): A itself has condition numbers of 1e12-1e14 at paper
+        size, and a jitter large enough to factorise it swamps K_uu."""
+        W = torch.linalg.solve_triangular(self.Luu, G, upper=False)
+        W = torch.linalg.solve_triangular(self.Luu, W.T, upper=False)  # L_uu^-1 G L_uu^-T (G symmetric)
+        Bw = 0.5 * (W + W.T)
+        Bw.diagonal().add_(1.0)
+        LB, _ = robust_cholesky(Bw, name="I + L_uu^-1 G L_uu^-T")
+        return self.Luu @ LB
+
+    def _pic_terms(self, Xs: torch.Tensor, Ksu: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """c = K_uu^-1 k_u* (B, D, M), e (D, B, N) and the block mean term e_d . beta_d (B, D)."""
+        B, D, M = Ksu.shape
+        c = torch.cholesky_solve(Ksu.reshape(B * D, M).T, self.Luu).T.reshape(B, D, M)
+        own = cross_blocks(Xs, self.X, self.comps, diagonal_only=True)  # k_dd(x_*, X) (D, B, N)
+        e = torch.baddbmm(own, c.transpose(0, 1), self.pic_KufT, beta=1.0, alpha=-1.0)  # own - Q_{*d, f_d}
+        return c, e, torch.bmm(e, self.pic_beta[:, :, None])[..., 0].T
+
+    def _exact_engine(self) -> "ExactPredictor | None":
+        """The cached prediction engine, built at the first prediction, or None where it does
+        not apply (sparse inference, the ``"own"`` layout, asymmetric blocks)."""
+        if not self._use_engine:
+            return None
+        if self._engine is None and self._engine_applies():
+            self._engine = ExactPredictor(self.X[0], self.comps, self.alpha, self.L, self.kss, bool(self.config.coupled))
+        return self._engine
+
+    def _engine_applies(self) -> bool:
+        if self.config.inference != "exact" or self.narx.layout != "all":
+            return False
+        if not all(torch.equal(self.X[d], self.X[0]) for d in range(1, self.X.shape[0])):
+            return False
+        for C, P in self.comps:
+            nz = P != 0
+            if not torch.equal(P, P.T) or not torch.equal(C[nz], C.transpose(0, 1)[nz]):
+                return False
+        return True
 
     def _kstar(self, Xs: torch.Tensor) -> torch.Tensor:
         """Exact cross-covariance blocks (D, D, B, N) or diagonal (D, B, N) when uncoupled."""
@@ -543,8 +916,13 @@ class MOGP:
             raise RuntimeError("the model is not trained; call fit() or load()")
         Xs = self._inputs(X)
         D, N = Xs.shape[0], self.X.shape[1]
+        engine = self._exact_engine()
+        if engine is not None:
+            return engine.predict_mean(Xs[0])
         if self.config.inference != "exact":
             Ksu = self._Kfu(Xs, self.hyper, self.Z).reshape(D, Xs.shape[1], -1).permute(1, 0, 2)
+            if self.config.inference == "pitc":
+                return Ksu @ self.w + self._pic_terms(Xs, Ksu)[2]
             return Ksu @ self.w
         if self.config.coupled:
             return torch.einsum("debi,ei->bd", self._kstar(Xs), self.alpha.reshape(D, N))
@@ -560,10 +938,18 @@ class MOGP:
         if self.hyper is None:
             raise RuntimeError("the model is not trained; call fit() or load()")
         Xs = self._inputs(X)  # (D, B, p)
-        D, B, _ = Xs.shape
-        N = self.X.shape[1]
+        engine = self._exact_engine()
+        if engine is not None:
+            return self._package(*engine.predict(Xs[0]), full_cov)
         if self.config.inference != "exact":
             return self._predict_sparse(Xs, full_cov)
+        return self._package(*self._predict_blocks(Xs), full_cov)
+
+    def _predict_blocks(self, Xs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Exact mean (B, D) and latent covariance (B, D, D) from the general kernel blocks
+        (any layout); one triangular solve with B D right-hand sides."""
+        D, B, _ = Xs.shape
+        N = self.X.shape[1]
         if self.config.coupled:
             Ks = self._kstar(Xs)  # (D, D, B, N)
             mean = torch.einsum("debi,ei->bd", Ks, self.alpha.reshape(D, N))
@@ -576,12 +962,21 @@ class MOGP:
             V = torch.linalg.solve_triangular(self.L, Ks.transpose(1, 2), upper=False)  # (D, N, B)
             var = self.kss.diagonal()[None] - (V * V).sum(1).T
             cov_f = torch.diag_embed(var)
-        return self._package(mean, cov_f, full_cov)
+        return mean, cov_f
 
     def _predict_sparse(self, Xs: torch.Tensor, full_cov: bool) -> dict[str, torch.Tensor]:
         D, B, _ = Xs.shape
         Ksu = self._Kfu(Xs, self.hyper, self.Z).reshape(D, B, -1).permute(1, 0, 2)  # (B, D, QM)
         mean = Ksu @ self.w
+        if self.config.inference == "pitc":  # PIC (see _precompute_pic)
+            c, e, block_mean = self._pic_terms(Xs, Ksu)
+            H = torch.bmm(e, self.pic_P).transpose(0, 1)  # (Lambda^-1 K_fu)_d^T e_d (B, D, M)
+            u = torch.linalg.solve_triangular(self.pic_L, e.transpose(1, 2), upper=False)  # L_d^-1 e_d (D, N, B)
+            cG = c @ self.pic_G
+            S1 = cG @ c.transpose(1, 2) + c @ H.transpose(1, 2) + H @ c.transpose(1, 2) \
+                + torch.diag_embed((u * u).sum(1).T)
+            R = torch.linalg.solve_triangular(self.LA, (cG + H).reshape(B * D, -1).T, upper=False).T.reshape(B, D, -1)
+            return self._package(mean + block_mean, self.kss[None] - S1 + R @ R.transpose(1, 2), full_cov)
         a = torch.linalg.solve_triangular(self.Luu, Ksu.reshape(B * D, -1).T, upper=False)  # K_uu^-1/2 K_u*
         c = torch.linalg.solve_triangular(self.LA, Ksu.reshape(B * D, -1).T, upper=False)  # A^-1/2 K_u*
         a, c = a.T.reshape(B, D, -1), c.T.reshape(B, D, -1)
@@ -604,6 +999,9 @@ class MOGP:
         """d mean / d (full regressor) (B, D, 6 ny + 3 nu), analytic (exact inference only)."""
         if self.config.inference != "exact":
             raise NotImplementedError("the analytic mean Jacobian is implemented for exact inference")
+        engine = self._exact_engine()
+        if engine is not None:
+            return engine.mean_jacobian(self._inputs(X)[0])  # "all" layout: the regressor is the input
         Xs = self._inputs(X).permute(1, 0, 2)  # (B, D, p)
         D, N, _ = self.X.shape
         Jd = mean_jacobian(Xs, self.X, self.alpha.reshape(D, N), self.comps, self.config.coupled)
@@ -618,7 +1016,7 @@ class MOGP:
         with torch.no_grad():
             if self.config.inference == "exact":
                 return self._nll_exact(self.hyper, self.config.coupled, need_grad=False)
-            return float(self._nll_sparse(self.hyper, self.Z))
+            return self._nll_sparse_w(self.hyper, self.Z, need_grad=False)
 
     @torch.no_grad()
     def loo(self) -> dict[str, torch.Tensor]:

@@ -94,13 +94,10 @@ class Propagator:
     :param particles: Monte Carlo particles per run
     :param generator: ``torch.Generator`` for the Monte Carlo draws (default: seeded 0)
     :param feedback: ``"latent"`` or ``"noisy"``
-    :param predictor: object providing the prediction methods (default ``model``; e.g.
-        :func:`surrogates.fast_gp.fast_predictor` of it)
     """
 
     def __init__(self, model: Any, batch: int = 1, propagation: str = "naive", particles: int = 100,
-                 generator: "torch.Generator | None" = None, feedback: str = "latent",
-                 predictor: Any = None) -> None:
+                 generator: "torch.Generator | None" = None, feedback: str = "latent") -> None:
         if propagation not in PROPAGATIONS:
             raise ValueError(f"propagation must be one of {PROPAGATIONS}, got {propagation!r}")
         if feedback not in FEEDBACKS:
@@ -108,13 +105,12 @@ class Propagator:
         if not is_narx_model(model):
             raise ValueError(f"{type(model).__name__} is not a NARX model (needs narx, scaler and predict or one_step)")
         self.model = model
-        self.predictor = model if predictor is None else predictor
         self.variance = has_variance(model)
         if not self.variance and propagation != "naive":
             raise ValueError(f"{type(model).__name__} has no predictive variance: only propagation='naive'")
         if propagation == "mc" and int(particles) < 2:
             raise ValueError(f"Monte Carlo needs at least 2 particles, got {particles}")
-        if propagation == "taylor" and not hasattr(self.predictor, "mean_jacobian"):
+        if propagation == "taylor" and not hasattr(model, "mean_jacobian"):
             raise ValueError(f"{type(model).__name__} has no mean_jacobian: Taylor propagation is not available")
         narx = model.narx
         self.narx = narx
@@ -195,7 +191,7 @@ class Propagator:
         """Predicted mean velocities (B, 6) at regressors ``x`` (deltas added back)."""
         if not self.variance:
             return self.model.one_step(x)  # RNN1 adds the delta itself
-        return self.predictor.predict_mean(x).numpy() + (window[:, :N_OUT] if self.delta else 0.0)
+        return self.model.predict_mean(x).numpy() + (window[:, :N_OUT] if self.delta else 0.0)
 
     def _shift(self, window: np.ndarray, new: np.ndarray) -> np.ndarray:
         return np.concatenate([new, window[..., :-N_OUT]], axis=-1)
@@ -205,7 +201,7 @@ class Propagator:
         x = np.concatenate([W, cmd_part], axis=1)
         cov = None
         if self.variance and need_cov:
-            pred = self.predictor.predict(x)
+            pred = self.model.predict(x)
             mu = pred["mean"].numpy() + (W[:, :N_OUT] if self.delta else 0.0)
             cov = pred["cov_y"].numpy()
         else:
@@ -220,7 +216,7 @@ class Propagator:
         B, P = self.B, self.particles
         W = self.particle_windows  # (B, P, ns)
         x = np.concatenate([W, np.broadcast_to(cmd_part[:, None, :], (B, P, cmd_part.shape[1]))], axis=2)
-        pred = self.predictor.predict(x.reshape(B * P, -1))
+        pred = self.model.predict(x.reshape(B * P, -1))
         Sig = pred[self.key]
         Sig = 0.5 * (Sig + Sig.transpose(1, 2)) + 1e-12 * torch.eye(N_OUT, dtype=torch.float64)
         chol, info = torch.linalg.cholesky_ex(Sig)
@@ -242,8 +238,8 @@ class Propagator:
         ms, Ss = self.mean_window, self.window_cov
         ns = self.ny * N_OUT
         x = np.concatenate([ms, cmd_part], axis=1)
-        pred = self.predictor.predict(x)
-        J = self.predictor.mean_jacobian(x).numpy()[:, :, :ns]  # (B, 6, ns)
+        pred = self.model.predict(x)
+        J = self.model.mean_jacobian(x).numpy()[:, :, :ns]  # (B, 6, ns)
         if self.delta:
             J[:, :, :N_OUT] += np.eye(N_OUT)
         mu = pred["mean"].numpy() + (ms[:, :N_OUT] if self.delta else 0.0)

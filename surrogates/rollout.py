@@ -33,7 +33,6 @@ from remus_env.simulator import (BLOW_UP_PITCH, BLOW_UP_RATE, BLOW_UP_SPEED, CRU
                                  default_state)
 from remus_env.tasks import Task, make_task
 
-from .fast_gp import fast_predictor
 from .narx import COMMAND_NAMES, N_CMD, N_OUT, VELOCITY_NAMES
 from .persistence import load
 from .propagation import PROPAGATIONS, Propagator, has_variance, is_narx_model
@@ -47,13 +46,11 @@ class PreparedModel:
     """A model the surrogate can step, with what the checks found.
 
     :param model: the loaded model
-    :param predictor: what predictions go through (the cached fast path or the model)
     :param dt: sample time [s]
     :param source: directory it was loaded from, or ``None`` for an object
     """
 
     model: Any
-    predictor: Any
     dt: float
     source: "str | None"
 
@@ -81,8 +78,8 @@ def _lags_tuple(lags: Any) -> "tuple[int, int] | None":
     return values
 
 
-def prepare_model(model: Any, propagation: str = "naive", lags: Any = None, dt: "float | None" = None,
-                  fast: bool = True) -> PreparedModel:
+def prepare_model(model: Any, propagation: str = "naive", lags: Any = None,
+                  dt: "float | None" = None) -> PreparedModel:
     """Load (if a path) and check a model for stepping; raise a clear error if it cannot be used.
 
     :param model: a model directory (str / path) or an already-loaded model (or a
@@ -90,8 +87,6 @@ def prepare_model(model: Any, propagation: str = "naive", lags: Any = None, dt: 
     :param propagation: ``"naive"``, ``"mc"`` or ``"taylor"`` (checked against the model)
     :param lags: expected lags, ``ny`` or ``[ny, nu]``; None accepts the model's
     :param dt: sample time [s] for a model that does not record one (must agree if it does)
-    :param fast: predict through :func:`surrogates.fast_gp.fast_predictor` (same results to
-        rounding; much faster for exact GPs)
     :raises surrogates.persistence.ModelFileError: missing directory, another schema or version, corrupt files
     :raises ValueError: a model the surrogate cannot step (see the message)
     """
@@ -135,8 +130,7 @@ def prepare_model(model: Any, propagation: str = "naive", lags: Any = None, dt: 
     step = float(sample_time if sample_time is not None else dt)
     if not (np.isfinite(step) and step > 0):
         raise ValueError(f"{where}: sample time must be a positive number of seconds, got {step!r}")
-    predictor = fast_predictor(model) if fast and has_variance(model) else model
-    return PreparedModel(model, predictor, step, source)
+    return PreparedModel(model, step, source)
 
 
 def _check_channels(model: Any, meta: Mapping[str, Any], where: str) -> None:
@@ -274,7 +268,6 @@ class SurrogateBatch:
     :param variance: naive only: False skips the covariance (planners that need means only)
     :param lags: expected model lags (see :func:`prepare_model`)
     :param dt: sample time for models that record none
-    :param fast: use the cached fast GP predictor
     :param feedback: ``"latent"`` or ``"noisy"`` (see :mod:`surrogates.propagation`)
     :param pose_step: largest RK4 sub-step of the pose integration [s]
     """
@@ -282,9 +275,9 @@ class SurrogateBatch:
     def __init__(self, model: Any, num: int = 1, propagation: str = "naive", particles: int = 32,
                  task: "str | Task" = "free", params: Any = None, uncertainty_penalty: float = 0.0,
                  max_std: "float | None" = None, variance: bool = True, lags: Any = None,
-                 dt: "float | None" = None, fast: bool = True, feedback: str = "latent",
+                 dt: "float | None" = None, feedback: str = "latent",
                  pose_step: float = 0.1) -> None:
-        self.prepared = prepare_model(model, propagation, lags, dt, fast)
+        self.prepared = prepare_model(model, propagation, lags, dt)
         self.model = self.prepared.model
         self.scaler = self.model.scaler
         a, b = self.scaler.a, self.scaler.b  # x_scaled = a x + b (cached: the Scaler recomputes them)
@@ -305,7 +298,7 @@ class SurrogateBatch:
         self.pose_step = float(pose_step)
         self.sim = Remus100Simulator(self.num, self.dt, params=params)  # action mapping, default start
         self.task = make_task(task)
-        self.prop = Propagator(self.model, self.num, propagation, particles, None, feedback, self.prepared.predictor)
+        self.prop = Propagator(self.model, self.num, propagation, particles, None, feedback)
         narx = self.model.narx
         self.ny, self.nu = narx.output_lags, narx.input_lags
         self.state = np.tile(default_state(self.sim.params), (self.num, 1))
@@ -436,7 +429,7 @@ def rollout(model: Any, initial_states: np.ndarray, action_sequences: np.ndarray
     :param max_std: terminate candidates whose max(std_scaled) exceeds it
     :param variance: naive only: False predicts means only (fast; no variances returned)
     :param params: parameter set of the action mapping
-    :param kwargs: passed to :class:`SurrogateBatch` (``lags``, ``dt``, ``fast``, ``feedback``,
+    :param kwargs: passed to :class:`SurrogateBatch` (``lags``, ``dt``, ``feedback``,
         ``pose_step``)
     """
     actions = np.asarray(action_sequences, dtype=np.float64)

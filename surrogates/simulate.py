@@ -87,7 +87,7 @@ class FreeRun:
 
 
 def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles: int = 100,
-             seed: int = 0, feedback: str = "latent", predictor: Any = None) -> FreeRun:
+             seed: int = 0, feedback: str = "latent") -> FreeRun:
     """Free-run ``model`` over the whole of ``dataset`` with the given uncertainty propagation.
 
     :param model: a trained NARX model (MOGP) or a recurrent model (see the module docstring)
@@ -96,8 +96,6 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
     :param particles: Monte Carlo particles
     :param seed: Monte Carlo seed
     :param feedback: ``"latent"`` or ``"noisy"`` (see the module docstring)
-    :param predictor: object whose ``predict``/``predict_mean``/``mean_jacobian`` are used instead
-        of the model's (e.g. :func:`surrogates.fast_gp.fast_predictor`); default the model
     """
     if propagation not in PROPAGATIONS:
         raise ValueError(f"propagation must be one of {PROPAGATIONS}, got {propagation!r}")
@@ -122,7 +120,7 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
     mean[:L] = truth[:L]
     cov[:L] = 0.0
     gen = torch.Generator().manual_seed(int(seed)) if propagation == "mc" else None
-    prop = Propagator(model, 1, propagation, particles, gen, feedback, predictor)
+    prop = Propagator(model, 1, propagation, particles, gen, feedback)
     prop.start(np.stack([truth[L - j] for j in range(1, ny + 1)])[None],
                np.array([cmds[L - first - j] for j in range(1, nu)]).reshape(1, nu - 1, 3))
     diverged_at = None
@@ -142,10 +140,9 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
             break
     if batched_cov and inputs:
         X = np.array(inputs)
-        pred = model if predictor is None else predictor
         for i in range(0, len(X), 256):
             j = min(i + 256, len(X))
-            cov[L + i: L + j] = pred.predict(X[i:j])["cov_y"].numpy()
+            cov[L + i: L + j] = model.predict(X[i:j])["cov_y"].numpy()
     has_var = prop.variance
     run = FreeRun(dataset.t.copy(), mean, np.diagonal(cov, axis1=1, axis2=2).copy(), cov, truth, scaler, L,
                   propagation, has_var, diverged_at is not None, diverged_at,

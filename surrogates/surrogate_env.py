@@ -89,7 +89,6 @@ mean is the start velocity and the (co)variances are zero. RNN1 reports zeros.
 | ``dt`` | None | sample time for a model that records none (must agree if it does) |
 | ``params`` | None | parameter set of the action mapping and default start (as ``Remus100-v0``) |
 | ``feedback`` | ``"latent"`` | uncertainty fed back through the lags: ``"latent"`` or ``"noisy"`` |
-| ``fast`` | True | cached GP predictor (:mod:`surrogates.fast_gp`; equal to rounding) |
 | ``render_mode`` | None | ``"rgb_array"``: the picture of ``Remus100-v0`` |
 
 Errors at ``gym.make``: a missing directory, another schema or version, corrupt files
@@ -144,7 +143,6 @@ class SurrogateEnv(gym.Env):
         dt: "float | None" = None,
         params: Any = None,
         feedback: str = "latent",
-        fast: bool = True,
         render_mode: "str | None" = None,
     ) -> None:
         if model is None:
@@ -152,7 +150,7 @@ class SurrogateEnv(gym.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.batch = SurrogateBatch(model, 1, propagation, particles, task, params, uncertainty_penalty,
-                                    max_std, True, lags, dt, fast, feedback)
+                                    max_std, True, lags, dt, feedback)
         self.model = self.batch.model
         self.task = self.batch.task
         self.propagation = propagation

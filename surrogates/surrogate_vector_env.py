@@ -39,7 +39,7 @@ class SurrogateVectorEnv(VectorEnv):
     :param max_episode_steps: truncation length in steps (None: never truncate)
     :param kwargs: as :class:`~surrogates.surrogate_env.SurrogateEnv` (``model``, ``propagation``,
         ``particles``, ``task``, ``uncertainty_penalty``, ``max_std``, ``lags``, ``dt``, ``params``,
-        ``feedback``, ``fast``)
+        ``feedback``)
     """
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -59,7 +59,6 @@ class SurrogateVectorEnv(VectorEnv):
         dt: "float | None" = None,
         params: Any = None,
         feedback: str = "latent",
-        fast: bool = True,
         max_episode_steps: "int | None" = 200,
         render_mode: "str | None" = None,
     ) -> None:
@@ -69,7 +68,7 @@ class SurrogateVectorEnv(VectorEnv):
             raise ValueError("Remus100Surrogate-v0 needs model=<saved model directory> (see `remus train`)")
         self.num_envs = int(num_envs)
         self.batch = SurrogateBatch(model, self.num_envs, propagation, particles, task, params, uncertainty_penalty,
-                                    max_std, True, lags, dt, fast, feedback)
+                                    max_std, True, lags, dt, feedback)
         self.model = self.batch.model
         self.task = self.batch.task
         self.dt = self.batch.dt

@@ -416,6 +416,16 @@ def test_w_trick_gradient(coupled: bool, Q: int, gg: bool, ind: bool) -> None:
 
 
 # ----------------------------------------------------------------------------- 7. Jacobian
+def block_code_mean(m: MOGP, x: torch.Tensor) -> torch.Tensor:
+    """The predictive mean through the general block code, with autograd (the exact engine of
+    :mod:`surrogates.exact_predictor` runs without it)."""
+    m._use_engine = False
+    try:
+        return MOGP.predict_mean.__wrapped__(m, x)  # undo @torch.no_grad
+    finally:
+        del m._use_engine
+
+
 @pytest.mark.parametrize("layout,coupled,ind", [("all", True, False), ("all", False, False), ("own", True, True),
                                                 ("own", False, False)])
 def test_mean_jacobian_matches_jacrev(layout: str, coupled: bool, ind: bool) -> None:
@@ -428,13 +438,16 @@ def test_mean_jacobian_matches_jacrev(layout: str, coupled: bool, ind: bool) -> 
     h = random_hyper(rng, p, Q=2 if coupled else 1, ind=ind, lo=1.0, hi=3.0)
     m = fixed_model(X, Y, h, narx=narx, coupled=coupled)
     Xs = t64(rng.uniform(-1, 1, size=(5, narx.n_regressors)))
-    predict_mean = getattr(MOGP.predict_mean, "__wrapped__", None)  # undo @torch.no_grad
-    assert predict_mean is not None
-    J_auto = jacrev(lambda x: predict_mean(m, x))(Xs)  # (B, D, B, p_full)
+    J_auto = jacrev(lambda x: block_code_mean(m, x))(Xs)  # (B, D, B, p_full)
     J_auto = torch.stack([J_auto[b, :, b] for b in range(len(Xs))])
+    m._use_engine = False
+    J_blocks = m.mean_jacobian(Xs)
+    del m._use_engine  # the analytic Jacobians of the engine ("all" layout) and of the block code
     J = m.mean_jacobian(Xs)
-    assert J.shape == (5, D, narx.n_regressors)
-    np.testing.assert_allclose(J.numpy(), J_auto.numpy(), rtol=1e-8, atol=1e-10 * float(J_auto.abs().max()))
+    assert (m._engine is not None) == (layout == "all")
+    for jac in (J, J_blocks):
+        assert jac.shape == (5, D, narx.n_regressors)
+        np.testing.assert_allclose(jac.numpy(), J_auto.numpy(), rtol=1e-8, atol=1e-10 * float(J_auto.abs().max()))
     # and the mean itself agrees with predict()
     np.testing.assert_allclose(m.predict_mean(Xs).numpy(), m.predict(Xs)["mean"].numpy(), rtol=1e-12, atol=1e-13)
     if layout == "own":  # output d's mean does not depend on the other outputs' lags
@@ -592,7 +605,7 @@ def test_taylor_recursion_matches_reference(linear_model, feedback: str) -> None
     truth = m.scaler.scale_velocities(test.velocities)
     noise = np.diag(m.hyper.noise.numpy())
     key = "cov_f" if feedback == "latent" else "cov_y"
-    mean_fn = lambda x: MOGP.predict_mean.__wrapped__(m, x)  # noqa: E731
+    mean_fn = lambda x: block_code_mean(m, x)  # noqa: E731
     ms = np.concatenate([truth[1], truth[0]])
     Ss = np.zeros((2 * D, 2 * D))
     for k in range(2, len(test)):
@@ -654,7 +667,8 @@ def test_sparse_correction_psd() -> None:
 @pytest.mark.parametrize("inference", ["pitc", "fitc"])
 def test_sparse_matches_dense_formulas(inference: str) -> None:
     """Section 8.2: the Woodbury NLL and predictive mean/covariance equal the dense formulas with
-    Sigma_approx = Q_ff + blockdiag/diag(K_ff - Q_ff) + Sigma built explicitly here."""
+    Sigma_approx = Q_ff + blockdiag/diag(K_ff - Q_ff) + Sigma built explicitly here; for PITC
+    the test value of output d is in block d (PIC, ``MOGP._precompute_pic``)."""
     rng = np.random.default_rng(61)
     m, h, X, Y = _sparse_setup(rng, Q=2, inference=inference)
     N = len(X)
@@ -685,10 +699,14 @@ def test_sparse_matches_dense_formulas(inference: str) -> None:
     Ksu = m._Kfu(Xs_t, h, m.Z).numpy().reshape(D, 6, -1).transpose(1, 0, 2)  # (B, D, QM)
     kss = kernels.prior_cov(kernels.components(h, True)).numpy()
     Sinv = np.linalg.inv(Sigma)
+    Ks_own = kernels.cross_blocks(Xs_t, m.X, kernels.components(h, True), diagonal_only=True).numpy()  # (D, B, N)
     for b in range(6):
-        Qsf = Ksu[b] @ Kuu_inv @ Kfu.T  # (D, DN)
-        mu = Qsf @ Sinv @ y
-        cov_f = kss - Qsf @ Sinv @ Qsf.T  # K** - Q*f (Q_ff + Lambda)^-1 Q_f*
+        Ksf = Ksu[b] @ Kuu_inv @ Kfu.T  # (D, DN): Q_*f
+        if inference == "pitc":  # PIC: f_d(x_*) joins block d, where its covariances are exact
+            for d in range(D):
+                Ksf[d, d * N:(d + 1) * N] = Ks_own[d, b]
+        mu = Ksf @ Sinv @ y
+        cov_f = kss - Ksf @ Sinv @ Ksf.T  # K** - K~*f (Q_ff + Lambda)^-1 K~f*
         np.testing.assert_allclose(pred["mean"][b].numpy(), mu, rtol=1e-6, atol=1e-8)
         np.testing.assert_allclose(pred["cov_f"][b].numpy(), cov_f, rtol=1e-5, atol=1e-7)
         np.testing.assert_allclose(pred["cov_y"][b].numpy(), cov_f + np.diag(h.noise.numpy()), rtol=1e-5, atol=1e-7)
@@ -710,6 +728,95 @@ def test_sparse_with_inducing_at_training_inputs_approaches_exact(inference: str
     np.testing.assert_allclose(sparse.predict_mean(Xs).numpy(), exact.predict_mean(Xs).numpy(), atol=1e-4)
     np.testing.assert_allclose(sparse.predict(Xs)["var_y"].numpy(), exact.predict(Xs)["var_y"].numpy(), atol=1e-4)
     assert sparse.nll() == pytest.approx(exact.nll(), rel=1e-4)
+
+
+@pytest.mark.parametrize("inference,Q,ind", [("pitc", 1, False), ("pitc", 2, True), ("fitc", 1, False),
+                                             ("fitc", 2, True)])
+def test_sparse_hand_gradient(inference: str, Q: int, ind: bool) -> None:
+    """The hand-derived sparse gradient (``_nll_sparse_w``, the sparse W trick) equals plain
+    autograd through the same whitened Woodbury form's Cholesky factors (``_nll_sparse``, the
+    same jitters held constant) and central finite differences in log space."""
+    rng = np.random.default_rng(63 + Q + 2 * ind)
+    m, _, X, Y = _sparse_setup(rng, Q=Q, inference=inference)
+    h0 = random_hyper(rng, P1, Q=Q, gg=True, ind=ind, lo=0.6, hi=2.0)
+    def grads(hh: Hyper) -> dict[str, np.ndarray]:  # FITC: K_ff enters by its diagonal only, ind_ell not at all
+        return {f: np.zeros(tuple(v.shape)) if v.grad is None else v.grad.numpy().copy()
+                for f in FIELDS if (v := getattr(hh, f)) is not None}
+
+    h = _leaf_hyper(h0)
+    nll = m._nll_sparse_w(h, m.Z)
+    g_hand = grads(h)
+    ha = _leaf_hyper(h0)
+    nll_a = m._nll_sparse(ha, m.Z)
+    nll_a.backward()
+    g_auto = grads(ha)
+    assert nll == pytest.approx(float(nll_a.detach()), rel=1e-11)
+    assert m._nll_sparse_w(h0, m.Z, need_grad=False) == pytest.approx(nll, rel=1e-12)
+    for f in g_auto:
+        scale = max(np.abs(g_auto[f]).max(), 1.0)
+        np.testing.assert_allclose(g_hand[f], g_auto[f], rtol=0, atol=1e-7 * scale, err_msg=f)
+    eps = 1e-5
+    base = {f: getattr(h0, f).detach().clone() for f in FIELDS if getattr(h0, f) is not None}
+    for f, v in base.items():
+        flat = v.reshape(-1)
+        for i in rng.choice(flat.numel(), min(flat.numel(), 4), replace=False):
+            vals = []
+            for sgn in (+1, -1):
+                w = flat.clone()
+                w[i] = w[i] + sgn * eps if f == "S" else w[i] * math.exp(sgn * eps)
+                vals.append(m._nll_sparse_w(Hyper(**{**base, f: w.reshape(v.shape)}), m.Z, need_grad=False))
+            fd = (vals[0] - vals[1]) / (2 * eps)
+            an = g_hand[f].reshape(-1)[i] * (1.0 if f == "S" else float(flat[i]))  # log space
+            assert fd == pytest.approx(an, rel=1e-5, abs=1e-6 * max(1.0, np.abs(g_hand[f]).max())), (f, int(i))
+
+
+@pytest.mark.parametrize("gg,ind,Q", [(False, False, 1), (True, False, 1), (False, True, 2)])
+def test_independent_stage_objective_matches_uncoupled_exact(gg: bool, ind: bool, Q: int) -> None:
+    """Sparse stage 1 (``_nll_independent_w``: one GP per output, hand-contracted W trick) equals
+    the uncoupled exact NLL and its W-trick gradient (autograd through the kernel)."""
+    rng = np.random.default_rng(64 + Q + 2 * gg + 4 * ind)
+    X, Y = random_data(rng, 40, P1)
+    h0 = random_hyper(rng, P1, Q=Q, gg=gg, ind=ind)
+    m = fixed_model(X, Y, h0, coupled=False)
+    he, hw = _leaf_hyper(h0), _leaf_hyper(h0)
+    nll_e = m._nll_exact(he, False, need_grad=True)
+    nll_w = m._nll_independent_w(hw, m.X, m.Y)
+    assert nll_w == pytest.approx(nll_e, rel=1e-12)
+    ge, gw = _grads(he), _grads(hw)
+    for f in ge:
+        np.testing.assert_allclose(gw[f], ge[f], rtol=0, atol=1e-9 * max(np.abs(ge[f]).max(), 1.0), err_msg=f)
+
+
+@pytest.mark.parametrize("inference", ["pitc", "fitc"])
+def test_sparse_training_smoke(inference: str) -> None:
+    """A short sparse fit (M = 15) lowers the NLL from the median-heuristic start; PITC first fits
+    the independent GPs (stage 1) on every other row when the rows exceed ``_sparse_stage1_rows``,
+    and the reported NLL is the training objective's."""
+    rng = np.random.default_rng(81)
+    X, Y = random_data(rng, 60, P1, noise=0.05)
+    cfg = MOGPConfig(narx=NARX1, inference=inference, num_inducing=15, max_iter=15, max_iter_independent=15, seed=0)
+    m = MOGP(cfg)
+    m._sparse_stage1_rows = 30  # instance attribute: stage 1 on X[::2]
+    stage1 = []
+    orig = m._nll_independent_w
+    m._nll_independent_w = lambda h, Xs, Ys: (stage1.append(Xs.shape[1]), orig(h, Xs, Ys))[1]
+    m.fit((X, Y))
+    probe = MOGP(cfg)
+    probe._set_data(X, Y)
+    r = np.random.default_rng(0)
+    Z = probe._inducing(r)
+    nll0 = probe._nll_sparse_w(probe.initial_hyper(r), Z, need_grad=False)
+    assert torch.equal(Z, m.Z)
+    nll = m.nll()
+    assert np.isfinite(nll) and nll < nll0 - 1.0
+    assert nll == pytest.approx(float(m._nll_sparse(m.hyper, m.Z).detach()), rel=1e-10)
+    if inference == "pitc":
+        assert len(stage1) > 3 and set(stage1) == {30}
+        assert len(m.history) > len(stage1)
+    else:
+        assert not stage1
+    pred = m.predict(X[:5])
+    assert torch.isfinite(pred["mean"]).all() and torch.isfinite(pred["cov_y"]).all()
 
 
 # ----------------------------------------------------------------------------- 11. bad input

@@ -11,7 +11,7 @@ whole file runs in well under a minute on 2 cores:
   metrics of ``evaluate(simulate(...))`` (naive, Taylor, Monte Carlo, RNN1);
 - ``rollout`` of a batch equals single-env steps, with one prediction per time step;
 - uncertainty penalty and ``max_std`` termination; the native vector env;
-- bad model directories fail at ``gym.make``; the fast GP predictor equals the model's;
+- bad model directories fail at ``gym.make``; the exact-GP engine equals the general block code;
 - the env under a float32 torch default (SB3) gives the same results and leaves it alone;
 - the pose kinematics against the first-principles simulator; a smoke run of the CEM example.
 """
@@ -32,7 +32,7 @@ import surrogates  # noqa: E402,F401  (registers Remus100Surrogate-v0)
 from remus_env.collect import collect  # noqa: E402
 from remus_env.dataset import split_dataset  # noqa: E402
 from remus_env.experiments import paper_experiment  # noqa: E402
-from surrogates.fast_gp import ExactPredictor, fast_predictor  # noqa: E402
+from surrogates.exact_predictor import ExactPredictor  # noqa: E402
 from surrogates.kernels import Hyper  # noqa: E402
 from surrogates.metrics import evaluate  # noqa: E402
 from surrogates.mogp import MOGP, MOGPConfig  # noqa: E402
@@ -170,13 +170,12 @@ def test_reset_options_state_and_history(models, record) -> None:
 
 # ----------------------------------------------------------------------------- one code path
 @pytest.mark.parametrize("kind,propagation", [("mogp", "naive"), ("mogp", "taylor"), ("mogp", "mc"), ("rnn1", "naive")])
-@pytest.mark.parametrize("fast", [False, True])
-def test_env_episode_reproduces_free_run_metrics(models, record, kind, propagation, fast) -> None:
+def test_env_episode_reproduces_free_run_metrics(models, record, kind, propagation) -> None:
     """From the record's first lag window, driven by its commands, the env gives the free run of
     ``simulate`` (``remus evaluate``'s code) step by step, hence the same metrics."""
     model = models[f"{kind}_obj"]
     particles, seed = 8, 5
-    env = gym.make(ENV_ID, model=models[kind], propagation=propagation, particles=particles, fast=fast,
+    env = gym.make(ENV_ID, model=models[kind], propagation=propagation, particles=particles,
                    max_episode_steps=-1)
     L = model.narx.max_lag
     env.reset(options={"history": {"states": record.states[:L], "commands": record.commands[:L - 1]}})
@@ -192,9 +191,9 @@ def test_env_episode_reproduces_free_run_metrics(models, record, kind, propagati
         assert info["termination"] in ("", "blown up")
         mean[k], cov[k] = info["mean"], info["covariance"]
     run = simulate(model, record, propagation, particles=particles, seed=seed)
-    tol = dict(rtol=1e-9, atol=1e-12) if (fast and kind == "mogp") else dict(rtol=1e-12, atol=1e-14)
-    np.testing.assert_allclose(mean, run.mean_phys, **tol)
-    np.testing.assert_allclose(cov, run.cov_phys, rtol=1e-7 if fast else 1e-9, atol=1e-15)
+    np.testing.assert_allclose(mean, run.mean_phys, rtol=1e-12, atol=1e-14)
+    # simulate's naive run evaluates all covariances in one batch: other BLAS blocking, same maths
+    np.testing.assert_allclose(cov, run.cov_phys, rtol=1e-7, atol=1e-15)
     sc = model.scaler
     mine = FreeRun(run.t, sc.scale_velocities(mean), np.diagonal(cov, axis1=1, axis2=2) * sc.a[:6] ** 2,
                    cov * np.multiply.outer(sc.a[:6], sc.a[:6]), run.truth, sc, L, propagation, run.has_variance)
@@ -210,7 +209,7 @@ def test_env_episode_reproduces_free_run_metrics(models, record, kind, propagati
 
 # ----------------------------------------------------------------------------- rollout
 class _Counting:
-    """Wraps a predictor and counts its calls."""
+    """Wraps a model and counts its prediction calls."""
 
     def __init__(self, inner) -> None:
         self.inner, self.calls = inner, 0
@@ -236,8 +235,8 @@ def test_rollout_batch_equals_single_env_steps(models, propagation) -> None:
     actions[:, :, 0] = rng.uniform(0.2, 0.8, (B, T))
     setpoints = np.stack([np.full(B, 22.0), np.full(B, 0.5)], axis=1)
     prepared = prepare_model(models["mogp"], propagation)
-    counter = _Counting(prepared.predictor)
-    prepared.predictor = counter
+    counter = _Counting(prepared.model)
+    prepared.model = counter
     res = rollout(prepared, starts, actions, propagation, task="depth_heading", setpoints=setpoints)
     assert counter.calls == T * (2 if propagation == "taylor" else 1)  # one batched prediction per step
     assert res.states.shape == (B, T + 1, 12) and res.variances.shape == (B, T, 6)
@@ -369,18 +368,28 @@ def test_bad_models_fail_at_make(models, record, tmp_path) -> None:
 
 
 # ----------------------------------------------------------------------------- pieces
-def test_fast_predictor_matches_model(models, record) -> None:
+def _engine_vs_blocks(m: MOGP, X: np.ndarray) -> None:
+    """Predictions through the engine equal those of the general block code."""
+    with_engine = (m.predict(X), m.predict_mean(X), m.mean_jacobian(X))
+    assert isinstance(m._engine, ExactPredictor)
+    m._use_engine = False
+    try:
+        blocks = (m.predict(X), m.predict_mean(X), m.mean_jacobian(X))
+    finally:
+        del m._use_engine
+    for key, value in blocks[0].items():
+        scale = float(value.abs().max())
+        torch.testing.assert_close(with_engine[0][key], value, rtol=0, atol=1e-10 * max(scale, 1e-3))
+    for a, b in zip(with_engine[1:], blocks[1:]):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-10 * max(float(b.abs().max()), 1.0))
+
+
+def test_exact_engine_matches_block_code(models, record) -> None:
     m = models["mogp_obj"]
-    f = fast_predictor(m)
-    assert isinstance(f, ExactPredictor) and fast_predictor(f) is f
     X, _ = regressors(record, m.narx, m.scaler)
     X = X[::7]
-    a, b = m.predict(X), f.predict(X)
-    for key in a:
-        torch.testing.assert_close(b[key], a[key], rtol=0, atol=1e-10)
-    torch.testing.assert_close(f.predict_mean(X), m.predict_mean(X), rtol=0, atol=1e-10)
-    torch.testing.assert_close(f.mean_jacobian(X), m.mean_jacobian(X), rtol=0, atol=1e-10)
-    # independent GPs, two latents and an independent term go through the same cache
+    _engine_vs_blocks(m, X)
+    # independent GPs, two latents and an independent term go through the same engine
     h = m.hyper
     for coupled, Q in ((False, 1), (True, 2)):
         cfg = MOGPConfig(Q=Q, coupled=coupled, independent_term=True)
@@ -392,14 +401,11 @@ def test_fast_predictor_matches_model(models, record) -> None:
                         torch.as_tensor(rng.normal(size=(Q, 6))), h.noise, None, h.noise * 10,
                         h.ell[0] * 2.0)
         g._precompute()
-        fg = fast_predictor(g)
-        assert isinstance(fg, ExactPredictor)
-        for key, value in g.predict(X[:9]).items():
-            torch.testing.assert_close(fg.predict(X[:9])[key], value, rtol=0, atol=1e-10)
-        torch.testing.assert_close(fg.mean_jacobian(X[:9]), g.mean_jacobian(X[:9]), rtol=0, atol=1e-10)
+        _engine_vs_blocks(g, X[:9])
     own = MOGP(MOGPConfig(narx=NARXConfig(layout="own"), restarts=1, max_iter=2, max_iter_independent=2))
     own.fit([models["train"]])
-    assert fast_predictor(own) is own  # not covered: the model's own path
+    own.predict(X[:3])
+    assert own._exact_engine() is None and own._engine is None  # the "own" layout: block code only
 
 
 def test_pose_kinematics_follow_the_simulator(record) -> None:
