@@ -4,7 +4,7 @@ Data: the paper's experiment 4 (chirp+ramp on all inputs, 2000 s at 1.5 s, open 
 first half for training (664 NARX rows x 6 outputs = 3984 stacked targets, 27 regressors).
 
 - ``train``: wall time of exact MOGP training (defaults of ``MOGPConfig``), of the independent-GP
-  baseline and of sparse PITC with 200 inducing points.
+  baseline and of sparse PITC and FITC with 200 inducing points.
 - ``step``: one free-run step with variance at paper size: a single ``predict`` (full 6x6
   covariance, B = 1), the amortised per-step time of a whole naive free run (means first,
   covariances batched), and one 256-particle Monte Carlo step; medians of repeats.
@@ -89,13 +89,14 @@ def main(argv: "list[str] | None" = None) -> dict:
     models = {}
     timing = {}
     for name, cfg in (("mogp", MOGPConfig()), ("independent_gp", MOGPConfig(coupled=False)),
-                      ("mogp_pitc", MOGPConfig(inference="pitc", num_inducing=200, max_iter=40))):
+                      ("mogp_pitc", MOGPConfig(inference="pitc", num_inducing=200, max_iter=40)),
+                      ("mogp_fitc", MOGPConfig(inference="fitc", num_inducing=200, max_iter=40))):
         t0 = time.perf_counter()
         models[name] = MOGP(cfg).fit([train])
         timing[name] = {"seconds": time.perf_counter() - t0, "evaluations": len(models[name].history),
                         "nll": models[name].nll(), "rows": int(models[name].X.shape[1])}
         log(f"trained {name}: {timing[name]}")
-    timing["bars"] = {"mogp": 120.0, "mogp_pitc": 20.0}
+    timing["bars"] = {"mogp": 120.0, "mogp_pitc": 20.0, "mogp_fitc": 20.0}
     result["train"] = timing
 
     m = models["mogp"]
@@ -113,6 +114,7 @@ def main(argv: "list[str] | None" = None) -> dict:
         "naive_free_run_amortised_ms_per_step": 1e3 * naive_total / steps,
         "mc_256_particles_step_ms": 1e3 * median_time(lambda: m.predict(xs), 3),
         "mc_256_particles_step_ms_pitc": 1e3 * median_time(lambda: models["mogp_pitc"].predict(xs), 15),
+        "mc_256_particles_step_ms_fitc": 1e3 * median_time(lambda: models["mogp_fitc"].predict(xs), 15),
         "sparse_predict_one_point_full_cov_ms": 1e3 * median_time(lambda: models["mogp_pitc"].predict(x1), 15),
         "bars_ms": {"one_step_with_variance_exact": 2.0, "mc_256_step": 20.0},
     }
@@ -128,7 +130,8 @@ def main(argv: "list[str] | None" = None) -> dict:
             quality[f"{name}/{prop}"] = {"validation": evaluate(run, "validation")["metrics"],
                                          "whole_record": evaluate(run, "all")["metrics"],
                                          "seconds": seconds, "diverged": run.diverged}
-    quality["mogp_pitc/naive"] = {"validation": evaluate(simulate(models["mogp_pitc"], data, "naive"), "validation")["metrics"]}
+    for name in ("mogp_pitc", "mogp_fitc"):
+        quality[f"{name}/naive"] = {"validation": evaluate(simulate(models[name], data, "naive"), "validation")["metrics"]}
     quality["press_loo"] = {name: models[name].press_loo().tolist() for name in ("mogp", "independent_gp")}
     quality["bars"] = {"coverage_2sigma_validation": [0.85, 0.99], "mogp_nlpd_better_than_independent": True}
     result["quality"] = quality

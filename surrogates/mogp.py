@@ -823,8 +823,8 @@ class MOGP:
                 self._precompute_pic(h)
             else:
                 Kfu, Kuu, self.Luu, solve, _ = self._sparse_factors(h, self.Z)
-                self.LA = self._chol_A(Kfu.T @ solve(Kfu))
-                self.w = torch.cholesky_solve((Kfu.T @ solve(self.y))[:, None], self.LA)[:, 0]  # A^-1 K_uf Sigma'^-1 y
+                V = torch.linalg.solve_triangular(self.Luu, Kfu.T, upper=False)  # (M, n): Q_ff = V^T V
+                self._whitened(V, solve(V.T), solve(self.y))
                 self.jitter = 0.0
         self._engine: "ExactPredictor | None" = None
 
@@ -847,43 +847,53 @@ class MOGP:
 
         with G = K_uf Lambda^-1 K_fu, H_d = (Lambda^-1 K_fu)_d^T e_d and R = G c + H (derived
         here by Woodbury; ``tests/test_mogp.py`` checks it against the dense formulas).
-        Training (the PITC likelihood) is unchanged.
+        Everything is evaluated in the whitened coordinates of :meth:`_whitened`
+        (c -> a = L_uu^-1 k_u*, K_fu -> V^T, G -> V Lambda^-1 V^T, A -> B). Training (the PITC
+        likelihood) is unchanged.
         """
         D, N, _ = self.X.shape
         Kff_d, Kfu, Kuu = self._sparse_blocks(h, self.Z)
         M = Kfu.shape[1]
         self.Luu, jit = robust_cholesky(Kuu, name="K_uu")
-        V = torch.linalg.solve_triangular(self.Luu, Kfu.T, upper=False).reshape(M, D, N)  # Q_dd = V_d^T V_d
-        Lam = Kff_d - torch.einsum("mdi,mdj->dij", V, V) + h.noise[:, None, None] * torch.eye(N, dtype=Kfu.dtype)
+        V = torch.linalg.solve_triangular(self.Luu, Kfu.T, upper=False)  # (M, n): Q_ff = V^T V
+        Vd = V.reshape(M, D, N).permute(1, 0, 2)  # (D, M, N)
+        Lam = Kff_d - Vd.transpose(1, 2) @ Vd + h.noise[:, None, None] * torch.eye(N, dtype=Kfu.dtype)
         Ls = torch.stack([robust_cholesky(Lam[d], name=f"Lambda[{d}]")[0] for d in range(D)])  # (D, N, N)
-        Kd = Kfu.reshape(D, N, M)
-        P = torch.cholesky_solve(Kd, Ls)  # Lambda_d^-1 K_{f_d u} (D, N, M)
-        G = torch.einsum("dnm,dnk->mk", Kd, P)
-        self.LA = self._chol_A(G)
-        Ly = torch.cholesky_solve(self.y.reshape(D, N, 1), Ls)[..., 0]  # Lambda^-1 y (D, N)
-        self.w = torch.cholesky_solve(torch.einsum("dnm,dn->m", Kd, Ly)[:, None], self.LA)[:, 0]
-        self.pic_beta = torch.cholesky_solve((self.y.reshape(D, N) - Kd @ self.w)[..., None], Ls)[..., 0]
-        self.pic_KufT, self.pic_P, self.pic_G, self.pic_L = Kd.transpose(1, 2).contiguous(), P, G, Ls
+        Pt = torch.cholesky_solve(Vd.transpose(1, 2), Ls)  # Lambda_d^-1 V_d^T (D, N, M)
+        self._whitened(V, Pt.reshape(D * N, M), torch.cholesky_solve(self.y.reshape(D, N, 1), Ls).reshape(-1))
+        self.pic_beta = torch.cholesky_solve((self.y - V.T @ self.w_white).reshape(D, N, 1), Ls)[..., 0]
+        self.pic_V, self.pic_P, self.pic_L = Vd.contiguous(), Pt, Ls
         self.jitter = float(jit)
 
-    def _chol_A(self, G: torch.Tensor) -> torch.Tensor:
-        """A lower factor of A = K_uu + G (G = K_uf Sigma'^-1 K_fu), in the whitened form
-        L_uu chol(I + L_uu^-1 G L_uu^-T): A itself has condition numbers of 1e12-1e14 at paper
-        size, and a jitter large enough to factorise it swamps K_uu."""
-        W = torch.linalg.solve_triangular(self.Luu, G, upper=False)
-        W = torch.linalg.solve_triangular(self.Luu, W.T, upper=False)  # L_uu^-1 G L_uu^-T (G symmetric)
-        Bw = 0.5 * (W + W.T)
-        Bw.diagonal().add_(1.0)
-        LB, _ = robust_cholesky(Bw, name="I + L_uu^-1 G L_uu^-T")
-        return self.Luu @ LB
+    def _whitened(self, V: torch.Tensor, Pt: torch.Tensor, Sy: torch.Tensor) -> None:
+        """Woodbury factors in whitened coordinates (a = L_uu^-1 k_u*, V = L_uu^-1 K_uf):
+        B = I + V Sigma'^-1 V^T = L_B L_B^T and w~ = B^-1 V Sigma'^-1 y, so that
+        mu_* = a^T w~ and K_*u A^-1 K_u* = |L_B^-1 a|^2 (A = K_uu + K_uf Sigma'^-1 K_fu = L_uu B L_uu^T).
+        A itself has condition numbers of 1e12-1e14 at paper size, and a jitter large enough to
+        factorise it swamps K_uu; B is a Gram matrix plus I, well conditioned by construction.
 
-    def _pic_terms(self, Xs: torch.Tensor, Ksu: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """c = K_uu^-1 k_u* (B, D, M), e (D, B, N) and the block mean term e_d . beta_d (B, D)."""
-        B, D, M = Ksu.shape
-        c = torch.cholesky_solve(Ksu.reshape(B * D, M).T, self.Luu).T.reshape(B, D, M)
-        own = cross_blocks(Xs, self.X, self.comps, diagonal_only=True)  # k_dd(x_*, X) (D, B, N)
-        e = torch.baddbmm(own, c.transpose(0, 1), self.pic_KufT, beta=1.0, alpha=-1.0)  # own - Q_{*d, f_d}
-        return c, e, torch.bmm(e, self.pic_beta[:, :, None])[..., 0].T
+        :param V: (M, n); :param Pt: Sigma'^-1 V^T (n, M); :param Sy: Sigma'^-1 y (n,)
+        """
+        Bw = V @ Pt
+        Bw = 0.5 * (Bw + Bw.T)
+        Bw.diagonal().add_(1.0)
+        self.LB, _ = robust_cholesky(Bw, name="I + V Sigma'^-1 V^T")
+        self.Bw_minus_I = Bw - torch.eye(Bw.shape[0], dtype=Bw.dtype)  # V Sigma'^-1 V^T (PIC)
+        self.w_white = torch.cholesky_solve((V @ Sy)[:, None], self.LB)[:, 0]
+
+    def _whiten(self, Xs: torch.Tensor) -> torch.Tensor:
+        """a = L_uu^-1 k_u* for inputs (D, B, p): (B, D, M)."""
+        D, B, _ = Xs.shape
+        Ksu = self._Kfu(Xs, self.hyper, self.Z).reshape(D * B, -1)  # rows (d, b)
+        a = torch.linalg.solve_triangular(self.Luu, Ksu.T, upper=False)  # (M, D B)
+        return a.T.reshape(D, B, -1).transpose(0, 1)
+
+    def _pic_terms(self, Xs: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """e_d = k_dd(x_*, X) - Q_{*d, f_d} = k_dd(x_*, X) - a_d^T V_d (D, B, N) and the block
+        mean term e_d . beta_d (B, D), from the whitened a (B, D, M)."""
+        own = cross_blocks(Xs, self.X, self.comps, diagonal_only=True)  # (D, B, N)
+        e = torch.baddbmm(own, a.transpose(0, 1), self.pic_V, beta=1.0, alpha=-1.0)
+        return e, torch.bmm(e, self.pic_beta[:, :, None])[..., 0].T
 
     def _exact_engine(self) -> "ExactPredictor | None":
         """The cached prediction engine, built at the first prediction, or None where it does
@@ -920,10 +930,9 @@ class MOGP:
         if engine is not None:
             return engine.predict_mean(Xs[0])
         if self.config.inference != "exact":
-            Ksu = self._Kfu(Xs, self.hyper, self.Z).reshape(D, Xs.shape[1], -1).permute(1, 0, 2)
-            if self.config.inference == "pitc":
-                return Ksu @ self.w + self._pic_terms(Xs, Ksu)[2]
-            return Ksu @ self.w
+            a = self._whiten(Xs)
+            mean = a @ self.w_white
+            return mean + self._pic_terms(Xs, a)[1] if self.config.inference == "pitc" else mean
         if self.config.coupled:
             return torch.einsum("debi,ei->bd", self._kstar(Xs), self.alpha.reshape(D, N))
         return torch.einsum("dbi,di->bd", self._kstar(Xs), self.alpha.reshape(D, N))
@@ -965,22 +974,21 @@ class MOGP:
         return mean, cov_f
 
     def _predict_sparse(self, Xs: torch.Tensor, full_cov: bool) -> dict[str, torch.Tensor]:
+        """Section 8.2 in whitened coordinates (see :meth:`_whitened`); PITC with PIC blocks."""
         D, B, _ = Xs.shape
-        Ksu = self._Kfu(Xs, self.hyper, self.Z).reshape(D, B, -1).permute(1, 0, 2)  # (B, D, QM)
-        mean = Ksu @ self.w
-        if self.config.inference == "pitc":  # PIC (see _precompute_pic)
-            c, e, block_mean = self._pic_terms(Xs, Ksu)
-            H = torch.bmm(e, self.pic_P).transpose(0, 1)  # (Lambda^-1 K_fu)_d^T e_d (B, D, M)
+        a = self._whiten(Xs)  # (B, D, M)
+        mean = a @ self.w_white
+        if self.config.inference == "pitc":  # (see _precompute_pic; whitened: c -> a, G -> V Lambda^-1 V^T)
+            e, block_mean = self._pic_terms(Xs, a)
+            H = torch.bmm(e, self.pic_P).transpose(0, 1)  # V_d Lambda_d^-1 e_d (B, D, M)
             u = torch.linalg.solve_triangular(self.pic_L, e.transpose(1, 2), upper=False)  # L_d^-1 e_d (D, N, B)
-            cG = c @ self.pic_G
-            S1 = cG @ c.transpose(1, 2) + c @ H.transpose(1, 2) + H @ c.transpose(1, 2) \
+            aG = a @ self.Bw_minus_I
+            S1 = aG @ a.transpose(1, 2) + a @ H.transpose(1, 2) + H @ a.transpose(1, 2) \
                 + torch.diag_embed((u * u).sum(1).T)
-            R = torch.linalg.solve_triangular(self.LA, (cG + H).reshape(B * D, -1).T, upper=False).T.reshape(B, D, -1)
+            R = torch.linalg.solve_triangular(self.LB, (aG + H).reshape(B * D, -1).T, upper=False).T.reshape(B, D, -1)
             return self._package(mean + block_mean, self.kss[None] - S1 + R @ R.transpose(1, 2), full_cov)
-        a = torch.linalg.solve_triangular(self.Luu, Ksu.reshape(B * D, -1).T, upper=False)  # K_uu^-1/2 K_u*
-        c = torch.linalg.solve_triangular(self.LA, Ksu.reshape(B * D, -1).T, upper=False)  # A^-1/2 K_u*
-        a, c = a.T.reshape(B, D, -1), c.T.reshape(B, D, -1)
-        cov_f = self.kss[None] - a @ a.transpose(1, 2) + c @ c.transpose(1, 2)
+        c = torch.linalg.solve_triangular(self.LB, a.reshape(B * D, -1).T, upper=False).T.reshape(B, D, -1)
+        cov_f = self.kss[None] - a @ a.transpose(1, 2) + c @ c.transpose(1, 2)  # k** - Q** + K*u A^-1 Ku*
         return self._package(mean, cov_f, full_cov)
 
     def _package(self, mean: torch.Tensor, cov_f: torch.Tensor, full_cov: bool) -> dict[str, torch.Tensor]:
