@@ -188,7 +188,7 @@ def start_windows(k: int, ny: int, nu: int, default: np.ndarray,
         s = np.asarray(options["state"], dtype=np.float64)
         s = np.tile(s, (k, 1)) if s.shape == (12,) else s
         if s.shape != (k, 12) or not np.isfinite(s).all():
-            raise ValueError(f"options['state'] must be 12 finite floats [u v w p q r x y z phi theta psi]"
+            raise ValueError("options['state'] must be 12 finite floats [u v w p q r x y z phi theta psi]"
                              + (f" or ({k}, 12)" if k > 1 else "") + f", got shape {np.shape(options['state'])}")
         states = s.copy()
     if history is None:

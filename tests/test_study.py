@@ -6,7 +6,6 @@ import dataclasses
 import json
 import os
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -106,7 +105,7 @@ def test_shared_units_run_once(tiny_study):
     out, results = tiny_study
     units = results["config"]["units"]
     exp4 = results["experiments"][0]["dataset"]
-    assert units[f"sensitivity_240s/rnn1/seed0"] == units[f"{exp4}/rnn1/seed0"]
+    assert units["sensitivity_240s/rnn1/seed0"] == units[f"{exp4}/rnn1/seed0"]
     assert results["sensitivity"][0]["models"]["rnn1"]["rmse"] == results["experiments"][0]["models"]["rnn1"]["rmse"]
 
 
