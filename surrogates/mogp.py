@@ -422,26 +422,20 @@ class MOGP(SparseGP):
             if self.config.inference == "exact":
                 if self.config.coupled:
                     Ky = assemble(cross_blocks(self.X, self.X, self.comps)) + torch.diag(self._noise_diag(h))
-                    self.L, self.jitter = robust_cholesky(Ky)
+                    self.L, _ = robust_cholesky(Ky)
                     self.alpha = torch.cholesky_solve(self.y[:, None], self.L)[:, 0]
                 else:
                     Kd = cross_blocks(self.X, self.X, self.comps, diagonal_only=True) + h.noise[:, None, None] * torch.eye(N)
                     Ls = [robust_cholesky(Kd[d], name=f"K_y[{d}]")[0] for d in range(D)]
                     self.L = torch.stack(Ls)
                     self.alpha = torch.cat([torch.cholesky_solve(self.Y[:, d:d + 1], Ls[d])[:, 0] for d in range(D)])
-                    self.jitter = 0.0
-            elif self.config.inference == "pitc":
-                self._precompute_pic(h)
             else:
-                Kfu, Kuu, self.Luu, solve, _ = self._sparse_factors(h, self.Z)
-                V = torch.linalg.solve_triangular(self.Luu, Kfu.T, upper=False)  # (M, n): Q_ff = V^T V
-                self._whitened(V, solve(V.T), solve(self.y))
-                self.jitter = 0.0
+                self._precompute_sparse(h)
         self._engine: "ExactPredictor | None" = None
 
     def _exact_engine(self) -> "ExactPredictor | None":
         """The cached prediction engine, built at the first prediction, or None where it does
-        not apply (sparse inference, the ``"own"`` layout, asymmetric blocks)."""
+        not apply (sparse inference, the ``"own"`` layout)."""
         if not self._use_engine:
             return None
         if self._engine is None and self._engine_applies():
@@ -449,15 +443,10 @@ class MOGP(SparseGP):
         return self._engine
 
     def _engine_applies(self) -> bool:
-        if self.config.inference != "exact" or self.narx.layout != "all":
-            return False
-        if not all(torch.equal(self.X[d], self.X[0]) for d in range(1, self.X.shape[0])):
-            return False
-        for C, P in self.comps:
-            nz = P != 0
-            if not torch.equal(P, P.T) or not torch.equal(C[nz], C.transpose(0, 1)[nz]):
-                return False
-        return True
+        """Exact inference with the ``"all"`` layout: every output then sees the same regressor,
+        and :func:`~surrogates.kernels.components` builds symmetric blocks (C_de = C_ed,
+        P_de = P_ed), which is what the engine assumes."""
+        return self.config.inference == "exact" and self.narx.layout == "all"
 
     def _kstar(self, Xs: torch.Tensor) -> torch.Tensor:
         """Exact cross-covariance blocks (D, D, B, N) or diagonal (D, B, N) when uncoupled."""

@@ -92,6 +92,8 @@ def prepare_model(model: Any, propagation: str = "naive", lags: Any = None,
     """
     if isinstance(model, PreparedModel):
         return model
+    if model is None:
+        raise ValueError("Remus100Surrogate-v0 needs model=<saved model directory> (see `remus train`)")
     if propagation not in PROPAGATIONS:
         raise ValueError(f"propagation must be one of {PROPAGATIONS}, got {propagation!r}")
     source = None

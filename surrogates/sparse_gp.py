@@ -36,9 +36,8 @@ class SparseGP:
         B is far better conditioned than A = K_uu + K_uf Sigma'^-1 K_fu, whose relative jitter
         (1e-8 of a diagonal of order 1e5 at paper size) swamped K_uu's small eigenvalues and moved
         the NLL by hundreds of nats."""
-        Kfu, Kuu, Luu, solve, logdet = self._sparse_factors(h, Z)
+        _, _, _, V, solve, logdet, _ = self._sparse_factors(h, Z)
         Sy = solve(self.y)
-        V = torch.linalg.solve_triangular(Luu, Kfu.T, upper=False)
         B = V @ solve(V.T) + torch.eye(V.shape[0], dtype=V.dtype)
         LB = _differentiable_cholesky(B, "B")
         c = torch.linalg.solve_triangular(LB, (V @ Sy)[:, None], upper=False)
@@ -234,8 +233,9 @@ class SparseGP:
         return torch.cholesky_solve(torch.eye(L.shape[-1], dtype=L.dtype), L)
 
     def _sparse_factors(self, h: Hyper, Z: torch.Tensor):
-        """K_fu, K_uu (with the jitter its Cholesky needed), chol(K_uu), a solver for
-        Sigma' = D + noise, and log|Sigma'|.
+        """K_fu, K_uu (with the jitter its Cholesky needed), chol(K_uu), V = L_uu^-1 K_uf, a
+        solver for Sigma' = D + noise, log|Sigma'| and (PITC) the per-output factors of Sigma'
+        (D, N, N), else None.
 
         PITC: D = blockdiag_d[K_{f_d f_d} - Q_dd] (D factorisations of N x N);
         FITC: D = diag[K_ff - Q_ff], computed without any N x N matrix (O(D N M^2)).
@@ -250,7 +250,7 @@ class SparseGP:
         if self.config.inference == "fitc":
             kss = prior_cov(components(h, coupled=True)).diagonal().repeat_interleave(N)
             diag = (kss - (V * V).sum(0)).clamp_min(0.0) + noise
-            return Kfu, Kuu, Luu, (lambda B: B / (diag if B.ndim == 1 else diag[:, None])), torch.log(diag).sum()
+            return Kfu, Kuu, Luu, V, (lambda B: B / (diag if B.ndim == 1 else diag[:, None])), torch.log(diag).sum(), None
         Vd = V.reshape(V.shape[0], D, N)
         Ls, logdet = [], 0.0
         for d in range(D):
@@ -264,7 +264,7 @@ class SparseGP:
             B2 = B.reshape(D, N, -1)
             return torch.cat([torch.cholesky_solve(B2[d], Ls[d]) for d in range(D)]).reshape(B.shape)
 
-        return Kfu, Kuu, Luu, solve, logdet
+        return Kfu, Kuu, Luu, V, solve, logdet, torch.stack(Ls)
 
     def _sparse_blocks(self, h: Hyper, Z: torch.Tensor, with_kff: bool = True):
         """Diagonal blocks K_{f_d f_d} (D, N, N) (or None), K_fu (DN, QM), K_uu (QM, QM) (section 8.1)."""
@@ -356,8 +356,9 @@ class SparseGP:
         ell = torch.sqrt((c - lu2[:, None, :]) / 2.0)
         return self._with_coupling_signs(Hyper(ell, h.S, h.noise, torch.sqrt(lu2), h.ind_var, h.ind_ell))
 
-    def _precompute_pic(self, h: Hyper) -> None:
-        """PITC prediction factors, with the test point in its output's block (PIC).
+    def _precompute_sparse(self, h: Hyper) -> None:
+        """Prediction factors of the sparse models, in the whitened coordinates of :meth:`_whitened`;
+        for PITC with the test point in its output's block (PIC).
 
         PITC's blocks are the outputs: Lambda = blockdiag_d(K_{f_d f_d} - Q_dd + sigma_d^2 I).
         The inducing-only predictor of section 8.2 (mu_* = K_*u w) treats a test value
@@ -380,20 +381,16 @@ class SparseGP:
         likelihood) is unchanged.
         """
         D, N, _ = self.X.shape
-        Kff_d, Kfu, Kuu = self._sparse_blocks(h, self.Z)
-        M = Kfu.shape[1]
-        self.Luu, jit = robust_cholesky(Kuu, name="K_uu")
-        V = torch.linalg.solve_triangular(self.Luu, Kfu.T, upper=False)  # (M, n): Q_ff = V^T V
-        Vd = V.reshape(M, D, N).permute(1, 0, 2)  # (D, M, N)
-        Lam = Kff_d - Vd.transpose(1, 2) @ Vd + h.noise[:, None, None] * torch.eye(N, dtype=Kfu.dtype)
-        Ls = torch.stack([robust_cholesky(Lam[d], name=f"Lambda[{d}]")[0] for d in range(D)])  # (D, N, N)
-        Pt = torch.cholesky_solve(Vd.transpose(1, 2), Ls)  # Lambda_d^-1 V_d^T (D, N, M)
-        self._whitened(V, Pt.reshape(D * N, M), torch.cholesky_solve(self.y.reshape(D, N, 1), Ls).reshape(-1))
-        self.pic_beta = torch.cholesky_solve((self.y - V.T @ self.w_white).reshape(D, N, 1), Ls)[..., 0]
-        self.pic_V, self.pic_P, self.pic_L = Vd.contiguous(), Pt, Ls
-        self.jitter = float(jit)
+        _, _, self.Luu, V, solve, _, Ls = self._sparse_factors(h, self.Z)
+        Pt = solve(V.T)  # Sigma'^-1 V^T (n, M)
+        G = self._whitened(V, Pt, solve(self.y))
+        if self.config.inference == "pitc":
+            M = V.shape[0]
+            self.pic_beta = solve(self.y - V.T @ self.w_white).reshape(D, N)
+            self.pic_V = V.reshape(M, D, N).transpose(0, 1).contiguous()  # V_d (D, M, N)
+            self.pic_P, self.pic_L, self.pic_G = Pt.reshape(D, N, M), Ls, G
 
-    def _whitened(self, V: torch.Tensor, Pt: torch.Tensor, Sy: torch.Tensor) -> None:
+    def _whitened(self, V: torch.Tensor, Pt: torch.Tensor, Sy: torch.Tensor) -> torch.Tensor:
         """Woodbury factors in whitened coordinates (a = L_uu^-1 k_u*, V = L_uu^-1 K_uf):
         B = I + V Sigma'^-1 V^T = L_B L_B^T and w~ = B^-1 V Sigma'^-1 y, so that
         mu_* = a^T w~ and K_*u A^-1 K_u* = |L_B^-1 a|^2 (A = K_uu + K_uf Sigma'^-1 K_fu = L_uu B L_uu^T).
@@ -401,13 +398,13 @@ class SparseGP:
         factorise it swamps K_uu; B is a Gram matrix plus I, well conditioned by construction.
 
         :param V: (M, n); :param Pt: Sigma'^-1 V^T (n, M); :param Sy: Sigma'^-1 y (n,)
+        :returns: V Sigma'^-1 V^T (M, M), the whitened K_uf Sigma'^-1 K_fu
         """
-        Bw = V @ Pt
-        Bw = 0.5 * (Bw + Bw.T)
-        Bw.diagonal().add_(1.0)
-        self.LB, _ = robust_cholesky(Bw, name="I + V Sigma'^-1 V^T")
-        self.Bw_minus_I = Bw - torch.eye(Bw.shape[0], dtype=Bw.dtype)  # V Sigma'^-1 V^T (PIC)
+        G = V @ Pt
+        G = 0.5 * (G + G.T)
+        self.LB, _ = robust_cholesky(G + torch.eye(G.shape[0], dtype=G.dtype), name="I + V Sigma'^-1 V^T")
         self.w_white = torch.cholesky_solve((V @ Sy)[:, None], self.LB)[:, 0]
+        return G
 
     def _whiten(self, Xs: torch.Tensor) -> torch.Tensor:
         """a = L_uu^-1 k_u* for inputs (D, B, p): (B, D, M)."""
@@ -428,11 +425,11 @@ class SparseGP:
         D, B, _ = Xs.shape
         a = self._whiten(Xs)  # (B, D, M)
         mean = a @ self.w_white
-        if self.config.inference == "pitc":  # (see _precompute_pic; whitened: c -> a, G -> V Lambda^-1 V^T)
+        if self.config.inference == "pitc":  # PIC (see _precompute_sparse)
             e, block_mean = self._pic_terms(Xs, a)
             H = torch.bmm(e, self.pic_P).transpose(0, 1)  # V_d Lambda_d^-1 e_d (B, D, M)
             u = torch.linalg.solve_triangular(self.pic_L, e.transpose(1, 2), upper=False)  # L_d^-1 e_d (D, N, B)
-            aG = a @ self.Bw_minus_I
+            aG = a @ self.pic_G
             S1 = aG @ a.transpose(1, 2) + a @ H.transpose(1, 2) + H @ a.transpose(1, 2) \
                 + torch.diag_embed((u * u).sum(1).T)
             R = torch.linalg.solve_triangular(self.LB, (aG + H).reshape(B * D, -1).T, upper=False).T.reshape(B, D, -1)

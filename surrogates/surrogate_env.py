@@ -145,8 +145,6 @@ class SurrogateEnv(gym.Env):
         feedback: str = "latent",
         render_mode: "str | None" = None,
     ) -> None:
-        if model is None:
-            raise ValueError("Remus100Surrogate-v0 needs model=<saved model directory> (see `remus train`)")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.batch = SurrogateBatch(model, 1, propagation, particles, task, params, uncertainty_penalty,

@@ -64,8 +64,6 @@ class SurrogateVectorEnv(VectorEnv):
     ) -> None:
         if render_mode is not None:
             raise ValueError("SurrogateVectorEnv does not render; use SurrogateEnv(render_mode='rgb_array')")
-        if model is None:
-            raise ValueError("Remus100Surrogate-v0 needs model=<saved model directory> (see `remus train`)")
         self.num_envs = int(num_envs)
         self.batch = SurrogateBatch(model, self.num_envs, propagation, particles, task, params, uncertainty_penalty,
                                     max_std, True, lags, dt, feedback)

@@ -668,7 +668,7 @@ def test_sparse_correction_psd() -> None:
 def test_sparse_matches_dense_formulas(inference: str) -> None:
     """Section 8.2: the Woodbury NLL and predictive mean/covariance equal the dense formulas with
     Sigma_approx = Q_ff + blockdiag/diag(K_ff - Q_ff) + Sigma built explicitly here; for PITC
-    the test value of output d is in block d (PIC, ``MOGP._precompute_pic``)."""
+    the test value of output d is in block d (PIC, ``MOGP._precompute_sparse``)."""
     rng = np.random.default_rng(61)
     m, h, X, Y = _sparse_setup(rng, Q=2, inference=inference)
     N = len(X)
