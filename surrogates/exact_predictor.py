@@ -19,7 +19,10 @@ What is cached, once per trained model:
   V = L^-1 K_*^T with D = 6 right-hand sides. A triangular solve (``trsv``/``trsm``) runs that
   as a sequential, memory-bound sweep (3.4 ms at paper size, n = 3984, 2 threads); the same
   product as a few matrix products over the panels reads the same 64 MB in parallel
-  (1.8 ms). The panels hold L^-1's lower triangle plus ~17 % of the upper one.
+  (1.8 ms). The panels hold L^-1's lower triangle plus ~17 % of the upper one. From
+  ``SOLVE_ROWS`` test rows on (free runs evaluating their naive covariances in one batch,
+  Monte Carlo particles) the work is compute-bound, and one ``trsm`` with the Cholesky factor
+  does it with no overhang: 15 % faster than the panels on the experiment-4 naive free run.
 
 Precision: V from the explicit inverse agrees with the triangular solve to about 3e-8 of the
 posterior variance at paper size (measured on the experiment-4 model, whose noise sits at
@@ -36,6 +39,10 @@ import torch
 CHUNK = 32
 #: rows of the L^-1 panels
 PANEL = 512
+#: test rows from which V = L^-1 K_*^T is one triangular solve with the Cholesky factor (BLAS-3
+#: ``trsm``, compute-bound, no panel overhang) rather than products with the panels
+#: (memory-bound, which pays only while L^-1 is read for a few right-hand sides)
+SOLVE_ROWS = 16
 
 
 class ExactPredictor:
@@ -62,6 +69,21 @@ class ExactPredictor:
         self.d = torch.tensor([b[2] for b in blocks])
         self.e = torch.tensor([b[3] for b in blocks])
         self.off = self.d != self.e
+        # Z[e, :, :, d] = k_de = k_ed, summed over the components: pair_sum (pairs, K) adds up the
+        # blocks of each pair d <= e (None when every pair is exactly one block, the Q = 1 case),
+        # pair_T[e, d] is the pair's row
+        pd, pe = torch.triu_indices(D, D)
+        pair_sum = ((self.d[None] == pd[:, None]) & (self.e[None] == pe[:, None])).to(torch.float64)
+        one_each = bool((pair_sum.sum(1) == 1).all()) and pair_sum.shape[0] == pair_sum.shape[1]
+        self.pair_sum = None if one_each else pair_sum
+        pair = torch.empty(D, D, dtype=torch.long)
+        pair[pd, pe] = pair[pe, pd] = pair_sum.argmax(1) if one_each else torch.arange(len(pd))
+        self.pair_T = pair.T.contiguous()
+        # mean: block k's two contributions (to outputs d and e) summed per output by one product
+        self.to_out = torch.zeros(len(blocks), 2, D, dtype=torch.float64)
+        self.to_out[torch.arange(len(blocks)), 0, self.d] = 1.0
+        self.to_out[self.off.nonzero()[:, 0], 1, self.e[self.off]] = 1.0
+        self.to_out = self.to_out.reshape(-1, D)
         Xs = X[None] * self.s[:, None, :]  # (K, N, p)
         self.XsT = Xs.transpose(1, 2).contiguous()  # (K, p, N)
         self.half_Xn = -0.5 * (Xs * Xs).sum(-1)  # (K, N)
@@ -74,6 +96,7 @@ class ExactPredictor:
         self.kss = kss
         eye = torch.eye(L.shape[-1], dtype=L.dtype).expand_as(L)
         Linv = torch.linalg.solve_triangular(L, eye, upper=False)
+        self.L = L
         if coupled:
             n = Linv.shape[0]
             self.panels = [(i0, min(n, i0 + PANEL), Linv[i0:min(n, i0 + PANEL), :min(n, i0 + PANEL)].contiguous())
@@ -93,13 +116,12 @@ class ExactPredictor:
     def _mean_from(self, E: torch.Tensor) -> torch.Tensor:
         """Mean (B, D) from the block exponentials (K, B, N)."""
         S = torch.bmm(E, self.A)  # (K, B, 2): contributions to outputs d and e
-        mean = torch.zeros(E.shape[1], self.D, dtype=E.dtype)
-        mean.index_add_(1, self.d, S[:, :, 0].T)
-        mean.index_add_(1, self.e[self.off], S[self.off, :, 1].T)
-        return mean
+        return S.transpose(0, 1).reshape(E.shape[1], -1) @ self.to_out
 
     def _solve(self, Z: torch.Tensor) -> torch.Tensor:
-        """V = L^-1 Z for Z (D N, m), panel by panel."""
+        """V = L^-1 Z for Z (D N, m): panel by panel for a few columns, else one ``trsm``."""
+        if Z.shape[1] >= SOLVE_ROWS * self.D:
+            return torch.linalg.solve_triangular(self.L, Z, upper=False)
         V = torch.empty_like(Z)
         for i0, i1, panel in self.panels:
             torch.mm(panel, Z[:i1], out=V[i0:i1])
@@ -111,6 +133,8 @@ class ExactPredictor:
         """Predictive mean (B, D) at regressors ``X`` (B, p)."""
         if not X.shape[0]:
             return torch.zeros(0, self.D, dtype=torch.float64)
+        if X.shape[0] <= CHUNK:
+            return self._mean_from(self._exp_blocks(X))
         return torch.cat([self._mean_from(self._exp_blocks(X[i:i + CHUNK])) for i in range(0, X.shape[0], CHUNK)])
 
     @torch.no_grad()
@@ -126,10 +150,9 @@ class ExactPredictor:
             Kd.index_add_(0, self.d, Et)
             V = torch.bmm(self.Linv, Kd)  # (D, N, B)
             return mean, torch.diag_embed(self.kss.diagonal()[None] - (V * V).sum(1).T)
-        Z = torch.zeros(D, N, B, D, dtype=E.dtype)  # [e, i, b, d] = k_de(x_b, X_i)
-        Zv = Z.permute(0, 3, 1, 2)  # (e, d, i, b) view
-        Zv.index_put_((self.e, self.d), Et, accumulate=True)
-        Zv.index_put_((self.d[self.off], self.e[self.off]), Et[self.off], accumulate=True)
+        if self.pair_sum is not None:
+            Et = (self.pair_sum @ E.reshape(E.shape[0], -1)).reshape(-1, B, N).transpose(1, 2)
+        Z = Et[self.pair_T].permute(0, 2, 3, 1)  # [e, i, b, d] = k_de(x_b, X_i)
         V = self._solve(Z.reshape(D * N, B * D)).reshape(D * N, B, D)
         return mean, self.kss[None] - torch.einsum("nbd,nbe->bde", V, V)
 

@@ -32,6 +32,7 @@ import surrogates  # noqa: E402,F401  (registers Remus100Surrogate-v0)
 from remus_env.collect import collect  # noqa: E402
 from remus_env.dataset import split_dataset  # noqa: E402
 from remus_env.experiments import paper_experiment  # noqa: E402
+from surrogates import exact_predictor  # noqa: E402
 from surrogates.exact_predictor import ExactPredictor  # noqa: E402
 from surrogates.kernels import Hyper  # noqa: E402
 from surrogates.metrics import evaluate  # noqa: E402
@@ -192,8 +193,10 @@ def test_env_episode_reproduces_free_run_metrics(models, record, kind, propagati
         mean[k], cov[k] = info["mean"], info["covariance"]
     run = simulate(model, record, propagation, particles=particles, seed=seed)
     np.testing.assert_allclose(mean, run.mean_phys, rtol=1e-12, atol=1e-14)
-    # simulate's naive run evaluates all covariances in one batch: other BLAS blocking, same maths
-    np.testing.assert_allclose(cov, run.cov_phys, rtol=1e-7, atol=1e-15)
+    # simulate's naive run evaluates all covariances in one batch (a triangular solve; the env's
+    # single rows use products with L^-1): same maths, other rounding, visible only on
+    # near-zero cross-covariances, hence the absolute tolerance on the covariance's scale
+    np.testing.assert_allclose(cov, run.cov_phys, rtol=1e-7, atol=1e-9 * np.abs(run.cov_phys).max())
     sc = model.scaler
     mine = FreeRun(run.t, sc.scale_velocities(mean), np.diagonal(cov, axis1=1, axis2=2) * sc.a[:6] ** 2,
                    cov * np.multiply.outer(sc.a[:6], sc.a[:6]), run.truth, sc, L, propagation, run.has_variance)
@@ -369,19 +372,22 @@ def test_bad_models_fail_at_make(models, record, tmp_path) -> None:
 
 # ----------------------------------------------------------------------------- pieces
 def _engine_vs_blocks(m: MOGP, X: np.ndarray) -> None:
-    """Predictions through the engine equal those of the general block code."""
-    with_engine = (m.predict(X), m.predict_mean(X), m.mean_jacobian(X))
-    assert isinstance(m._engine, ExactPredictor)
-    m._use_engine = False
-    try:
-        blocks = (m.predict(X), m.predict_mean(X), m.mean_jacobian(X))
-    finally:
-        del m._use_engine
-    for key, value in blocks[0].items():
-        scale = float(value.abs().max())
-        torch.testing.assert_close(with_engine[0][key], value, rtol=0, atol=1e-10 * max(scale, 1e-3))
-    for a, b in zip(with_engine[1:], blocks[1:]):
-        torch.testing.assert_close(a, b, rtol=0, atol=1e-10 * max(float(b.abs().max()), 1.0))
+    """Predictions through the engine equal those of the general block code, for a few rows
+    (products with the panels of L^-1) and for many (one triangular solve)."""
+    assert len(X) >= exact_predictor.SOLVE_ROWS
+    for rows in (X[:3], X):
+        with_engine = (m.predict(rows), m.predict_mean(rows), m.mean_jacobian(rows))
+        assert isinstance(m._engine, ExactPredictor)
+        m._use_engine = False
+        try:
+            blocks = (m.predict(rows), m.predict_mean(rows), m.mean_jacobian(rows))
+        finally:
+            del m._use_engine
+        for key, value in blocks[0].items():
+            scale = float(value.abs().max())
+            torch.testing.assert_close(with_engine[0][key], value, rtol=0, atol=1e-10 * max(scale, 1e-3))
+        for a, b in zip(with_engine[1:], blocks[1:]):
+            torch.testing.assert_close(a, b, rtol=0, atol=1e-10 * max(float(b.abs().max()), 1.0))
 
 
 def test_exact_engine_matches_block_code(models, record) -> None:
@@ -401,7 +407,7 @@ def test_exact_engine_matches_block_code(models, record) -> None:
                         torch.as_tensor(rng.normal(size=(Q, 6))), h.noise, None, h.noise * 10,
                         h.ell[0] * 2.0)
         g._precompute()
-        _engine_vs_blocks(g, X[:9])
+        _engine_vs_blocks(g, X[:20])
     own = MOGP(MOGPConfig(narx=NARXConfig(layout="own"), restarts=1, max_iter=2, max_iter_independent=2))
     own.fit([models["train"]])
     own.predict(X[:3])
