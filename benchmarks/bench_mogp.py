@@ -9,7 +9,10 @@ first half for training (664 NARX rows x 6 outputs = 3984 stacked targets, 27 re
   covariance, B = 1), the amortised per-step time of a whole naive free run (means first,
   covariances batched), and one 256-particle Monte Carlo step; medians of repeats.
 - ``quality``: free-run over the whole record, metrics on the validation half (and whole
-  record) for naive, Taylor and Monte Carlo propagation; MOGP vs independent GP NLPD.
+  record) for naive, Taylor and Monte Carlo propagation; MOGP vs independent GP NLPD. Both GPs
+  twice: with the paper's absolute targets (``MOGPConfig()``, the default) and with increment
+  targets v_k - v_{k-1} (``NARXConfig(target="delta")``, ``remus train --target delta``;
+  ``reference/mogp-math.md`` section 5.2), with per-output validation coverage.
 - ``calibration``: why the validation band is narrow. Per output, one-step (teacher-forced)
   mean z^2 = (y - mu)^2 / var_y and +-2 sigma coverage on the validation half, against the same
   on a temporal hold-out *inside* the training half (the GP conditioned on its first 75 % with
@@ -43,7 +46,7 @@ def one_step_calibration(model, data, holdout: float = 0.25) -> dict:
     from surrogates.narx import N_OUT, regressors
 
     X, Y = regressors(data, model.narx, model.scaler)
-    half = len(X) // 2  # the NARX rows of the validation half follow the training rows
+    half = len(model.X_full)  # the NARX rows of the validation half follow the training rows
 
     def scores(m, Xs, Ys) -> dict:
         p = m.predict(Xs)
@@ -76,7 +79,7 @@ def main(argv: "list[str] | None" = None) -> dict:
     from remus_env.experiments import paper_experiment
     from surrogates.metrics import evaluate
     from surrogates.mogp import MOGP, MOGPConfig
-    from surrogates.narx import regressors
+    from surrogates.narx import NARXConfig, regressors
     from surrogates.simulate import simulate
 
     record = 600.0 if args.quick else 2000.0
@@ -88,7 +91,9 @@ def main(argv: "list[str] | None" = None) -> dict:
 
     models = {}
     timing = {}
+    delta = NARXConfig(target="delta")
     for name, cfg in (("mogp", MOGPConfig()), ("independent_gp", MOGPConfig(coupled=False)),
+                      ("mogp_delta", MOGPConfig(narx=delta)), ("independent_gp_delta", MOGPConfig(narx=delta, coupled=False)),
                       ("mogp_pitc", MOGPConfig(inference="pitc", num_inducing=200, max_iter=40)),
                       ("mogp_fitc", MOGPConfig(inference="fitc", num_inducing=200, max_iter=40))):
         t0 = time.perf_counter()
@@ -120,22 +125,29 @@ def main(argv: "list[str] | None" = None) -> dict:
     }
 
     quality = {}
-    for name in ("mogp", "independent_gp"):
+    for name in ("mogp", "independent_gp", "mogp_delta", "independent_gp_delta"):
         model = models[name]
         for prop in ("naive", "taylor", "mc"):
             t0 = time.perf_counter()
             run = run_naive if (name == "mogp" and prop == "naive") else simulate(model, data, prop, particles=args.particles)
             seconds = time.perf_counter() - t0
             log(f"free run {name}/{prop}: {seconds:.1f} s")
-            quality[f"{name}/{prop}"] = {"validation": evaluate(run, "validation")["metrics"],
+            validation = evaluate(run, "validation")
+            quality[f"{name}/{prop}"] = {"validation": validation["metrics"],
+                                         "validation_coverage_per_output": {k: v["coverage_2sigma"] for k, v in
+                                                                            validation["per_output"].items()},
                                          "whole_record": evaluate(run, "all")["metrics"],
                                          "seconds": seconds, "diverged": run.diverged}
+    quality["mogp_nlpd_better_than_independent"] = {
+        f"{'delta' if suffix else 'absolute'}/{prop}": quality[f"mogp{suffix}/{prop}"]["validation"]["nlpd"]
+        < quality[f"independent_gp{suffix}/{prop}"]["validation"]["nlpd"]
+        for suffix in ("", "_delta") for prop in ("naive", "taylor", "mc")}
     for name in ("mogp_pitc", "mogp_fitc"):
         quality[f"{name}/naive"] = {"validation": evaluate(simulate(models[name], data, "naive"), "validation")["metrics"]}
-    quality["press_loo"] = {name: models[name].press_loo().tolist() for name in ("mogp", "independent_gp")}
+    quality["press_loo"] = {name: models[name].press_loo().tolist() for name in ("mogp", "independent_gp", "mogp_delta")}
     quality["bars"] = {"coverage_2sigma_validation": [0.85, 0.99], "mogp_nlpd_better_than_independent": True}
     result["quality"] = quality
-    result["calibration"] = {name: one_step_calibration(models[name], data) for name in ("mogp", "independent_gp")}
+    result["calibration"] = {name: one_step_calibration(models[name], data) for name in ("mogp", "independent_gp", "mogp_delta")}
     text = json.dumps(result, indent=2)
     print(text)
     if args.out:

@@ -10,6 +10,8 @@ trained once and cached in ``--model-dir`` (about 100-160 s on 2 cores); a spars
   (:mod:`surrogates.exact_predictor`), with ``--threads`` and with one thread, and through
   the general block code (``MOGP._use_engine = False``); Taylor and Monte Carlo (32 particles)
   steps; the same for the PITC model. Bar: <= 2 ms (exact).
+- ``free_run``: the exact model's naive free run over the whole record (``simulate``, what
+  ``remus evaluate`` and the study run), per step, covariances included. Bar: <= 2 ms.
 - ``profile``: where one exact single-point prediction spends its time: kernel blocks, the
   product with the panels of L^-1 (against a triangular solve with the 3984 x 3984 Cholesky
   factor), the rest.
@@ -102,10 +104,11 @@ def profile_single_point(model_dir: Path, data_file: Path, repeats: int) -> dict
     panels = median_time(lambda: engine._solve(rhs), repeats, warmup=2)
     solve = median_time(lambda: torch.linalg.solve_triangular(model.L, rhs, upper=False), repeats, warmup=2)
     total = median_time(lambda: model.predict(x), repeats, warmup=2)
-    ours = [model.predict(X[600:664]), model.mean_jacobian(X[600:632])]
+    few, many = X[600:604], X[600:664]  # products with the panels; one triangular solve (>= SOLVE_ROWS rows)
+    ours = [model.predict(few), model.mean_jacobian(X[600:632]), model.predict(many)]
     model._use_engine = False
     blocks_total = median_time(lambda: model.predict(x), repeats, warmup=2)
-    theirs = [model.predict(X[600:664]), model.mean_jacobian(X[600:632])]
+    theirs = [model.predict(few), model.mean_jacobian(X[600:632]), model.predict(many)]
     cov_scale = float(theirs[0]["var_f"].min())
     return {"stacked_n": D * N, "cholesky_MB": model.L.numel() * 8 / 1e6,
             "engine_build_s": build, "panels_MB": sum(p.numel() for _, _, p in engine.panels) * 8 / 1e6,
@@ -117,7 +120,22 @@ def profile_single_point(model_dir: Path, data_file: Path, repeats: int) -> dict
                 "var_f_relative": float(((ours[0]["var_f"] - theirs[0]["var_f"]) / theirs[0]["var_f"]).abs().max()),
                 "cov_f": float((ours[0]["cov_f"] - theirs[0]["cov_f"]).abs().max()),
                 "smallest_var_f": cov_scale,
-                "jacobian": float((ours[1] - theirs[1]).abs().max())}}
+                "jacobian": float((ours[1] - theirs[1]).abs().max()),
+                "cov_f_batched_solve": float((ours[2]["cov_f"] - theirs[2]["cov_f"]).abs().max())}}
+
+
+def free_run_step_time(model_dir: Path, data_file: Path, repeats: int = 3) -> dict:
+    """``simulate(model, record, "naive")`` over the whole experiment-4 record, per step: the mean
+    recursion step by step, then every step's covariance in one batch (section 9.2: the naive
+    variance does not feed back)."""
+    from remus_env.dataset import load_dataset
+    from surrogates.persistence import load
+    from surrogates.simulate import simulate
+
+    model, record = load(model_dir), load_dataset(data_file)
+    steps = len(record) - model.narx.max_lag
+    seconds = median_time(lambda: simulate(model, record, "naive"), repeats, warmup=1)
+    return {"steps": steps, "naive_with_covariance_ms_per_step": 1e3 * seconds / steps, "bar_ms": 2.0}
 
 
 def block_code_model(model_dir: Path):
@@ -173,6 +191,8 @@ def main(argv: "list[str] | None" = None) -> dict:
     step["exact_meets_bar"] = step["exact_naive_ms"] <= step["bar_ms"]
     result["step"] = step
     log(f"step: {step}")
+    result["free_run"] = free_run_step_time(exact, data_file)
+    log(f"free run: {result['free_run']}")
     result["profile"] = profile_single_point(exact, data_file, r)
     log(f"profile: {result['profile']}")
     log("rollouts")

@@ -50,6 +50,8 @@ def add_train_parser(sub) -> None:
     p.add_argument("--split", type=float, default=0.5, help="training fraction of each record (default 0.5)")
     p.add_argument("--layout", choices=("all", "own"), default="all", help="NARX regressors (default all)")
     p.add_argument("--lags", type=int, default=3, help="output and input lags (default 3)")
+    p.add_argument("--target", choices=("absolute", "delta"), default="absolute",
+                   help="next-step velocities (default, the paper) or their increments v_k - v_{k-1}")
     p.add_argument("--restarts", type=int, default=1, help="starts of the GP's uncoupled stage (default 1)")
     p.add_argument("--max-iter", type=int, default=40, help="L-BFGS-B iterations of the coupled/sparse stage")
     p.add_argument("--inducing", type=int, default=200, help="inducing points (sparse models)")
@@ -94,7 +96,7 @@ def run_train(args) -> int:
 
     datasets = _load_datasets(args.data)
     train = [split_dataset(d, args.split)[0] for d in datasets]
-    narx = NARXConfig(output_lags=args.lags, input_lags=args.lags, layout=args.layout)
+    narx = NARXConfig(output_lags=args.lags, input_lags=args.lags, layout=args.layout, target=args.target)
     kind = args.model
     if kind in ("rnn1", "rnn2", "gru"):
         model, total, unit = _network(kind, narx, args)

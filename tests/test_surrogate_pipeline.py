@@ -236,6 +236,12 @@ def test_cli_train_and_evaluate(tmp_path, capsys) -> None:
     assert set(doc["per_output"]) == {"u", "v", "w", "p", "q", "r"} and "physical" in doc
     assert len(doc["press_loo"]["per_output"]) == 6
     assert (tmp_path / "ev" / "freerun_taylor.png").stat().st_size > 20_000
+    assert main(["train", "--model", "independent-gp", "--data", str(npz), "--out", str(tmp_path / "gpd"),
+                 "--target", "delta", "--restarts", "1", "--max-iter", "5", "--quiet"]) == 0
+    assert load(tmp_path / "gpd").narx.target == "delta"
+    assert main(["evaluate", "--model", str(tmp_path / "gpd"), "--data", str(npz), "--propagation", "mc",
+                 "--particles", "8", "--out", str(tmp_path / "evd")]) == 0
+    assert json.loads((tmp_path / "evd" / "metrics.json").read_text())["metrics"]["coverage_2sigma"] > 0
     with pytest.raises(SystemExit, match="model .*not found"):
         main(["evaluate", "--model", str(tmp_path / "none"), "--data", str(npz), "--out", str(tmp_path / "x")])
     with pytest.raises(SystemExit, match="file not found"):
