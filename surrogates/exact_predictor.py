@@ -74,7 +74,7 @@ class ExactPredictor:
         # pair_T[e, d] is the pair's row
         pd, pe = torch.triu_indices(D, D)
         pair_sum = ((self.d[None] == pd[:, None]) & (self.e[None] == pe[:, None])).to(torch.float64)
-        one_each = bool((pair_sum.sum(1) == 1).all()) and pair_sum.shape[0] == pair_sum.shape[1]
+        one_each = bool((pair_sum.sum(1) == 1).all())  # every block has d <= e, so then K = pairs
         self.pair_sum = None if one_each else pair_sum
         pair = torch.empty(D, D, dtype=torch.long)
         pair[pd, pe] = pair[pe, pd] = pair_sum.argmax(1) if one_each else torch.arange(len(pd))
