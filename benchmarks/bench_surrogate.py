@@ -90,7 +90,7 @@ def env_step_time(model: "Path | object", repeats: int, **kwargs) -> float:
 def profile_single_point(model_dir: Path, data_file: Path, repeats: int) -> dict:
     from remus_env.dataset import load_dataset
     from surrogates.narx import regressors
-    from surrogates.persistence import load
+    from surrogates.registry import load
 
     model = load(model_dir)
     t0 = time.perf_counter()
@@ -129,7 +129,7 @@ def free_run_step_time(model_dir: Path, data_file: Path, repeats: int = 3) -> di
     recursion step by step, then every step's covariance in one batch (section 9.2: the naive
     variance does not feed back)."""
     from remus_env.dataset import load_dataset
-    from surrogates.persistence import load
+    from surrogates.registry import load
     from surrogates.simulate import simulate
 
     model, record = load(model_dir), load_dataset(data_file)
@@ -140,7 +140,7 @@ def free_run_step_time(model_dir: Path, data_file: Path, repeats: int = 3) -> di
 
 def block_code_model(model_dir: Path):
     """The saved model, predicting through the general block code instead of its engine."""
-    from surrogates.persistence import load
+    from surrogates.registry import load
 
     model = load(model_dir)
     model._use_engine = False

@@ -22,7 +22,6 @@ import hashlib
 import math
 import json
 import os
-import tempfile
 import zipfile
 import zlib
 from dataclasses import dataclass, field
@@ -31,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from .files import atomic_write
 from .simulator import COMMAND_NAMES, COMMAND_UNITS, OBSERVATION_NAMES, OBSERVATION_UNITS
 
 SCHEMA = "remus100-gym/dataset"
@@ -110,30 +110,6 @@ def arrays_sha256(arrays: dict[str, np.ndarray]) -> str:
 def channel_metadata() -> dict[str, Any]:
     return {"commands": {"names": list(COMMAND_NAMES), "units": list(COMMAND_UNITS)},
             "states": {"names": list(OBSERVATION_NAMES), "units": list(OBSERVATION_UNITS)}}
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def atomic_write(path: Path, write) -> None:
-    """Write a file through ``write(fileobj)`` to a temporary name in the same folder, fsync
-    it and rename it into place: readers see the old file or the whole new one, never a part."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual permissions
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def save_dataset(ds: Dataset, directory: "str | os.PathLike[str]") -> Path:

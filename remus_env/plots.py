@@ -7,18 +7,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .dataset import Dataset, atomic_write
+from .dataset import Dataset
+from .files import save_figure
 
 VELOCITY_LABELS = ("u [m/s]", "v [m/s]", "w [m/s]", "p [rad/s]", "q [rad/s]", "r [rad/s]")
 COMMAND_LABELS = ("propeller [rpm]", "rudder [deg]", "stern plane [deg]")
-
-
-def save_figure(fig, path: "str | os.PathLike[str]", dpi: int = 100) -> Path:
-    """Save a matplotlib figure as PNG atomically (temporary file + rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write(path, lambda f: fig.savefig(f, dpi=dpi, format="png"))
-    return path
 
 
 def plot_dataset(ds: Dataset, path: "str | os.PathLike[str]", split: float = 0.5) -> Path:

@@ -6,12 +6,12 @@ package registers ``Remus100Surrogate-v0`` (:mod:`surrogates.surrogate_env`, wit
 vector entry point, :mod:`surrogates.surrogate_vector_env`).
 """
 
-from gymnasium.envs.registration import register, registry
+from gymnasium.envs import registration as _registration
 
 __version__ = "0.1.0"
 
-if "Remus100Surrogate-v0" not in registry:
-    register(
+if "Remus100Surrogate-v0" not in _registration.registry:
+    _registration.register(
         id="Remus100Surrogate-v0",
         entry_point="surrogates.surrogate_env:SurrogateEnv",
         vector_entry_point="surrogates.surrogate_vector_env:SurrogateVectorEnv",

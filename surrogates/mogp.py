@@ -45,6 +45,7 @@ from .kernels import (Hyper, assemble, assemble_symmetric, components, cross_blo
                       prior_cov, upper_pairs)
 from .linalg import LOG_2PI, CholeskyError, _one_blas_thread, robust_cholesky
 from .narx import N_OUT, VELOCITY_NAMES, VELOCITY_UNITS, NARXConfig, Scaler, training_data
+from .persistence import ModelFileError, save_model_files
 from .sparse_gp import SparseGP
 
 __all__ = ["MOGP", "MOGPConfig", "CholeskyError", "robust_cholesky", "LOG_2PI"]
@@ -128,7 +129,6 @@ class MOGP(SparseGP):
         pred["mean"], pred["cov_y"]      # (B, 6), (B, 6, 6)
     """
 
-    kind = "mogp"
     #: predict exact "all"-layout models through :class:`~surrogates.exact_predictor.ExactPredictor`
     #: (False: the general block code, which the tests compare it with)
     _use_engine = True
@@ -140,12 +140,31 @@ class MOGP(SparseGP):
         self.hyper: "Hyper | None" = None
         self.history: list[float] = []
         self.train_seconds = 0.0
+        self.sample_time: "float | None" = None
+        self.trained_on: list[str] = []
 
     @property
-    def name(self) -> str:
+    def kind(self) -> str:
+        """Registry name: ``mogp``, ``independent_gp``, ``mogp_pitc`` or ``mogp_fitc``."""
         if not self.config.coupled:
             return "independent_gp"
         return "mogp" if self.config.inference == "exact" else f"mogp_{self.config.inference}"
+
+    @property
+    def name(self) -> str:
+        """The kind (for messages and titles)."""
+        return self.kind
+
+    @property
+    def trained(self) -> bool:
+        return self.hyper is not None
+
+    @property
+    def noise_variance(self) -> np.ndarray:
+        """(6,) observation-noise variances sigma_d^2 (scaled units)."""
+        if self.hyper is None:
+            raise RuntimeError("the model is not trained")
+        return self.hyper.noise.detach().numpy().copy()
 
     # ------------------------------------------------------------------ data
     def _set_data(self, X: np.ndarray, Y: np.ndarray) -> None:
@@ -582,22 +601,18 @@ class MOGP(SparseGP):
                 "scaler": None if self.scaler is None else self.scaler.to_dict(),
                 "outputs": list(VELOCITY_NAMES), "units": list(VELOCITY_UNITS),
                 "training": {"rows": int(self.X.shape[1]), "train_seconds": self.train_seconds,
-                             "nll": self.nll(), "datasets": getattr(self, "trained_on", []),
-                             "sample_time": getattr(self, "sample_time", None)},
+                             "nll": self.nll(), "datasets": self.trained_on,
+                             "sample_time": self.sample_time},
                 "predictive_variance": "var_y/cov_y include the noise variance; var_f/cov_f are latent"}
         return meta, tensors
 
     def save(self, directory) -> "Any":
         """Write the model to ``directory`` (``model.json`` + ``tensors.pt``)."""
-        from .persistence import save_model_files
-
         meta, tensors = self.state()
         return save_model_files(directory, meta, tensors)
 
     @classmethod
     def from_state(cls, meta: dict[str, Any], tensors: dict[str, torch.Tensor], where: str = "model") -> "MOGP":
-        from .persistence import ModelFileError
-
         try:
             config = MOGPConfig.from_dict(meta["config"])
         except (KeyError, TypeError, ValueError) as e:

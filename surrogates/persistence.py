@@ -3,9 +3,9 @@
 Nothing is pickled: tensors are saved as a plain ``dict[str, Tensor]`` and read back with
 ``torch.load(..., weights_only=True)``; everything else (kind, configuration, scaler,
 training record, package version, tensor shapes and a SHA-256 of the tensors) is JSON.
-Files are written to temporary names and renamed, tensors first. :func:`load` checks the
-schema, the version, the kind and the checksum and rebuilds the model, or raises
-:class:`ModelFileError` saying what is wrong.
+Files are written to temporary names and renamed, tensors first. :func:`load_model_files` checks
+the schema, the version and the checksum, or raises :class:`ModelFileError` saying what is
+wrong; :func:`surrogates.registry.load` rebuilds the model through its kind's class.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from typing import Any
 
 import torch
 
-from remus_env.dataset import atomic_write
+from remus_env.files import atomic_write
 
 SCHEMA = "remus100-gym/model"
 SCHEMA_VERSION = 1
@@ -91,22 +91,3 @@ def load_model_files(directory: "str | os.PathLike[str]") -> tuple[dict[str, Any
     if tensors_sha256(tensors) != meta["tensors_sha256"]:
         raise ModelFileError(f"{where}: tensors do not match model.json's checksum (files from different saves?)")
     return meta, tensors
-
-
-def load(directory: "str | os.PathLike[str]"):
-    """Load any saved model (MOGP, independent GP, RNN1, RNN2, GRU) from its directory."""
-    meta, tensors = load_model_files(directory)
-    kind = meta["kind"]
-    if kind in ("mogp", "independent_gp", "mogp_pitc", "mogp_fitc"):
-        from .mogp import MOGP
-
-        return MOGP.from_state(meta, tensors, where=str(directory))
-    try:
-        from .rnn import model_from_state
-    except ImportError:
-        model_from_state = None
-    if model_from_state is not None:
-        model = model_from_state(meta, tensors)
-        if model is not None:
-            return model
-    raise ModelFileError(f"model {directory}: unknown model kind {kind!r}")

@@ -30,9 +30,13 @@ Propagation:
 reported covariance always includes the noise variance, i.e. it is the predictive distribution
 of the recorded velocity. ``feedback="noisy"`` propagates ``cov_y`` instead.
 
-Models: a GP-like model with ``predict(X) -> {"mean", "cov_f", "cov_y"}``, ``predict_mean``,
-``mean_jacobian`` (Taylor) and ``hyper.noise``; or a deterministic NARX network with
-``one_step(X)`` (RNN1: naive only, zero covariance). Divergence (non-finite or
+Models: any kind of :mod:`surrogates.registry`, stepped through the protocol its entry names
+(:mod:`surrogates.contract`): ``"gaussian"`` (the GPs: ``predict``, ``predict_mean``,
+``mean_jacobian`` for Taylor, ``noise_variance``), ``"deterministic"`` (RNN1: ``one_step``,
+naive only, zero covariance) or ``"recurrent"`` (RNN2, GRU: a hidden state started from the
+last ``init_window`` true velocities by ``initial_hidden`` and advanced by ``step_hidden``;
+naive only, zero covariance; the command window is empty since they carry their own memory).
+Divergence (non-finite or
 |scaled value| > :data:`DIVERGENCE_BOUND`) is reported per run in ``Step.diverged``; a diverged
 run's windows are left at their last finite values so it never poisons the others.
 """
@@ -46,6 +50,7 @@ import numpy as np
 import torch
 
 from .narx import N_CMD, N_OUT
+from .registry import ModelKind, kind_of
 
 PROPAGATIONS = ("naive", "mc", "taylor")
 FEEDBACKS = ("latent", "noisy")
@@ -68,16 +73,6 @@ class Step:
     inputs: "np.ndarray | None"
 
 
-def has_variance(model: Any) -> bool:
-    """True for models with a predictive distribution (``predict``), False for ``one_step`` nets."""
-    return hasattr(model, "predict")
-
-
-def is_narx_model(model: Any) -> bool:
-    """True if the model can be stepped here: NARX regressors and ``predict`` or ``one_step``."""
-    return hasattr(model, "narx") and hasattr(model, "scaler") and (hasattr(model, "predict") or hasattr(model, "one_step"))
-
-
 def diverged_rows(v: np.ndarray) -> np.ndarray:
     """(B,) bool: any value of the row (or of its trailing axes) non-finite or beyond the bound."""
     flat = v.reshape(v.shape[0], -1)
@@ -88,7 +83,7 @@ def diverged_rows(v: np.ndarray) -> np.ndarray:
 class Propagator:
     """Batched free-run recursion of a NARX model (see the module docstring).
 
-    :param model: a NARX model (MOGP-like with ``predict``, or RNN1-like with ``one_step``)
+    :param model: a trained model of any registered kind (see the module docstring)
     :param batch: number of independent runs B
     :param propagation: ``"naive"``, ``"mc"`` or ``"taylor"``
     :param particles: Monte Carlo particles per run
@@ -102,16 +97,18 @@ class Propagator:
             raise ValueError(f"propagation must be one of {PROPAGATIONS}, got {propagation!r}")
         if feedback not in FEEDBACKS:
             raise ValueError(f"feedback must be 'latent' or 'noisy', got {feedback!r}")
-        if not is_narx_model(model):
-            raise ValueError(f"{type(model).__name__} is not a NARX model (needs narx, scaler and predict or one_step)")
+        self.spec: ModelKind = kind_of(model)
+        if not model.trained:
+            raise ValueError(f"{self.spec.name}: the model is not trained")
         self.model = model
-        self.variance = has_variance(model)
+        self.variance = self.spec.has_variance
+        self.recurrent = self.spec.stepping == "recurrent"
         if not self.variance and propagation != "naive":
-            raise ValueError(f"{type(model).__name__} has no predictive variance: only propagation='naive'")
+            raise ValueError(f"{self.spec.name} has no predictive variance: only propagation='naive'")
         if propagation == "mc" and int(particles) < 2:
             raise ValueError(f"Monte Carlo needs at least 2 particles, got {particles}")
-        if propagation == "taylor" and not hasattr(model, "mean_jacobian"):
-            raise ValueError(f"{type(model).__name__} has no mean_jacobian: Taylor propagation is not available")
+        if propagation == "taylor" and not self.spec.taylor:
+            raise ValueError(f"{self.spec.name} has no analytic mean Jacobian: Taylor propagation is not available")
         narx = model.narx
         self.narx = narx
         self.B = int(batch)
@@ -119,11 +116,13 @@ class Propagator:
         self.particles = int(particles) if propagation == "mc" else 1
         self.generator = generator if generator is not None else torch.Generator().manual_seed(0)
         self.feedback = feedback
-        self.ny, self.nu = narx.output_lags, narx.input_lags
-        self.delta = narx.target == "delta"
+        # recurrent models: the hidden state starts from init_window velocities, no command window
+        self.ny, self.nu = (model.init_window, 1) if self.recurrent else (narx.output_lags, narx.input_lags)
+        self.delta = narx.target == "delta" and self.variance  # RNN1 adds its increments itself
         self.key = "cov_f" if feedback == "latent" else "cov_y"
-        self.noise = (np.diag(model.hyper.noise.numpy()) if feedback == "latent" else np.zeros((N_OUT, N_OUT))) \
-            if self.variance else np.zeros((N_OUT, N_OUT))
+        self.noise = np.diag(model.noise_variance) if self.variance and feedback == "latent" \
+            else np.zeros((N_OUT, N_OUT))
+        self.hidden: "np.ndarray | None" = None
         ns = self.ny * N_OUT
         self.mean_window = np.zeros((self.B, ns))  # [v_{k-1}, ..., v_{k-ny}] (means)
         self.cmd_window = np.zeros((self.B, (self.nu - 1) * N_CMD))  # [c_{k-o-1}, ..., c_{k-o-nu+1}]
@@ -160,6 +159,11 @@ class Propagator:
             raise ValueError(f"command history must have shape ({k}, {self.nu - 1}, {N_CMD}), got {c.shape}")
         self.mean_window[rows] = v.reshape(k, -1)
         self.cmd_window[rows] = c.reshape(k, -1)
+        if self.recurrent:
+            h = self.model.initial_hidden(np.ascontiguousarray(v[:, ::-1]))  # oldest row first
+            if self.hidden is None:
+                self.hidden = np.zeros((self.B, h.shape[1]))
+            self.hidden[rows] = h
         if self.propagation == "mc":
             self.particle_windows[rows] = v.reshape(k, 1, -1)
         if self.propagation == "taylor":
@@ -176,7 +180,9 @@ class Propagator:
         if c.shape != (self.B, N_CMD):
             raise ValueError(f"command must have shape ({self.B}, {N_CMD}), got {c.shape}")
         cmd_part = np.concatenate([c, self.cmd_window], axis=1)  # [c_{k-o}, ..., c_{k-o-nu+1}]
-        if self.propagation == "mc":
+        if self.recurrent:
+            out = self._step_recurrent(c, need_cov)
+        elif self.propagation == "mc":
             out = self._step_mc(cmd_part)
         elif self.propagation == "taylor":
             out = self._step_taylor(cmd_part)
@@ -186,6 +192,16 @@ class Propagator:
         if self.nu > 1:
             self.cmd_window = np.concatenate([c, self.cmd_window[:, :keep]], axis=1)
         return out
+
+    def _step_recurrent(self, c: np.ndarray, need_cov: bool) -> Step:
+        if self.hidden is None:
+            raise RuntimeError("Propagator.start() must set the windows before the first step")
+        W = self.mean_window
+        mu, h = self.model.step_hidden(self.hidden, c, W[:, :N_OUT])
+        bad = diverged_rows(mu)
+        self.mean_window = np.where(bad[:, None], W, self._shift(W, mu))
+        self.hidden = np.where(bad[:, None], self.hidden, h)
+        return Step(mu, np.zeros((self.B, N_OUT, N_OUT)) if need_cov else None, bad, None)
 
     def _absolute_mean(self, x: np.ndarray, window: np.ndarray) -> np.ndarray:
         """Predicted mean velocities (B, 6) at regressors ``x`` (deltas added back)."""

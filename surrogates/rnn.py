@@ -60,10 +60,9 @@ from remus_env.dataset import Dataset
 
 from .narx import (COMMAND_NAMES, N_CMD, N_OUT, VELOCITY_NAMES, VELOCITY_UNITS, NARXConfig, Scaler, check_dataset,
                    regressors)
-from .persistence import ModelFileError
+from .persistence import ModelFileError, save_model_files
 from .rnn_lm import LMConfig, LMResult, levenberg_marquardt
 
-KINDS = ("rnn1", "rnn2", "gru")
 F64 = torch.float64
 F32 = torch.float32
 Callback = Callable[[int, float], None]
@@ -305,6 +304,8 @@ class _Network:
         self.train_seconds = 0.0
         self.history: list[float] = []
         self.training: dict[str, Any] = {}
+        self.sample_time: "float | None" = None
+        self.trained_on: list[str] = []
 
     @property
     def name(self) -> str:
@@ -416,7 +417,7 @@ class _Network:
         if not self.trained:
             raise RuntimeError(f"{self.kind}: the model is not trained")
         training = {"train_seconds": self.train_seconds, "history": _finite_list(self.history),
-                    "datasets": getattr(self, "trained_on", []), "sample_time": getattr(self, "sample_time", None),
+                    "datasets": self.trained_on, "sample_time": self.sample_time,
                     "selected_restart": self.training.get("selected"),
                     "val_score": _finite_list([self.training.get("val_score", math.inf)])[0],
                     "restarts": [{k: (_finite_list(v) if k == "history" else
@@ -432,8 +433,6 @@ class _Network:
 
     def save(self, directory: Any) -> Any:
         """Write the model to ``directory`` (``model.json`` + ``tensors.pt``)."""
-        from .persistence import save_model_files
-
         meta, tensors = self.state()
         return save_model_files(directory, meta, tensors)
 
@@ -770,6 +769,24 @@ class RNN2(_LMNetwork):
         L = self.init_window
         return torch.cat([v0, self.simulate_sequence(theta, c, v0[L - 1], c.shape[0])])
 
+    # ------------------------------------------------------------------ step API
+    @torch.no_grad()
+    def initial_hidden(self, velocities: np.ndarray) -> np.ndarray:
+        """h_{L-1} = sigmoid(A v_{L-1} + a) (B, H) from true windows (B, L, 6), oldest row first."""
+        p = self.params
+        v = torch.as_tensor(np.asarray(velocities, dtype=float)[:, -1], dtype=F64)
+        return torch.sigmoid(v @ p["A"].T + p["a"]).numpy()
+
+    @torch.no_grad()
+    def step_hidden(self, hidden: np.ndarray, command: np.ndarray,
+                    previous: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """h_k = sigmoid(W_x c + W_h h_{k-1} + b), y_k = W_o h_k + b_o for a batch (B, .);
+        ``previous`` is unused (the Elman network feeds back only its hidden state)."""
+        p = self.params
+        h = torch.sigmoid(torch.as_tensor(command, dtype=F64) @ p["Wx"].T + p["b"]
+                          + torch.as_tensor(hidden, dtype=F64) @ p["Wh"].T)
+        return (h @ p["Wo"].T + p["bo"]).numpy(), h.numpy()
+
 
 # ----------------------------------------------------------------------------- GRU
 class _GRUNet(nn.Module):
@@ -851,6 +868,27 @@ class GRU(_Network):
         out = net(cs, v0.to(F32)[None])[:, 0]
         return torch.cat([v0.to(F32), out])
 
+    # ------------------------------------------------------------------ step API
+    @torch.no_grad()
+    def initial_hidden(self, velocities: np.ndarray) -> np.ndarray:
+        """h = tanh(E [v_0 .. v_{L-1}] + e) (B, H) from true windows (B, L, 6), oldest row first."""
+        if self.net is None:
+            raise RuntimeError("gru: the model is not trained")
+        v = torch.as_tensor(np.asarray(velocities, dtype=float), dtype=F32)
+        return torch.tanh(self.net.encoder(v.reshape(v.shape[0], -1))).to(F64).numpy()
+
+    @torch.no_grad()
+    def step_hidden(self, hidden: np.ndarray, command: np.ndarray,
+                    previous: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One GRU step on [c, previous velocity] (or c alone without feedback), then the head."""
+        if self.net is None:
+            raise RuntimeError("gru: the model is not trained")
+        x = torch.as_tensor(command, dtype=F32)
+        if self.net.feedback:
+            x = torch.cat([x, torch.as_tensor(previous, dtype=F32)], dim=1)
+        o, h = self.net.gru(x[None], torch.as_tensor(hidden, dtype=F32)[None])
+        return self.net.head(o[0]).to(F64).numpy(), h[0].to(F64).numpy()
+
     def _windows(self, records: Sequence[_Record]) -> tuple[list[tuple[int, int]], int]:
         """All (record, s) window starts (s = last true sample) and the window length."""
         L = self.init_window
@@ -911,20 +949,3 @@ class GRU(_Network):
         if best[1] is None or score < best[0]:
             return score, {k: v.detach().clone() for k, v in net.state_dict().items()}, epoch
         return best
-
-
-# ----------------------------------------------------------------------------- loading
-MODELS: dict[str, type] = {"rnn1": RNN1, "rnn2": RNN2, "gru": GRU}
-
-
-def make_model(kind: str, config: Any = None) -> _Network:
-    """A new, untrained network of ``kind`` (``"rnn1"``, ``"rnn2"`` or ``"gru"``)."""
-    if kind not in MODELS:
-        raise ValueError(f"unknown network kind {kind!r}; expected one of {KINDS}")
-    return MODELS[kind](config)
-
-
-def model_from_state(meta: dict[str, Any], tensors: dict[str, torch.Tensor], where: str = "model") -> "_Network | None":
-    """Rebuild a saved RNN1 / RNN2 / GRU (None for other kinds), as :func:`surrogates.persistence.load` asks."""
-    cls = MODELS.get(meta.get("kind"))
-    return None if cls is None else cls.from_state(meta, tensors, where=where)

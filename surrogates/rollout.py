@@ -13,7 +13,7 @@ Units: states, commands, means and covariances are physical (SI, rad, rpm); ``st
 every velocity's training range is [-1, 1], so the six outputs are comparable.
 
 Loading and checking a model (:func:`prepare_model`) happens here too, so that every bad input
--- a missing directory, another schema, a recurrent model that cannot be stepped, lags or
+-- a missing directory, another schema, an object of no registered model kind, lags or
 channels the env cannot use -- raises when the env is made, not at its first step.
 """
 
@@ -34,8 +34,9 @@ from remus_env.simulator import (BLOW_UP_PITCH, BLOW_UP_RATE, BLOW_UP_SPEED, CRU
 from remus_env.tasks import Task, make_task
 
 from .narx import COMMAND_NAMES, N_CMD, N_OUT, VELOCITY_NAMES
-from .persistence import load
-from .propagation import PROPAGATIONS, Propagator, has_variance, is_narx_model
+from .contract import Surrogate
+from .propagation import PROPAGATIONS, Propagator
+from .registry import ModelKind, kind_of, load
 
 CRUISE_COMMAND = (CRUISE_RPM, 0.0, 0.0)
 
@@ -50,21 +51,18 @@ class PreparedModel:
     :param source: directory it was loaded from, or ``None`` for an object
     """
 
-    model: Any
+    model: Surrogate
     dt: float
     source: "str | None"
 
     @property
-    def narx(self):
-        return self.model.narx
-
-    @property
-    def scaler(self):
-        return self.model.scaler
+    def spec(self) -> ModelKind:
+        """The model's registry entry."""
+        return kind_of(self.model)
 
     @property
     def has_variance(self) -> bool:
-        return has_variance(self.model)
+        return self.spec.has_variance
 
 
 def _lags_tuple(lags: Any) -> "tuple[int, int] | None":
@@ -103,11 +101,9 @@ def prepare_model(model: Any, propagation: str = "naive", lags: Any = None,
         model = load(source)  # ModelFileError: missing, schema, version, kind, checksum
         meta = json.loads((Path(source) / "model.json").read_text())
     where = f"model {source}" if source else f"model {type(model).__name__}"
-    kind = getattr(model, "name", getattr(model, "kind", type(model).__name__))
-    if not is_narx_model(model):
-        raise ValueError(f"{where}: {kind} models carry a recurrent hidden state and expose only free_run(); "
-                         f"the surrogate env steps NARX models (mogp, independent_gp, mogp_pitc, mogp_fitc, rnn1)")
-    if getattr(model, "hyper", 1) is None or getattr(model, "theta", 1) is None:
+    spec = kind_of(model)  # ValueError for an object of no registered kind
+    kind = spec.name
+    if not model.trained:
         raise ValueError(f"{where}: the model is not trained")
     _check_channels(model, meta, where)
     narx = model.narx
@@ -119,12 +115,12 @@ def prepare_model(model: Any, propagation: str = "naive", lags: Any = None,
     if want is not None and want != (narx.output_lags, narx.input_lags):
         raise ValueError(f"{where}: trained with {narx.output_lags} output and {narx.input_lags} input lags, "
                          f"the env expects {want[0]} and {want[1]}")
-    if propagation != "naive" and not has_variance(model):
+    if propagation != "naive" and not spec.has_variance:
         raise ValueError(f"{where}: {kind} has no predictive variance: only propagation='naive'")
-    if propagation == "taylor" and getattr(getattr(model, "config", None), "inference", "exact") != "exact":
+    if propagation == "taylor" and not spec.taylor:
         raise ValueError(f"{where}: Taylor propagation needs the analytic mean Jacobian of an exact GP; "
-                         f"{kind} is sparse: use propagation='naive' or 'mc'")
-    sample_time = getattr(model, "sample_time", None)
+                         f"{kind} has none: use propagation='naive' or 'mc'")
+    sample_time = model.sample_time
     if sample_time is None and dt is None:
         raise ValueError(f"{where}: the model records no sample time; pass dt=<seconds>")
     if sample_time is not None and dt is not None and abs(float(sample_time) - float(dt)) > 1e-9:
@@ -135,9 +131,9 @@ def prepare_model(model: Any, propagation: str = "naive", lags: Any = None,
     return PreparedModel(model, step, source)
 
 
-def _check_channels(model: Any, meta: Mapping[str, Any], where: str) -> None:
+def _check_channels(model: Surrogate, meta: Mapping[str, Any], where: str) -> None:
     """The model must map [rpm, delta_r, delta_s] commands to the six body velocities."""
-    scaler = getattr(model, "scaler", None)
+    scaler = model.scaler
     if scaler is None or len(scaler.lo) != N_OUT + N_CMD or len(scaler.hi) != N_OUT + N_CMD:
         raise ValueError(f"{where}: needs a scaler of the 6 velocities and 3 commands "
                          f"({N_OUT + N_CMD} ranges), got {None if scaler is None else len(scaler.lo)}")
@@ -301,8 +297,7 @@ class SurrogateBatch:
         self.sim = Remus100Simulator(self.num, self.dt, params=params)  # action mapping, default start
         self.task = make_task(task)
         self.prop = Propagator(self.model, self.num, propagation, particles, None, feedback)
-        narx = self.model.narx
-        self.ny, self.nu = narx.output_lags, narx.input_lags
+        self.ny, self.nu = self.prop.velocity_lags, self.prop.command_history + 1
         self.state = np.tile(default_state(self.sim.params), (self.num, 1))
         self.command = np.tile(CRUISE_COMMAND, (self.num, 1))
         self.time = np.zeros(self.num)

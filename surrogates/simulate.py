@@ -19,14 +19,11 @@ the uncertainty propagated through the lags is that of the latent function; the 
 ``var``/``cov`` always add the noise variance, i.e. they are predictive distributions of the
 recorded velocities. ``feedback="noisy"`` propagates the noisy predictive instead.
 
-Models: anything with ``narx`` (:class:`~surrogates.narx.NARXConfig`), ``scaler`` and
-``predict(X) -> {"mean", "cov_f", "cov_y"}`` (and ``mean_jacobian(X)`` for Taylor), or a NARX
-network with ``one_step(X)`` (RNN1, naive only), runs through the NARX recursion of
+Models: every kind of :mod:`surrogates.registry` (the GPs; RNN1, naive only; RNN2 and the
+GRU, recurrent, naive only) runs through the one recursion of
 :class:`surrogates.propagation.Propagator` -- the same step-by-step code the surrogate env and
 the batched rollout use, so an env episode driven by a record's commands reproduces this free
-run. A model with only ``free_run(commands_scaled, initial_velocities_scaled)`` (RNN2, GRU:
-recurrent networks carrying their own hidden state) runs its own recursion, naive only.
-Divergence (non-finite or |scaled value| > 1e3) stops the run and is reported, never NaN
+run. Divergence (non-finite or |scaled value| > 1e3) stops the run and is reported, never NaN
 silently.
 """
 
@@ -41,7 +38,7 @@ import torch
 from remus_env.dataset import Dataset
 
 from .narx import N_OUT, check_dataset
-from .propagation import DIVERGENCE_BOUND, PROPAGATIONS, Propagator, has_variance, is_narx_model
+from .propagation import DIVERGENCE_BOUND, PROPAGATIONS, Propagator
 
 __all__ = ["FreeRun", "simulate", "PROPAGATIONS", "DIVERGENCE_BOUND"]
 
@@ -90,7 +87,7 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
              seed: int = 0, feedback: str = "latent") -> FreeRun:
     """Free-run ``model`` over the whole of ``dataset`` with the given uncertainty propagation.
 
-    :param model: a trained NARX model (MOGP) or a recurrent model (see the module docstring)
+    :param model: a trained model of any registered kind (see the module docstring)
     :param dataset: the record whose commands drive the model and whose velocities are the truth
     :param propagation: ``"naive"``, ``"mc"`` or ``"taylor"``
     :param particles: Monte Carlo particles
@@ -101,26 +98,20 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
         raise ValueError(f"propagation must be one of {PROPAGATIONS}, got {propagation!r}")
     if feedback not in ("latent", "noisy"):
         raise ValueError(f"feedback must be 'latent' or 'noisy', got {feedback!r}")
+    gen = torch.Generator().manual_seed(int(seed)) if propagation == "mc" else None
+    prop = Propagator(model, 1, propagation, particles, gen, feedback)  # checks model and propagation
     scaler = model.scaler
     truth = scaler.scale_velocities(dataset.velocities)
     cmds = scaler.scale_commands(dataset.commands)
-    if not is_narx_model(model):  # a recurrent network carrying its own state
-        if propagation != "naive":
-            raise ValueError(f"{type(model).__name__} has no predictive variance: only propagation='naive'")
-        return _recurrent(model, dataset, truth, cmds)
-    if not has_variance(model) and propagation != "naive":
-        raise ValueError(f"{type(model).__name__} has no predictive variance: only propagation='naive'")
     narx = model.narx
     check_dataset(dataset, narx)
     n, L = len(dataset), narx.max_lag
-    ny, nu = narx.output_lags, narx.input_lags
+    ny, nu = prop.velocity_lags, prop.command_history + 1
     first = narx.command_offsets()[0]  # 1 ("previous") or 0 ("current")
     mean = np.full((n, N_OUT), np.nan)
     cov = np.full((n, N_OUT, N_OUT), np.nan)
     mean[:L] = truth[:L]
     cov[:L] = 0.0
-    gen = torch.Generator().manual_seed(int(seed)) if propagation == "mc" else None
-    prop = Propagator(model, 1, propagation, particles, gen, feedback)
     prop.start(np.stack([truth[L - j] for j in range(1, ny + 1)])[None],
                np.array([cmds[L - first - j] for j in range(1, nu)]).reshape(1, nu - 1, 3))
     diverged_at = None
@@ -150,17 +141,3 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
     if diverged_at is not None:
         run.mean[diverged_at:], run.cov[diverged_at:], run.var[diverged_at:] = np.nan, np.nan, np.nan
     return run
-
-
-def _recurrent(model: Any, dataset: Dataset, truth: np.ndarray, cmds: np.ndarray) -> FreeRun:
-    """Free run of a model that carries its own state (recurrent networks), naive only."""
-    L = int(getattr(model, "init_window", 1))
-    out = np.asarray(model.free_run(cmds, truth[:L]), dtype=float)  # (n, 6), rows < L = truth
-    n = len(dataset)
-    bad = ~np.isfinite(out).all(axis=1) | (np.abs(np.nan_to_num(out, nan=np.inf)).max(axis=1) > DIVERGENCE_BOUND)
-    diverged_at = int(np.argmax(bad)) if bad.any() else None
-    if diverged_at is not None:
-        out[diverged_at:] = np.nan
-    zeros = np.zeros((n, N_OUT, N_OUT))
-    return FreeRun(dataset.t.copy(), out, np.zeros((n, N_OUT)), zeros, truth, model.scaler, L, "naive", False,
-                   diverged_at is not None, diverged_at, {})

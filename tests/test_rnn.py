@@ -22,17 +22,25 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # repo root, if no
 from remus_env.collect import collect  # noqa: E402
 from remus_env.dataset import Dataset  # noqa: E402
 from remus_env.experiments import paper_experiment  # noqa: E402
-from surrogates import persistence  # noqa: E402
+from surrogates import registry  # noqa: E402
 from surrogates.metrics import evaluate  # noqa: E402
 from surrogates.narx import regressors  # noqa: E402
 from surrogates.persistence import ModelFileError  # noqa: E402
-from surrogates.rnn import (GRU, RNN1, RNN2, GRUConfig, RNN1Config, RNN2Config, make_model,  # noqa: E402
-                            model_from_state)
+from surrogates.rnn import GRU, RNN1, RNN2, GRUConfig, RNN1Config, RNN2Config  # noqa: E402
 from surrogates.rnn_lm import LMConfig, autograd_jacobian, levenberg_marquardt  # noqa: E402
 from surrogates.simulate import simulate  # noqa: E402
 
 F64 = torch.float64
 KINDS = ("rnn1", "rnn2", "gru")
+
+
+def make_model(kind: str, config=None):
+    """An untrained network of ``kind`` with a full configuration (through the registry's class)."""
+    return registry.get(kind).cls(config)
+
+
+def model_from_state(meta: dict, tensors: dict):
+    return registry.get(meta["kind"]).cls.from_state(meta, tensors)
 
 
 def tiny_config(kind: str, **kw):
@@ -232,7 +240,7 @@ def test_divergence_is_reported_not_hidden(trained, record, kind, tmp_path) -> N
 def test_save_load_round_trip_is_bitwise(trained, record, kind, tmp_path) -> None:
     m = trained[kind]
     m.save(tmp_path / kind)
-    back = persistence.load(tmp_path / kind)
+    back = registry.load(tmp_path / kind)
     assert type(back) is type(m) and back.name == kind and back.config == m.config
     assert back.scaler == m.scaler and back.train_seconds == m.train_seconds
     a = simulate(m, record, "naive").mean
@@ -251,15 +259,38 @@ def test_loading_mismatched_shapes_raises_model_file_error(trained, kind, tmp_pa
     meta["config"]["hidden"] = [5, 5] if kind == "rnn1" else 5
     path.write_text(json.dumps(meta))
     with pytest.raises(ModelFileError, match="shape"):
-        persistence.load(tmp_path / kind)
+        registry.load(tmp_path / kind)
     meta2, tensors = m.state()
     tensors.pop(next(iter(tensors)))
     with pytest.raises(ModelFileError, match="do not match"):
         model_from_state(meta2, tensors)
 
 
-def test_model_from_state_ignores_other_kinds() -> None:
-    assert model_from_state({"kind": "mogp"}, {}) is None
+def test_loading_an_unknown_kind_raises_model_file_error(trained, tmp_path) -> None:
+    trained["rnn1"].save(tmp_path / "m")
+    path = tmp_path / "m" / "model.json"
+    path.write_text(path.read_text().replace('"kind": "rnn1"', '"kind": "lstm"'))
+    with pytest.raises(ModelFileError, match="unknown model kind 'lstm'"):
+        registry.load(tmp_path / "m")
+
+
+@pytest.mark.parametrize("kind", ("rnn2", "gru"))
+def test_step_api_reproduces_free_run(trained, record, kind) -> None:
+    """initial_hidden / step_hidden (what the surrogate env steps) = the training-time free run."""
+    m = trained[kind]
+    c = m.scaler.scale_commands(record.commands)
+    v = m.scaler.scale_velocities(record.velocities)
+    L, off = m.init_window, m.narx.command_offsets()[0]
+    ref = m.free_run(c, v[:L])
+    h = m.initial_hidden(v[None, :L])
+    prev, out = v[None, L - 1], []
+    for k in range(L, len(record)):
+        prev, h = m.step_hidden(h, c[None, k - off], prev)
+        out.append(prev[0])
+    tol = 1e-12 if kind == "rnn2" else 1e-5  # the GRU computes in float32
+    np.testing.assert_allclose(np.array(out), ref[L:], rtol=0, atol=tol)
+    run = simulate(m, record, "naive")  # the Propagator's recurrent path
+    np.testing.assert_allclose(run.mean[L:], ref[L:], rtol=0, atol=tol)
 
 
 # ----------------------------------------------------------------------------- validation
@@ -284,8 +315,8 @@ def test_bad_configs_and_free_run_inputs(trained) -> None:
         RNN1Config(narx=RNN1Config().narx.__class__(layout="own"))
     with pytest.raises(ValueError, match="val_fraction"):
         RNN2Config(val_fraction=0.7)
-    with pytest.raises(ValueError, match="unknown network kind"):
-        make_model("lstm")
+    with pytest.raises(ValueError, match="unknown model kind"):
+        registry.make("lstm")
     with pytest.raises(RuntimeError, match="not trained"):
         GRU().free_run(np.zeros((10, 3)), np.zeros((3, 6)))
     m = trained["rnn2"]

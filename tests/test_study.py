@@ -64,7 +64,7 @@ def test_metrics_are_those_of_remus_evaluate(tiny_study):
     """The study's numbers are evaluate(simulate(model)) of the saved model (one code path)."""
     from remus_env.dataset import load_dataset
     from surrogates.metrics import evaluate
-    from surrogates.persistence import load
+    from surrogates.registry import load
     from surrogates.simulate import simulate
 
     out, results = tiny_study

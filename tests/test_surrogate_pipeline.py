@@ -14,7 +14,8 @@ from remus_env.experiments import paper_experiment
 from surrogates.metrics import evaluate
 from surrogates.mogp import MOGP, MOGPConfig
 from surrogates.narx import NARXConfig, Scaler, regressors, training_data
-from surrogates.persistence import ModelFileError, load
+from surrogates.persistence import ModelFileError
+from surrogates.registry import load
 from surrogates.simulate import FreeRun, simulate
 
 

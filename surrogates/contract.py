@@ -1,0 +1,124 @@
+"""The model contract: what every learned surrogate offers, as :class:`typing.Protocol` s.
+
+Three ways to step a model through the one free-run recursion
+(:class:`surrogates.propagation.Propagator`), each a protocol below; a model kind says which
+one it implements in its registry entry (:mod:`surrogates.registry`, field ``stepping``), so
+nothing probes a model's attributes to find out what it can do:
+
+- :class:`GaussianStepModel` (``stepping="gaussian"``): a NARX regressor row in, a Gaussian
+  predictive distribution of the six next velocities (or their increments) out: the MOGP, the
+  independent GPs, PITC and FITC. ``mean_jacobian`` (Taylor propagation) exists only where the
+  registry entry says ``taylor=True``.
+- :class:`DeterministicStepModel` (``stepping="deterministic"``): a NARX regressor row in, the
+  next velocities out, no variance: RNN1.
+- :class:`RecurrentStepModel` (``stepping="recurrent"``): a hidden state carried between
+  steps, started from a window of true velocities: RNN2 and the GRU.
+
+All of them are :class:`Surrogate` s: they hold their NARX configuration and scaler, the
+sample time of their training records, train with ``fit`` and save to a model directory
+(``model.json`` + ``tensors.pt``, :mod:`surrogates.persistence`) that
+:func:`surrogates.registry.load` reads back.
+
+Units: every array in and out of these methods is in the model's scaled units
+(:class:`surrogates.narx.Scaler`, each variable's training range mapped to [-1, 1]).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Callable, Protocol, Sequence
+
+import numpy as np
+import torch
+
+from remus_env.dataset import Dataset
+
+from .narx import NARXConfig, Scaler
+
+#: ``callback(iteration, loss)`` reported by ``fit``
+FitCallback = Callable[[int, float], None]
+
+
+class Surrogate(Protocol):
+    """What every model kind has, whatever its family."""
+
+    #: registry name of the kind (``"mogp"``, ``"independent_gp"``, ``"rnn1"``, ...)
+    @property
+    def kind(self) -> str: ...
+
+    narx: NARXConfig
+    scaler: "Scaler | None"
+    #: sample time [s] of the training records (None before training if unknown)
+    sample_time: "float | None"
+    train_seconds: float
+
+    @property
+    def trained(self) -> bool: ...
+
+    def fit(self, datasets: Sequence[Dataset], callback: "FitCallback | None" = None) -> Any:
+        """Train on records (returns the model)."""
+        ...
+
+    def state(self) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
+        """(JSON metadata, plain tensors) of the trained model."""
+        ...
+
+    def save(self, directory: "str | os.PathLike[str]") -> Path:
+        """Write ``directory/model.json`` + ``directory/tensors.pt`` atomically."""
+        ...
+
+
+class GaussianStepModel(Surrogate, Protocol):
+    """A NARX model with a Gaussian predictive distribution (GP family).
+
+    The targets are the next velocities, or their increments when ``narx.target == "delta"``
+    (the propagator adds the previous velocity back).
+    """
+
+    def predict(self, X: "np.ndarray | torch.Tensor", full_cov: bool = True) -> dict[str, torch.Tensor]:
+        """``{"mean": (B, 6), "cov_f": (B, 6, 6) latent, "cov_y": (B, 6, 6) with noise, ...}``."""
+        ...
+
+    def predict_mean(self, X: "np.ndarray | torch.Tensor") -> torch.Tensor:
+        """(B, 6) predictive mean only."""
+        ...
+
+    def mean_jacobian(self, X: "np.ndarray | torch.Tensor") -> torch.Tensor:
+        """(B, 6, p) d mean / d regressors (only where the registry entry has ``taylor=True``)."""
+        ...
+
+    @property
+    def noise_variance(self) -> np.ndarray:
+        """(6,) observation-noise variances (scaled units)."""
+        ...
+
+    def nll(self) -> float:
+        """Negative log marginal likelihood at the trained hyperparameters."""
+        ...
+
+
+class DeterministicStepModel(Surrogate, Protocol):
+    """A NARX model without variance (RNN1)."""
+
+    def one_step(self, X: np.ndarray) -> np.ndarray:
+        """(B, 6) next velocities (absolute, also for increment targets) at regressors (B, p)."""
+        ...
+
+
+class RecurrentStepModel(Surrogate, Protocol):
+    """A model carrying a hidden state between steps (RNN2, GRU)."""
+
+    #: L: true velocities that start the hidden state
+    @property
+    def init_window(self) -> int: ...
+
+    def initial_hidden(self, velocities: np.ndarray) -> np.ndarray:
+        """Hidden states (B, H) from true velocity windows (B, L, 6), oldest row first."""
+        ...
+
+    def step_hidden(self, hidden: np.ndarray, command: np.ndarray,
+                    previous: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One step: (velocities (B, 6), new hidden (B, H)) from the hidden state (B, H), the
+        command acting on the predicted sample (B, 3) and the previous velocities (B, 6)."""
+        ...
