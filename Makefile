@@ -1,5 +1,5 @@
 # remus100-gym: the two front-door commands.
-#   make test   create/update .venv, install everything, run the fast test suite
+#   make test   create/update .venv, install everything, lint (ruff), type-check (mypy), run the fast test suite
 #   make demo   create/update .venv, run the demo: a simulator manoeuvre, then `remus reproduce --quick`
 #               (the seed paper's study, reduced) into a fresh demo-out/
 # torch is installed first, pinned to 2.13.0, so that pip takes the CPU build on these
@@ -12,20 +12,29 @@ PIP := $(PY) -m pip
 STAMP := $(VENV)/.installed-stamp
 DEMO_OUT ?= demo-out
 
-.PHONY: test test-slow demo bench venv clean
+# the packages that ruff and mypy check
+PACKAGES := remus_env surrogates remus_app
+# lint and type-check tools, pinned so that a new release cannot turn CI red by itself
+LINT_TOOLS := ruff==0.17.7 mypy==2.4.1
+
+.PHONY: test test-slow lint demo bench venv clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
 	$(PIP) install --quiet --upgrade pip
 
-$(STAMP): pyproject.toml | $(PY)
+$(STAMP): pyproject.toml Makefile | $(PY)
 	$(PIP) install --quiet torch==2.13.0
-	$(PIP) install --quiet -e ".[test]"
+	$(PIP) install --quiet -e ".[test]" $(LINT_TOOLS)
 	@touch $(STAMP)
 
 venv: $(STAMP)
 
-test: $(STAMP)
+lint: $(STAMP)
+	$(VENV)/bin/ruff check $(PACKAGES) benchmarks examples tests
+	$(VENV)/bin/mypy $(PACKAGES)
+
+test: lint
 	$(PY) -m pytest -q
 
 test-slow: $(STAMP)

@@ -28,7 +28,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any, Sequence, TypedDict
 
 import numpy as np
 
@@ -51,6 +51,14 @@ PHYSICAL_ENVELOPE = {"u": (0.0, 2.5), "v": (-1.0, 1.0), "w": (-1.0, 1.0), "p": (
                      "q": (-0.5, 0.5), "r": (-0.5, 0.5),
                      "phi": (-math.radians(45), math.radians(45)), "theta": (-math.radians(60), math.radians(60))}
 _ENVELOPE_COLUMNS = {"u": 0, "v": 1, "w": 2, "p": 3, "q": 4, "r": 5, "phi": 9, "theta": 10}
+
+
+class _Episode(TypedDict):
+    """What one vehicle's episode runs with (drawn per episode under domain randomisation)."""
+
+    params: Remus100Params
+    current: np.ndarray
+    noise: float
 
 
 def envelope_usage(ds: "Dataset") -> dict[str, float]:
@@ -187,11 +195,13 @@ def collect_batch(
     rng = np.random.default_rng(seed)
     base = resolve_params(params)
     noise_std = _noise_std(sensor_noise)
+    # Remus100VectorEnv annotates current as list[float] but hands it to the simulator, which takes any sequence
     env = Remus100VectorEnv(num_envs=n, dt=control_period, integration_step=integration_step,
-                            params=base, task="free", current=current, actuator_lag=actuator_lag,
-                            max_episode_steps=None)
-    episode = [{"params": base, "current": np.asarray(current if current is not None else [0.0, 0.0, 0.0], float),
-                "noise": 1.0} for _ in range(n)]
+                            params=base, task="free", current=current,  # type: ignore[arg-type]
+                            actuator_lag=actuator_lag, max_episode_steps=None)
+    episode: list[_Episode] = [
+        {"params": base, "current": np.asarray(current if current is not None else [0.0, 0.0, 0.0], float), "noise": 1.0}
+        for _ in range(n)]
     if randomization is not None:
         for ep in episode:
             ep["params"], ep["current"], ep["noise"] = randomization.draw(rng, base)
@@ -206,10 +216,10 @@ def collect_batch(
 
     n_samples = [n_samples_for(e.record_seconds, sample_time) for e in experiments]
     total_steps = max(n_samples) * ratio
-    t_rows = [[] for _ in range(n)]
-    cmd_rows = [[] for _ in range(n)]
-    dem_rows = [[] for _ in range(n)]
-    state_rows = [[] for _ in range(n)]
+    t_rows: list[list[float]] = [[] for _ in range(n)]
+    cmd_rows: list[list[np.ndarray]] = [[] for _ in range(n)]
+    dem_rows: list[list[np.ndarray]] = [[] for _ in range(n)]
+    state_rows: list[list[np.ndarray]] = [[] for _ in range(n)]
     ended: list["dict | None"] = [None] * n
     active = np.ones(n, dtype=bool)
     noise_scale = np.array([ep["noise"] for ep in episode])
@@ -230,17 +240,17 @@ def collect_batch(
             obs = env.sim.state.copy()
             if noise_std is not None:
                 obs += rng.normal(size=obs.shape) * noise_std * noise_scale[:, None]
-            for i in np.flatnonzero(active):
-                if k < n_samples[i]:
-                    t_rows[i].append(k * sample_time)
-                    state_rows[i].append(obs[i])
-                    dem_rows[i].append(applied[i])
+            for j in np.flatnonzero(active):
+                if k < n_samples[j]:
+                    t_rows[j].append(k * sample_time)
+                    state_rows[j].append(obs[j])
+                    dem_rows[j].append(applied[j])
                     # lags off: the command itself; on: the actuator state at t_k
-                    cmd_rows[i].append(np.where(env.sim.lag > 0, env.sim.act[i], applied[i]))
+                    cmd_rows[j].append(np.where(env.sim.lag > 0, env.sim.act[j], applied[j]))
         _, _, terminated, _, info = env.step(action)
-        for i in np.flatnonzero(terminated & active):
-            ended[i] = {"time": float(t + control_period), "reason": str(info["termination"][i])}
-            active[i] = False
+        for j in np.flatnonzero(terminated & active):
+            ended[j] = {"time": float(t + control_period), "reason": str(info["termination"][j])}
+            active[j] = False
         if bar is not None and step % ratio == 0:
             bar.update(sample_time)
         if not active.any():

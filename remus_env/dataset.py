@@ -19,8 +19,8 @@ under the final names (which the loader reports), never a partial file.
 from __future__ import annotations
 
 import hashlib
-import math
 import json
+import math
 import os
 import zipfile
 import zlib
@@ -125,7 +125,9 @@ def save_dataset(ds: Dataset, directory: "str | os.PathLike[str]") -> Path:
     if missing:
         raise ValueError(f"dataset {ds.name!r}: metadata lacks {missing}")
     npz_path, json_path = directory / f"{ds.name}.npz", directory / f"{ds.name}.json"
-    atomic_write(npz_path, lambda f: np.savez_compressed(f, **arrays))
+    # the stub lets **arrays bind allow_pickle (numpy >= 2.1); the keys are array names, and passing
+    # allow_pickle=False instead would store an extra array on numpy < 2.1
+    atomic_write(npz_path, lambda f: np.savez_compressed(f, **arrays))  # type: ignore[arg-type]
     text = json.dumps(meta, indent=2, sort_keys=True, allow_nan=False) + "\n"
     atomic_write(json_path, lambda f: f.write(text.encode()))
     ds.meta = meta

@@ -52,6 +52,7 @@ def export_minari(datasets: Sequence[Dataset], dataset_id: str, path: "str | Non
     import gymnasium as gym
 
     import remus_env  # noqa: F401  registers Remus100-v0
+
     from .env import Remus100Env
 
     if not datasets:

@@ -529,7 +529,7 @@ class PRBS(Signal):
     def _breaks(self, horizon: float) -> FloatArray:
         k0 = max(0, math.ceil(-self.start / self.bit_time))
         k1 = math.floor((horizon - self.start) / self.bit_time)
-        return self.start + np.arange(k0, max(k0, k1 + 1)) * self.bit_time
+        return self.start + np.arange(k0, max(k0, k1 + 1), dtype=np.float64) * self.bit_time
 
     def _is_piecewise_linear(self) -> bool:
         return True
@@ -731,14 +731,14 @@ class Lagged(Signal):
         old = sol[0] if sol is not None else 0.0
         if self.signal._is_piecewise_linear():
             horizon = max(t_max, 2.0 * old, 1.0)
-            grid = np.empty(0)
+            grid: FloatArray = np.empty(0)
         else:
             h = min(T / 50.0, 0.01)
             n = max(math.ceil(t_max / h), 2 * round(old / h), 100)
             if n * h < t_max:
                 n += 1
             horizon = n * h
-            grid = np.arange(n + 1) * h
+            grid = np.arange(n + 1, dtype=np.float64) * h
         tol = 1e-9 * max(1.0, horizon)
         br = np.asarray(self.signal._breaks(horizon), dtype=np.float64)
         br = br[(br > tol) & (br < horizon - tol)]

@@ -56,8 +56,9 @@ class Surrogate(Protocol):
     @property
     def trained(self) -> bool: ...
 
-    def fit(self, datasets: Sequence[Dataset], callback: "FitCallback | None" = None) -> Any:
-        """Train on records (returns the model)."""
+    def fit(self, datasets: Sequence[Dataset], /, *, callback: "FitCallback | None" = None) -> Any:
+        """Train on records (returns the model); pass ``callback`` by keyword (the GPs' second
+        positional parameter is a scaler)."""
         ...
 
     def state(self) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
@@ -66,6 +67,19 @@ class Surrogate(Protocol):
 
     def save(self, directory: "str | os.PathLike[str]") -> Path:
         """Write ``directory/model.json`` + ``directory/tensors.pt`` atomically."""
+        ...
+
+
+class SurrogateClass(Protocol):
+    """A model kind's class as a class object (the registry's ``ModelKind.cls``): built from a
+    configuration, rebuilt from a saved model's ``(meta, tensors)``."""
+
+    def __call__(self, config: Any = None) -> Surrogate:
+        """An untrained model (default configuration for None)."""
+        ...
+
+    def from_state(self, meta: dict[str, Any], tensors: dict[str, torch.Tensor], where: str = "model") -> Surrogate:
+        """The trained model described by :meth:`Surrogate.state`; ``where`` names it in errors."""
         ...
 
 

@@ -26,12 +26,17 @@ from typing import Any, Sequence
 import numpy as np
 
 from remus_env.dataset import Dataset
+from remus_env.simulator import COMMAND_NAMES, OBSERVATION_NAMES, OBSERVATION_UNITS
 
-VELOCITY_NAMES = ("u", "v", "w", "p", "q", "r")
-VELOCITY_UNITS = ("m/s", "m/s", "m/s", "rad/s", "rad/s", "rad/s")
-COMMAND_NAMES = ("rpm", "delta_r", "delta_s")
+#: the NARX outputs: the six body velocities, the first six states
 N_OUT = 6
-N_CMD = 3
+VELOCITY_NAMES = OBSERVATION_NAMES[:N_OUT]
+VELOCITY_UNITS = OBSERVATION_UNITS[:N_OUT]
+#: the NARX inputs: the three actuator commands
+N_CMD = len(COMMAND_NAMES)
+
+__all__ = ["COMMAND_NAMES", "N_CMD", "N_OUT", "VELOCITY_NAMES", "VELOCITY_UNITS", "NARXConfig", "Scaler",
+           "check_dataset", "regressors", "training_data"]
 
 
 @dataclass(frozen=True)

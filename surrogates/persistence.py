@@ -73,7 +73,8 @@ def load_model_files(directory: "str | os.PathLike[str]") -> tuple[dict[str, Any
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ModelFileError(f"{where}: model.json is not valid JSON ({e})") from None
     if not isinstance(meta, dict) or meta.get("schema") != SCHEMA:
-        raise ModelFileError(f"{where}: model.json is not a {SCHEMA} file (schema {meta.get('schema') if isinstance(meta, dict) else None!r})")
+        schema = meta.get("schema") if isinstance(meta, dict) else None
+        raise ModelFileError(f"{where}: model.json is not a {SCHEMA} file (schema {schema!r})")
     if meta.get("schema_version") != SCHEMA_VERSION:
         raise ModelFileError(f"{where}: schema_version {meta.get('schema_version')!r}; this version of "
                              f"remus100-gym reads version {SCHEMA_VERSION}")
@@ -83,7 +84,8 @@ def load_model_files(directory: "str | os.PathLike[str]") -> tuple[dict[str, Any
     try:
         tensors = torch.load(tensor_path, weights_only=True, map_location="cpu")
     except Exception as e:  # corrupt zip, truncated file, pickled objects refused by weights_only
-        raise ModelFileError(f"{where}: tensors.pt is corrupt or not a plain tensor file ({type(e).__name__}: {e})") from None
+        raise ModelFileError(f"{where}: tensors.pt is corrupt or not a plain tensor file "
+                             f"({type(e).__name__}: {e})") from None
     if not isinstance(tensors, dict) or not all(isinstance(v, torch.Tensor) for v in tensors.values()):
         raise ModelFileError(f"{where}: tensors.pt must hold a dict of tensors")
     if set(tensors) != set(meta["tensors"]):

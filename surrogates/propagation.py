@@ -49,7 +49,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .narx import N_CMD, N_OUT
+from .narx import N_CMD, N_OUT, NARXConfig
 from .registry import ModelKind, kind_of
 
 PROPAGATIONS = ("naive", "mc", "taylor")
@@ -109,7 +109,7 @@ class Propagator:
             raise ValueError(f"Monte Carlo needs at least 2 particles, got {particles}")
         if propagation == "taylor" and not self.spec.taylor:
             raise ValueError(f"{self.spec.name} has no analytic mean Jacobian: Taylor propagation is not available")
-        narx = model.narx
+        narx: NARXConfig = model.narx
         self.narx = narx
         self.B = int(batch)
         self.propagation = propagation
@@ -117,6 +117,8 @@ class Propagator:
         self.generator = generator if generator is not None else torch.Generator().manual_seed(0)
         self.feedback = feedback
         # recurrent models: the hidden state starts from init_window velocities, no command window
+        self.ny: int
+        self.nu: int
         self.ny, self.nu = (model.init_window, 1) if self.recurrent else (narx.output_lags, narx.input_lags)
         self.delta = narx.target == "delta" and self.variance  # RNN1 adds its increments itself
         self.key = "cov_f" if feedback == "latent" else "cov_y"

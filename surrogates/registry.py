@@ -17,11 +17,11 @@ import os
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
-from .contract import Surrogate
+from .contract import Surrogate, SurrogateClass
 from .mogp import MOGP, MOGPConfig
 from .narx import NARXConfig
 from .persistence import ModelFileError, load_model_files
-from .rnn import GRU, RNN1, RNN2
+from .rnn import GRU, RNN1, RNN2, _Network
 
 #: what a model kind's ``stepping`` may be (one protocol of :mod:`surrogates.contract` each)
 STEPPINGS = ("gaussian", "deterministic", "recurrent")
@@ -35,7 +35,7 @@ class ModelKind:
     :param title: short title for tables and figures
     :param family: ``"gp"`` or ``"network"``
     :param stepping: ``"gaussian"``, ``"deterministic"`` or ``"recurrent"`` (the protocol)
-    :param cls: the model class (has ``from_state(meta, tensors, where)``)
+    :param cls: the model class (``cls(config)``, ``cls.from_state(meta, tensors, where)``)
     :param build: ``build(narx, seed, settings) -> untrained model``
     :param settings: training-budget keys ``build`` accepts
     :param taylor: the model has an analytic mean Jacobian (Taylor propagation)
@@ -47,7 +47,7 @@ class ModelKind:
     title: str
     family: str
     stepping: str
-    cls: type
+    cls: SurrogateClass
     build: Callable[[NARXConfig, int, Mapping[str, Any]], Any]
     settings: frozenset[str]
     taylor: bool = False
@@ -82,10 +82,10 @@ def _gp(coupled: bool, inference: str) -> Callable[[NARXConfig, int, Mapping[str
     return build
 
 
-def _network(cls: type, lm: bool) -> Callable[[NARXConfig, int, Mapping[str, Any]], Any]:
+def _network(cls: type[_Network], lm: bool) -> Callable[[NARXConfig, int, Mapping[str, Any]], _Network]:
     """Builder of a network; ``lm``: ``epochs`` counts Levenberg-Marquardt epochs (``config.lm``)."""
 
-    def build(narx: NARXConfig, seed: int, settings: Mapping[str, Any]) -> Any:
+    def build(narx: NARXConfig, seed: int, settings: Mapping[str, Any]) -> _Network:
         config = cls.config_cls()
         changes: dict[str, Any] = {"seed": seed, "narx": narx}
         if "restarts" in settings:

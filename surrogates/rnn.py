@@ -50,7 +50,7 @@ import math
 import time
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
-from typing import Any, Callable, Iterator, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Iterator, Sequence
 
 import numpy as np
 import torch
@@ -58,10 +58,12 @@ from torch import nn
 
 from remus_env.dataset import Dataset
 
-from .narx import (COMMAND_NAMES, N_CMD, N_OUT, VELOCITY_NAMES, VELOCITY_UNITS, NARXConfig, Scaler, check_dataset,
-                   regressors)
+from .narx import COMMAND_NAMES, N_CMD, N_OUT, VELOCITY_NAMES, VELOCITY_UNITS, NARXConfig, Scaler, check_dataset, regressors
 from .persistence import ModelFileError, save_model_files
 from .rnn_lm import LMConfig, LMResult, levenberg_marquardt
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
 
 F64 = torch.float64
 F32 = torch.float32
@@ -165,7 +167,7 @@ def _mse_or_inf(pred: torch.Tensor, truth: torch.Tensor) -> float:
 class _ConfigIO:
     """to_dict / from_dict shared by the network configs (nested LMConfig and NARXConfig)."""
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self: DataclassInstance) -> dict[str, Any]:  # the configs using it are dataclasses
         return asdict(self)
 
     @classmethod
@@ -370,6 +372,7 @@ class _Network:
             runs.append(info)
             if best is None or score < best[1]:
                 best = (params, score, r)
+        assert best is not None  # restarts >= 1 (checked with the config)
         self._set_params(best[0])
         self.history = list(runs[best[2]]["history"])
         self.training = {"restarts": runs, "selected": best[2], "val_score": best[1]}
@@ -510,6 +513,7 @@ class _LMNetwork(_Network):
         return self.config.lm.epochs
 
     def _params(self) -> torch.Tensor:
+        assert self.theta is not None  # callers check ``trained``
         return self.theta
 
     def _set_params(self, params: torch.Tensor) -> None:
@@ -568,15 +572,15 @@ class RNN1(_LMNetwork):
 
     def one_step(self, X: np.ndarray) -> np.ndarray:
         """One-step-ahead predictions (B, 6) of the scaled velocities from regressors (B, 27)."""
-        X = torch.as_tensor(np.asarray(X, dtype=float), dtype=F64)
-        if X.ndim != 2 or X.shape[1] != self.narx.n_regressors:
-            raise ValueError(f"regressors must have shape (B, {self.narx.n_regressors}), got {tuple(X.shape)}")
+        x = torch.as_tensor(np.asarray(X, dtype=float), dtype=F64)
+        if x.ndim != 2 or x.shape[1] != self.narx.n_regressors:
+            raise ValueError(f"regressors must have shape (B, {self.narx.n_regressors}), got {tuple(x.shape)}")
         if self.theta is None:
             raise RuntimeError("rnn1: the model is not trained")
         with torch.no_grad():
-            y = self.forward(self.theta, X)
+            y = self.forward(self.theta, x)
         if self.narx.target == "delta":
-            y = y + X[:, :N_OUT]
+            y = y + x[:, :N_OUT]
         return y.numpy().copy()
 
     def jacobian_fn(self, X: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
@@ -603,13 +607,15 @@ class RNN1(_LMNetwork):
     def _rows(self, records: Sequence[_Record]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """(X_fit, Y_fit, X_val, Y_val) one-step rows, split at each record's validation block."""
         L = self.init_window
-        parts = {"Xf": [], "Yf": [], "Xv": [], "Yv": []}
+        assert self.scaler is not None  # set by _records
+        parts: dict[str, list[torch.Tensor]] = {"Xf": [], "Yf": [], "Xv": [], "Yv": []}
         for rec in records:
             X, Y = (torch.as_tensor(a, dtype=F64) for a in regressors(rec.dataset, self.narx, self.scaler))
             i = rec.n_fit - L  # row i predicts sample i + L
             for key, part in (("Xf", X[:i]), ("Yf", Y[:i]), ("Xv", X[i:]), ("Yv", Y[i:])):
                 parts[key].append(part)
-        return tuple(torch.cat(parts[k]) for k in ("Xf", "Yf", "Xv", "Yv"))
+        Xf, Yf, Xv, Yv = (torch.cat(parts[k]) for k in ("Xf", "Yf", "Xv", "Yv"))
+        return Xf, Yf, Xv, Yv
 
     def _train_once(self, records, gen, callback):
         Xf, Yf, Xv, Yv = self._rows(records)
@@ -789,6 +795,10 @@ class RNN2(_LMNetwork):
 
 
 # ----------------------------------------------------------------------------- GRU
+#: (validation score, state dict or None before the first validation, epoch) of the best GRU epoch
+_Best = tuple[float, "dict[str, torch.Tensor] | None", int]
+
+
 class _GRUNet(nn.Module):
     """encoder (true window -> h), torch.nn.GRU, linear head; float32."""
 
@@ -846,12 +856,14 @@ class GRU(_Network):
         return self.config.epochs
 
     def _params(self) -> _GRUNet:
+        assert self.net is not None  # callers check ``trained``
         return self.net
 
     def _set_params(self, params: _GRUNet) -> None:
         self.net = params
 
     def _tensors(self) -> dict[str, torch.Tensor]:
+        assert self.net is not None  # state() checks ``trained``
         return {k: v.detach().clone() for k, v in self.net.state_dict().items()}
 
     def _load_tensors(self, tensors: dict[str, torch.Tensor], where: str) -> None:
@@ -921,7 +933,8 @@ class GRU(_Network):
         opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
         total = max(cfg.epochs * cfg.batches_per_epoch, 1)
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=total, eta_min=cfg.lr * cfg.lr_final_factor)
-        history, best = [], (math.inf, None, 0)
+        history: list[float] = []
+        best: _Best = (math.inf, None, 0)
         for epoch in range(1, cfg.epochs + 1):
             losses = []
             for _ in range(cfg.batches_per_epoch):
@@ -939,12 +952,14 @@ class GRU(_Network):
                 callback(epoch, history[-1])
             if epoch % cfg.val_every == 0 or epoch == cfg.epochs:
                 best = self._keep_best(net, records, epoch, best)
-        if best[1] is None:  # no epochs: the initial network
-            best = (math.inf, {k: v.clone() for k, v in net.state_dict().items()}, 0)
-        net.load_state_dict(best[1])
+        state = best[1]
+        if state is None:  # no epochs: the initial network
+            state = {k: v.clone() for k, v in net.state_dict().items()}
+            best = (math.inf, state, 0)
+        net.load_state_dict(state)
         return net, {"epochs": cfg.epochs, "history": history, "best_epoch": best[2], "stop_reason": "epochs"}
 
-    def _keep_best(self, net: _GRUNet, records, epoch: int, best: tuple) -> tuple:
+    def _keep_best(self, net: _GRUNet, records: Sequence[_Record], epoch: int, best: _Best) -> _Best:
         score = self._validation_score(net, records)
         if best[1] is None or score < best[0]:
             return score, {k: v.detach().clone() for k, v in net.state_dict().items()}, epoch

@@ -118,7 +118,7 @@ def _mse(r: torch.Tensor) -> float:
     return _finite(torch.mean(r * r)) if r.numel() else 0.0
 
 
-def _finite(value: float) -> float:
+def _finite(value: "float | torch.Tensor") -> float:
     value = float(value)
     return value if math.isfinite(value) else math.inf
 

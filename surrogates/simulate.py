@@ -125,6 +125,7 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
         if step.cov is not None:
             cov[k] = step.cov[0]
         if batched_cov:
+            assert step.inputs is not None  # naive steps report their regressors
             inputs.append(step.inputs[0])
         if step.diverged[0]:
             diverged_at = k
