@@ -24,7 +24,6 @@ Run: ``python benchmarks/bench_rnn.py [--all | --experiments 1,8] [--quick] [--k
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import platform
@@ -58,12 +57,13 @@ def n_parameters(model) -> int:
 
 def run_one(kind: str, seed: int, train, data) -> dict:
     """Train one network, free-run it over the whole record and collect timings and metrics."""
+    from surrogates import registry
     from surrogates.metrics import evaluate
-    from surrogates.rnn import make_model
     from surrogates.simulate import simulate
 
-    model = make_model(kind)
-    model = make_model(kind, dataclasses.replace(model.config, seed=seed))
+    if registry.get(kind).family != "network":
+        raise SystemExit(f"bench_rnn: {kind} is not a network kind")
+    model = registry.make(kind, seed=seed)
     model.fit([train])
     run = simulate(model, data, "naive")
     whole, val = evaluate(run, "all"), evaluate(run, "validation")

@@ -1,4 +1,4 @@
-"""``python -m surrogates`` is the ``remus`` command line."""
+"""``python -m remus_app`` is the ``remus`` command line."""
 
 import sys
 

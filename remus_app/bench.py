@@ -5,7 +5,8 @@ they run one after another in fresh interpreters (never in parallel: timings on 
 2-core machine are noisy, so quote medians and ratios). A benchmark that fails is recorded
 with its error and the tail of its stderr; the others still run. ``OUT/bench.json`` is
 rewritten (atomically) after every benchmark, so an interrupted run keeps what finished.
-The scripts live in the source checkout, beside the packages.
+The scripts live in a source checkout, beside the packages (``benchmarks/``); an installed
+(non-editable) package has no such folder, and ``remus bench`` says so in one line (exit 2).
 """
 
 from __future__ import annotations
@@ -18,9 +19,9 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
-from remus_env.dataset import atomic_write
+from remus_env.files import atomic_write, machine_info
 
-from .study import machine_info
+from .requires import UsageError, require_torch
 
 BENCHMARKS = {
     "env": "bench_env.py",
@@ -30,13 +31,44 @@ BENCHMARKS = {
 }
 
 
+#: benchmarks that run on the base install (the others import torch)
+WITHOUT_TORCH = frozenset({"env"})
+
+
 def benchmarks_dir() -> Path:
-    """``benchmarks/`` of the source checkout."""
-    here = Path(__file__).resolve().parents[1] / "benchmarks"
-    if not here.is_dir():
-        raise FileNotFoundError(f"{here}: remus bench runs the scripts of a source checkout "
-                                "(git clone the project and pip install -e .)")
+    """``benchmarks/`` of the source checkout this package runs from.
+
+    :raises UsageError: the package is installed (not run from a source checkout): there are no
+        benchmark scripts beside it
+    """
+    root = Path(__file__).resolve().parents[1]
+    here = root / "benchmarks"
+    if not ((root / "pyproject.toml").is_file() and (here / BENCHMARKS["env"]).is_file()):
+        raise UsageError("remus bench: needs a source checkout (the benchmarks/ scripts are not installed); "
+                         "git clone the project and pip install -e . there")
     return here
+
+
+def check_bench(out: "str | os.PathLike[str]", only: "Sequence[str] | None" = None) -> Path:
+    """What ``remus bench`` checks before it runs anything: a source checkout, torch (unless only
+    benchmarks of :data:`WITHOUT_TORCH` are asked for) and an output folder it can write;
+    returns the benchmarks folder.
+
+    :raises UsageError: one of them is missing
+    """
+    folder = benchmarks_dir()
+    if not set(only or BENCHMARKS) <= WITHOUT_TORCH:
+        require_torch("remus bench")
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"remus bench: --out {out} exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UsageError(f"remus bench: cannot create --out {out}: {e.strerror or e}") from None
+    if not os.access(out, os.W_OK):
+        raise UsageError(f"remus bench: --out {out} is not writable")
+    return folder
 
 
 def run_benchmarks(out: "str | os.PathLike[str]", quick: bool = False, only: "Sequence[str] | None" = None,
@@ -78,10 +110,14 @@ def run_benchmarks(out: "str | os.PathLike[str]", quick: bool = False, only: "Se
                 doc["benchmarks"][name] = {"error": f"no JSON on stdout: {e}"}
         doc["benchmarks"][name]["command"] = " ".join(["python", f"benchmarks/{BENCHMARKS[name]}"] + cmd[2:])
         doc["benchmarks"][name]["wall_seconds"] = time.perf_counter() - t0
-        text = json.dumps(doc, indent=2) + "\n"
-        atomic_write(path, lambda f: f.write(text.encode()))
+        _write_doc(path, doc)
     doc["path"] = str(path)
     return doc
+
+
+def _write_doc(path: Path, doc: dict[str, Any]) -> None:
+    data = (json.dumps(doc, indent=2) + "\n").encode()
+    atomic_write(path, lambda f: f.write(data))
 
 
 def _last_json(stdout: str) -> dict[str, Any]:

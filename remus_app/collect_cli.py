@@ -1,8 +1,8 @@
-"""The simulator side of the ``remus`` command line: ``remus collect``.
+"""``remus collect``: the simulator side of the command line.
 
-The ``remus`` entry point lives in :mod:`surrogates.cli` (it also trains and evaluates
-learned models); this module only adds the ``collect`` sub-command, so that :mod:`remus_env`
-never imports :mod:`surrogates`.
+Adds the ``collect`` sub-command to the ``remus`` parser (:mod:`remus_app.cli`). It uses only
+:mod:`remus_env` (base dependencies): it never imports :mod:`surrogates` or torch, so it runs
+in a base install without the ``learn`` extra.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import argparse
 import time
 from pathlib import Path
 
-from .experiments import EXPERIMENT_NAMES, PROTOCOL, paper_experiment
+from remus_env.experiments import EXPERIMENT_NAMES, PROTOCOL, paper_experiment
 
 
 def add_collect_parser(subparsers: "argparse._SubParsersAction") -> argparse.ArgumentParser:
@@ -58,8 +58,8 @@ def run_collect(args: argparse.Namespace) -> int:
         return 0
     if args.experiment is None or args.out is None:
         raise SystemExit("remus collect: --experiment and --out are required (or use --list)")
-    from .collect import collect_batch, envelope_usage
-    from .plots import plot_dataset
+    from remus_env.collect import collect_batch, envelope_usage
+    from remus_env.plots import plot_dataset
 
     numbers = parse_experiments(args.experiment)
     experiments = [paper_experiment(n, args.record_seconds, args.sample_time) for n in numbers]
@@ -72,7 +72,7 @@ def run_collect(args: argparse.Namespace) -> int:
         if not args.no_plots:
             plot_dataset(ds, out / f"{ds.name}.png")
         use = envelope_usage(ds)
-        worst = max(use, key=use.get)
+        worst = max(use, key=lambda k: use[k])
         v = ds.velocities
         ended = f", ended at {ds.meta['terminated']['time']:.1f} s ({ds.meta['terminated']['reason']})" \
             if ds.meta.get("terminated") else ""

@@ -1,7 +1,8 @@
 """``report.md`` and the study figures, generated from ``results.json`` only.
 
 Every number in the report is read from the results document (no hand-typed results); the
-paper's own numbers come from :mod:`surrogates.paper_results`. Figures are drawn from the
+paper's own numbers come from :mod:`remus_app.paper_results`, model titles from
+:mod:`surrogates.registry`. Figures are drawn from the
 units' ``freerun.npz`` files:
 
 - ``figures/freerun_<dataset>.png``: every model's free run against the simulator, the
@@ -23,10 +24,16 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from remus_env.dataset import atomic_write
+from remus_env.files import atomic_write, save_figure
+from surrogates import registry
 
 from .paper_results import PAPER, PAPER_AVERAGE, PAPER_MODELS, paper_value, sample_std
-from .study import MODEL_TITLES
+
+
+def title(model: str) -> str:
+    """The registry's title of a model kind (the key itself for a kind no longer registered)."""
+    kind = registry.KINDS.get(model)
+    return kind.title if kind is not None else model
 
 METRIC_SHORT = {"rmse": "RMSE", "mae": "MAE", "sse": "PRESS (sse)"}
 METRIC_TITLES = {"rmse": "RMSE", "mae": "MAE", "sse": "PRESS (sum of squared free-run errors, `sse`)"}
@@ -56,7 +63,7 @@ def metric_table(results: dict[str, Any], metric: str, units: str = "normalised"
     """One paper-style table: experiments as rows, our models then the paper's as columns."""
     models = list(results["experiments"][0]["models"]) if results["experiments"] else []
     paper_cols = [m for m in PAPER_MODELS] if metric in PAPER else []
-    head = ["exp.", "experiment"] + [MODEL_TITLES[m] for m in models] + [f"paper {MODEL_TITLES[m]}" for m in paper_cols]
+    head = ["exp.", "experiment"] + [title(m) for m in models] + [f"paper {title(m)}" for m in paper_cols]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for e in results["experiments"]:
         row = [str(e["id"]), e["name"]] + [_cell(e["models"][m], metric, units) for m in models]
@@ -83,14 +90,19 @@ def _avg_cell(doc: dict[str, Any], metric: str) -> str:
     return f"**{_fmt(v)}**"
 
 
-def _paper_mean(metric: str, model: str, ids: Sequence[int]) -> "float | None":
+def _paper_values(metric: str, model: str, ids: Sequence[int]) -> "list[float] | None":
     vals = [paper_value(metric, model, i) for i in ids]
-    return float(np.mean(vals)) if vals and None not in vals else None
+    return [v for v in vals if v is not None] if None not in vals else None
+
+
+def _paper_mean(metric: str, model: str, ids: Sequence[int]) -> "float | None":
+    vals = _paper_values(metric, model, ids)
+    return float(np.mean(vals)) if vals else None
 
 
 def _paper_std(metric: str, model: str, ids: Sequence[int]) -> "float | None":
-    vals = [paper_value(metric, model, i) for i in ids]
-    return float(np.std(vals, ddof=1)) if len(vals) > 1 and None not in vals else None
+    vals = _paper_values(metric, model, ids)
+    return float(np.std(vals, ddof=1)) if vals and len(vals) > 1 else None
 
 
 def summary_table(results: dict[str, Any]) -> str:
@@ -106,7 +118,7 @@ def summary_table(results: dict[str, Any]) -> str:
         cov = _pct(a.get("coverage_2sigma")) if "coverage_2sigma" in a else "— (no variance)"
         paper = [(_fmt(PAPER_AVERAGE[k][m]) if full else _fmt(_paper_mean(k, m, ids))) if m in PAPER_MODELS else "—"
                  for k in ("rmse", "mae", "sse")]
-        lines.append(f"| {MODEL_TITLES[m]} | " + " | ".join(ours + [cov] + paper) + " |")
+        lines.append(f"| {title(m)} | " + " | ".join(ours + [cov] + paper) + " |")
     return "\n".join(lines)
 
 
@@ -122,11 +134,12 @@ def sensitivity_table(results: dict[str, Any], units: str = "normalised") -> str
     if not rows:
         return "(no sensitivity study in this run)"
     models = list(rows[0]["models"])
-    head = ["record [s]", "training samples"] + [f"{MODEL_TITLES[m]} {k.upper()}" for k in ("rmse", "mae") for m in models]
+    head = ["record [s]", "training samples"] + [f"{title(m)} {k.upper()}" for k in ("rmse", "mae") for m in models]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         n_train = _train_samples(r)
-        cells = [f"{r['record_seconds']:g}", n_train] + [_cell(r["models"][m], k, units) for k in ("rmse", "mae") for m in models]
+        cells = [f"{r['record_seconds']:g}", n_train]
+        cells += [_cell(r["models"][m], k, units) for k in ("rmse", "mae") for m in models]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -143,16 +156,17 @@ def claims(results: dict[str, Any]) -> list[str]:
     have = [m for m in ("mogp", "rnn1", "rnn2") if m in avg]
     if len(have) == 3:
         for metric in ("rmse", "mae", "sse"):
-            vals = {m: avg[m].get(metric) for m in have}
-            if any(v is None for v in vals.values()):
-                out.append(f"- Average {METRIC_SHORT[metric]}: not comparable (a model diverged or failed on some experiment: "
-                           + ", ".join(f"{MODEL_TITLES[m]} {_avg_cell(avg[m], metric)}" for m in have) + ").")
+            got = {m: avg[m].get(metric) for m in have}
+            vals = {m: float(v) for m, v in got.items() if v is not None}
+            if len(vals) < len(got):
+                out.append(f"- Average {METRIC_SHORT[metric]}: not comparable (a model diverged or failed on some "
+                           "experiment: " + ", ".join(f"{title(m)} {_avg_cell(avg[m], metric)}" for m in have) + ").")
                 continue
-            best = min(vals, key=vals.get)
+            best = min(vals, key=lambda m: vals[m])
             verdict = "**confirmed**" if best == "mogp" else "**not confirmed**"
             out.append(f"- Paper: the GP has the lowest average {METRIC_SHORT[metric]}. Here: "
-                       + ", ".join(f"{MODEL_TITLES[m]} {_fmt(v)}{_spread(avg[m], metric)}" for m, v in vals.items())
-                       + f" → {verdict} (lowest: {MODEL_TITLES[best]}).")
+                       + ", ".join(f"{title(m)} {_fmt(v)}{_spread(avg[m], metric)}" for m, v in vals.items())
+                       + f" → {verdict} (lowest: {title(best)}).")
     sens = results["sensitivity"]
     if len(sens) >= 2 and all(m in sens[0]["models"] for m in ("mogp", "rnn1", "rnn2")):
         def ratio(row: dict[str, Any], m: str) -> "float | None":
@@ -163,10 +177,11 @@ def claims(results: dict[str, Any]) -> list[str]:
         parts = []
         for m in ("rnn1", "rnn2"):
             a, b = ratio(first, m), ratio(last, m)
-            parts.append(f"{MODEL_TITLES[m]}/MOGP RMSE ratio {_fmt(a)} at {first['record_seconds']:g} s and "
+            parts.append(f"{title(m)}/MOGP RMSE ratio {_fmt(a)} at {first['record_seconds']:g} s and "
                          f"{_fmt(b)} at {last['record_seconds']:g} s")
-        rs = [(ratio(first, m), ratio(last, m)) for m in ("rnn1", "rnn2")]
-        if any(a is None or b is None for a, b in rs):
+        pairs = [(ratio(first, m), ratio(last, m)) for m in ("rnn1", "rnn2")]
+        rs = [(a, b) for a, b in pairs if a is not None and b is not None]
+        if len(rs) < len(pairs):
             verdict = "**not decidable** (a run diverged or failed)"
         else:
             verdict = "**confirmed**" if all(a > b and a > 1 for a, b in rs) else "**not confirmed**"
@@ -182,7 +197,8 @@ def calibration_table(results: dict[str, Any]) -> str:
         for m, r in e["models"].items():
             if "taylor" in r:
                 t = r["taylor"]
-                lines.append(f"| {e['id']} | {MODEL_TITLES[m]} | {_pct(r.get('coverage_2sigma'))} | {_pct(t.get('coverage_2sigma'))} "
+                lines.append(f"| {e['id']} | {title(m)} | {_pct(r.get('coverage_2sigma'))} "
+                             f"| {_pct(t.get('coverage_2sigma'))} "
                              f"| {_fmt(r.get('nlpd'))} | {_fmt(t.get('nlpd'))} | {_fmt(t.get('rmse'))} |")
                 n += 1
     return "\n".join(lines) if n else "(no Taylor-propagation runs in this study)"
@@ -198,7 +214,7 @@ def timing_table(results: dict[str, Any]) -> str:
              "|---|---|---|"]
     for m in models:
         a = results["average"][m]
-        lines.append(f"| {MODEL_TITLES[m]} | {a['train_seconds']:.0f} | {a['failed_or_diverged']} |")
+        lines.append(f"| {title(m)} | {a['train_seconds']:.0f} | {a['failed_or_diverged']} |")
     return "\n".join(lines)
 
 
@@ -282,7 +298,7 @@ def write_report(results: dict[str, Any], out: "str | os.PathLike[str]") -> Path
 
 def write_figures(results: dict[str, Any], out: Path) -> dict[str, str]:
     """Draw the comparison and sensitivity figures; returns ``{key: relative path}``."""
-    from .plots import plot_bands
+    from surrogates.plots import plot_bands
 
     made: dict[str, str] = {}
     units = results["config"].get("units", {})
@@ -304,7 +320,7 @@ def write_figures(results: dict[str, Any], out: Path) -> dict[str, str]:
         rel = f"figures/freerun_{e['dataset']}.png"
         plot_bands(t, truth, means, var, out / rel, f"Experiment {e['id']} ({e['name']}): free run of every model "
                    "against the simulator (MOGP naive ±2σ)", [(t[len(t) // 2], "end of training half")],
-                   labels=[MODEL_TITLES[r[0]] for r in runs])
+                   labels=[title(r[0]) for r in runs])
         made[e["dataset"]] = rel
     if results["sensitivity"]:
         made["sensitivity"] = _sensitivity_figure(results, out / "figures" / "sensitivity.png")
@@ -315,8 +331,6 @@ def _sensitivity_figure(results: dict[str, Any], path: Path) -> str:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from remus_env.plots import save_figure
-
     rows = results["sensitivity"]
     fig = Figure(figsize=(10, 4))
     FigureCanvasAgg(fig)
@@ -326,7 +340,7 @@ def _sensitivity_figure(results: dict[str, Any], path: Path) -> str:
         for m in rows[0]["models"]:
             y = [r["models"][m].get(metric) for r in rows]
             y = [np.nan if v is None else v for v in y]
-            ax.plot(x, y, "o-", label=MODEL_TITLES[m])
+            ax.plot(x, y, "o-", label=title(m))
         ax.set_xlabel("record length [s] (first half trains)")
         ax.set_ylabel(f"free-run {metric.upper()} (normalised)")
         ax.set_yscale("log")
@@ -339,11 +353,11 @@ def _sensitivity_figure(results: dict[str, Any], path: Path) -> str:
 
 
 def main(argv: "Sequence[str] | None" = None) -> int:
-    """``python -m surrogates.report DIR``: rewrite DIR/report.md and the figures from
+    """``python -m remus_app.report DIR``: rewrite DIR/report.md and the figures from
     DIR/results.json, and print the summary table (for the README)."""
     args = list(sys.argv[1:] if argv is None else argv)
     if len(args) != 1:
-        print("usage: python -m surrogates.report DIR", file=sys.stderr)
+        print("usage: python -m remus_app.report DIR", file=sys.stderr)
         return 2
     out = Path(args[0])
     results = json.loads((out / "results.json").read_text())

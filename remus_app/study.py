@@ -4,11 +4,12 @@ Stages (``reference/paper-protocol.md`` sections 2, 4 and 4.3):
 
 1. **collect**: the eight experiments (2000 s at 1.5 s) and the training-size records (500,
    1000, 1500, 2000, 4000 s, chirp then ramp on all inputs), open loop, noise-free;
-2. **experiments**: every model of :data:`MODELS` trained on the first half of every
-   experiment and free-run simulated over the whole record (naive propagation, as the paper);
+2. **experiments**: every model of :data:`MODELS` (names of :data:`surrogates.registry.KINDS`)
+   trained on the first half of every experiment and free-run simulated over the whole record
+   (naive propagation, as the paper);
 3. **sensitivity**: the paper's three models on each training-size record, the same way;
 4. **report**: ``results.json`` (DESIGN.md schema), ``report.md`` and figures
-   (:mod:`surrogates.report`).
+   (:mod:`remus_app.report`).
 
 A *unit* is one (dataset, model, seed): train, simulate, evaluate, draw. Each unit writes
 into its own folder ``runs/<dataset>/<model>_seed<s>/``: the model directory, ``freerun.npz``
@@ -43,18 +44,19 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from remus_env import __version__
-from remus_env.dataset import Dataset, atomic_write, load_dataset, save_dataset, split_dataset
+from remus_env.dataset import Dataset, load_dataset, save_dataset, split_dataset
 from remus_env.experiments import EXPERIMENT_NAMES, Experiment, paper_experiment, sensitivity_experiment
+from remus_env.files import atomic_write, machine_info
+from surrogates import registry
 
-#: model keys of results.json, in table order
+from .report import write_report
+
+#: the study's choice of models for the experiment tables (registry names, in table order);
+#: titles, families and what each can do come from :mod:`surrogates.registry`
 MODELS = ("mogp", "independent_gp", "rnn1", "rnn2", "gru")
-#: the models of the paper's training-size study
+#: the models of the paper's training-size study (registry names)
 SENSITIVITY_MODELS = ("mogp", "rnn1", "rnn2")
-#: human names for tables and legends
-MODEL_TITLES = {"mogp": "MOGP", "independent_gp": "indep. GP", "rnn1": "RNN1", "rnn2": "RNN2", "gru": "GRU"}
 RESULTS_SCHEMA = 1
-#: GP models (have predictive variances, one-step figures and propagation options)
-GP_MODELS = ("mogp", "independent_gp")
 
 
 @dataclass(frozen=True)
@@ -95,8 +97,7 @@ class StudyConfig:
         if bad:
             raise ValueError(f"experiments must be in 1..8, got {bad}")
         for name in (*self.models, *self.sensitivity_models):
-            if name not in MODELS:
-                raise ValueError(f"unknown model {name!r}; choose from {MODELS}")
+            registry.get(name)  # ValueError "unknown model kind ..." naming the known ones
         if not self.seeds:
             raise ValueError("at least one seed is needed")
         if not 0.1 <= self.train_fraction <= 0.9:
@@ -130,40 +131,16 @@ QUICK = StudyConfig(experiments=(4, 8), record_seconds=1000.0, sensitivity_secon
                     budget=QUICK_BUDGET, quick=True)
 
 
-def make_model(kind: str, budget: "dict[str, Any] | None" = None, seed: int = 0):
-    """An untrained model of ``kind`` (a key of :data:`MODELS`) with the study's budget.
+def make_model(kind: str, budget: "dict[str, Any] | None" = None, seed: int = 0) -> Any:
+    """An untrained model of ``kind`` (a registry name) with the study's budget: the registry's
+    :func:`surrogates.registry.make` with ``budget`` as the settings (default NARX configuration).
 
-    Budget keys: GP models ``restarts``, ``max_iter``, ``max_iter_independent``; networks
-    ``restarts`` and ``epochs`` (Levenberg-Marquardt epochs for RNN1/RNN2, Adam epochs for the GRU).
+    Budget keys (the registry's ``settings``): GP models ``restarts``, ``max_iter``,
+    ``max_iter_independent`` (sparse ones also ``num_inducing``); networks ``restarts`` and
+    ``epochs`` (Levenberg-Marquardt epochs for RNN1/RNN2, Adam epochs for the GRU). Unknown
+    keys: ``ValueError`` naming them.
     """
-    budget = dict(budget or {})
-    if kind in GP_MODELS:
-        from .mogp import MOGP, MOGPConfig
-
-        allowed = {"restarts", "max_iter", "max_iter_independent"}
-        _check_budget(kind, budget, allowed)
-        return MOGP(MOGPConfig(coupled=kind == "mogp", seed=seed, **budget))
-    if kind in ("rnn1", "rnn2", "gru"):
-        from .rnn import make_model as make_network
-
-        _check_budget(kind, budget, {"restarts", "epochs"})
-        model = make_network(kind)
-        changes: dict[str, Any] = {"seed": seed}
-        if "restarts" in budget:
-            changes["restarts"] = int(budget["restarts"])
-        if "epochs" in budget:
-            if kind == "gru":
-                changes["epochs"] = int(budget["epochs"])
-            else:
-                changes["lm"] = dataclasses.replace(model.config.lm, epochs=int(budget["epochs"]))
-        return make_network(kind, dataclasses.replace(model.config, **changes))
-    raise ValueError(f"unknown model {kind!r}; choose from {MODELS}")
-
-
-def _check_budget(kind: str, budget: dict[str, Any], allowed: set[str]) -> None:
-    unknown = set(budget) - allowed
-    if unknown:
-        raise ValueError(f"budget of {kind}: unknown keys {sorted(unknown)}; allowed {sorted(allowed)}")
+    return registry.make(kind, seed=seed, settings=budget)
 
 
 # --------------------------------------------------------------------------- datasets
@@ -268,7 +245,7 @@ def plan_units(config: StudyConfig, paths: dict[str, Path]) -> Plan:
             for model in models:
                 budget = dict(config.budget.get(model, {}))
                 for seed in seeds_for(config, model):
-                    taylor = model in GP_MODELS and shas[e.name] in calibrated
+                    taylor = registry.get(model).taylor and shas[e.name] in calibrated
                     fp = _fingerprint({"sha": shas[e.name], "model": model, "seed": seed, "budget": budget,
                                        "train_fraction": config.train_fraction, "taylor": taylor,
                                        "version": __version__})
@@ -285,7 +262,7 @@ def seeds_for(config: StudyConfig, model: str) -> tuple[int, ...]:
     [ours]. A GP fit with one restart starts from the data (median heuristic, whose only
     randomness is the 400-row subsample it takes the median over) and an exact GP fit costs
     minutes, so its seed-to-seed spread is not bought with the study's hour."""
-    if model in GP_MODELS:
+    if registry.get(model).family == "gp":
         return config.seeds[:1]
     return tuple(config.seeds)
 
@@ -331,12 +308,13 @@ def run_unit(unit: Unit, out: str, threads: "int | None" = None) -> dict[str, An
 
 
 def _train_and_evaluate(unit: Unit, folder: Path) -> dict[str, Any]:
-    from .metrics import evaluate
-    from .plots import plot_freerun, plot_one_step
-    from .simulate import simulate
+    from surrogates.metrics import evaluate
+    from surrogates.plots import plot_freerun, plot_one_step
+    from surrogates.simulate import simulate
 
     ds = load_dataset(unit.path)
     train, _ = split_dataset(ds, unit.train_fraction)
+    kind = registry.get(unit.model)
     model = make_model(unit.model, unit.budget, unit.seed)
     t0 = time.perf_counter()
     model.fit([train])
@@ -352,8 +330,9 @@ def _train_and_evaluate(unit: Unit, folder: Path) -> dict[str, Any]:
                   "validation": evaluate(run, "validation", unit.train_fraction)},
     }
     arrays = {"t": run.t, "truth": run.truth_phys, "mean": run.mean_phys, "var": run.var_phys}
-    if hasattr(model, "nll"):
+    if kind.family == "gp":
         result["log_marginal_likelihood"] = -float(model.nll())
+    if kind.leave_one_out:
         result["press_loo"] = [float(x) for x in model.press_loo()]
     if unit.taylor:
         t0 = time.perf_counter()
@@ -362,13 +341,13 @@ def _train_and_evaluate(unit: Unit, folder: Path) -> dict[str, Any]:
                             "validation": evaluate(taylor, "validation", unit.train_fraction),
                             "simulate_seconds": time.perf_counter() - t0}
         arrays.update(taylor_mean=taylor.mean_phys, taylor_var=taylor.var_phys)
-        plot_freerun(taylor, folder / "freerun_taylor.png", f"{model.name} on {ds.name}: free run, Taylor propagation",
+        plot_freerun(taylor, folder / "freerun_taylor.png", f"{kind.name} on {ds.name}: free run, Taylor propagation",
                      unit.train_fraction)
-    atomic_write(folder / "freerun.npz", lambda f: np.savez(f, **arrays))
-    plot_freerun(run, folder / "freerun_naive.png", f"{model.name} on {ds.name}: free run (naive)", unit.train_fraction)
-    if hasattr(model, "predict"):
+    atomic_write(folder / "freerun.npz", lambda f: np.savez(f, **arrays))  # type: ignore[arg-type]
+    plot_freerun(run, folder / "freerun_naive.png", f"{kind.name} on {ds.name}: free run (naive)", unit.train_fraction)
+    if kind.has_variance:
         plot_one_step(model, ds, folder / "one_step.png",
-                      f"{model.name} on {ds.name}: training fit and validation (one step ahead)", unit.train_fraction)
+                      f"{kind.name} on {ds.name}: training fit and validation (one step ahead)", unit.train_fraction)
     return result
 
 
@@ -397,18 +376,26 @@ def _finite(x: Any) -> Any:
 
 
 # --------------------------------------------------------------------------- driver
+#: measured single-job training + simulation seconds at paper size (667 training samples, 2
+#: cores, default budget): (seconds, exponent of the training-set size, default epochs) of the
+#: kinds the study has timed; other kinds are estimated like the first of their family
+UNIT_COST = {"mogp": (100.0, 2.5, None), "independent_gp": (35.0, 2.0, None),
+             "rnn1": (30.0, 1.0, 200.0), "rnn2": (45.0, 1.0, 200.0), "gru": (40.0, 1.0, 300.0)}
+
+
 def unit_cost(unit: Unit) -> float:
     """Rough single-job wall time of ``unit`` [s] on a 2-core machine: per-model costs measured
     at paper size (667 training samples), scaled with the training-set size and budget."""
-    per_model = {"mogp": 100.0, "independent_gp": 35.0, "rnn1": 30.0, "rnn2": 45.0, "gru": 40.0}
-    exponent = {"mogp": 2.5, "independent_gp": 2.0}
+    kind = registry.get(unit.model)
+    seconds, exponent, epochs = UNIT_COST.get(unit.model) or UNIT_COST["mogp" if kind.family == "gp" else "rnn1"]
     n = load_dataset(unit.path).meta["n_samples"] * unit.train_fraction
-    scale = (n / 667.0) ** exponent.get(unit.model, 1.0)
-    if unit.model in GP_MODELS:
-        scale *= unit.budget.get("max_iter", 40) / 40.0 if unit.model == "mogp" else 1.0
-    elif "epochs" in unit.budget:
-        scale *= unit.budget["epochs"] / {"rnn1": 200.0, "rnn2": 200.0, "gru": 300.0}[unit.model]
-    return 8.0 + per_model[unit.model] * scale
+    scale = (n / 667.0) ** exponent
+    if kind.family == "gp":
+        if unit.model != "independent_gp":  # the coupled stage's iterations dominate
+            scale *= unit.budget.get("max_iter", 40) / 40.0
+    elif "epochs" in unit.budget and epochs:
+        scale *= unit.budget["epochs"] / epochs
+    return 8.0 + seconds * scale
 
 
 def estimate_seconds(units: Sequence[Unit], cores: int) -> float:
@@ -431,8 +418,6 @@ def run_study(config: StudyConfig, out: "str | os.PathLike[str]", jobs: int = 1,
     :param threads: torch threads per job (default: the cores divided between the jobs)
     :returns: the ``results.json`` document
     """
-    from .report import write_report
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
@@ -462,7 +447,8 @@ def _run_units(stages: dict[str, list[Unit]], out: Path, jobs: int, threads: int
     units = sorted(((u, stage) for stage, us in stages.items() for u in us), key=lambda x: -unit_cost(x[0]))
     if not units:
         return
-    bars = {stage: _bar(len(us), stage, "unit", progress, position) for position, (stage, us) in enumerate(stages.items()) if us}
+    bars = {stage: _bar(len(us), stage, "unit", progress, position)
+            for position, (stage, us) in enumerate(stages.items()) if us}
 
     def done(unit: Unit, stage: str) -> None:
         bars[stage].set_postfix_str(f"{unit.dataset}/{unit.model}")
@@ -507,6 +493,7 @@ def _summary(result: "dict[str, Any] | None") -> dict[str, Any]:
                              "per_output": allr["per_output"]}
     if "log_marginal_likelihood" in result:
         entry["log_marginal_likelihood"] = result["log_marginal_likelihood"]
+    if "press_loo" in result:
         entry["press_loo"] = float(np.mean(result["press_loo"]))
     if "taylor" in result:
         t = result["taylor"]
@@ -536,7 +523,8 @@ def _merge_seeds(entries: list[dict[str, Any]], seeds: Sequence[int]) -> dict[st
             vals = [d.get(key) for d in dicts]
             if all(v is None for v in vals) and not any(key in d for d in dicts):
                 continue
-            out[key] = float(np.mean(vals)) if all(v is not None for v in vals) else None
+            finite = [float(v) for v in vals if v is not None]
+            out[key] = float(np.mean(finite)) if len(finite) == len(vals) else None
         return out
 
     merged = dict(good[0])
@@ -621,23 +609,3 @@ def _averages(experiments: list[dict[str, Any]], models: Sequence[str]) -> dict[
         out[m] = doc
     return out
 
-
-def machine_info() -> dict[str, Any]:
-    """Where the numbers were measured."""
-    import platform
-
-    info: dict[str, Any] = {"platform": platform.platform(), "python": platform.python_version(),
-                            "cpu_count": os.cpu_count(), "processor": platform.processor() or platform.machine()}
-    try:
-        import torch
-
-        info["torch"] = torch.__version__
-        info["torch_threads"] = torch.get_num_threads()
-    except ImportError:  # pragma: no cover
-        pass
-    try:
-        with open("/proc/meminfo") as f:
-            info["memory_gib"] = round(int(f.readline().split()[1]) / 2 ** 20, 1)
-    except OSError:
-        pass
-    return info

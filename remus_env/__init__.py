@@ -9,7 +9,13 @@ from gymnasium.envs.registration import register, registry
 from .params import PARAMETER_SETS, Remus100Params, resolve_params
 from .simulator import COMMAND_NAMES, OBSERVATION_NAMES, Remus100Simulator
 
-__version__ = "0.1.0"
+try:  # the one version is pyproject.toml's
+    from importlib.metadata import PackageNotFoundError as _NotFound
+    from importlib.metadata import version as _version
+
+    __version__ = _version("remus100-gym")
+except _NotFound:  # pragma: no cover - running from a checkout that was never installed
+    __version__ = "0+unknown"
 
 __all__ = [
     "PARAMETER_SETS",

@@ -8,7 +8,13 @@ vector entry point, :mod:`surrogates.surrogate_vector_env`).
 
 from gymnasium.envs import registration as _registration
 
-__version__ = "0.1.0"
+try:  # the one version is pyproject.toml's
+    from importlib.metadata import PackageNotFoundError as _NotFound
+    from importlib.metadata import version as _version
+
+    __version__ = _version("remus100-gym")
+except _NotFound:  # pragma: no cover - running from a checkout that was never installed
+    __version__ = "0+unknown"
 
 if "Remus100Surrogate-v0" not in _registration.registry:
     _registration.register(

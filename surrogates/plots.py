@@ -8,7 +8,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from remus_env.plots import save_figure
+from remus_env.files import save_figure
 
 from .narx import VELOCITY_NAMES, VELOCITY_UNITS
 from .simulate import FreeRun
@@ -46,7 +46,7 @@ def plot_bands(t: np.ndarray, truth: np.ndarray, mean: np.ndarray, var: "np.ndar
             ok = np.isfinite(mu)
             rmse = np.sqrt(np.mean((mu[ok] - truth[ok, i]) ** 2)) if ok.any() else np.nan
             titles.append(f"{labels[m] if m < len(labels) else m} RMSE {rmse:.3g}")
-        for x, label in marks:
+        for x, _label in marks:
             ax.axvline(x, color="grey", ls="--", lw=0.8)
         ax.set_ylabel(f"{VELOCITY_NAMES[i]} [{VELOCITY_UNITS[i]}]", fontsize=8)
         ax.set_title(", ".join(titles), fontsize=8, loc="left")

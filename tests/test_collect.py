@@ -156,7 +156,7 @@ def test_excitation_json_round_trip() -> None:
 
 
 def test_cli_collect_writes_valid_datasets(tmp_path, capsys) -> None:
-    from surrogates.cli import main
+    from remus_app.cli import main
 
     assert main(["collect", "--experiment", "1,8", "--out", str(tmp_path), "--record-seconds", "90",
                  "--quiet"]) == 0

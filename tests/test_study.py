@@ -1,4 +1,4 @@
-"""``remus reproduce`` (surrogates.study, surrogates.report) and ``remus bench`` on tiny inputs."""
+"""``remus reproduce`` (remus_app.study, remus_app.report) and ``remus bench`` on tiny inputs."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ import re
 import numpy as np
 import pytest
 
-from surrogates import study
-from surrogates.paper_results import PAPER, PAPER_AVERAGE, sample_std
-from surrogates.study import MODELS, StudyConfig, make_model, run_study
+from remus_app import study
+from remus_app.paper_results import PAPER, PAPER_AVERAGE, sample_std
+from remus_app.study import MODELS, StudyConfig, make_model, run_study
 
 TINY_BUDGET = {
     "mogp": {"restarts": 1, "max_iter": 3, "max_iter_independent": 8},
@@ -81,7 +81,7 @@ def test_metrics_are_those_of_remus_evaluate(tiny_study):
 def test_report_numbers_come_from_results(tiny_study):
     out, results = tiny_study
     text = (out / "report.md").read_text()
-    from surrogates.report import _fmt
+    from remus_app.report import _fmt
 
     for e in results["experiments"]:
         row = next(line for line in text.splitlines() if line.startswith(f"| {e['id']} | {e['name']} |"))
@@ -171,14 +171,14 @@ def test_bad_config_and_budget():
         StudyConfig(models=("svm",))
     with pytest.raises(ValueError, match="too little data"):
         StudyConfig(record_seconds=60.0)
-    with pytest.raises(ValueError, match="unknown keys"):
+    with pytest.raises(ValueError, match="rnn1: unknown settings \\[.lr.\\]"):
         make_model("rnn1", {"lr": 0.1})
     assert make_model("rnn2", {"epochs": 7, "restarts": 1}, seed=3).config.lm.epochs == 7
     assert make_model("independent_gp").config.coupled is False
 
 
 def test_cli_reproduce_rejects_bad_experiment(capsys):
-    from surrogates.cli import main
+    from remus_app.cli import main
 
     with pytest.raises(SystemExit, match="experiments must be in 1..8"):
         main(["reproduce", "--out", "/nonexistent/never", "--experiments", "12"])
@@ -196,12 +196,13 @@ def test_paper_tables_copied_consistently():
 
 
 def test_bench_collects_json_and_errors(tmp_path, monkeypatch):
-    from surrogates import bench
+    from remus_app import bench
 
     scripts = tmp_path / "benchmarks"
     scripts.mkdir()
-    (scripts / "bench_env.py").write_text("import json, sys\nprint('warming up', file=sys.stderr)\n"
-                                           "print(json.dumps({'steps_per_second': 123.0, 'quick': '--quick' in sys.argv}))\n")
+    (scripts / "bench_env.py").write_text(
+        "import json, sys\nprint('warming up', file=sys.stderr)\n"
+        "print(json.dumps({'steps_per_second': 123.0, 'quick': '--quick' in sys.argv}))\n")
     (scripts / "bench_mogp.py").write_text("raise SystemExit('boom')\n")
     monkeypatch.setattr(bench, "benchmarks_dir", lambda: scripts)
     doc = bench.run_benchmarks(tmp_path / "out", quick=True, only=["env", "mogp", "rnn"])
@@ -219,15 +220,16 @@ def test_network_seeds_are_averaged_and_gps_fitted_once(tmp_path):
     cfg = dataclasses.replace(TINY, experiments=(4, 8), models=("mogp", "rnn1"), sensitivity_seconds=(), calibration=(),
                               seeds=(0, 1))
     results = run_study(cfg, tmp_path, progress=False, log=lambda s: None)
-    assert sorted(p.parent.name for p in tmp_path.glob("runs/exp4*/*/result.json")) == ["mogp_seed0", "rnn1_seed0", "rnn1_seed1"]
+    assert sorted(p.parent.name for p in tmp_path.glob("runs/exp4*/*/result.json")) == \
+        ["mogp_seed0", "rnn1_seed0", "rnn1_seed1"]
     for e in results["experiments"]:
         r = e["models"]["rnn1"]
         assert r["seeds"] == [0, 1] and len(r["per_seed"]["rmse"]) == 2
         assert r["rmse"] == pytest.approx(np.mean(r["per_seed"]["rmse"]), rel=1e-12)
         assert r["seed_std"]["rmse"] == pytest.approx(np.std(r["per_seed"]["rmse"], ddof=1), rel=1e-12)
         folder = tmp_path / "runs" / e["dataset"]
-        phys = [json.loads((folder / f"rnn1_seed{s}" / "result.json").read_text())["naive"]["all"]["physical"]["metrics"]["mae"]
-                for s in (0, 1)]
+        phys = [json.loads((folder / f"rnn1_seed{s}" / "result.json").read_text())
+                ["naive"]["all"]["physical"]["metrics"]["mae"] for s in (0, 1)]
         assert r["physical"]["mae"] == pytest.approx(np.mean(phys), rel=1e-12)
         assert e["models"]["mogp"]["seeds"] == [0]
     avg = results["average"]["rnn1"]

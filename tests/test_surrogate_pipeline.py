@@ -119,7 +119,12 @@ def test_metrics_match_hand_computation() -> None:
 
 # ----------------------------------------------------------------------------- free run
 class _Exploding:
-    """A NARX 'model' whose mean doubles every step: it must be reported as diverged."""
+    """A NARX 'model' whose mean doubles every step: it must be reported as diverged. It poses as
+    a trained ``mogp`` (a Gaussian step model with a mean Jacobian) for the propagator."""
+
+    kind = "mogp"
+    trained = True
+    noise_variance = np.zeros(6)
 
     def __init__(self, scaler: Scaler) -> None:
         self.narx, self.scaler = NARXConfig(), scaler
@@ -221,12 +226,13 @@ def test_bad_model_directories(small_model, tmp_path) -> None:
 
 # ----------------------------------------------------------------------------- CLI
 def test_cli_train_and_evaluate(tmp_path, capsys) -> None:
-    from surrogates.cli import main
+    from remus_app.cli import main
 
     data = tmp_path / "data"
-    assert main(["collect", "--experiment", "4", "--out", str(data), "--record-seconds", "150", "--quiet", "--no-plots"]) == 0
+    assert main(["collect", "--experiment", "4", "--out", str(data), "--record-seconds", "150", "--quiet",
+                 "--no-plots"]) == 0
     npz = data / "exp4_chirp_ramp_all.npz"
-    assert main(["train", "--model", "independent-gp", "--data", str(npz), "--out", str(tmp_path / "gp"),
+    assert main(["train", "--model", "independent_gp", "--data", str(npz), "--out", str(tmp_path / "gp"),
                  "--restarts", "1", "--max-iter", "5", "--quiet"]) == 0
     assert "independent_gp trained on 50 samples" in capsys.readouterr().out
     assert main(["evaluate", "--model", str(tmp_path / "gp"), "--data", str(npz), "--propagation", "taylor",
@@ -237,7 +243,7 @@ def test_cli_train_and_evaluate(tmp_path, capsys) -> None:
     assert set(doc["per_output"]) == {"u", "v", "w", "p", "q", "r"} and "physical" in doc
     assert len(doc["press_loo"]["per_output"]) == 6
     assert (tmp_path / "ev" / "freerun_taylor.png").stat().st_size > 20_000
-    assert main(["train", "--model", "independent-gp", "--data", str(npz), "--out", str(tmp_path / "gpd"),
+    assert main(["train", "--model", "independent_gp", "--data", str(npz), "--out", str(tmp_path / "gpd"),
                  "--target", "delta", "--restarts", "1", "--max-iter", "5", "--quiet"]) == 0
     assert load(tmp_path / "gpd").narx.target == "delta"
     assert main(["evaluate", "--model", str(tmp_path / "gpd"), "--data", str(npz), "--propagation", "mc",

@@ -1,0 +1,66 @@
+"""Optional dependencies of the application layer, and the one-line hint when one is missing.
+
+The base install (``pip install remus100-gym``) has the simulator, its envs and ``remus
+collect``; learning needs the ``learn`` extra (torch, ...), the reinforcement-learning examples
+the ``rl`` extra (stable-baselines3). :func:`require` imports a module or raises
+:class:`MissingDependency`, whose message names the command and the ``pip install`` that fixes
+it; :func:`remus_app.cli.main` prints that one line to stderr and exits with status 2 (no
+traceback). Scripts use :func:`require_or_exit`.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from types import ModuleType
+
+#: distribution name (``pip install "remus100-gym[extra]"``)
+DISTRIBUTION = "remus100-gym"
+#: the extra that provides each optional top-level module
+EXTRAS = {"torch": "learn", "sklearn": "learn", "threadpoolctl": "learn", "stable_baselines3": "rl",
+          "minari": "minari"}
+#: what pip calls the module's project, where that differs from the module name
+PROJECTS = {"sklearn": "scikit-learn", "stable_baselines3": "stable-baselines3"}
+
+
+class UsageError(Exception):
+    """An error the command line reports as one line on stderr, exit status 2."""
+
+    exit_status = 2
+
+
+class MissingDependency(UsageError, ImportError):
+    """An optional dependency is not installed; the message says how to install it."""
+
+
+def hint(module: str, who: str) -> str:
+    """``"<who>: needs <project>; install with pip install "remus100-gym[<extra>]""``."""
+    project = PROJECTS.get(module, module)
+    extra = EXTRAS.get(module)
+    fix = f'pip install "{DISTRIBUTION}[{extra}]"' if extra else f"pip install {project}"
+    return f"{who}: needs {project}; install with {fix}"
+
+
+def require(module: str, who: str) -> ModuleType:
+    """Import ``module`` (a top-level package such as ``"torch"``) for ``who`` (the command or
+    script, e.g. ``"remus train"``); :class:`MissingDependency` with :func:`hint` otherwise."""
+    try:
+        return importlib.import_module(module)
+    except ImportError as e:
+        if (e.name or module).split(".")[0] != module.split(".")[0]:
+            raise  # the module is there but something it imports is broken: show that
+        raise MissingDependency(hint(module, who)) from None
+
+
+def require_torch(who: str) -> ModuleType:
+    """:func:`require` ``("torch", who)``."""
+    return require("torch", who)
+
+
+def require_or_exit(module: str, who: str) -> ModuleType:
+    """:func:`require` for scripts: print the hint to stderr and exit with status 2."""
+    try:
+        return require(module, who)
+    except MissingDependency as e:
+        print(e, file=sys.stderr)
+        raise SystemExit(UsageError.exit_status) from None
