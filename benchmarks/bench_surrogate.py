@@ -208,7 +208,7 @@ def main(argv: "list[str] | None" = None) -> dict:
     text = json.dumps(result, indent=2)
     print(text)
     if args.out:
-        from remus_env.dataset import atomic_write
+        from remus_env.files import atomic_write
 
         atomic_write(Path(args.out), lambda f: f.write((text + "\n").encode()))
     return result

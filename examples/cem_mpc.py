@@ -58,7 +58,10 @@ import gymnasium as gym
 import numpy as np
 
 import remus_env  # noqa: F401  registers Remus100-v0
-from remus_env.dataset import atomic_write
+from remus_env.files import atomic_write
+from remus_env.params import resolve_params
+from remus_env.simulator import default_state
+from remus_env.state import PSI, THETA, Z
 from remus_env.tasks import make_task, wrap_angle
 
 DEPTH_BOUNDS = (0.25, 0.5, 1.0)  # m: "depth error below X m after Y s" is reported for each
@@ -81,9 +84,7 @@ def collect_manoeuvres(seconds: float, seed: int, sample_time: float = 1.5, fin_
 
     rng = np.random.default_rng(seed)
     env = gym.make("Remus100-v0", dt=sample_time, max_episode_steps=-1)
-    start = np.zeros(12)
-    start[0], start[8] = 1.5436, 30.0
-    env.reset(options={"state": start})
+    env.reset(options={"state": default_state(env.unwrapped.params, depth=30.0)})
     pilot, integral = DepthHeadingAutopilot(), np.zeros(1)
     ref, rpm = np.array([[30.0, 0.0]]), 1500.0
     t, states, commands = [], [], []
@@ -173,10 +174,10 @@ class Objective:
     def __call__(self, states: np.ndarray, alive: np.ndarray, actions: np.ndarray, previous: np.ndarray,
                  setpoints: np.ndarray) -> np.ndarray:
         """Returns (C,) of trajectories ``states`` (C, H, 12) after each action (C, H, 3)."""
-        e_z = (states[..., 8] - setpoints[0]) / self.depth_scale
-        e_psi = wrap_angle(states[..., 11] - setpoints[1]) / self.heading_scale
+        e_z = (states[..., Z] - setpoints[0]) / self.depth_scale
+        e_psi = wrap_angle(states[..., PSI] - setpoints[1]) / self.heading_scale
         cost = huber(e_z) + huber(e_psi)
-        cost += self.pitch_weight * np.maximum(np.abs(states[..., 10]) - self.pitch_limit, 0.0) / np.radians(1.0)
+        cost += self.pitch_weight * np.maximum(np.abs(states[..., THETA]) - self.pitch_limit, 0.0) / np.radians(1.0)
         cost = np.where(alive, cost, self.terminal_cost)
         steps = np.concatenate([np.broadcast_to(previous, (actions.shape[0], 1, 3)), actions], axis=1)
         cost += self.rate_weight * (np.diff(steps, axis=1) ** 2).sum(axis=2)
@@ -188,8 +189,8 @@ def with_drift(states: np.ndarray, drift: np.ndarray) -> np.ndarray:
     ``drift`` = [dz, dpsi] to the predicted trajectories (C, H, 12), growing with the step."""
     out = states.copy()
     steps = np.arange(1, states.shape[1] + 1)
-    out[:, :, 8] += steps * drift[0]
-    out[:, :, 11] += steps * drift[1]
+    out[:, :, Z] += steps * drift[0]
+    out[:, :, PSI] += steps * drift[1]
     return out
 
 
@@ -198,7 +199,7 @@ def surrogate_rollout(prepared, state: np.ndarray, history: dict, actions: np.nd
     from surrogates.rollout import rollout
 
     res = rollout(prepared, state, actions, "naive", task="depth_heading", history=history,
-                  setpoints=[state[8], state[11]], variance=False)
+                  setpoints=[state[Z], state[PSI]], variance=False)
     return res.states[:, 1:], np.arange(actions.shape[1])[None, :] <= res.termination_step[:, None]
 
 
@@ -225,7 +226,8 @@ def action_box(prepared, env: gym.Env, which: str) -> tuple[np.ndarray, np.ndarr
     scaler's ranges), or the whole action space ("full")."""
     if which == "full":
         return -np.ones(3), np.ones(3)
-    lo, hi = np.asarray(prepared.scaler.lo[6:]), np.asarray(prepared.scaler.hi[6:])
+    scaler = prepared.model.scaler  # ranges of the 6 velocities, then of the 3 commands
+    lo, hi = np.asarray(scaler.lo[6:]), np.asarray(scaler.hi[6:])
     return (env.unwrapped.physical_to_action(lo).astype(float), env.unwrapped.physical_to_action(hi).astype(float))
 
 
@@ -252,7 +254,7 @@ def run_episode(planner: str, args, prepared, dt: float, start: np.ndarray, setp
         else:
             predict = lambda a, s=s: true_rollout(dt, s, a)  # noqa: E731
 
-        def score(actions: np.ndarray) -> np.ndarray:
+        def score(actions: np.ndarray, predict=predict, drift=drift, previous=previous) -> np.ndarray:
             states_, alive = predict(actions)
             return objective(with_drift(states_, drift), alive, actions, previous, setpoints)
 
@@ -262,7 +264,8 @@ def run_episode(planner: str, args, prepared, dt: float, start: np.ndarray, setp
         plan_seconds.append(time.perf_counter() - t0)
         obs, reward, term, trunc, info = env.step(action.astype(np.float32))
         if args.offset_correction:  # exponential filter of the one-step depth / heading errors
-            error = np.array([env.unwrapped.state[8] - expected[8], wrap_angle(env.unwrapped.state[11] - expected[11])])
+            s1 = env.unwrapped.state
+            error = np.array([s1[Z] - expected[Z], wrap_angle(s1[PSI] - expected[PSI])])
             drift = 0.7 * drift + 0.3 * error
         drifts.append(drift.copy())
         states.append(env.unwrapped.state)
@@ -286,8 +289,8 @@ def settle_time(t: np.ndarray, err: np.ndarray, bound: float) -> "float | None":
 
 def summarise(run: dict, setpoints: np.ndarray) -> dict:
     t, s = run["t"], run["states"]
-    e_z = s[:, 8] - setpoints[0]
-    e_psi = wrap_angle(s[:, 11] - setpoints[1])
+    e_z = s[:, Z] - setpoints[0]
+    e_psi = wrap_angle(s[:, PSI] - setpoints[1])
     tail = slice(int(0.75 * len(t)), None)
     return {"return": float(run["rewards"].sum()), "steps": int(len(run["rewards"])), "terminated": run["terminated"],
             "depth_settle_s": {str(b): settle_time(t, e_z, b) for b in DEPTH_BOUNDS},
@@ -295,7 +298,7 @@ def summarise(run: dict, setpoints: np.ndarray) -> dict:
             "final_abs_depth_error_m": float(abs(e_z[-1])), "final_abs_heading_error_deg": float(np.degrees(abs(e_psi[-1]))),
             "last_quarter_mean_abs_depth_error_m": float(np.abs(e_z[tail]).mean()),
             "last_quarter_mean_abs_heading_error_deg": float(np.degrees(np.abs(e_psi[tail]).mean())),
-            "max_abs_pitch_deg": float(np.degrees(np.abs(s[:, 10]).max())),
+            "max_abs_pitch_deg": float(np.degrees(np.abs(s[:, THETA]).max())),
             "max_abs_depth_error_after_s": {str(a): float(np.abs(e_z[t >= a]).max()) if (t >= a).any() else None
                                             for a in AFTER},
             "max_abs_heading_error_deg_after_s": {str(a): float(np.degrees(np.abs(e_psi[t >= a]).max()))
@@ -342,8 +345,8 @@ def plot(runs: dict, setpoints: np.ndarray, path: Path) -> None:
             t, s, c = run["t"], run["states"], run["commands"]
             kw = {"color": colours.get(name), "alpha": 1.0 if i == 0 else 0.35, "lw": 1.4 if i == 0 else 0.8}
             first = i == 0
-            ax[0].plot(t, s[:, 8], label=f"{name} planner ({len(seeds)} seeds)" if first else None, **kw)
-            ax[1].plot(t, np.degrees(wrap_angle(s[:, 11] - setpoints[1])), label=name if first else None, **kw)
+            ax[0].plot(t, s[:, Z], label=f"{name} planner ({len(seeds)} seeds)" if first else None, **kw)
+            ax[1].plot(t, np.degrees(wrap_angle(s[:, PSI] - setpoints[1])), label=name if first else None, **kw)
             if first:  # commands of the first seed only
                 ax[2].plot(t, np.degrees(c[:, 2]), label=f"{name}: stern plane", **kw)
                 ax[2].plot(t, np.degrees(c[:, 1]), ls="--", label=f"{name}: rudder", **kw)
@@ -391,7 +394,7 @@ def main(argv: "list[str] | None" = None) -> dict:
 
     import torch
 
-    from surrogates.rollout import prepare_model
+    from surrogates.surrogate_vehicles import prepare_model
 
     torch.set_num_threads(args.threads)
     out = Path(args.out)
@@ -399,8 +402,7 @@ def main(argv: "list[str] | None" = None) -> dict:
     model_dir = Path(args.model) if args.model else default_model(out, args.record_seconds, args.seed)
     prepared = prepare_model(str(model_dir))
     dt = prepared.dt
-    start = np.zeros(12)
-    start[0], start[8] = 1.5436, args.start_depth  # steady cruise
+    start = default_state(resolve_params(None), depth=args.start_depth)  # steady cruise
     setpoints = np.array([args.start_depth + args.depth_change, np.radians(args.heading_change)])
     seeds = [int(v) for v in args.seeds.split(",")]
     runs: dict = {}
@@ -418,7 +420,7 @@ def main(argv: "list[str] | None" = None) -> dict:
                 f"final |dz| {r['final_abs_depth_error_m']:.3f} m, |dpsi| {r['final_abs_heading_error_deg']:.2f} deg"
                 f"{', ' + r['terminated'] if r['terminated'] else ''} ({time.perf_counter() - t0:.0f} s)")
         summary[name] = {"median": median_summary(per_seed), "seeds": dict(zip(map(str, seeds), per_seed))}
-    result: dict = {"model": str(model_dir), "model_kind": prepared.model.name, "dt": dt,
+    result: dict = {"model": str(model_dir), "model_kind": prepared.spec.name, "dt": dt,
                     "start_state": start.tolist(), "setpoints": {"depth_m": float(setpoints[0]),
                                                                  "heading_deg": float(np.degrees(setpoints[1]))},
                     "planner": {k: getattr(args, k) for k in ("horizon", "candidates", "elites", "iterations",

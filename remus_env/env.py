@@ -6,7 +6,7 @@ freedom, first-principles model with added mass, rigid-body and added-mass Corio
 quadratic damping, body and fin lift, propeller thrust and torque, and hydrostatics, using
 the thesis's Appendix B coefficients (W 299 N, B 306 N). The vehicle is slightly buoyant and,
 like the real one, open-loop unstable at cruise (Munk moments): without control it slowly
-spirals and porpoises. See ``reference/remus100-model.md`` for every equation and coefficient.
+spirals and porpoises. See ``docs/remus100-model.md`` for every equation and coefficient.
 
 The dynamics are integrated with fixed-step RK4 (internal step ``integration_step``, default
 0.02 s) with the command held over each control period ``dt`` (default 0.1 s).
@@ -81,13 +81,16 @@ keys.
 |---|---|---|
 | ``dt`` | 0.1 | control period [s] |
 | ``integration_step`` | 0.02 | largest RK4 step [s] |
-| ``params`` | None | set name (``"prestero_appendixB"``, ``"prestero_symmetric"``, ``"prestero_table82"``, ``"neutral"``) or dict of overrides, e.g. ``{"B": 299.0}`` or ``{"set": "neutral", "thruster_law": "ariza"}`` |
+| ``params`` | None | set name or dict of overrides (below) |
 | ``task`` | ``"free"`` | ``"free"`` or ``"depth_heading"`` |
 | ``current`` | None | constant NED current [m/s], 3 values |
 | ``sensor_noise`` | None | 12 standard deviations or ``{name: std}`` |
 | ``actuator_lag`` | None | off; ``True`` (rpm 1.0 s, fins 0.1 s) or ``{"rpm": T, "rudder": T, "stern": T}`` |
 | ``reset_noise_scale`` | 0.0 | scale of the seeded start-state perturbation |
 | ``render_mode`` | None | ``"rgb_array"``: track from above, depth over time, attitude |
+
+``params``: a set name (``"prestero_appendixB"``, ``"prestero_symmetric"``, ``"prestero_table82"``,
+``"neutral"``) or a dict of overrides, e.g. ``{"B": 299.0}`` or ``{"set": "neutral", "thruster_law": "ariza"}``.
 
 ```python
 import gymnasium as gym
@@ -103,51 +106,35 @@ vec = gym.make_vec("Remus100-v0", num_envs=64, vectorization_mode="vector_entry_
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Mapping
 
-import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
-from .simulator import (
-    COMMAND_NAMES,
-    OBSERVATION_NAMES,
-    Remus100Simulator,
-    default_state,
+from .simulator import Remus100Simulator, default_state
+from .vehicle_env import (
+    OBS_BOUND,
+    STATE_OPTIONS,
+    SimulatorActions,
+    VehicleEnv,
+    VehicleStep,
+    action_space,
+    observation_space,
+    start_command,
+    state_option,
 )
-from .tasks import make_task
+
+__all__ = ["Remus100Env", "PhysicsVehicles", "RESET_NOISE", "OBS_BOUND", "action_space", "observation_space",
+           "start_states", "start_command"]
 
 #: seeded start-state perturbation per unit of ``reset_noise_scale``
 RESET_NOISE = np.array([0.1, 0.1, 0.1, 0.02, 0.02, 0.02, 0.0, 0.0, 1.0, 0.05, 0.05, 0.5])
 
 
-def action_space() -> spaces.Box:
-    """The normalised action space Box(-1, 1, (3,), float32)."""
-    return spaces.Box(-1.0, 1.0, (3,), np.float32)
-
-
-#: observation bound: the whole float32 range. The state is unbounded in principle (position,
-#: continuous heading); a finite bound instead of inf keeps both env checkers free of warnings.
-OBS_BOUND = float(np.finfo(np.float32).max)
-
-
-def observation_space() -> spaces.Box:
-    """The 12-state observation space, Box(-3.4e38, 3.4e38, (12,), float32): unbounded in practice."""
-    return spaces.Box(-OBS_BOUND, OBS_BOUND, (12,), np.float32)
-
-
 def start_states(sim: Remus100Simulator, rng: np.random.Generator, k: int,
-                 noise_scale: float, options: "dict[str, Any] | None") -> np.ndarray:
+                 noise_scale: float, options: "Mapping[str, Any] | None") -> np.ndarray:
     """Start states (k, 12): ``options["state"]`` exactly, else the default cruise (perturbed)."""
-    if options and options.get("state") is not None:
-        s = np.asarray(options["state"], dtype=np.float64)
-        if s.shape == (12,):
-            s = np.tile(s, (k, 1))
-        if s.shape != (k, 12):
-            raise ValueError(f"options['state'] must have shape (12,)" + (f" or ({k}, 12)" if k > 1 else "")
-                             + f" [u v w p q r x y z phi theta psi], got {np.shape(options['state'])}")
-        if not np.isfinite(s).all():
-            raise ValueError("options['state'] contains NaN or inf")
+    s = state_option(k, options)
+    if s is not None:
         return s
     s = np.tile(default_state(sim.params), (k, 1))
     if noise_scale > 0:
@@ -155,22 +142,61 @@ def start_states(sim: Remus100Simulator, rng: np.random.Generator, k: int,
     return s
 
 
-def start_command(k: int, options: "dict[str, Any] | None") -> "np.ndarray | None":
-    """Initial actuator values (k, 3) from ``options["command"]`` or None for cruise."""
-    if not options or options.get("command") is None:
-        return None
-    c = np.asarray(options["command"], dtype=np.float64)
-    if c.shape not in ((3,), (k, 3)) or not np.isfinite(c).all():
-        raise ValueError(f"options['command'] must be 3 finite values [rpm, delta_r, delta_s], got {options['command']!r}")
-    return np.broadcast_to(c, (k, 3)).copy()
+class PhysicsVehicles(SimulatorActions):
+    """The first-principles backend (a :class:`~remus_env.vehicle_env.VehicleBatch`): ``num``
+    vehicles of one :class:`~remus_env.simulator.Remus100Simulator` (``sim``), started at
+    :func:`start_states` and ended on a blown-up state.
+
+    :param reset_noise_scale: scale of the seeded start-state perturbation (:data:`RESET_NOISE`)
+    :param kwargs: the simulator's (``dt``, ``integration_step``, ``params``, ``current``,
+        ``sensor_noise``, ``actuator_lag``)
+    """
+
+    option_axes = STATE_OPTIONS
+
+    def __init__(self, num: int = 1, dt: float = 0.1, integration_step: float = 0.02, params: Any = None,
+                 current: Any = None, sensor_noise: Any = None, actuator_lag: Any = None,
+                 reset_noise_scale: float = 0.0) -> None:
+        self.sim = Remus100Simulator(num, dt, integration_step, params, current, sensor_noise, actuator_lag)
+        self.num = self.sim.n
+        self.dt = self.sim.dt
+        self.reset_noise_scale = float(reset_noise_scale)
+
+    @property
+    def state(self) -> np.ndarray:
+        return self.sim.state
+
+    @property
+    def command(self) -> np.ndarray:
+        return self.sim.act
+
+    @property
+    def time(self) -> np.ndarray:
+        return self.sim.time
+
+    def seed(self, rng: np.random.Generator) -> None:
+        pass
+
+    def reset(self, rows: np.ndarray, rng: np.random.Generator, options: "Mapping[str, Any] | None") -> np.ndarray:
+        k = len(rows)
+        states = start_states(self.sim, rng, k, self.reset_noise_scale, options)
+        self.sim.set_state(rows, states, start_command(k, options))
+        return states
+
+    def step(self, actions: Any) -> VehicleStep:
+        a = self.sim.validate_action(actions, finite=False)
+        blown = self.sim.step_actions(a)  # raises on NaN / inf, clips a in place
+        return VehicleStep(a, {"blown up": blown}, None)
+
+    def observe(self, rng: np.random.Generator) -> np.ndarray:
+        return self.sim.observe(rng)
+
+    def start_info(self, rows: "np.ndarray | slice") -> dict:
+        return {}
 
 
-class Remus100Env(gym.Env):
+class Remus100Env(VehicleEnv):
     """The REMUS 100 first-principles simulator (``Remus100-v0``); see the module docstring."""
-
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
-    observation_names = OBSERVATION_NAMES
-    command_names = COMMAND_NAMES
 
     def __init__(
         self,
@@ -184,82 +210,18 @@ class Remus100Env(gym.Env):
         reset_noise_scale: float = 0.0,
         render_mode: "str | None" = None,
     ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.sim = Remus100Simulator(1, dt, integration_step, params, current, sensor_noise, actuator_lag)
-        self.task = make_task(task)
-        self.dt = float(dt)
-        self.reset_noise_scale = float(reset_noise_scale)
-        self.render_mode = render_mode
-        self.metadata = {**self.metadata, "render_fps": max(1, int(round(1.0 / self.dt)))}
-        self.action_space = action_space()
-        self.observation_space = observation_space()
-        self.setpoints = np.zeros((1, len(self.task.setpoint_names)))
-        self._history: list[np.ndarray] = []
+        vehicles = PhysicsVehicles(1, dt, integration_step, params, current, sensor_noise, actuator_lag,
+                                   reset_noise_scale)
+        super().__init__(vehicles, task, render_mode)
+        self.physics = vehicles
+        self.sim = vehicles.sim
 
-    # ----------------------------------------------------------------- API
     @property
     def params(self):
         """The :class:`~remus_env.params.Remus100Params` in use."""
         return self.sim.params
 
     @property
-    def state(self) -> np.ndarray:
-        """The exact (noise-free) float64 state, shape (12,)."""
-        return self.sim.state[0].copy()
-
-    def action_to_physical(self, action: np.ndarray) -> np.ndarray:
-        """Normalised action (3,) or (k, 3) -> [rpm, delta_r, delta_s] (rpm, rad), clipped."""
-        return self.sim.action_to_physical(action)
-
-    def physical_to_action(self, command: np.ndarray) -> np.ndarray:
-        """[rpm, delta_r, delta_s] -> normalised float32 action (saturated)."""
-        return self.sim.physical_to_action(command)
-
-    def task_features(self) -> np.ndarray:
-        """The task's error features for the current state (see ``TaskObservation``)."""
-        return self.task.features(self.sim.state, self.setpoints)[0]
-
-    # ----------------------------------------------------------------- Env
-    def reset(self, *, seed: "int | None" = None, options: "dict[str, Any] | None" = None):
-        super().reset(seed=seed)
-        state = start_states(self.sim, self.np_random, 1, self.reset_noise_scale, options)
-        self.sim.set_state(slice(None), state, start_command(1, options))
-        self.setpoints = self.task.sample_setpoints(self.np_random, state, options)
-        _, terms = self.task.reward(self.sim.state, np.zeros((1, 3)), self.setpoints)
-        self._history = [self._pose()] if self.render_mode else []
-        return self.sim.observe(self.np_random)[0], self._info(terms, "")
-
-    def step(self, action: np.ndarray):
-        a = np.array(action, dtype=np.float64, ndmin=2)
-        if a.shape != (1, 3):
-            raise ValueError(f"action must have shape (3,) [propeller, rudder, stern plane], got {np.shape(action)}")
-        if not np.isfinite(a).all():
-            raise ValueError(f"action contains NaN or inf: {a.ravel().tolist()}")
-        blown = self.sim.step_actions(a)  # clips a in place
-        reward, terms = self.task.reward(self.sim.state, a, self.setpoints)
-        reason = "blown up" if blown[0] else self.task.termination(self.sim.state)[0]
-        if self.render_mode:
-            self._history.append(self._pose())
-        obs = self.sim.observe(self.np_random)[0]
-        return obs, float(reward[0]), bool(reason), False, self._info(terms, reason)
-
-    def _info(self, terms: dict, reason: str) -> dict[str, Any]:
-        info = {"command": self.sim.act[0].copy(), "time": float(self.sim.time[0]), "termination": reason}
-        for key, value in terms.items():
-            info[key] = float(value[0])
-        return info
-
-    def _pose(self) -> np.ndarray:
-        return np.concatenate([[self.sim.time[0]], self.sim.state[0, 6:12], self.setpoints[0]])
-
-    def render(self) -> "np.ndarray | None":
-        if self.render_mode is None:
-            gym.logger.warn("render() called without render_mode; use render_mode='rgb_array'")
-            return None
-        from .render import render_frame
-
-        return render_frame(np.array(self._history), self.task.setpoint_names)
-
-    def close(self) -> None:
-        self._history = []
+    def reset_noise_scale(self) -> float:
+        """Scale of the seeded start-state perturbation."""
+        return self.physics.reset_noise_scale

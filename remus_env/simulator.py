@@ -1,9 +1,12 @@
 """A batch of REMUS 100 vehicles: actions, actuators, integration, sensors and blow-up checks.
 
-:class:`Remus100Simulator` is what both Gymnasium envs drive: ``Remus100Env`` is a batch of
-one, ``Remus100VectorEnv`` a batch of N. It owns the physical state, maps normalised actions to
-physical commands, integrates the dynamics (:func:`remus_env.dynamics.integrate`) and makes
-the float32 observations. Tasks (reward, termination) live in :mod:`remus_env.tasks`.
+:class:`Remus100Simulator` is what both Gymnasium envs drive (through the backend
+:class:`remus_env.env.PhysicsVehicles` of :mod:`remus_env.vehicle_env`): ``Remus100Env`` is a
+batch of one, ``Remus100VectorEnv`` a batch of N. It owns the physical state, maps normalised
+actions to physical commands, integrates the dynamics (:func:`remus_env.dynamics.integrate`)
+and makes the float32 observations. :func:`blown_up` is the project's one blow-up test (the
+surrogate vehicles run it too). Tasks (reward, termination) live in :mod:`remus_env.tasks`;
+the state's named indices in :mod:`remus_env.state`.
 
 Action mapping (normalised action ``a`` in [-1, 1]^3, clipped; NaN/inf raise ``ValueError``)::
 
@@ -15,7 +18,6 @@ Action mapping (normalised action ``a`` in [-1, 1]^3, clipped; NaN/inf raise ``V
 from __future__ import annotations
 
 import math
-
 from typing import Any, Mapping, Sequence
 
 import numba
@@ -23,10 +25,11 @@ import numpy as np
 
 from .dynamics import N_ACT, N_STATE, integrate, pack_params
 from .params import Remus100Params, resolve_params
+from .state import STATE_NAMES, STATE_UNITS, THETA, P, U, Z
 
-OBSERVATION_NAMES = ("u", "v", "w", "p", "q", "r", "x", "y", "z", "phi", "theta", "psi")
+OBSERVATION_NAMES = STATE_NAMES
 COMMAND_NAMES = ("rpm", "delta_r", "delta_s")
-OBSERVATION_UNITS = ("m/s", "m/s", "m/s", "rad/s", "rad/s", "rad/s", "m", "m", "m", "rad", "rad", "rad")
+OBSERVATION_UNITS = STATE_UNITS
 COMMAND_UNITS = ("rpm", "rad", "rad")
 
 #: a state beyond these magnitudes has blown up: |u,v,w| [m/s], |p,q,r| [rad/s], |phi| [rad]
@@ -45,18 +48,30 @@ DEFAULT_DEPTH = 10.0
 
 @numba.njit(cache=True)
 def _actions_to_commands(a, max_rpm, max_fin, out):
-    """Clip (n, 3) actions to [-1, 1] in place and map them to [rpm, delta_r, delta_s] in ``out``."""
+    """Clip (n, 3) actions to [-1, 1] in place and map them to [rpm, delta_r, delta_s] in ``out``;
+    returns False, touching nothing, if any action is NaN or inf."""
+    for i in range(a.shape[0]):
+        for k in range(3):
+            if not math.isfinite(a[i, k]):
+                return False
     for i in range(a.shape[0]):
         for k in range(3):
             a[i, k] = min(1.0, max(-1.0, a[i, k]))
         out[i, 0] = 0.5 * (a[i, 0] + 1.0) * max_rpm[i]
         out[i, 1] = a[i, 1] * max_fin[i]
         out[i, 2] = a[i, 2] * max_fin[i]
+    return True
 
 
 @numba.njit(cache=True)
-def _blown_up(s, before, out):
-    """out[i] = vehicle i blew up (non-finite, beyond the BLOW_UP_* bounds); restore it if so."""
+def blown_up(s, before, out):
+    """The one blow-up test: ``out[i]`` = vehicle i of the (n, 12) states ``s`` blew up
+    (non-finite, or beyond the ``BLOW_UP_*`` bounds); such rows of ``s`` are put back to
+    ``before`` (n, 12), so that no observation is ever NaN. Returns whether any vehicle did.
+
+    The simulator runs it after every integration, the surrogate vehicles after every predicted
+    step (:mod:`surrogates.surrogate_vehicles`).
+    """
     any_bad = False
     for i in range(s.shape[0]):
         bad = False
@@ -64,9 +79,9 @@ def _blown_up(s, before, out):
             if not math.isfinite(s[i, j]):
                 bad = True
         for j in range(3):
-            if abs(s[i, j]) > BLOW_UP_SPEED or abs(s[i, 3 + j]) > BLOW_UP_RATE:
+            if abs(s[i, U + j]) > BLOW_UP_SPEED or abs(s[i, P + j]) > BLOW_UP_RATE:
                 bad = True
-        if abs(s[i, 10]) > BLOW_UP_PITCH:
+        if abs(s[i, THETA]) > BLOW_UP_PITCH:
             bad = True
         out[i] = bad
         if bad:
@@ -74,6 +89,11 @@ def _blown_up(s, before, out):
             for j in range(12):
                 s[i, j] = before[i, j]
     return any_bad
+
+
+def _non_finite(a: np.ndarray) -> ValueError:
+    values = a.reshape(-1, N_ACT)
+    return ValueError(f"action contains NaN or inf: {(values[0] if len(values) == 1 else values).tolist()}")
 
 
 def cruise_speed(params: Remus100Params, rpm: float = CRUISE_RPM) -> float:
@@ -85,8 +105,8 @@ def cruise_speed(params: Remus100Params, rpm: float = CRUISE_RPM) -> float:
 def default_state(params: Remus100Params, depth: float = DEFAULT_DEPTH) -> np.ndarray:
     """Straight, level cruise at 1500 rpm: u = :func:`cruise_speed`, z = ``depth``, all else 0."""
     s = np.zeros(N_STATE)
-    s[0] = cruise_speed(params)
-    s[8] = depth
+    s[U] = cruise_speed(params)
+    s[Z] = depth
     return s
 
 
@@ -221,7 +241,8 @@ class Remus100Simulator:
         max_rpm, max_fin = self._limits(a.shape)
         flat = a.reshape(-1, N_ACT)
         c = np.empty_like(flat)
-        _actions_to_commands(flat, np.ravel(max_rpm), np.ravel(max_fin), c)
+        if not _actions_to_commands(flat, np.ravel(max_rpm), np.ravel(max_fin), c):
+            raise _non_finite(a)
         return c.reshape(a.shape)
 
     def physical_to_action(self, command: np.ndarray) -> np.ndarray:
@@ -236,14 +257,16 @@ class Remus100Simulator:
         a[..., 2] = c[..., 2] / max_fin
         return np.clip(a, -1.0, 1.0).astype(np.float32)
 
-    def validate_action(self, action: Any) -> np.ndarray:
-        """Check an (n, 3) action batch: shape and finiteness, with errors naming the problem."""
-        a = np.array(action, dtype=np.float64)
+    def validate_action(self, action: Any, finite: bool = True) -> np.ndarray:
+        """Check an (n, 3) action batch (a single vehicle also takes (3,)): shape and, unless
+        ``finite=False`` (:meth:`step_actions` checks it anyway), finiteness, with errors naming
+        the problem; returns a float64 (n, 3) copy."""
+        a = np.array(action, dtype=np.float64, ndmin=2)
         if a.shape != (self.n, N_ACT):
             want = f"({N_ACT},)" if self.n == 1 else f"({self.n}, {N_ACT})"
             raise ValueError(f"action must have shape {want} [propeller, rudder, stern plane], got {np.shape(action)}")
-        if not np.isfinite(a).all():
-            raise ValueError(f"action contains NaN or inf: {np.asarray(action).tolist()}")
+        if finite and not np.isfinite(a).all():
+            raise _non_finite(a)
         return a
 
     # ------------------------------------------------------------------ state
@@ -265,8 +288,10 @@ class Remus100Simulator:
         return self._advance()
 
     def step_actions(self, actions: np.ndarray) -> np.ndarray:
-        """Like :meth:`step` for normalised ``actions`` (n, 3), clipped in place to [-1, 1]."""
-        _actions_to_commands(actions, self.max_rpm, self.max_fin, self.command)
+        """Like :meth:`step` for normalised float64 ``actions`` (n, 3), clipped in place to [-1, 1]
+        (``ValueError``, nothing stepped, if any is NaN or inf)."""
+        if not _actions_to_commands(actions, self.max_rpm, self.max_fin, self.command):
+            raise _non_finite(actions)
         return self._advance()
 
     def _advance(self) -> np.ndarray:
@@ -275,12 +300,14 @@ class Remus100Simulator:
                   self.current, self.lag, self.dt, self.integration_step, self._work)
         self.time += self.dt
         blown = np.empty(self.n, dtype=np.bool_)
-        _blown_up(self.state, self._before, blown)
+        blown_up(self.state, self._before, blown)
         return blown
 
     def observe(self, rng: "np.random.Generator | None" = None) -> np.ndarray:
         """float32 observations (n, 12), with sensor noise drawn from ``rng`` if configured."""
         if self.noise_std is None:
             return self.state.astype(np.float32)
+        if rng is None:
+            raise ValueError("sensor noise needs a generator: observe(rng)")
         noise = rng.normal(size=self.state.shape) * self.noise_std
         return (self.state + noise).astype(np.float32)

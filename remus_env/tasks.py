@@ -30,10 +30,25 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from .state import PSI, THETA, Z
+
 MAX_DEPTH = 100.0
 MAX_PITCH = np.radians(30.0)
 
 TASKS = ("free", "depth_heading")
+
+
+_BLANK: dict[int, np.ndarray] = {}
+
+
+def no_reasons(n: int) -> np.ndarray:
+    """(n,) object array of '' (no vehicle ended), fresh (callers write reasons into it)."""
+    blank = _BLANK.get(n)
+    if blank is None:
+        blank = np.full(n, "", dtype=object)
+        if n <= 65536:  # np.full of objects is slow: keep the small ones
+            _BLANK[n] = blank
+    return blank.copy()
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
@@ -62,7 +77,7 @@ class Task:
 
     def termination(self, states: np.ndarray) -> np.ndarray:
         """(n,) array of reasons ('' = still running) for leaving the task's envelope."""
-        return np.full(states.shape[0], "", dtype=object)
+        return no_reasons(states.shape[0])
 
     def features(self, states: np.ndarray, setpoints: np.ndarray) -> np.ndarray:
         """Task-error features (n, k) an agent needs beside the state (see ``TaskObservation``)."""
@@ -91,8 +106,8 @@ class DepthHeadingTask(Task):
     def sample_setpoints(self, rng, states, options=None):
         k = states.shape[0]
         options = options or {}
-        depth = np.clip(states[:, 8] + rng.uniform(-self.depth_range, self.depth_range, k), 2.0, MAX_DEPTH - 2.0)
-        heading = wrap_angle(states[:, 11] + rng.uniform(-self.heading_range, self.heading_range, k))
+        depth = np.clip(states[:, Z] + rng.uniform(-self.depth_range, self.depth_range, k), 2.0, MAX_DEPTH - 2.0)
+        heading = wrap_angle(states[:, PSI] + rng.uniform(-self.heading_range, self.heading_range, k))
         if options.get("depth_setpoint") is not None:
             depth = np.broadcast_to(np.asarray(options["depth_setpoint"], dtype=float), (k,)).copy()
         if options.get("heading_setpoint") is not None:
@@ -103,8 +118,8 @@ class DepthHeadingTask(Task):
         return sp
 
     def reward(self, states, actions, setpoints):
-        depth_error = states[:, 8] - setpoints[:, 0]
-        heading_error = wrap_angle(states[:, 11] - setpoints[:, 1])
+        depth_error = states[:, Z] - setpoints[:, 0]
+        heading_error = wrap_angle(states[:, PSI] - setpoints[:, 1])
         r_depth = 0.5 * (1.0 - np.minimum(np.abs(depth_error) / self.depth_scale, 1.0))
         r_heading = 0.5 * (1.0 - np.abs(heading_error) / np.pi)
         r_effort = -self.effort_weight * 0.5 * (actions[:, 1] ** 2 + actions[:, 2] ** 2)
@@ -120,15 +135,15 @@ class DepthHeadingTask(Task):
         return r_depth + r_heading + r_effort, terms
 
     def termination(self, states):
-        reason = np.full(states.shape[0], "", dtype=object)
-        reason[np.abs(states[:, 10]) > MAX_PITCH] = "pitch abort"
-        reason[states[:, 8] > MAX_DEPTH] = "too deep"
-        reason[states[:, 8] < 0.0] = "surfaced"
+        reason = no_reasons(states.shape[0])
+        reason[np.abs(states[:, THETA]) > MAX_PITCH] = "pitch abort"
+        reason[states[:, Z] > MAX_DEPTH] = "too deep"
+        reason[states[:, Z] < 0.0] = "surfaced"
         return reason
 
     def features(self, states, setpoints):
-        e_z = (states[:, 8] - setpoints[:, 0]) / self.depth_scale
-        e_psi = wrap_angle(states[:, 11] - setpoints[:, 1])
+        e_z = (states[:, Z] - setpoints[:, 0]) / self.depth_scale
+        e_psi = wrap_angle(states[:, PSI] - setpoints[:, 1])
         return np.stack([e_z, np.sin(e_psi), np.cos(e_psi)], axis=1).astype(np.float32)
 
 

@@ -19,11 +19,11 @@ class TaskObservation(gym.ObservationWrapper, RecordConstructorArgs):
     def __init__(self, env: gym.Env) -> None:
         RecordConstructorArgs.__init__(self)
         gym.ObservationWrapper.__init__(self, env)
-        k = int(np.asarray(env.unwrapped.task_features()).shape[-1])
-        n = env.observation_space.shape[0] + k
+        k = int(np.asarray(env.unwrapped.task_features()).shape[-1])  # type: ignore[attr-defined]
+        n = int(np.prod(env.observation_space.shape or (0,))) + k
         bound = float(np.finfo(np.float32).max)
         self.observation_space = spaces.Box(-bound, bound, (n,), np.float32)
 
     def observation(self, observation: np.ndarray) -> np.ndarray:
-        features = self.env.unwrapped.task_features()
+        features = self.env.unwrapped.task_features()  # type: ignore[attr-defined]
         return np.concatenate([observation, features]).astype(np.float32)

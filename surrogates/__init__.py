@@ -1,7 +1,9 @@
 """surrogates: learned models of the REMUS 100 dynamics (NARX multi-output GP, RNN baselines),
-free-run simulation, metrics and the surrogate env, plus the ``remus`` command line.
+free-run simulation, metrics and the surrogate env. The ``remus`` command line is
+:mod:`remus_app`.
 
-Imports only the public parts of :mod:`remus_env`; torch is imported lazily. Importing the
+Imports only the public parts of :mod:`remus_env`; importing the package itself does not import
+torch. Importing the
 package registers ``Remus100Surrogate-v0`` (:mod:`surrogates.surrogate_env`, with a native
 vector entry point, :mod:`surrogates.surrogate_vector_env`).
 """

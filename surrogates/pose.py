@@ -2,7 +2,7 @@
 
 A learned model predicts the body velocities nu = [u v w p q r] at the sample times; the pose
 eta = [x y z phi theta psi] follows from the zyx Euler kinematics of the first-principles
-model, :func:`remus_env.dynamics.kinematics` (``reference/remus100-model.md`` section 4.5)::
+model, :func:`remus_env.dynamics.kinematics` (``docs/remus100-model.md`` section 4.5)::
 
     eta_dot = J(eta) nu(t)
 

@@ -562,7 +562,7 @@ def test_atomic_write_gives_usual_permissions(tmp_path: Path) -> None:
     """Files written atomically get 0666 minus the umask, not mkstemp's private 0600."""
     import os
 
-    from remus_env.dataset import atomic_write
+    from remus_env.files import atomic_write
 
     old = os.umask(0o022)
     try:

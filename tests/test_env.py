@@ -10,6 +10,8 @@ import pytest
 
 import remus_env  # noqa: F401
 from remus_env.env import Remus100Env
+from remus_env.simulator import cruise_speed
+from remus_env.state import THETA, VELOCITIES, P, R, U, X, Y, Z
 from remus_env.vector_env import Remus100VectorEnv
 
 DEG = np.pi / 180
@@ -57,9 +59,10 @@ def test_spaces_names_and_info_keys() -> None:
 def test_default_start_state_is_cruise_at_10m() -> None:
     env = gym.make("Remus100-v0")
     obs, info = env.reset(seed=0)
-    assert obs[0] == pytest.approx(np.sqrt(3.86 / 1.62), rel=1e-6)
-    assert obs[8] == pytest.approx(10.0)
-    np.testing.assert_array_equal(np.delete(obs, [0, 8]), 0.0)
+    assert obs[U] == pytest.approx(np.sqrt(3.86 / 1.62), rel=1e-6)
+    assert obs[U] == pytest.approx(cruise_speed(env.unwrapped.params), rel=1e-6)
+    assert obs[Z] == pytest.approx(10.0)
+    np.testing.assert_array_equal(np.delete(obs, [U, Z]), 0.0)
     np.testing.assert_allclose(info["command"], [1500.0, 0.0, 0.0])
 
 
@@ -125,7 +128,7 @@ def test_blow_up_terminates_without_nan_observation() -> None:
     # a positive "damping" coefficient makes roll explode within one step
     env = gym.make("Remus100-v0", params={"Kpp": 1.0e5})
     state = np.zeros(12)
-    state[0], state[3], state[8] = 1.5, 2.0, 10.0
+    state[U], state[P], state[Z] = 1.5, 2.0, 10.0
     obs, _ = env.reset(options={"state": state})
     obs, reward, terminated, truncated, info = env.step(np.array([0.5, 0, 0], np.float32))
     assert terminated and info["termination"] == "blown up"
@@ -133,12 +136,12 @@ def test_blow_up_terminates_without_nan_observation() -> None:
     np.testing.assert_allclose(obs, state.astype(np.float32))  # the last finite state
 
 
-@pytest.mark.parametrize("state_change, reason", [({8: -0.5}, "surfaced"), ({8: 100.5}, "too deep"),
-                                                  ({10: 0.6}, "pitch abort")])
+@pytest.mark.parametrize("state_change, reason", [({Z: -0.5}, "surfaced"), ({Z: 100.5}, "too deep"),
+                                                  ({THETA: 0.6}, "pitch abort")])
 def test_depth_heading_envelope_termination(state_change, reason) -> None:
     env = gym.make("Remus100-v0", task="depth_heading")
     state = np.zeros(12)
-    state[0], state[8] = 1.5, 20.0
+    state[U], state[Z] = 1.5, 20.0
     for k, v in state_change.items():
         state[k] = v
     env.reset(seed=0, options={"state": state})
@@ -149,7 +152,7 @@ def test_depth_heading_envelope_termination(state_change, reason) -> None:
 def test_free_task_has_no_envelope() -> None:
     env = gym.make("Remus100-v0", task="free")
     state = np.zeros(12)
-    state[0], state[8] = 1.5, -0.5
+    state[U], state[Z] = 1.5, -0.5
     env.reset(options={"state": state})
     *_, reward, terminated, truncated, info = env.step(np.array([0.5, 0, 0], np.float32))
     assert not terminated and info["termination"] == "" and reward == 0.0
@@ -192,15 +195,15 @@ def test_params_override_reaches_dynamics() -> None:
     env.reset(options={"state": [0, 0, 0, 0, 0, 0, 0, 0, 10, 0, 0, 0], "command": [0, 0, 0]})
     for _ in range(10):
         obs, *_ = env.step(np.array([-1, 0, 0], np.float32))
-    assert abs(obs[8] - 10.0) < 1e-9
+    assert abs(obs[Z] - 10.0) < 1e-9
 
 
 def test_sensor_noise_changes_observation_not_state() -> None:
     env = gym.make("Remus100-v0", sensor_noise={"z": 0.5})
     obs, _ = env.reset(seed=0)
-    assert obs[8] != np.float32(10.0)
-    assert env.unwrapped.state[8] == 10.0
-    np.testing.assert_array_equal(np.delete(obs, 8), np.delete(env.unwrapped.state, 8).astype(np.float32))
+    assert obs[Z] != np.float32(10.0)
+    assert env.unwrapped.state[Z] == 10.0
+    np.testing.assert_array_equal(np.delete(obs, Z), np.delete(env.unwrapped.state, Z).astype(np.float32))
 
 
 def test_actuator_lag_delays_the_applied_command() -> None:
@@ -218,8 +221,8 @@ def test_current_moves_the_vehicle_over_ground() -> None:
     env.reset(options=still)
     for _ in range(50):
         obs, *_ = env.step(np.array([-1, 0, 0], np.float32))
-    np.testing.assert_allclose(obs[6:8], [1.5, -1.0], atol=1e-5)
-    np.testing.assert_allclose(obs[:6], 0.0, atol=1e-9)
+    np.testing.assert_allclose(obs[[X, Y]], [1.5, -1.0], atol=1e-5)
+    np.testing.assert_allclose(obs[VELOCITIES], 0.0, atol=1e-9)
 
 
 def test_render_rgb_array() -> None:
@@ -271,7 +274,7 @@ def test_vector_env_info_truncation_and_next_step_autoreset() -> None:
     _, _, term, trunc, info = venv.step(a)
     assert trunc.all() and not term.any()
     obs, rew, term, trunc, info = venv.step(a)  # NEXT_STEP: this step resets
-    np.testing.assert_allclose(obs[:, 8], 10.0)
+    np.testing.assert_allclose(obs[:, Z], 10.0)
     np.testing.assert_array_equal(rew, 0.0)
     np.testing.assert_array_equal(info["time"], 0.0)
 
@@ -285,10 +288,24 @@ def test_vector_env_partial_reset_and_domain_randomisation() -> None:
     venv.reset(options={"state": still, "command": [0, 0, 0]})
     for _ in range(20):
         obs, *_ = venv.step(np.tile([-1, 0, 0], (4, 1)).astype(np.float32))
-    assert obs[0, 8] < 10.0 - 1e-3 and obs[2, 8] < 10.0 - 1e-3  # buoyant ones rise
-    np.testing.assert_allclose(obs[[1, 3], 8], 10.0, atol=1e-9)  # neutral ones stay
+    assert obs[0, Z] < 10.0 - 1e-3 and obs[2, Z] < 10.0 - 1e-3  # buoyant ones rise
+    np.testing.assert_allclose(obs[[1, 3], Z], 10.0, atol=1e-9)  # neutral ones stay
     obs, _ = venv.reset(options={"reset_mask": np.array([True, False, False, False])})
-    assert obs[0, 8] == 10.0 and obs[2, 8] != 10.0
+    assert obs[0, Z] == 10.0 and obs[2, Z] != 10.0
+
+
+def test_vector_env_partial_reset_takes_the_rows_of_per_vehicle_options() -> None:
+    venv = Remus100VectorEnv(num_envs=3, task="depth_heading")
+    venv.reset(seed=0, options={"depth_setpoint": 20.0})
+    states = np.tile([1.5, 0, 0, 0, 0, 0, 0, 0, 10.0, 0, 0, 0], (3, 1))
+    states[:, Z] = [11.0, 12.0, 13.0]
+    obs, info = venv.reset(options={"reset_mask": np.array([False, True, True]), "state": states,
+                                    "depth_setpoint": np.array([30.0, 31.0, 32.0]), "command": [1000.0, 0, 0]})
+    np.testing.assert_allclose(obs[:, Z], [10.0, 12.0, 13.0])
+    np.testing.assert_array_equal(info["depth_setpoint"], [20.0, 31.0, 32.0])
+    np.testing.assert_array_equal(info["command"][:, 0], [1500.0, 1000.0, 1000.0])
+    with pytest.raises(ValueError, match=r"\(3, 12\)"):
+        venv.reset(options={"state": np.zeros((2, 12))})
 
 
 def test_thesis_rudder_step_turn_rates() -> None:
@@ -302,11 +319,11 @@ def test_thesis_rudder_step_turn_rates() -> None:
         env.step(env.physical_to_action([1500.0, dr, 0.0]))
         log.append(np.r_[t + 0.1, env.state])
     log = np.array(log)
-    t = log[:, 0]
+    t, states = log[:, 0], log[:, 1:]
     first, second = (t >= 25) & (t <= 38), (t >= 50) & (t <= 68)
-    assert np.degrees(log[first, 6].mean()) == pytest.approx(-9.0, abs=0.5)
-    assert np.degrees(log[second, 6].mean()) == pytest.approx(9.3, abs=0.7)
-    assert 1.33 < log[first, 1].min() and log[first, 1].max() < 1.42
+    assert np.degrees(states[first, R].mean()) == pytest.approx(-9.0, abs=0.5)
+    assert np.degrees(states[second, R].mean()) == pytest.approx(9.3, abs=0.7)
+    assert 1.33 < states[first, U].min() and states[first, U].max() < 1.42
 
 
 def test_task_observation_wrapper_appends_errors() -> None:

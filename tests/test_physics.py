@@ -1,6 +1,6 @@
 """Physics tests of the REMUS 100 model (remus_env.params, remus_env.dynamics).
 
-Every expected value is derived here from the equations of ``reference/remus100-model.md``
+Every expected value is derived here from the equations of ``docs/remus100-model.md``
 (sections cited per test) or from Fossen's textbook constructions, independently of the code
 under test: the Coriolis matrices come from Fossen's ``m2c`` construction applied to mass
 matrices built in this file, the rotation matrix from a product of elementary rotations, and the
@@ -37,14 +37,31 @@ from remus_env.params import (  # noqa: E402
     provenance,
     resolve_params,
 )
+from remus_env.state import (  # noqa: E402
+    ATTITUDE,
+    PHI,
+    POSITION,
+    PSI,
+    THETA,
+    VELOCITIES,
+    P,
+    Q,
+    R,
+    U,
+    V,
+    W,
+    X,
+    Y,
+    Z,
+)
 
 # --------------------------------------------------------------------------- constants
 P_DEFAULT = Remus100Params()
 U_CRUISE = math.sqrt(3.86 / 1.62)  # sqrt(Xprop / -Xuu) = 1.5436 m/s (section 11)
 CRUISE_RPM = 1500.0
 DEG = math.pi / 180.0
-ODD = [1, 3, 5, 7, 9, 11]  # v p r y phi psi: change sign under the port/starboard mirror
-EVEN = [0, 2, 4, 6, 8, 10]  # u w q x z theta
+ODD = [V, P, R, Y, PHI, PSI]  # change sign under the port/starboard mirror
+EVEN = [U, W, Q, X, Z, THETA]
 
 #: Appendix B and Table 2.3, transcribed from reference sections 2 and 3.
 APPENDIX_B: dict[str, float] = {
@@ -150,7 +167,7 @@ def ideal_fluid(p: Remus100Params) -> Remus100Params:
 def cruise_state(u: float = U_CRUISE, depth: float = 10.0) -> np.ndarray:
     """Straight and level at depth with surge speed u."""
     x = np.zeros(12)
-    x[0], x[8] = u, depth
+    x[U], x[Z] = u, depth
     return x
 
 
@@ -375,16 +392,16 @@ def test_state_derivative_assembly_and_kinematics() -> None:
         cmd = [rng.uniform(0, 2000), rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2)]
         xd = state_derivative(np.concatenate([nu, eta]), cmd, p)
         F = sum(force_terms(nu, eta, cmd, p).values())
-        np.testing.assert_allclose(xd[:6], np.linalg.solve(M, F), rtol=1e-10,
+        np.testing.assert_allclose(xd[VELOCITIES], np.linalg.solve(M, F), rtol=1e-10,
                                    atol=1e-12 * np.abs(F).max())
         phi, th, psi = eta[3:]
-        np.testing.assert_allclose(xd[6:9], rotation(phi, th, psi) @ nu[:3], rtol=1e-12,
+        np.testing.assert_allclose(xd[POSITION], rotation(phi, th, psi) @ nu[:3], rtol=1e-12,
                                    atol=1e-13)
         pp, q, r = nu[3:]
         att = [pp + math.sin(phi) * math.tan(th) * q + math.cos(phi) * math.tan(th) * r,
                math.cos(phi) * q - math.sin(phi) * r,
                (math.sin(phi) * q + math.cos(phi) * r) / math.cos(th)]
-        np.testing.assert_allclose(xd[9:], att, rtol=1e-12, atol=1e-13)
+        np.testing.assert_allclose(xd[ATTITUDE], att, rtol=1e-12, atol=1e-13)
 
 
 def test_state_derivative_does_not_clip_commands() -> None:
@@ -407,13 +424,13 @@ def test_positive_buoyancy_makes_vehicle_rise() -> None:
     x0 = cruise_state(u=0.0, depth=10.0)
     xd = state_derivative(x0, [0.0, 0.0, 0.0], p)
     np.testing.assert_allclose(
-        xd[:6], np.linalg.solve(p.mass_matrix(), [0, 0, p.W - p.B, 0, 0, 0]), rtol=1e-12,
+        xd[VELOCITIES], np.linalg.solve(p.mass_matrix(), [0, 0, p.W - p.B, 0, 0, 0]), rtol=1e-12,
         atol=1e-15)
-    assert xd[2] < 0
+    assert xd[W] < 0
     xs, _ = simulate(p, x0, const([0.0, 0.0, 0.0]), 10.0)
-    assert np.all(xs[1:, 2] < 0), "w must stay negative (upward)"
-    assert np.all(np.diff(xs[:, 8]) < 0), "z must decrease monotonically"
-    assert xs[-1, 8] < 9.0
+    assert np.all(xs[1:, W] < 0), "w must stay negative (upward)"
+    assert np.all(np.diff(xs[:, Z]) < 0), "z must decrease monotonically"
+    assert xs[-1, Z] < 9.0
 
 
 # --------------------------------------------------------------------------- 6 signs
@@ -443,29 +460,29 @@ def test_manoeuvre_signs_from_cruise() -> None:
     pn = resolve_params("neutral").replace(Kprop=0.0)
     x0 = cruise_state()
     base, _ = simulate(pn, x0, const([CRUISE_RPM, 0, 0]), 3.0)
-    np.testing.assert_allclose(base[:, :6], np.tile(x0[:6], (len(base), 1)), atol=1e-12)
+    np.testing.assert_allclose(base[:, VELOCITIES], np.tile(x0[VELOCITIES], (len(base), 1)), atol=1e-12)
     rud, _ = simulate(pn, x0, const([CRUISE_RPM, 5 * DEG, 0]), 3.0)
-    assert np.all(rud[5:, 5] < 0), "+delta_r: nose to port, r < 0"
-    assert rud[-1, 11] < 0 and rud[-1, 7] < 0
+    assert np.all(rud[5:, R] < 0), "+delta_r: nose to port, r < 0"
+    assert rud[-1, PSI] < 0 and rud[-1, Y] < 0
     stern, _ = simulate(pn, x0, const([CRUISE_RPM, 0, 5 * DEG]), 3.0)
-    assert np.all(stern[5:, 4] < 0) and np.all(stern[5:, 10] < 0), "+delta_s: nose down"
-    assert stern[-1, 8] > x0[8] + 0.05, "+delta_s: the vehicle dives"
+    assert np.all(stern[5:, Q] < 0) and np.all(stern[5:, THETA] < 0), "+delta_s: nose down"
+    assert stern[-1, Z] > x0[Z] + 0.05, "+delta_s: the vehicle dives"
 
     p = P_DEFAULT
     base, _ = simulate(p, x0, const([CRUISE_RPM, 0, 0]), 5.0)
     rud, _ = simulate(p, x0, const([CRUISE_RPM, 5 * DEG, 0]), 5.0)
     stern, _ = simulate(p, x0, const([CRUISE_RPM, 0, 5 * DEG]), 5.0)
-    assert np.all(rud[5:, 5] - base[5:, 5] < 0)
-    assert np.all(stern[5:, 10] - base[5:, 10] < 0)
-    assert stern[-1, 8] - base[-1, 8] > 0.1
+    assert np.all(rud[5:, R] - base[5:, R] < 0)
+    assert np.all(stern[5:, THETA] - base[5:, THETA] < 0)
+    assert stern[-1, Z] - base[-1, Z] > 0.1
 
 
 def test_propeller_heels_vehicle_to_port() -> None:
     """Section 1: +rpm gives X > 0 (u grows) and K < 0 (phi < 0, heel to port)."""
     xs, _ = simulate(P_DEFAULT, cruise_state(u=0.0), const([CRUISE_RPM, 0, 0]), 5.0)
-    assert np.all(xs[1:, 0] > 0)
-    assert np.all(xs[1:, 9] < 0)
-    assert xs[1, 3] < 0
+    assert np.all(xs[1:, U] > 0)
+    assert np.all(xs[1:, PHI] < 0)
+    assert xs[1, P] < 0
 
 
 # --------------------------------------------------------------------------- 7 thrusters
@@ -509,7 +526,7 @@ def test_mirror_symmetry() -> None:
     mirrored runs: v p r y phi psi negated, u w q x z theta identical."""
     p = P_DEFAULT.replace(Kprop=0.0)
     x0 = cruise_state(u=1.2)
-    x0[2], x0[4], x0[10] = 0.05, 0.02, 0.05  # symmetric: only longitudinal states non-zero
+    x0[W], x0[Q], x0[THETA] = 0.05, 0.02, 0.05  # symmetric: only longitudinal states non-zero
 
     def cmd(k: int, sign: float = 1.0) -> list[float]:
         t = 0.1 * k
@@ -518,7 +535,7 @@ def test_mirror_symmetry() -> None:
 
     a, _ = simulate(p, x0, cmd, 30.0)
     b, _ = simulate(p, x0, lambda k: cmd(k, -1.0), 30.0)
-    assert np.abs(a[:, [1, 5, 7]]).max() > 1e-2, "the manoeuvre must excite the lateral states"
+    assert np.abs(a[:, [V, R, Y]]).max() > 1e-2, "the manoeuvre must excite the lateral states"
     np.testing.assert_allclose(b[:, ODD], -a[:, ODD], rtol=0, atol=1e-12)
     np.testing.assert_allclose(b[:, EVEN], a[:, EVEN], rtol=0, atol=1e-12)
     # Kprop != 0 breaks the symmetry by design (so the check above is not vacuous)
@@ -536,20 +553,20 @@ def test_energy_conservation_in_ideal_fluid() -> None:
     # moderate start: from u ~ 1 the undamped Munk moments make the vehicle tumble within
     # 20 s (|p| of several rad/s) and the h = 0.02 drift then grows to ~1e-6..1e-5
     x0 = cruise_state(u=0.6)
-    x0[1:6] = [0.05, -0.05, 0.02, 0.03, -0.03]
+    x0[V:R + 1] = [0.05, -0.05, 0.02, 0.03, -0.03]
 
     def energy(x: np.ndarray) -> float:
-        nu = x[:6]
-        return (0.5 * nu @ M @ nu + (p.B - p.W) * x[8]
-                - p.z_G * p.W * math.cos(x[9]) * math.cos(x[10]))
+        nu = x[VELOCITIES]
+        return (0.5 * nu @ M @ nu + (p.B - p.W) * x[Z]
+                - p.z_G * p.W * math.cos(x[PHI]) * math.cos(x[THETA]))
 
-    kinetic0 = 0.5 * x0[:6] @ M @ x0[:6]
+    kinetic0 = 0.5 * x0[VELOCITIES] @ M @ x0[VELOCITIES]
     drift = {}
     for h in (0.02, 0.01):
         xs, _ = simulate(p, x0, const([0.0, 0.0, 0.0]), 20.0, h=h)
         e = np.array([energy(x) for x in xs])
         drift[h] = np.abs(e - e[0]).max() / kinetic0
-        assert np.abs(xs[:, [1, 3, 5]]).max() > 0.03  # the motion is not trivial
+        assert np.abs(xs[:, [V, P, R]]).max() > 0.03  # the motion is not trivial
     assert drift[0.02] < 1e-6, drift
     assert drift[0.01] < drift[0.02] / 8, drift  # ~h^4 (RK4)
     # with the Appendix B damping the same start loses energy (sanity of the measure)
@@ -570,17 +587,18 @@ def test_heading_invariance() -> None:
 
     x1 = cruise_state(u=1.4)
     x2 = x1.copy()
-    x2[6], x2[7], x2[11] = 120.0, -40.0, 2.1
+    x2[X], x2[Y], x2[PSI] = 120.0, -40.0, 2.1
     a, _ = simulate(p, x1, cmd, 20.0)
     b, _ = simulate(p, x2, cmd, 20.0)
-    np.testing.assert_allclose(b[:, :6], a[:, :6], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(b[:, [8, 9, 10]], a[:, [8, 9, 10]], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(b[:, 11] - a[:, 11], 2.1, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(b[:, VELOCITIES], a[:, VELOCITIES], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(b[:, [Z, PHI, THETA]], a[:, [Z, PHI, THETA]], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(b[:, PSI] - a[:, PSI], 2.1, rtol=0, atol=1e-12)
     c, s = math.cos(2.1), math.sin(2.1)
     rot = np.array([[c, -s], [s, c]])
-    want = (rot @ (a[:, 6:8] - x1[6:8]).T).T + x2[6:8]
-    np.testing.assert_allclose(b[:, 6:8], want, rtol=0, atol=1e-9)
-    assert np.ptp(a[:, 11]) > 0.1  # it did turn
+    xy = slice(X, Y + 1)
+    want = (rot @ (a[:, xy] - x1[xy]).T).T + x2[xy]
+    np.testing.assert_allclose(b[:, xy], want, rtol=0, atol=1e-9)
+    assert np.ptp(a[:, PSI]) > 0.1  # it did turn
 
 
 # --------------------------------------------------------------------------- 11 surge
@@ -590,9 +608,9 @@ def test_straight_level_cruise_is_equilibrium_at_1_5436() -> None:
     assert printed(U_CRUISE, "1.5436")
     p = resolve_params("neutral").replace(Kprop=0.0)
     xd = state_derivative(cruise_state(), [CRUISE_RPM, 0, 0], p)
-    np.testing.assert_allclose(xd[:6], 0.0, atol=1e-12)
-    assert xd[6] == pytest.approx(U_CRUISE, rel=1e-14)
-    np.testing.assert_allclose(xd[7:], 0.0, atol=1e-15)
+    np.testing.assert_allclose(xd[VELOCITIES], 0.0, atol=1e-12)
+    assert xd[X] == pytest.approx(U_CRUISE, rel=1e-14)
+    np.testing.assert_allclose(xd[Y:], 0.0, atol=1e-15)
 
 
 def test_surge_only_converges_to_cruise_speed() -> None:
@@ -614,16 +632,16 @@ def test_surge_only_matches_analytic_tanh_solution() -> None:
     atanh(u0/U)), U = sqrt(X/-Xuu), tau = (m - Xudot)/sqrt(-Xuu X); W = B, Kprop = 0, z_G = 0
     (see the test above for why z_G must vanish)."""
     p = resolve_params("neutral").replace(Kprop=0.0, z_G=0.0)
-    u0, X = 0.5, 3.86
-    U = math.sqrt(X / -p.Xuu)
-    tau = (p.W / p.g - p.Xudot) / math.sqrt(-p.Xuu * X)
+    u0, thrust = 0.5, 3.86  # X_prop at 1500 rpm
+    u_max = math.sqrt(thrust / -p.Xuu)  # U of the docstring
+    tau = (p.W / p.g - p.Xudot) / math.sqrt(-p.Xuu * thrust)
     xs, _ = simulate(p, cruise_state(u=u0), const([CRUISE_RPM, 0, 0]), 30.0)
     t = 0.1 * np.arange(len(xs))
-    u_exact = U * np.tanh(t / tau + math.atanh(u0 / U))
-    np.testing.assert_allclose(xs[:, 0], u_exact, rtol=0, atol=1e-8)
-    x_exact = 0.0 + U * tau * (np.log(np.cosh(t / tau + math.atanh(u0 / U)))
-                               - math.log(math.cosh(math.atanh(u0 / U))))
-    np.testing.assert_allclose(xs[:, 6], x_exact, rtol=0, atol=1e-7)
+    u_exact = u_max * np.tanh(t / tau + math.atanh(u0 / u_max))
+    np.testing.assert_allclose(xs[:, U], u_exact, rtol=0, atol=1e-8)
+    x_exact = 0.0 + u_max * tau * (np.log(np.cosh(t / tau + math.atanh(u0 / u_max)))
+                                   - math.log(math.cosh(math.atanh(u0 / u_max))))
+    np.testing.assert_allclose(xs[:, X], x_exact, rtol=0, atol=1e-7)
 
 
 # --------------------------------------------------------------------------- 12 heel
@@ -639,12 +657,12 @@ def test_static_heel_from_propeller_torque() -> None:
     F = sum(force_terms(nu, eta, [CRUISE_RPM, 0, 0], p).values())
     np.testing.assert_allclose(F, 0.0, atol=1e-12)
     xd = state_derivative(np.concatenate([nu, eta]), [CRUISE_RPM, 0, 0], p)
-    np.testing.assert_allclose(xd[:6], 0.0, atol=1e-12)
-    np.testing.assert_allclose(xd[9:], 0.0, atol=1e-15)
+    np.testing.assert_allclose(xd[VELOCITIES], 0.0, atol=1e-12)
+    np.testing.assert_allclose(xd[ATTITUDE], 0.0, atol=1e-15)
     # dynamic: the (lightly damped) roll oscillation about phi_s, before the yaw drift builds
     xs, _ = simulate(p, cruise_state(), const([CRUISE_RPM, 0, 0]), 5.0, dt=0.01)
-    assert abs(xs[:, 9].mean() - phi_s) < 0.3 * DEG
-    assert xs[:, 9].max() <= 1e-12 and xs[:, 9].min() < 1.8 * phi_s
+    assert abs(xs[:, PHI].mean() - phi_s) < 0.3 * DEG
+    assert xs[:, PHI].max() <= 1e-12 and xs[:, PHI].min() < 1.8 * phi_s
 
 
 # --------------------------------------------------------------------------- 13 instability
@@ -703,7 +721,7 @@ def test_integrator_matches_solve_ivp_dop853() -> None:
     ref = [y.copy()]
     for k in range(600):
         c = np.array(cmd(k))
-        sol = solve_ivp(lambda t, s: state_derivative(s, c, p), (0.0, 0.1), y,
+        sol = solve_ivp(lambda t, s, c=c: state_derivative(s, c, p), (0.0, 0.1), y,
                         method="DOP853", rtol=1e-10, atol=1e-12)
         assert sol.success
         y = sol.y[:, -1]
@@ -727,10 +745,10 @@ def test_batched_equals_single(reps: int) -> None:
     params = [P_DEFAULT, resolve_params("prestero_symmetric").replace(thruster_law="ariza")]
     coef, Minv = pack_params(params)
     base = np.zeros((5, 12))
-    base[:, 0] = rng.uniform(0.8, 1.6, 5)
-    base[:, 1:6] = rng.uniform(-0.05, 0.05, (5, 5))
-    base[:, 8] = 10.0
-    base[:, 9:12] = rng.uniform(-0.2, 0.2, (5, 3))
+    base[:, U] = rng.uniform(0.8, 1.6, 5)
+    base[:, V:R + 1] = rng.uniform(-0.05, 0.05, (5, 5))
+    base[:, Z] = 10.0
+    base[:, ATTITUDE] = rng.uniform(-0.2, 0.2, (5, 3))
     cmds = np.column_stack([rng.uniform(800, 1800, 5), rng.uniform(-0.2, 0.2, 5),
                             rng.uniform(-0.2, 0.2, 5)])
     pid = np.array([0, 1, 0, 1, 1], dtype=np.int64)
@@ -739,9 +757,9 @@ def test_batched_equals_single(reps: int) -> None:
     n = 5 * reps
     assert (n >= dynamics.PARALLEL_THRESHOLD) == (reps > 1)
     st, ac = np.tile(base, (reps, 1)), np.zeros((n, 3))
-    cm, pi, V = np.tile(cmds, (reps, 1)), np.tile(pid, reps), np.tile(Vc, (reps, 1))
+    cm, pi, cur = np.tile(cmds, (reps, 1)), np.tile(pid, reps), np.tile(Vc, (reps, 1))
     for _ in range(20):
-        integrate(st, ac, cm, coef, Minv, pi, V, T, 0.1, 0.02)
+        integrate(st, ac, cm, coef, Minv, pi, cur, T, 0.1, 0.02)
     for i in range(5):
         s, a = base[i:i + 1].copy(), np.zeros((1, 3))
         for _ in range(20):
@@ -783,9 +801,9 @@ def test_constant_current_drift_and_relative_motion() -> None:
     x0 = cruise_state(u=0.0)
     xs, _ = simulate(p, x0, const([0, 0, 0]), 20.0, current=Vc)
     t = 0.1 * np.arange(len(xs))[:, None]
-    np.testing.assert_array_equal(xs[:, :6], 0.0)
-    np.testing.assert_array_equal(xs[:, 9:], 0.0)
-    np.testing.assert_allclose(xs[:, 6:9], x0[6:9] + Vc * t, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(xs[:, VELOCITIES], 0.0)
+    np.testing.assert_array_equal(xs[:, ATTITUDE], 0.0)
+    np.testing.assert_allclose(xs[:, POSITION], x0[POSITION] + Vc * t, rtol=0, atol=1e-12)
 
     def cmd(k: int) -> list[float]:
         return [1500.0, 5 * DEG * math.sin(0.3 * k * 0.1), 2 * DEG]
@@ -793,9 +811,9 @@ def test_constant_current_drift_and_relative_motion() -> None:
     a, _ = simulate(P_DEFAULT, cruise_state(), cmd, 15.0)
     b, _ = simulate(P_DEFAULT, cruise_state(), cmd, 15.0, current=Vc)
     t = 0.1 * np.arange(len(a))[:, None]
-    np.testing.assert_array_equal(b[:, :6], a[:, :6])
-    np.testing.assert_array_equal(b[:, 9:], a[:, 9:])
-    np.testing.assert_allclose(b[:, 6:9], a[:, 6:9] + Vc * t, rtol=0, atol=1e-10)
+    np.testing.assert_array_equal(b[:, VELOCITIES], a[:, VELOCITIES])
+    np.testing.assert_array_equal(b[:, ATTITUDE], a[:, ATTITUDE])
+    np.testing.assert_allclose(b[:, POSITION], a[:, POSITION] + Vc * t, rtol=0, atol=1e-10)
 
 
 # --------------------------------------------------------------------------- 18 params
@@ -895,9 +913,9 @@ def test_kernel_trigonometry_matches_numpy() -> None:
     x = cruise_state(u=1.0)
     errs = []
     for psi in SINCOS_ARGS[::10]:
-        x[11] = psi
+        x[PSI] = psi
         xd = state_derivative(x, [0.0, 0.0, 0.0], P_DEFAULT)
-        errs.append(max(abs(xd[6] - math.cos(psi)), abs(xd[7] - math.sin(psi))))
+        errs.append(max(abs(xd[X] - math.cos(psi)), abs(xd[Y] - math.sin(psi))))
     errs = np.array(errs)
     bound = 2.3e-16 + 5e-17 * np.abs(SINCOS_ARGS[::10])
     assert np.all(errs <= bound), (SINCOS_ARGS[::10][np.argmax(errs - bound)], errs.max())

@@ -4,11 +4,12 @@ Tiny models (a 300 s record, 200 samples; a few optimiser iterations / epochs) s
 whole file runs in well under a minute on 2 cores:
 
 - both env checkers (warnings as errors) with a saved MOGP (Monte Carlo: seeded sampling) and
-  a saved RNN1;
+  a saved RNN1; every model kind of the registry (the GPs, RNN1, the recurrent RNN2 and GRU)
+  made, stepped and autoreset in the single and the vector env;
 - seeded Monte Carlo runs repeat exactly; info keys identical at reset and every step;
 - reset options ``state`` / ``history`` and their error messages;
 - one code path: an env episode from a record's lag window, driven by its commands, gives the
-  metrics of ``evaluate(simulate(...))`` (naive, Taylor, Monte Carlo, RNN1);
+  metrics of ``evaluate(simulate(...))`` (naive, Taylor, Monte Carlo, RNN1, RNN2, GRU);
 - ``rollout`` of a batch equals single-env steps, with one prediction per time step;
 - uncertainty penalty and ``max_std`` termination; the native vector env;
 - bad model directories fail at ``gym.make``; the exact-GP engine equals the general block code;
@@ -28,11 +29,16 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from test_rnn import tiny_config  # noqa: E402  (tests/ is on sys.path: fast network configurations)
+
 import surrogates  # noqa: E402,F401  (registers Remus100Surrogate-v0)
+from remus_env import state as ix  # noqa: E402  (named state indices)
 from remus_env.collect import collect  # noqa: E402
 from remus_env.dataset import split_dataset  # noqa: E402
 from remus_env.experiments import paper_experiment  # noqa: E402
-from surrogates import exact_predictor  # noqa: E402
+from remus_env.simulator import default_state  # noqa: E402
+from remus_env.state import POSE, VELOCITIES, U, Z  # noqa: E402
+from surrogates import exact_predictor, registry  # noqa: E402
 from surrogates.exact_predictor import ExactPredictor  # noqa: E402
 from surrogates.kernels import Hyper  # noqa: E402
 from surrogates.metrics import evaluate  # noqa: E402
@@ -40,12 +46,16 @@ from surrogates.mogp import MOGP, MOGPConfig  # noqa: E402
 from surrogates.narx import NARXConfig, regressors  # noqa: E402
 from surrogates.persistence import ModelFileError  # noqa: E402
 from surrogates.pose import integrate_pose  # noqa: E402
-from surrogates.rnn import RNN1, RNN2, RNN1Config, RNN2Config  # noqa: E402
+from surrogates.rnn import RNN1, RNN1Config  # noqa: E402
 from surrogates.rnn_lm import LMConfig  # noqa: E402
-from surrogates.rollout import SurrogateBatch, prepare_model, rollout  # noqa: E402
+from surrogates.rollout import rollout  # noqa: E402
 from surrogates.simulate import FreeRun, simulate  # noqa: E402
+from surrogates.surrogate_vehicles import SurrogateBatch, prepare_model  # noqa: E402
 
 ENV_ID = "Remus100Surrogate-v0"
+#: tiny training budgets of the GP kinds (the networks: tiny_config)
+GP_SETTINGS = {"restarts": 1, "max_iter": 3, "max_iter_independent": 5}
+SPARSE_SETTINGS = {**GP_SETTINGS, "num_inducing": 20}
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -63,15 +73,34 @@ def record():
 
 @pytest.fixture(scope="module")
 def models(record, tmp_path_factory):
-    """Saved tiny MOGP and RNN1 trained on the first half; {"mogp": dir, "rnn1": dir, objects}."""
+    """Saved tiny MOGP, RNN1, RNN2 and GRU trained on the first half; {"mogp": dir, ..., "mogp_obj": model, ...}."""
     train, _ = split_dataset(record)
     root = tmp_path_factory.mktemp("models")
-    mogp = MOGP(MOGPConfig(restarts=1, max_iter=10, max_iter_independent=20)).fit([train])
-    rnn1 = RNN1(RNN1Config(hidden=(8, 8), lm=LMConfig(epochs=30), restarts=1)).fit([train])
-    mogp.save(root / "mogp")
-    rnn1.save(root / "rnn1")
-    return {"mogp": str(root / "mogp"), "rnn1": str(root / "rnn1"), "root": root,
-            "mogp_obj": mogp, "rnn1_obj": rnn1, "train": train}
+    trained = {
+        "mogp": MOGP(MOGPConfig(restarts=1, max_iter=10, max_iter_independent=20)),
+        "rnn1": RNN1(RNN1Config(hidden=(8, 8), lm=LMConfig(epochs=30), restarts=1)),
+        "rnn2": registry.get("rnn2").cls(tiny_config("rnn2", lm=LMConfig(epochs=20))),
+        "gru": registry.get("gru").cls(tiny_config("gru", epochs=20)),
+    }
+    out = {"root": root, "train": train}
+    for kind, model in trained.items():
+        model.fit([train]).save(root / kind)
+        out[kind], out[f"{kind}_obj"] = str(root / kind), model
+    return out
+
+
+@pytest.fixture(scope="module")
+def saved_kind(models):
+    """``saved_kind(kind)``: directory of a tiny trained model of any registered kind (made once)."""
+    budgets = {"independent_gp": GP_SETTINGS, "mogp_pitc": SPARSE_SETTINGS, "mogp_fitc": SPARSE_SETTINGS}
+
+    def get(kind: str) -> str:
+        if kind not in models:
+            registry.make(kind, settings=budgets[kind]).fit([models["train"]]).save(models["root"] / kind)
+            models[kind] = str(models["root"] / kind)
+        return models[kind]
+
+    return get
 
 
 def as_actions(env, commands: np.ndarray) -> np.ndarray:
@@ -124,7 +153,7 @@ def test_info_keys_identical_and_units(models) -> None:
     assert {"mean", "variance", "std", "covariance", "command", "time", "raw_reward", "std_scaled",
             "uncertainty_penalty", "termination", "depth_setpoint", "reward_depth"} <= keys
     assert np.all(info["covariance"] == 0) and info["time"] == 0.0
-    np.testing.assert_array_equal(info["mean"], env.unwrapped.state[:6])
+    np.testing.assert_array_equal(info["mean"], env.unwrapped.state[VELOCITIES])
     scaler = env.unwrapped.model.scaler
     for k in range(3):
         obs, reward, term, trunc, info = env.step(env.action_space.sample())
@@ -133,9 +162,36 @@ def test_info_keys_identical_and_units(models) -> None:
         np.testing.assert_allclose(info["variance"], np.diag(info["covariance"]))
         np.testing.assert_allclose(info["std"], np.sqrt(info["variance"]))
         np.testing.assert_allclose(info["std"] * scaler.a[:6], info["std_scaled"], rtol=1e-12)  # physical vs scaled
-        np.testing.assert_allclose(obs[:6], info["mean"], rtol=1e-6)
+        np.testing.assert_allclose(obs[VELOCITIES], info["mean"], rtol=1e-6)
         assert info["time"] == pytest.approx(1.5 * (k + 1))
         assert np.all(info["variance"] > 0)
+
+
+@pytest.mark.parametrize("kind", tuple(registry.KINDS))
+def test_every_model_kind_steps_in_the_env(saved_kind, kind) -> None:
+    """Every registered kind makes and steps Remus100Surrogate-v0 (the recurrent RNN2 and GRU
+    through the propagator's hidden state), single and vector, with the same info keys."""
+    path = saved_kind(kind)
+    has_variance = registry.get(kind).has_variance
+    env = gym.make(ENV_ID, model=path, task="depth_heading")
+    obs, info = env.reset(seed=0)
+    keys = set(info)
+    assert {"mean", "variance", "std", "covariance", "std_scaled", "raw_reward", "uncertainty_penalty", "command",
+            "time", "termination", "depth_setpoint", "reward_depth"} <= keys
+    for k in range(3):
+        obs, reward, terminated, truncated, info = env.step(np.array([0.5, 0.05, -0.05], np.float32))
+        assert obs.dtype == np.float32 and np.isfinite(obs).all() and np.isfinite(reward)
+        assert set(info) == keys and info["time"] == pytest.approx(1.5 * (k + 1)) and info["termination"] == ""
+        assert info["covariance"].shape == (6, 6) and np.isfinite(info["covariance"]).all()
+        np.testing.assert_allclose(obs[VELOCITIES], info["mean"], rtol=1e-6)
+        assert np.all(info["variance"] > 0) if has_variance else np.all(info["covariance"] == 0)
+    vec = gym.make_vec(ENV_ID, num_envs=2, model=path, task="depth_heading", max_episode_steps=2)
+    obs, info = vec.reset(seed=0)
+    for _ in range(3):  # the third step autoresets both (a recurrent model restarts its hidden state)
+        obs, reward, terminated, truncated, info = vec.step(np.tile([0.6, -0.1, 0.1], (2, 1)))
+        assert np.isfinite(obs).all() and set(info) == keys | {"_" + key for key in keys}
+    np.testing.assert_allclose(obs, np.tile(default_state(vec.unwrapped.batch.sim.params), (2, 1)), rtol=1e-6)
+    assert np.all(info["time"] == 0) and np.all(info["covariance"] == 0)
 
 
 # ----------------------------------------------------------------------------- reset options
@@ -170,7 +226,8 @@ def test_reset_options_state_and_history(models, record) -> None:
 
 
 # ----------------------------------------------------------------------------- one code path
-@pytest.mark.parametrize("kind,propagation", [("mogp", "naive"), ("mogp", "taylor"), ("mogp", "mc"), ("rnn1", "naive")])
+@pytest.mark.parametrize("kind,propagation", [("mogp", "naive"), ("mogp", "taylor"), ("mogp", "mc"), ("rnn1", "naive"),
+                                             ("rnn2", "naive"), ("gru", "naive")])
 def test_env_episode_reproduces_free_run_metrics(models, record, kind, propagation) -> None:
     """From the record's first lag window, driven by its commands, the env gives the free run of
     ``simulate`` (``remus evaluate``'s code) step by step, hence the same metrics."""
@@ -232,8 +289,8 @@ def test_rollout_batch_equals_single_env_steps(models, propagation) -> None:
     rng = np.random.default_rng(0)
     B, T = 5, 6
     starts = np.tile(np.array([1.5, 0, 0, 0, 0, 0, 0, 0, 20.0, 0, 0, 0.3]), (B, 1))
-    starts[:, 0] += rng.uniform(-0.2, 0.2, B)
-    starts[:, 8] += rng.uniform(-2, 2, B)
+    starts[:, U] += rng.uniform(-0.2, 0.2, B)
+    starts[:, Z] += rng.uniform(-2, 2, B)
     actions = rng.uniform(-1, 1, (B, T, 3))
     actions[:, :, 0] = rng.uniform(0.2, 0.8, (B, T))
     setpoints = np.stack([np.full(B, 22.0), np.full(B, 0.5)], axis=1)
@@ -286,7 +343,7 @@ def test_vector_env_matches_single_envs_and_autoresets(models) -> None:
     N = 3
     vec = gym.make_vec(ENV_ID, num_envs=N, model=models["mogp"], task="depth_heading", max_episode_steps=4)
     starts = np.tile(np.array([1.5, 0, 0, 0, 0, 0, 0, 0, 15.0, 0, 0, 0.0]), (N, 1))
-    starts[:, 8] += np.arange(N)
+    starts[:, Z] += np.arange(N)
     obs, info = vec.reset(seed=0, options={"state": starts, "depth_setpoint": 18.0, "heading_setpoint": 0.2})
     assert obs.shape == (N, 12) and info["covariance"].shape == (N, 6, 6) and info["_mean"].all()
     rng = np.random.default_rng(1)
@@ -303,7 +360,7 @@ def test_vector_env_matches_single_envs_and_autoresets(models) -> None:
             np.testing.assert_allclose(info["variance"][i], inf["variance"], rtol=1e-7, atol=1e-15)
     assert trunc.all()  # max_episode_steps = 4
     obs, rew, term, trunc, info = vec.step(actions[0])  # NEXT_STEP autoreset: back at the default start
-    cruise = np.array([1.5436, 0, 0, 0, 0, 0, 0, 0, 10.0, 0, 0, 0])
+    cruise = default_state(vec.unwrapped.batch.sim.params)  # u = 1.5436 m/s at 10 m
     np.testing.assert_allclose(obs, np.tile(cruise, (N, 1)), atol=1e-4)
     assert np.all(rew == 0) and not term.any() and np.all(info["time"] == 0)
 
@@ -358,10 +415,8 @@ def test_bad_models_fail_at_make(models, record, tmp_path) -> None:
         gym.make(ENV_ID, model=models["rnn1"], propagation="mc")
     with pytest.raises(ValueError, match="propagation"):
         gym.make(ENV_ID, model=models["mogp"], propagation="exact")
-    rnn2 = RNN2(RNN2Config(hidden=4, lm=LMConfig(epochs=2), restarts=1)).fit([models["train"]])
-    rnn2.save(tmp_path / "rnn2")
-    with pytest.raises(ValueError, match="recurrent hidden state"):
-        gym.make(ENV_ID, model=str(tmp_path / "rnn2"))
+    with pytest.raises(ValueError, match="no predictive variance"):
+        gym.make(ENV_ID, model=models["gru"], propagation="taylor")  # recurrent: naive only
     untimed = MOGP(MOGPConfig(restarts=1, max_iter=2, max_iter_independent=2))
     X, Y = regressors(models["train"], NARXConfig(), models["mogp_obj"].scaler)
     untimed.fit((X, Y), scaler=models["mogp_obj"].scaler)
@@ -418,12 +473,12 @@ def test_pose_kinematics_follow_the_simulator(record) -> None:
     """Integrating the kinematics over 1.5 s from the true velocities at both ends recovers the
     first-principles simulator's pose (linear interpolation of the velocities in between)."""
     s = record.states
-    pose = s[:-1, 6:].copy()
-    integrate_pose(pose, s[:-1, :6], s[1:, :6], 1.5)
-    err = np.abs(pose - s[1:, 6:])
-    held = s[:-1, 6:].copy()
-    integrate_pose(held, s[:-1, :6], s[:-1, :6], 1.5)  # zero-order hold of the velocities
-    err_held = np.abs(held - s[1:, 6:])
+    pose = s[:-1, POSE].copy()
+    integrate_pose(pose, s[:-1, VELOCITIES], s[1:, VELOCITIES], 1.5)
+    err = np.abs(pose - s[1:, POSE])  # (n, 6): position, then attitude
+    held = s[:-1, POSE].copy()
+    integrate_pose(held, s[:-1, VELOCITIES], s[:-1, VELOCITIES], 1.5)  # zero-order hold of the velocities
+    err_held = np.abs(held - s[1:, POSE])
     # typical interval: millimetres and milliradians; the worst ones are where the roll rate jumps
     # within a sample (propeller torque at the start), which 1.5 s samples cannot resolve
     assert np.median(err[:, :3]) < 2e-3 and np.median(err[:, 3:]) < 5e-3
@@ -443,6 +498,19 @@ def test_batch_rejects_bad_actions(models) -> None:
         batch.step(np.full((2, 3), np.nan))
     with pytest.raises(ValueError, match="action_sequences"):
         rollout(models["mogp"], np.zeros(12), np.zeros((2, 3)))
+
+
+def test_batch_blow_up_is_the_simulators(models) -> None:
+    """A vehicle pitched to the Euler limit blows up (the simulator's numba test) and keeps its
+    last state; the others step on."""
+    batch = SurrogateBatch(models["mogp"], 2)
+    start = np.tile(default_state(batch.sim.params), (2, 1))
+    start[1, ix.THETA], start[1, ix.Q] = np.radians(84.9), 0.3
+    batch.reset(np.arange(2), np.random.default_rng(0), {"state": start})
+    out = batch.step(np.tile([0.5, 0.0, 0.0], (2, 1)))
+    np.testing.assert_array_equal(out.failures["blown up"], [False, True])
+    np.testing.assert_array_equal(batch.state[1], start[1])
+    assert not np.array_equal(batch.state[0], start[0])
 
 
 def test_cem_example_runs(models, tmp_path) -> None:

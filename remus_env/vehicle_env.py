@@ -1,0 +1,436 @@
+"""One env base for every REMUS 100 backend: the Gymnasium plumbing, written once.
+
+Three layers, each a batch of n vehicles:
+
+- a **backend**, :class:`VehicleBatch` (a ``typing.Protocol``): the vehicles and their dynamics,
+  nothing else. The first-principles one is :class:`remus_env.env.PhysicsVehicles` (the
+  batched RK4 of :class:`~remus_env.simulator.Remus100Simulator`), the learned one
+  :class:`surrogates.surrogate_vehicles.SurrogateBatch`.
+- :class:`TaskBatch`: a backend doing a task of :mod:`remus_env.tasks`: set-points drawn at
+  every start, rewards, terminations (the task's envelope, then the backend's own reasons such
+  as ``"blown up"``) and the per-vehicle ``info``. Both envs and the planners'
+  :func:`surrogates.rollout.rollout` step it.
+- the envs: :class:`VehicleVectorEnv` (``gymnasium.vector.VectorEnv``), a TaskBatch of N with
+  ``AutoresetMode.NEXT_STEP``, truncation and ``info`` arrays with ``_key`` masks, and
+  :class:`VehicleEnv` (``gymnasium.Env``), the same TaskBatch with one vehicle (row 0 of every
+  array) plus the render history. ``Remus100Env`` / ``Remus100VectorEnv`` and ``SurrogateEnv`` /
+  ``SurrogateVectorEnv`` are these two with their backend.
+
+The reset options every backend shares are parsed here: ``"state"`` (:func:`state_option`) and
+``"command"`` (:func:`start_command`); per-vehicle option arrays are cut to the vehicles being
+reset by :func:`select_rows`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping, Protocol
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from .simulator import COMMAND_NAMES, OBSERVATION_NAMES, Remus100Simulator
+from .state import POSE
+from .tasks import Task, make_task, no_reasons
+
+#: observation bound: the whole float32 range. The state is unbounded in principle (position,
+#: continuous heading); a finite bound instead of inf keeps both env checkers free of warnings.
+OBS_BOUND = float(np.finfo(np.float32).max)
+
+#: the reset options of every backend, as {name: number of axes of one vehicle's value}
+STATE_OPTIONS: dict[str, Any] = {"state": 1, "command": 1}
+
+
+def action_space() -> spaces.Box:
+    """The normalised action space Box(-1, 1, (3,), float32)."""
+    return spaces.Box(-1.0, 1.0, (3,), np.float32)
+
+
+def observation_space() -> spaces.Box:
+    """The 12-state observation space, Box(-3.4e38, 3.4e38, (12,), float32): unbounded in practice."""
+    return spaces.Box(-OBS_BOUND, OBS_BOUND, (12,), np.float32)
+
+
+# ----------------------------------------------------------------------------- reset options
+def state_option(k: int, options: "Mapping[str, Any] | None") -> "np.ndarray | None":
+    """``options["state"]`` as the start states (k, 12) of k vehicles (a (12,) state is shared), or None."""
+    if not options or options.get("state") is None:
+        return None
+    s = np.array(options["state"], dtype=np.float64)
+    if s.shape == (12,):
+        s = np.tile(s, (k, 1))
+    if s.shape != (k, 12):
+        raise ValueError("options['state'] must be 12 finite floats [u v w p q r x y z phi theta psi], shape (12,)"
+                         + (f" or ({k}, 12)" if k > 1 else "") + f", got shape {np.shape(options['state'])}")
+    if not np.isfinite(s).all():
+        raise ValueError("options['state'] contains NaN or inf")
+    return s
+
+
+def start_command(k: int, options: "Mapping[str, Any] | None") -> "np.ndarray | None":
+    """Initial actuator values (k, 3) from ``options["command"]`` or None for cruise."""
+    if not options or options.get("command") is None:
+        return None
+    c = np.asarray(options["command"], dtype=np.float64)
+    if c.shape not in ((3,), (k, 3)) or not np.isfinite(c).all():
+        raise ValueError(f"options['command'] must be 3 finite values [rpm, delta_r, delta_s], got {options['command']!r}")
+    return np.broadcast_to(c, (k, 3)).copy()
+
+
+def select_rows(options: "Mapping[str, Any] | None", rows: np.ndarray, n: int,
+                axes: Mapping[str, Any]) -> "dict[str, Any] | None":
+    """The options of vehicles ``rows`` of n: a value with one axis more than one vehicle's
+    (``axes[name]``; a dict for nested options) and n rows is indexed by ``rows``; everything
+    else (shared values, wrong shapes for the parsers to report) passes unchanged."""
+    if not options:
+        return None
+    out = dict(options)
+    for name, nd in axes.items():
+        value = out.get(name)
+        if value is None:
+            continue
+        if isinstance(nd, Mapping):
+            if isinstance(value, Mapping):
+                out[name] = select_rows(value, rows, n, nd)
+        elif np.ndim(value) == nd + 1 and np.shape(value)[0] == n:
+            out[name] = np.asarray(value)[rows]
+    return out
+
+
+# ----------------------------------------------------------------------------- backends
+@dataclass
+class VehicleStep:
+    """What a backend's :meth:`VehicleBatch.step` reports for its n vehicles.
+
+    :param actions: (n, 3) float64 the validated actions, clipped to [-1, 1] (the task's effort
+        term sees these)
+    :param failures: ``{reason: (n,) bool mask}``, the vehicles the backend ended this step
+        (later entries win over earlier ones, all over the task's reasons)
+    :param penalty: (n,) subtracted from the task's reward, or None (the envs then also report
+        the task's reward as ``info["raw_reward"]``)
+    """
+
+    actions: np.ndarray
+    failures: dict
+    penalty: "np.ndarray | None"
+
+    def info(self) -> dict:
+        """The backend's own ``info`` arrays (n, ...) for this step (none by default)."""
+        return {}
+
+
+class VehicleBatch(Protocol):
+    """A backend: n vehicles and their dynamics, what :class:`TaskBatch` and the envs drive.
+
+    All arrays are batches over the n vehicles, physical units (SI, rad, rpm); actions are the
+    normalised ``[propeller, rudder, stern plane]`` of :func:`action_space`.
+    """
+
+    #: number of vehicles n
+    num: int
+    #: control period (one step) [s]
+    dt: float
+    @property
+    def option_axes(self) -> Mapping[str, Any]:
+        """The reset options this backend reads, as {name: axes of one vehicle's value} (for :func:`select_rows`)."""
+
+    @property
+    def state(self) -> np.ndarray:
+        """(n, 12) float64 exact states ``[u v w p q r x y z phi theta psi]``."""
+
+    @property
+    def command(self) -> np.ndarray:
+        """(n, 3) the applied commands ``[rpm, delta_r, delta_s]`` (after saturation and lags)."""
+
+    @property
+    def time(self) -> np.ndarray:
+        """(n,) time since each vehicle's start [s]."""
+
+    def seed(self, rng: np.random.Generator) -> None:
+        """Called by ``env.reset`` once ``np_random`` is (re)seeded, before any vehicle starts."""
+
+    def validate_action(self, action: Any) -> np.ndarray:
+        """(n, 3) float64 copy of ``action`` ((3,) for n = 1); ``ValueError`` naming a wrong shape or NaN/inf."""
+
+    def action_to_physical(self, action: np.ndarray) -> np.ndarray:
+        """Normalised action(s) (..., 3) -> ``[rpm, delta_r, delta_s]``, clipped."""
+
+    def physical_to_action(self, command: np.ndarray) -> np.ndarray:
+        """``[rpm, delta_r, delta_s]`` (..., 3) -> normalised float32 action(s), saturated."""
+
+    def reset(self, rows: np.ndarray, rng: np.random.Generator,
+              options: "Mapping[str, Any] | None") -> np.ndarray:
+        """Start vehicles ``rows`` (k indices) from ``options`` (already cut to those rows) or the
+        default start; returns their start states (k, 12), from which the task draws set-points."""
+
+    def step(self, actions: Any) -> VehicleStep:
+        """Validate (:meth:`validate_action`), clip and apply the actions (n, 3) for one period."""
+
+    def observe(self, rng: np.random.Generator) -> np.ndarray:
+        """(n, 12) float32 observations (sensor noise drawn from ``rng`` where the backend has any)."""
+
+    def start_info(self, rows: "np.ndarray | slice") -> dict:
+        """The backend's own ``info`` arrays (k, ...) of vehicles ``rows`` at their start (the
+        same keys as :meth:`VehicleStep.info`, plus ``raw_reward`` for a backend with a penalty)."""
+
+
+class SimulatorActions:
+    """The action half of a backend, from its ``sim`` (a :class:`~remus_env.simulator.Remus100Simulator`,
+    whose parameter set gives the actuator ranges): both backends map actions this way."""
+
+    sim: Remus100Simulator
+
+    def validate_action(self, action: Any) -> np.ndarray:
+        return self.sim.validate_action(action)
+
+    def action_to_physical(self, action: np.ndarray) -> np.ndarray:
+        return self.sim.action_to_physical(action)
+
+    def physical_to_action(self, command: np.ndarray) -> np.ndarray:
+        return self.sim.physical_to_action(command)
+
+
+# ----------------------------------------------------------------------------- task on a batch
+@dataclass
+class Outcome:
+    """One :meth:`TaskBatch.advance` of n vehicles.
+
+    ``step`` the backend's report; ``rewards`` (n,) (penalised); ``raw_rewards`` (n,) the task's;
+    ``terms`` the task's ``info`` terms (each (n,)); ``reasons`` (n,) object array of str (''
+    = running); ``restart`` the rows restarted after the step (autoreset) or None.
+    """
+
+    step: VehicleStep
+    rewards: np.ndarray
+    raw_rewards: np.ndarray
+    terms: dict
+    reasons: np.ndarray
+    restart: "np.ndarray | None"
+
+
+class TaskBatch:
+    """n vehicles of a backend doing one task (see the module docstring).
+
+    :param vehicles: the backend
+    :param task: task name or :class:`remus_env.tasks.Task`
+    """
+
+    def __init__(self, vehicles: VehicleBatch, task: "str | Task" = "free") -> None:
+        self.vehicles = vehicles
+        self.task = make_task(task)
+        self.setpoints = np.zeros((vehicles.num, len(self.task.setpoint_names)))
+        self._option_axes = {**vehicles.option_axes, **dict.fromkeys(self.task.setpoint_names, 0)}
+
+    def task_features(self) -> np.ndarray:
+        """Task error features (n, k) for the current states (see ``remus_env.wrappers.TaskObservation``)."""
+        return self.task.features(self.vehicles.state, self.setpoints)
+
+    def action_to_physical(self, action: np.ndarray) -> np.ndarray:
+        """Normalised action(s) (..., 3) -> [rpm, delta_r, delta_s] (rpm, rad), clipped."""
+        return self.vehicles.action_to_physical(action)
+
+    def physical_to_action(self, command: np.ndarray) -> np.ndarray:
+        """[rpm, delta_r, delta_s] (..., 3) -> normalised float32 action(s) (saturated)."""
+        return self.vehicles.physical_to_action(command)
+
+    def start(self, rows: np.ndarray, rng: np.random.Generator, options: "Mapping[str, Any] | None" = None) -> None:
+        """(Re)start vehicles ``rows`` (indices) from ``options`` (per-vehicle arrays of all n
+        vehicles are cut to ``rows``) and draw their set-points."""
+        rows = np.asarray(rows)
+        if rows.size == 0:
+            return
+        options = select_rows(options, rows, self.vehicles.num, self._option_axes)
+        states = self.vehicles.reset(rows, rng, options)
+        self.setpoints[rows] = self.task.sample_setpoints(rng, states, options)
+
+    def advance(self, actions: Any, restart: "np.ndarray | None" = None,
+                rng: "np.random.Generator | None" = None) -> Outcome:
+        """Step all vehicles; then restart ``restart`` (NEXT_STEP autoreset: their step is
+        ignored, reward 0, reason '') and score everyone on the task."""
+        v = self.vehicles
+        out = v.step(actions)
+        if restart is not None and restart.size:
+            assert rng is not None, "restarting vehicles needs the env's generator"
+            self.start(restart, rng)
+        else:
+            restart = None
+        raw, terms = self.task.reward(v.state, out.actions, self.setpoints)
+        reasons = self.task.termination(v.state)
+        for reason, mask in out.failures.items():
+            reasons[mask] = reason
+        rewards = raw if out.penalty is None else raw - out.penalty
+        if restart is not None:
+            rewards[restart] = 0.0
+            reasons[restart] = ""
+        return Outcome(out, rewards, raw, terms, reasons, restart)
+
+    def vehicle_info(self, outcome: "Outcome | None" = None) -> dict:
+        """Per-vehicle ``info`` arrays (n, ...) after ``outcome``, or at the start (None): the
+        same keys either way, restarted vehicles reported at their start."""
+        v = self.vehicles
+        if outcome is None:
+            n = v.num
+            terms = self.task.reward(v.state, np.zeros((n, 3)), self.setpoints)[1]
+            return {"command": v.command.copy(), "time": v.time.copy(), "termination": no_reasons(n),
+                    **terms, **v.start_info(slice(None))}
+        info = {"command": v.command.copy(), "time": v.time.copy(), "termination": outcome.reasons,
+                **outcome.terms, **outcome.step.info()}
+        if outcome.step.penalty is not None:
+            info["raw_reward"] = outcome.raw_rewards
+        if outcome.restart is not None:
+            for key, value in v.start_info(outcome.restart).items():
+                info[key][outcome.restart] = value
+        return info
+
+
+# ----------------------------------------------------------------------------- envs
+def _row(info: dict) -> dict:
+    """Row 0 of every info array: a Python float / str for per-vehicle scalars, else the array."""
+    return {key: value.item(0) if value.ndim == 1 else value[0] for key, value in info.items()}
+
+
+class VehicleEnv(TaskBatch, gym.Env):
+    """One vehicle of a backend as a ``gymnasium.Env``: the vector plumbing with n = 1.
+
+    No truncation here (``gym.make`` adds ``TimeLimit``) and no autoreset.
+
+    :param vehicles: a backend of one vehicle
+    :param task: task name or instance
+    :param render_mode: None or ``"rgb_array"``
+    """
+
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 10}
+    observation_names = OBSERVATION_NAMES
+    command_names = COMMAND_NAMES
+
+    def __init__(self, vehicles: VehicleBatch, task: "str | Task" = "free", render_mode: "str | None" = None) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if vehicles.num != 1:
+            raise ValueError(f"a single env drives one vehicle, got a backend of {vehicles.num}")
+        TaskBatch.__init__(self, vehicles, task)
+        self.dt = float(vehicles.dt)
+        self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": max(1, int(round(1.0 / self.dt)))}
+        self.action_space = action_space()
+        self.observation_space = observation_space()
+        self._rows = np.arange(1)
+        self._history: list[np.ndarray] = []
+
+    @property
+    def state(self) -> np.ndarray:
+        """The exact (noise-free) float64 state, shape (12,)."""
+        return self.vehicles.state[0].copy()
+
+    def task_features(self) -> np.ndarray:
+        """The task's error features for the current state (see ``remus_env.wrappers.TaskObservation``)."""
+        return TaskBatch.task_features(self)[0]
+
+    def reset(self, *, seed: "int | None" = None, options: "dict[str, Any] | None" = None):
+        super().reset(seed=seed)
+        self.vehicles.seed(self.np_random)
+        self.start(self._rows, self.np_random, options)
+        self._history = [self._pose()] if self.render_mode else []
+        return self.vehicles.observe(self.np_random)[0], _row(self.vehicle_info())
+
+    def step(self, action: Any):
+        out = self.advance(action)
+        if self.render_mode:
+            self._history.append(self._pose())
+        obs = self.vehicles.observe(self.np_random)[0]
+        return obs, float(out.rewards[0]), bool(out.reasons[0]), False, _row(self.vehicle_info(out))
+
+    def _pose(self) -> np.ndarray:
+        v = self.vehicles
+        return np.concatenate([v.time[:1], v.state[0, POSE], self.setpoints[0]])
+
+    def render(self) -> "np.ndarray | None":
+        if self.render_mode is None:
+            gym.logger.warn("render() called without render_mode; use render_mode='rgb_array'")
+            return None
+        from .render import render_frame
+
+        return render_frame(np.array(self._history), self.task.setpoint_names)
+
+    def close(self) -> None:
+        self._history = []
+
+
+class VehicleVectorEnv(TaskBatch, VectorEnv):
+    """N vehicles of a backend as a native ``gymnasium.vector.VectorEnv``.
+
+    - Autoreset: ``AutoresetMode.NEXT_STEP`` (Gymnasium's default): a sub-env that ended is reset
+      on the following ``step`` call, whose action it ignores (reward 0, flags False).
+    - Truncation is computed here (``max_episode_steps``; None or < 0 disables it), because
+      ``TimeLimit`` cannot wrap a vector env.
+    - ``info`` is a dict of arrays of shape (N, ...) with ``_key`` masks (all True).
+    - ``reset(options=...)``: the backend's options (per-vehicle arrays of N rows or shared
+      values), the task's set-points ((N,) or one value), and ``"reset_mask"`` (N,) bool to
+      reset only some sub-envs.
+    - Rendering is not implemented (``render_mode`` must be None); render a single env instead.
+
+    :param vehicles: a backend of N vehicles
+    :param task: task name or instance
+    :param max_episode_steps: truncation length in steps (None: never truncate)
+    :param render_mode: must be None
+    """
+
+    metadata: dict[str, Any] = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+    observation_names = OBSERVATION_NAMES
+    command_names = COMMAND_NAMES
+
+    def __init__(self, vehicles: VehicleBatch, task: "str | Task" = "free",
+                 max_episode_steps: "int | None" = None, render_mode: "str | None" = None) -> None:
+        if render_mode is not None:
+            raise ValueError(f"{type(self).__name__} does not render; render a single env "
+                             f"(render_mode='rgb_array') instead")
+        TaskBatch.__init__(self, vehicles, task)
+        self.num_envs = int(vehicles.num)
+        self.dt = float(vehicles.dt)
+        self.max_episode_steps = None if max_episode_steps is None or max_episode_steps < 0 else int(max_episode_steps)
+        self.render_mode = None
+        self.single_action_space = action_space()
+        self.single_observation_space = observation_space()
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.steps = np.zeros(self.num_envs, dtype=np.int64)
+        self._autoreset = np.zeros(self.num_envs, dtype=bool)
+
+    def reset(self, *, seed: "int | None" = None, options: "dict[str, Any] | None" = None):
+        super().reset(seed=seed)
+        self.vehicles.seed(self.np_random)
+        rows = np.arange(self.num_envs)
+        if options and options.get("reset_mask") is not None:
+            mask = np.asarray(options["reset_mask"], dtype=bool)
+            if mask.shape != (self.num_envs,):
+                raise ValueError(f"options['reset_mask'] must have shape ({self.num_envs},), got {mask.shape}")
+            rows = np.flatnonzero(mask)
+            options = {k: v for k, v in options.items() if k != "reset_mask"}
+        self.start(rows, self.np_random, options)
+        self.steps[rows] = 0
+        self._autoreset[rows] = False
+        return self.vehicles.observe(self.np_random), self._masked(self.vehicle_info())
+
+    def step(self, actions: Any):
+        restart = np.flatnonzero(self._autoreset)
+        out = self.advance(actions, restart, self.np_random)
+        self.steps += 1
+        self.steps[restart] = 0
+        terminated = out.reasons != ""
+        if self.max_episode_steps is None:
+            truncated = np.zeros(self.num_envs, dtype=bool)
+        else:
+            truncated = (self.steps >= self.max_episode_steps) & ~terminated
+            truncated[restart] = False
+        self._autoreset = terminated | truncated
+        obs = self.vehicles.observe(self.np_random)
+        return obs, out.rewards, terminated, truncated, self._masked(self.vehicle_info(out))
+
+    def _masked(self, info: dict) -> dict:
+        mask = np.ones(self.num_envs, dtype=bool)
+        for key in list(info):
+            info["_" + key] = mask
+        return info
