@@ -95,7 +95,7 @@ def accuracy(seconds: float = 60.0, dt: float = 0.1) -> dict:
         info = env.step(env.physical_to_action(manoeuvre_command(k * dt)))[-1]
         c = info["command"]  # the applied command (float32 action -> rpm, rad)
         sim.append(env.state)
-        sol = solve_ivp(lambda t, y: state_derivative(y, c, p), (k * dt, (k + 1) * dt), x_ref,
+        sol = solve_ivp(lambda t, y, c=c: state_derivative(y, c, p), (k * dt, (k + 1) * dt), x_ref,
                         method="DOP853", rtol=1e-10, atol=1e-12)
         x_ref = sol.y[:, -1]
         ref.append(x_ref)

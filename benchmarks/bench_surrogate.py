@@ -161,7 +161,8 @@ def rollout_time(model_dir: Path, repeats: int, variance: bool, B: int = 256, T:
 def main(argv: "list[str] | None" = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--model-dir", default="bench-out/surrogate", help="cache of the trained models and data")
-    parser.add_argument("--threads", type=int, default=2, help="torch intra-op threads (default 2: the cores of these machines)")
+    parser.add_argument("--threads", type=int, default=2,
+                        help="torch intra-op threads (default 2: the cores of these machines)")
     parser.add_argument("--repeats", type=int, default=50, help="timed env steps per measurement")
     parser.add_argument("--out", default=None, help="also write the JSON here")
     parser.add_argument("--quick", action="store_true", help="10 repeats, no exact rollout with variance (~10 s)")

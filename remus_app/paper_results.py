@@ -1,7 +1,7 @@
 """The seed paper's printed results, as data, for the report to set beside ours.
 
 Ariza Ramirez et al. (2021), Tables 3 (RMSE), 4 (MAE) and 5 ("PRESS", our ``sse``), as copied in
-``reference/paper-protocol.md`` section 4.2. Units are not stated in the paper. The printed
+``docs/paper-protocol.md`` section 4.2. Units are not stated in the paper. The printed
 "standard deviation" rows are sample variances (protocol section 4.2, observation 1) and are
 not reproduced here; :func:`sample_std` recomputes the standard deviations from the eight
 values. RNN1's experiment-8 MAE (0.319 > its RMSE 0.0202) is almost certainly a typo in the

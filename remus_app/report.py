@@ -220,7 +220,7 @@ def timing_table(results: dict[str, Any]) -> str:
 
 DISCUSSION = """\
 Why our numbers differ from the paper's (what is known to differ; see
-`reference/paper-protocol.md` section 5 for every choice):
+`docs/paper-protocol.md` section 5 for every choice):
 
 - **The data are ours, not the authors'.** Same simulator family (Prestero 2001, Appendix B
   coefficients, quadratic thruster law, B = 306 N), but the chirp bands, amplitudes, step and

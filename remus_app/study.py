@@ -1,6 +1,6 @@
 """The seed paper's study as a resumable set of work units (``remus reproduce``).
 
-Stages (``reference/paper-protocol.md`` sections 2, 4 and 4.3):
+Stages (``docs/paper-protocol.md`` sections 2, 4 and 4.3):
 
 1. **collect**: the eight experiments (2000 s at 1.5 s) and the training-size records (500,
    1000, 1500, 2000, 4000 s, chirp then ramp on all inputs), open loop, noise-free;
@@ -8,7 +8,7 @@ Stages (``reference/paper-protocol.md`` sections 2, 4 and 4.3):
    trained on the first half of every experiment and free-run simulated over the whole record
    (naive propagation, as the paper);
 3. **sensitivity**: the paper's three models on each training-size record, the same way;
-4. **report**: ``results.json`` (DESIGN.md schema), ``report.md`` and figures
+4. **report**: ``results.json`` (docs/design.md schema), ``report.md`` and figures
    (:mod:`remus_app.report`).
 
 A *unit* is one (dataset, model, seed): train, simulate, evaluate, draw. Each unit writes
@@ -540,7 +540,7 @@ def _merge_seeds(entries: list[dict[str, Any]], seeds: Sequence[int]) -> dict[st
 
 
 def collect_results(config: StudyConfig, out: Path, plan: Plan, wall_seconds: float = 0.0) -> dict[str, Any]:
-    """Assemble ``results.json`` (DESIGN.md schema) from the finished units' results."""
+    """Assemble ``results.json`` (docs/design.md schema) from the finished units' results."""
     exps, sens = study_experiments(config)
 
     def entry(name: str, model: str) -> dict[str, Any]:

@@ -37,6 +37,7 @@ from .dataset import Dataset
 from .experiments import Experiment
 from .params import Remus100Params, provenance, resolve_params
 from .simulator import _lag_constants, _noise_std
+from .state import PHI, PSI, THETA, Q, R, Z
 from .tasks import wrap_angle
 from .vector_env import Remus100VectorEnv
 
@@ -50,7 +51,7 @@ MODES = ("open", "closed")
 PHYSICAL_ENVELOPE = {"u": (0.0, 2.5), "v": (-1.0, 1.0), "w": (-1.0, 1.0), "p": (-1.0, 1.0),
                      "q": (-0.5, 0.5), "r": (-0.5, 0.5),
                      "phi": (-math.radians(45), math.radians(45)), "theta": (-math.radians(60), math.radians(60))}
-_ENVELOPE_COLUMNS = {"u": 0, "v": 1, "w": 2, "p": 3, "q": 4, "r": 5, "phi": 9, "theta": 10}
+_ENVELOPE_COLUMNS = {"u": 0, "v": 1, "w": 2, "p": 3, "q": 4, "r": 5, "phi": PHI, "theta": THETA}
 
 
 class _Episode(TypedDict):
@@ -104,13 +105,13 @@ class DepthHeadingAutopilot:
 
         :param obs: observations (n, 12); :param ref: (n, 2) [depth, heading] references
         """
-        e_z = obs[:, 8] - ref[:, 0]
+        e_z = obs[:, Z] - ref[:, 0]
         integral += e_z * dt
         limit = self.max_pitch / max(self.k_i, 1e-12)
         np.clip(integral, -limit, limit, out=integral)  # anti-windup
         theta_ref = np.clip(self.k_z * e_z + self.k_i * integral, -self.max_pitch, self.max_pitch)
-        delta_s = self.k_theta * (obs[:, 10] - theta_ref) + self.k_q * obs[:, 4]
-        delta_r = self.k_psi * wrap_angle(obs[:, 11] - ref[:, 1]) + self.k_r * obs[:, 5]
+        delta_s = self.k_theta * (obs[:, THETA] - theta_ref) + self.k_q * obs[:, Q]
+        delta_r = self.k_psi * wrap_angle(obs[:, PSI] - ref[:, 1]) + self.k_r * obs[:, R]
         return np.stack([delta_r, delta_s], axis=1)
 
     def to_dict(self) -> dict[str, Any]:
@@ -211,7 +212,7 @@ def collect_batch(
     initial = np.array([e.initial_state for e in experiments], dtype=float)
     env.reset(seed=seed, options={"state": initial, "command": np.stack([e.excitation(0.0) for e in experiments])})
     holds = _hold_values(experiments)
-    ref = np.stack([initial[:, 8], initial[:, 11]], axis=1)
+    ref = np.stack([initial[:, Z], initial[:, PSI]], axis=1)
     integral = np.zeros(n)
 
     n_samples = [n_samples_for(e.record_seconds, sample_time) for e in experiments]

@@ -32,6 +32,7 @@ import numpy as np
 
 from .files import atomic_write
 from .simulator import COMMAND_NAMES, COMMAND_UNITS, OBSERVATION_NAMES, OBSERVATION_UNITS
+from .state import VELOCITIES
 
 SCHEMA = "remus100-gym/dataset"
 SCHEMA_VERSION = 1
@@ -73,7 +74,7 @@ class Dataset:
     @property
     def velocities(self) -> np.ndarray:
         """The six body velocities [u v w p q r] (n, 6)."""
-        return self.states[:, :6]
+        return self.states[:, VELOCITIES]
 
     def __len__(self) -> int:
         return int(self.t.shape[0])

@@ -7,7 +7,7 @@ the centre of buoyancy::
 
 followed internally by the three actuator states ``[n (rpm), delta_r, delta_s]`` (equal to the
 command when the actuators have no lag). With an ocean current the velocity part is the
-velocity *through the water* nu_r = nu - nu_c (``reference/remus100-model.md`` section 4.7): the
+velocity *through the water* nu_r = nu - nu_c (``docs/remus100-model.md`` section 4.7): the
 whole force model is evaluated with nu_r unchanged and only the position kinematics add the
 current, x_dot = R(Theta) v_r + V_c.
 

@@ -5,7 +5,7 @@ An :class:`Excitation` is three signals (:mod:`remus_env.signals`) in physical u
 sample time and the initial state. :func:`paper_experiment` builds experiments 1..8 of the seed
 paper (Table 2) for any record length; :data:`EXPERIMENT_NAMES` lists them.
 
-Protocol (seed paper, ``reference/paper-protocol.md`` sections 2 and 5). The paper gives the
+Protocol (seed paper, ``docs/paper-protocol.md`` sections 2 and 5). The paper gives the
 structure -- a chirp for the first half of the record, then a step or a ramp, 2000 s, sampled
 every 1.5 s -- and nothing else. Our choices, and why:
 
@@ -27,7 +27,7 @@ every 1.5 s -- and nothing else. Our choices, and why:
   hold every ``control_period`` (0.1 s) and point-sampled every 1.5 s.
 
 What open loop means for this vehicle: the Appendix B model is open-loop unstable
-(``reference/remus100-model.md`` section 10), so in every experiment the vehicle leaves level
+(``docs/remus100-model.md`` section 10), so in every experiment the vehicle leaves level
 flight within a minute and settles into a descending spiral (pitch 25-45 deg, surge 0.4-1.5 m/s,
 depth growing by hundreds of metres; the model has no depth dependence, so the velocities
 stay physical). The excitation rides on that motion. ``mode="closed"`` holds depth and heading
@@ -42,7 +42,13 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from .params import Remus100Params
 from .signals import Chirp, Constant, Ramp, Sequence, Signal, Step, signal_from_dict
+from .simulator import cruise_speed
+from .state import U, Z
+
+#: the surge-only steady speed at 1500 rpm, sqrt(3.86 / 1.62) = 1.5436 m/s (Appendix B)
+CRUISE_SPEED = cruise_speed(Remus100Params())
 
 DEG = math.pi / 180.0
 INPUTS = ("propeller", "rudder", "stern")
@@ -118,7 +124,7 @@ class Experiment:
     excitation: Excitation
     record_seconds: float = 2000.0
     sample_time: float = 1.5
-    initial_state: tuple[float, ...] = (1.5436049, 0, 0, 0, 0, 0, 0, 0, 50.0, 0, 0, 0)
+    initial_state: tuple[float, ...] = (CRUISE_SPEED, 0, 0, 0, 0, 0, 0, 0, 50.0, 0, 0, 0)
     number: int = 0
 
     def to_dict(self) -> dict[str, Any]:
@@ -167,8 +173,8 @@ def paper_experiment(number: int, record_seconds: float = 2000.0, sample_time: f
     inputs = {1: ("propeller",), 2: ("rudder",), 3: ("stern",), 4: INPUTS}[(number - 1) % 4 + 1]
     which = "all" if len(inputs) > 1 else {"propeller": "propeller", "rudder": "rudder", "stern": "stern"}[inputs[0]]
     state = [0.0] * 12
-    state[0] = 1.5436049  # sqrt(3.86 / 1.62): surge-only steady speed at 1500 rpm
-    state[8] = PROTOCOL["initial_depth"]
+    state[U] = CRUISE_SPEED
+    state[Z] = PROTOCOL["initial_depth"]
     return Experiment(
         name=f"exp{number}_chirp_{shape}_{which}",
         title=EXPERIMENT_NAMES[number],

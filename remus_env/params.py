@@ -6,7 +6,7 @@ B 306 N, body origin at the centre of buoyancy so x_B = 0, CG 19.6 mm below the 
 
 Names follow the thesis: ``Xuu`` multiplies u|u| in the X equation, ``Yuudr`` multiplies
 u^2 delta_r in the Y equation, ``Xudot`` is the added mass X_{u dot}, and so on. Units are SI,
-angles in radians (see ``reference/remus100-model.md`` sections 2 and 3).
+angles in radians (see ``docs/remus100-model.md`` sections 2 and 3).
 
 Named variants live in :data:`PARAMETER_SETS`, each with its provenance; :func:`resolve_params`
 turns a name, a dict of overrides (``{"B": 299.0}``) or a dict with a ``"set"`` key plus

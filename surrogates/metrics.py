@@ -1,5 +1,5 @@
-"""Accuracy and calibration metrics of free-run simulations (``reference/paper-protocol.md``
-section 4.1, ``reference/mogp-math.md`` section 10).
+"""Accuracy and calibration metrics of free-run simulations (``docs/paper-protocol.md``
+section 4.1, ``docs/mogp-math.md`` section 10).
 
 Per output i over the evaluated samples t = 1..N, with e = y - mu:
 
@@ -43,7 +43,7 @@ def _per_output(y: np.ndarray, mu: np.ndarray, var: "np.ndarray | None") -> dict
 
 
 def evaluate(run: FreeRun, split: str = "all", train_fraction: float = 0.5) -> dict[str, Any]:
-    """Metrics of a free run, as DESIGN.md lays them out.
+    """Metrics of a free run, as docs/design.md lays them out.
 
     :param run: from :func:`surrogates.simulate.simulate`
     :param split: ``"all"`` (the whole record after the initialisation window, as the paper),

@@ -1,6 +1,6 @@
 """NARX data: lagged regressors, next-step targets and the [-1, 1] scaler.
 
-Regressor of step k (paper eq. 3.16, ``reference/mogp-math.md`` section 9.1), all velocities
+Regressor of step k (paper eq. 3.16, ``docs/mogp-math.md`` section 9.1), all velocities
 and commands in scaled units::
 
     x_k = [v_{k-1}, v_{k-2}, ..., v_{k-ny},  c_{k-1}, ..., c_{k-nu}]     (6 ny + 3 nu values)
@@ -15,7 +15,7 @@ columns of the full regressor each output uses.
 Scaling: one min-max scaler per variable (six velocities, three commands) from the training
 data only, shared by the variable's lags and its target, so that fed-back predictions are in
 the right units (a deliberate departure from the ship code's separate regressor/target
-scalers; ``reference/paper-protocol.md`` section 5, item 15).
+scalers; ``docs/paper-protocol.md`` section 5, item 15).
 """
 
 from __future__ import annotations

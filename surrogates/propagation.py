@@ -3,7 +3,7 @@
 :class:`Propagator` is what :func:`surrogates.simulate.simulate`, the surrogate env
 (:mod:`surrogates.surrogate_env`), its vector env and :func:`surrogates.rollout.rollout` all
 step, so that a free run over a record and an env episode driven by the same commands are the
-same computation. Everything here is in the model's scaled units (``reference/mogp-math.md``
+same computation. Everything here is in the model's scaled units (``docs/mogp-math.md``
 section 9).
 
 Bookkeeping (section 9.1). The regressor predicting v_k is

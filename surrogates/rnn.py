@@ -7,7 +7,7 @@ training data, :class:`surrogates.narx.Scaler`) and share one free-run API, the 
     out = model.free_run(commands_scaled (n, 3), initial_velocities_scaled (L, 6))  # (n, 6)
 
 where ``L = model.init_window = narx.max_lag`` (3) and rows ``< L`` of ``out`` are the given
-true velocities, so the metrics start where the MOGP's do (``reference/paper-protocol.md``
+true velocities, so the metrics start where the MOGP's do (``docs/paper-protocol.md``
 section 5, item 18). A free run never raises on blown-up values: it returns them (inf, NaN
 or huge) and ``simulate`` reports ``diverged``.
 

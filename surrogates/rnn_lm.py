@@ -14,7 +14,7 @@ Without a validation function the last parameters are returned.
 
 Defaults are MATLAB's ``trainlm`` defaults (R2015+ documentation: mu 0.001, mu_dec 0.1,
 mu_inc 10, mu_max 1e10, max_fail 6, min_grad 1e-7, goal 0) except ``epochs`` (MATLAB 1000;
-ours 200, ``reference/paper-protocol.md`` section 5, item 21).
+ours 200, ``docs/paper-protocol.md`` section 5, item 21).
 """
 
 from __future__ import annotations

@@ -1,10 +1,10 @@
 """Free-run simulation: one API for every model (``simulate(model, dataset, propagation=...)``).
 
 The model is given the true commands of a record and its own past outputs; the first
-``max_lag`` samples seed the lag window with the true velocities (``reference/paper-protocol.md``
+``max_lag`` samples seed the lag window with the true velocities (``docs/paper-protocol.md``
 section 5, item 18) and are left out of the metrics.
 
-Propagation (``reference/mogp-math.md`` section 9):
+Propagation (``docs/mogp-math.md`` section 9):
 
 - ``"naive"`` (the paper): the predicted mean is fed back; the variance is the one-step
   predictive variance at the mean-fed input, so it stays one-step sized (over-confident).

@@ -104,7 +104,7 @@ def test_no_module_probes_a_model_outside_the_registry() -> None:
 
 def test_every_document_reference_is_inside_the_repository() -> None:
     files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
-    pattern = re.compile(r"reference/[a-z-]+\.md|DESIGN\.md")
+    pattern = re.compile(r"reference/[A-Za-z0-9_-]+\.md|DESIGN\.md")
     hits = []
     for f in files:
         path = ROOT / f

@@ -102,7 +102,7 @@ def test_lm_decreases_loss_monotonically_on_smooth_toy_problems() -> None:
     for residuals, start, solution in ((curve, torch.tensor([1.0, 0.0, 0.1, 1.5], dtype=F64), [1.5, -0.7, 0.3, 2.0]),
                                        (rosenbrock, th0, [1.0] * 5)):
         seen = []
-        res = levenberg_marquardt(residuals, start, LMConfig(epochs=100), callback=lambda e, loss: seen.append(e))
+        res = levenberg_marquardt(residuals, start, LMConfig(epochs=100), callback=lambda e, loss, seen=seen: seen.append(e))
         h = np.array(res.history)
         assert np.all(np.diff(h) < 0), "accepted steps only: the training MSE must strictly fall"
         assert h[-1] < 1e-12 * h[0] and res.stop_reason in ("min_grad", "goal")
@@ -186,7 +186,7 @@ def test_restarts_keep_the_best_validation_score(trained) -> None:
 def test_callback_sees_every_epoch_across_restarts(record) -> None:
     seen = []
     m = RNN2(tiny_config("rnn2", restarts=2, lm=LMConfig(epochs=4), val_fraction=0.0))
-    m.fit([record], callback=lambda e, loss: seen.append(e))
+    m.fit([record], callback=lambda e, loss, seen=seen: seen.append(e))
     assert seen == list(range(1, len(seen) + 1)) and len(seen) <= m.total_epochs == 8
 
 

@@ -41,7 +41,7 @@ def lag_reference(x, T: float, y0: float, t_eval: np.ndarray, breaks=()) -> np.n
     y = y0
     for lo, hi in zip(edges[:-1], edges[1:]):
         # evaluate the input strictly inside the piece so jumps sit at the edges
-        f = lambda t, yy: (x(min(max(t, lo + 1e-12), hi - 1e-12)) - yy) / T  # noqa: E731
+        f = lambda t, yy, lo=lo, hi=hi: (x(min(max(t, lo + 1e-12), hi - 1e-12)) - yy) / T  # noqa: E731
         r = solve_ivp(f, (lo, hi), [y], rtol=1e-11, atol=1e-13, dense_output=True, max_step=0.05)
         m = (t_eval >= lo) & (t_eval <= hi)
         out[m] = r.sol(t_eval[m])[0]
