@@ -334,7 +334,7 @@ def plot(runs: dict, setpoints: np.ndarray, path: Path) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from remus_env.plots import save_figure
+    from remus_env.files import save_figure
 
     fig = Figure(figsize=(10, 9))
     FigureCanvasAgg(fig)

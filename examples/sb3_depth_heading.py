@@ -54,7 +54,10 @@ def main() -> None:
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 
-    import torch
+    from remus_app.requires import require_or_exit
+
+    torch = require_or_exit("torch", "examples/sb3_depth_heading.py")
+    require_or_exit("stable_baselines3", "examples/sb3_depth_heading.py")
     from stable_baselines3 import SAC
 
     torch.set_num_threads(2)

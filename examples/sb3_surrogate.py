@@ -43,7 +43,7 @@ import numpy as np
 
 import remus_env  # noqa: F401  registers Remus100-v0
 import surrogates  # noqa: F401  registers Remus100Surrogate-v0
-from remus_env.dataset import atomic_write
+from remus_env.files import atomic_write
 from remus_env.wrappers import TaskObservation
 
 
@@ -85,7 +85,7 @@ def plot(results: dict, dt: float, path: Path) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from remus_env.plots import save_figure
+    from remus_env.files import save_figure
 
     fig = Figure(figsize=(11, 7))
     FigureCanvasAgg(fig)
@@ -127,7 +127,10 @@ def main(argv: "list[str] | None" = None) -> dict:
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args(argv)
 
-    import torch
+    from remus_app.requires import require_or_exit
+
+    torch = require_or_exit("torch", "examples/sb3_surrogate.py")
+    require_or_exit("stable_baselines3", "examples/sb3_surrogate.py")
     from stable_baselines3 import PPO, SAC
 
     torch.set_num_threads(args.threads)
