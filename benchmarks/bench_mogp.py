@@ -12,7 +12,7 @@ first half for training (664 NARX rows x 6 outputs = 3984 stacked targets, 27 re
   record) for naive, Taylor and Monte Carlo propagation; MOGP vs independent GP NLPD. Both GPs
   twice: with the paper's absolute targets (``MOGPConfig()``, the default) and with increment
   targets v_k - v_{k-1} (``NARXConfig(target="delta")``, ``remus train --target delta``;
-  ``reference/mogp-math.md`` section 5.2), with per-output validation coverage.
+  ``docs/mogp-math.md`` section 5.2), with per-output validation coverage.
 - ``calibration``: why the validation band is narrow. Per output, one-step (teacher-forced)
   mean z^2 = (y - mu)^2 / var_y and +-2 sigma coverage on the validation half, against the same
   on a temporal hold-out *inside* the training half (the GP conditioned on its first 75 % with
@@ -46,7 +46,7 @@ def one_step_calibration(model, data, holdout: float = 0.25) -> dict:
     from surrogates.narx import N_OUT, regressors
 
     X, Y = regressors(data, model.narx, model.scaler)
-    half = len(model.X_full)  # the NARX rows of the validation half follow the training rows
+    half = model.data.N  # the NARX rows of the validation half follow the training rows
 
     def scores(m, Xs, Ys) -> dict:
         p = m.predict(Xs)
@@ -54,7 +54,7 @@ def one_step_calibration(model, data, holdout: float = 0.25) -> dict:
         return {"mean_z2": z2.mean(0).tolist(), "median_z2": np.median(z2, 0).tolist(),
                 "coverage_2sigma": (z2 <= 4.0).mean(0).tolist()}
 
-    Xt, Yt = model.X_full.numpy(), model.Y.numpy()
+    Xt, Yt = model.data.X_full.numpy(), model.data.Y.numpy()
     k = int(round((1.0 - holdout) * len(Xt)))
     inner = MOGP(model.config)
     inner.scaler, inner.hyper = model.scaler, model.hyper
@@ -93,13 +93,14 @@ def main(argv: "list[str] | None" = None) -> dict:
     timing = {}
     delta = NARXConfig(target="delta")
     for name, cfg in (("mogp", MOGPConfig()), ("independent_gp", MOGPConfig(coupled=False)),
-                      ("mogp_delta", MOGPConfig(narx=delta)), ("independent_gp_delta", MOGPConfig(narx=delta, coupled=False)),
+                      ("mogp_delta", MOGPConfig(narx=delta)),
+                      ("independent_gp_delta", MOGPConfig(narx=delta, coupled=False)),
                       ("mogp_pitc", MOGPConfig(inference="pitc", num_inducing=200, max_iter=40)),
                       ("mogp_fitc", MOGPConfig(inference="fitc", num_inducing=200, max_iter=40))):
         t0 = time.perf_counter()
         models[name] = MOGP(cfg).fit([train])
         timing[name] = {"seconds": time.perf_counter() - t0, "evaluations": len(models[name].history),
-                        "nll": models[name].nll(), "rows": int(models[name].X.shape[1])}
+                        "nll": models[name].nll(), "rows": models[name].data.N}
         log(f"trained {name}: {timing[name]}")
     timing["bars"] = {"mogp": 120.0, "mogp_pitc": 20.0, "mogp_fitc": 20.0}
     result["train"] = timing
@@ -129,7 +130,8 @@ def main(argv: "list[str] | None" = None) -> dict:
         model = models[name]
         for prop in ("naive", "taylor", "mc"):
             t0 = time.perf_counter()
-            run = run_naive if (name == "mogp" and prop == "naive") else simulate(model, data, prop, particles=args.particles)
+            run = run_naive if (name == "mogp" and prop == "naive") else \
+                simulate(model, data, prop, particles=args.particles)
             seconds = time.perf_counter() - t0
             log(f"free run {name}/{prop}: {seconds:.1f} s")
             validation = evaluate(run, "validation")
@@ -147,7 +149,8 @@ def main(argv: "list[str] | None" = None) -> dict:
     quality["press_loo"] = {name: models[name].press_loo().tolist() for name in ("mogp", "independent_gp", "mogp_delta")}
     quality["bars"] = {"coverage_2sigma_validation": [0.85, 0.99], "mogp_nlpd_better_than_independent": True}
     result["quality"] = quality
-    result["calibration"] = {name: one_step_calibration(models[name], data) for name in ("mogp", "independent_gp", "mogp_delta")}
+    result["calibration"] = {name: one_step_calibration(models[name], data)
+                             for name in ("mogp", "independent_gp", "mogp_delta")}
     text = json.dumps(result, indent=2)
     print(text)
     if args.out:

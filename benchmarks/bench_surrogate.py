@@ -8,7 +8,7 @@ trained once and cached in ``--model-dir`` (about 100-160 s on 2 cores); a spars
 - ``step``: median wall time of one ``Remus100Surrogate-v0`` step *with variance* (full 6x6
   covariance in ``info``), naive propagation, through the model's prediction engine
   (:mod:`surrogates.exact_predictor`), with ``--threads`` and with one thread, and through
-  the general block code (``MOGP._use_engine = False``); Taylor and Monte Carlo (32 particles)
+  the general block code (``use_block_code`` of ``tests/gp_oracles.py``); Taylor and Monte Carlo (32 particles)
   steps; the same for the PITC model. Bar: <= 2 ms (exact).
 - ``free_run``: the exact model's naive free run over the whole record (``simulate``, what
   ``remus evaluate`` and the study run), per step, covariances included. Bar: <= 2 ms.
@@ -34,6 +34,9 @@ from pathlib import Path
 import numpy as np
 import torch
 from timing import median_time
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from gp_oracles import use_block_code  # noqa: E402  (the engine's reference: the general block code)
 
 
 def log(msg: str) -> None:
@@ -94,23 +97,23 @@ def profile_single_point(model_dir: Path, data_file: Path, repeats: int) -> dict
 
     model = load(model_dir)
     t0 = time.perf_counter()
-    engine = model._exact_engine()
+    engine = model.inference.prediction_engine()
     build = time.perf_counter() - t0
     X, _ = regressors(load_dataset(data_file), model.narx, model.scaler)
     x = torch.as_tensor(X[700:701])
-    D, N = 6, model.X.shape[1]
+    D, N, L = 6, model.data.N, model.inference.factors.L
     rhs = torch.randn(D * N, D, dtype=torch.float64)
     kernel = median_time(lambda: engine._exp_blocks(x), repeats, warmup=2)
     panels = median_time(lambda: engine._solve(rhs), repeats, warmup=2)
-    solve = median_time(lambda: torch.linalg.solve_triangular(model.L, rhs, upper=False), repeats, warmup=2)
+    solve = median_time(lambda: torch.linalg.solve_triangular(L, rhs, upper=False), repeats, warmup=2)
     total = median_time(lambda: model.predict(x), repeats, warmup=2)
     few, many = X[600:604], X[600:664]  # products with the panels; one triangular solve (>= SOLVE_ROWS rows)
     ours = [model.predict(few), model.mean_jacobian(X[600:632]), model.predict(many)]
-    model._use_engine = False
+    use_block_code(model)
     blocks_total = median_time(lambda: model.predict(x), repeats, warmup=2)
     theirs = [model.predict(few), model.mean_jacobian(X[600:632]), model.predict(many)]
     cov_scale = float(theirs[0]["var_f"].min())
-    return {"stacked_n": D * N, "cholesky_MB": model.L.numel() * 8 / 1e6,
+    return {"stacked_n": D * N, "cholesky_MB": L.numel() * 8 / 1e6,
             "engine_build_s": build, "panels_MB": sum(p.numel() for _, _, p in engine.panels) * 8 / 1e6,
             "predict_ms": 1e3 * total, "block_code_predict_ms": 1e3 * blocks_total,
             "kernel_blocks_ms": 1e3 * kernel, "panel_product_ms": 1e3 * panels,
@@ -142,9 +145,7 @@ def block_code_model(model_dir: Path):
     """The saved model, predicting through the general block code instead of its engine."""
     from surrogates.registry import load
 
-    model = load(model_dir)
-    model._use_engine = False
-    return model
+    return use_block_code(load(model_dir))
 
 
 def rollout_time(model_dir: Path, repeats: int, variance: bool, B: int = 256, T: int = 20) -> float:

@@ -1,9 +1,9 @@
 """The prediction engine of trained exact MOGPs: cached training-side factors, explicit L^-1.
 
-:meth:`surrogates.mogp.MOGP.predict` (and ``predict_mean``, ``mean_jacobian``) run through
-:class:`ExactPredictor` whenever the model is exact, uses the ``"all"`` layout (every output
-sees the same regressor) and has symmetric blocks; other models keep the general block code
-of :mod:`surrogates.kernels`. The formulas are those of ``reference/mogp-math.md`` section 7.1:
+:class:`surrogates.exact_gp.ExactInference` predicts (``predict``, ``predict_mean``,
+``mean_jacobian``) through :class:`ExactPredictor` whenever the model uses the ``"all"`` layout
+(every output sees the same regressor) and so has symmetric blocks; other exact models keep its
+general block code. The formulas are those of ``docs/mogp-math.md`` section 7.1:
 
     mean                    mu_*  = K_* alpha
     latent covariance       S_f*  = k_** - V^T V,      V = L^-1 K_*^T     (D x D per point)
@@ -28,7 +28,7 @@ Precision: V from the explicit inverse agrees with the triangular solve to about
 posterior variance at paper size (measured on the experiment-4 model, whose noise sits at
 its 1e-6 floor), against 5e-9 between the solve and ``cholesky_solve``; a triangular inverse
 is computed to about the accuracy of a solve (Higham 2002, ch. 8). ``tests/test_mogp.py``
-checks the engine against the general block code.
+checks the engine against the general block code (``tests/gp_oracles.py``, ``block_code``).
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 Model (Alvarez & Lawrence, JMLR 2011, eqs. 7-9): f_d(x) = sum_q int G_dq(x - z) u_q(z) dz with
 Gaussian smoothing kernels of widths l_{q,d,j} and SE latents u_q of widths lu_{q,j}. In the
-standardised ("gg") form of ``reference/mogp-math.md`` section 3, with the latent variance
+standardised ("gg") form of ``docs/mogp-math.md`` section 3, with the latent variance
 fixed to 1, one latent contributes to block (d, e)::
 
     C_de,j = l_dj^2 + l_ej^2 + lu_j^2
@@ -76,7 +76,7 @@ def components(h: Hyper, coupled: bool = True) -> list[tuple[Tensor, Tensor]]:
         if not coupled:
             P = P * eye
         comps.append((C, P))
-    if h.ind_var is not None:
+    if h.ind_var is not None and h.ind_ell is not None:
         m2 = h.ind_ell ** 2  # (D, p)
         C = torch.ones(D, D, m2.shape[1], dtype=m2.dtype)
         C = C * m2[:, None, :]  # only the diagonal blocks matter (P is diagonal)
@@ -112,6 +112,7 @@ def cross_blocks(X1: Tensor, X2: Tensor, comps: list[tuple[Tensor, Tensor]], dia
             B = X2[None, :] * s  # (D, D, N2, p): X2_e / sqrt(C_de)
             blk = P[:, :, None, None] * torch.exp(-0.5 * _sqdist(A, B))
         out = blk if out is None else out + blk
+    assert out is not None, "no kernel components"
     return out
 
 
@@ -128,6 +129,7 @@ def pair_blocks(X: torch.Tensor, comps: list[tuple[Tensor, Tensor]], d: Tensor, 
         s = torch.rsqrt(C[d, e])[:, None, :]  # (Pn, 1, p)
         blk = P[d, e][:, None, None] * torch.exp(-0.5 * _sqdist(X[d] * s, X[e] * s))
         out = blk if out is None else out + blk
+    assert out is not None, "no kernel components"
     return out
 
 
@@ -145,7 +147,10 @@ def assemble_symmetric(blocks: Tensor, d: Tensor, e: Tensor, D: int) -> Tensor:
 
 def prior_cov(comps: list[tuple[Tensor, Tensor]]) -> Tensor:
     """k_** (D, D): the kernel at zero lag (the same at every input)."""
-    return sum(P for _, P in comps)
+    total = comps[0][1].clone()
+    for _, P in comps[1:]:
+        total = total + P
+    return total
 
 
 def assemble(blocks: Tensor) -> Tensor:

@@ -1,7 +1,7 @@
-"""Dense linear algebra shared by the exact and sparse GPs: Cholesky with escalating jitter,
-its differentiable variant, and the BLAS thread limit around scipy's optimiser.
+"""Dense linear algebra shared by the exact and sparse GPs: Cholesky with escalating jitter and
+the BLAS thread limit around scipy's optimiser.
 
-``reference/mogp-math.md`` section 5.3: relative jitter 1e-8 of the mean diagonal, x10 up to
+``docs/mogp-math.md`` section 5.3: relative jitter 1e-8 of the mean diagonal, x10 up to
 1e-5, with a warning whenever any was needed.
 """
 
@@ -63,11 +63,3 @@ def robust_cholesky(K: torch.Tensor, rel_jitter: float = 1e-8, max_rel_jitter: f
     finally:
         diag.copy_(original)
 
-
-def _differentiable_cholesky(K: torch.Tensor, name: str) -> torch.Tensor:
-    """chol(K + jitter I) with the jitter found by :func:`robust_cholesky`; differentiable
-    (plain torch Cholesky) when ``K`` requires grad."""
-    L, jitter = robust_cholesky(K.detach().clone(), name=name)
-    if not K.requires_grad:
-        return L
-    return torch.linalg.cholesky(K + jitter * torch.eye(K.shape[-1], dtype=K.dtype))

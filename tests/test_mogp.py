@@ -1,7 +1,7 @@
 """Correctness of the convolved multi-output GP (surrogates.kernels, surrogates.mogp, simulate).
 
 Every expected value is computed here independently of the code under test, following the
-cross-checks of ``reference/mogp-math.md`` section 12:
+cross-checks of ``docs/mogp-math.md`` section 12:
 
 - single-output / independent case against scikit-learn (12.1, 12.2);
 - equal widths => Kronecker (ICM rank 1) structure (12.3);
@@ -13,6 +13,9 @@ cross-checks of ``reference/mogp-math.md`` section 12:
 - Monte Carlo vs Taylor vs naive propagation through ``simulate`` (9, 12.10);
 - sparse consistency and PITC/FITC vs dense formulas (8, 12.7);
 - input validation and a small training smoke test.
+
+The textbook references the fast code is compared with (plain-autograd likelihoods, the block
+code the exact engine replaces) are in ``tests/gp_oracles.py``.
 
 Float64 throughout; the whole file runs in well under a minute on 2 cores.
 """
@@ -31,12 +34,16 @@ pytest.importorskip("sklearn")
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # repo root, if not installed
 
+from gp_oracles import block_code, block_code_mean, exact_nll_autograd, sparse_nll_autograd  # noqa: E402
+
 from remus_env.dataset import Dataset  # noqa: E402
-from surrogates import kernels  # noqa: E402
+from surrogates import kernels, sparse_gp  # noqa: E402
+from surrogates.exact_gp import exact_nll  # noqa: E402
 from surrogates.kernels import Hyper  # noqa: E402
 from surrogates.mogp import MOGP, MOGPConfig  # noqa: E402
 from surrogates.narx import N_OUT, NARXConfig, Scaler, regressors  # noqa: E402
 from surrogates.simulate import simulate  # noqa: E402
+from surrogates.sparse_gp import PITCInference  # noqa: E402
 
 D = N_OUT
 NARX1 = NARXConfig(output_lags=1, input_lags=1)  # full width 6 + 3 = 9
@@ -87,7 +94,7 @@ def fixed_model(X: np.ndarray, Y: np.ndarray, h: Hyper, narx: NARXConfig = NARX1
     m._set_data(X, Y)
     m.hyper = h
     if Z is not None:
-        m.Z = Z
+        m.inference.Z = Z
     m._precompute()
     return m
 
@@ -108,7 +115,7 @@ def ggwhite_block(A: np.ndarray, B: np.ndarray, Sd: float, Se: float, ld: np.nda
 def full_K(model: MOGP, h: Hyper) -> torch.Tensor:
     """Assembled noise-free kernel on the model's training inputs."""
     comps = kernels.components(h, model.config.coupled)
-    return kernels.assemble(kernels.cross_blocks(model.X, model.X, comps))
+    return kernels.assemble(kernels.cross_blocks(model.data.X, model.data.X, comps))
 
 
 def min_eig_ratio(K: np.ndarray) -> float:
@@ -215,8 +222,8 @@ def test_ggwhite_blocks_match_formula_and_assemblies_agree() -> None:
     mo = fixed_model(Xo, Y, ho, narx=own)
     comps = kernels.components(ho, True)
     d, e = kernels.upper_pairs(D)
-    K1 = kernels.assemble_symmetric(kernels.pair_blocks(mo.X, comps, d, e), d, e, D)
-    K2 = kernels.assemble(kernels.cross_blocks(mo.X, mo.X, comps))
+    K1 = kernels.assemble_symmetric(kernels.pair_blocks(mo.data.X, comps, d, e), d, e, D)
+    K2 = kernels.assemble(kernels.cross_blocks(mo.data.X, mo.data.X, comps))
     np.testing.assert_allclose(K1.numpy(), K2.numpy(), rtol=1e-12, atol=1e-14)
     assert len(d) == D * (D + 1) // 2
     # the independent term adds s_d^2 exp(-1/2 sum tau^2 / m_d^2) to the diagonal blocks only
@@ -325,7 +332,7 @@ def test_brute_force_convolution_1d(lu: float) -> None:
     if lu > 0:
         sd_u = math.sqrt(_gauss(np.zeros(1), lu ** 2)[0])
         Z = torch.zeros(1, 1, 1)
-        Kfu = MOGP._Kfu(x1, h, Z).reshape(D, len(taus)).numpy()
+        Kfu = sparse_gp.Kfu(x1, h, Z).reshape(D, len(taus)).numpy()
         for d in range(D):
             for t, tau in enumerate(taus):
                 expected = S[d] * _conv_fu(tau, ells[d], lu) / (sd[d] * sd_u)
@@ -345,25 +352,6 @@ def _grads(h: Hyper) -> dict[str, np.ndarray]:
     return {f: getattr(h, f).grad.numpy().copy() for f in FIELDS if getattr(h, f) is not None}
 
 
-def _plain_autograd_nll(m: MOGP, h: Hyper, coupled: bool, live_jitter: bool = False) -> torch.Tensor:
-    """NLL by the textbook route, autograd through torch.linalg.cholesky. The model adds a relative
-    jitter 1e-8 mean(diag K_y) (per output when uncoupled): held constant (as the W trick does) or,
-    with ``live_jitter``, differentiated too (what finite differences of the NLL value see)."""
-    comps = kernels.components(h, coupled)
-    K = kernels.assemble(kernels.cross_blocks(m.X, m.X, comps))
-    Ky = K + torch.diag(h.noise.repeat_interleave(m.X.shape[1]))
-    N = m.X.shape[1]
-    diag = Ky.diagonal()
-    if coupled:
-        jit = (1e-8 * diag.mean()).expand(diag.shape[0])
-    else:
-        jit = torch.cat([(1e-8 * diag[d * N:(d + 1) * N].mean()).expand(N) for d in range(D)])
-    Ky = Ky + torch.diag(jit if live_jitter else jit.detach())
-    L = torch.linalg.cholesky(Ky)
-    alpha = torch.cholesky_solve(m.y[:, None], L)[:, 0]
-    return 0.5 * m.y @ alpha + torch.log(L.diagonal()).sum() + 0.5 * m.y.numel() * LOG_2PI
-
-
 @pytest.mark.parametrize("coupled,Q,gg,ind", [(True, 1, False, False), (False, 1, False, False),
                                               (True, 2, False, True), (True, 1, True, False)])
 def test_w_trick_gradient(coupled: bool, Q: int, gg: bool, ind: bool) -> None:
@@ -377,10 +365,10 @@ def test_w_trick_gradient(coupled: bool, Q: int, gg: bool, ind: bool) -> None:
     h0 = random_hyper(rng, p, Q=Q, gg=gg, ind=ind, lo=0.5, hi=2.0, noise=(0.08, 0.2))
     m = fixed_model(X, Y, h0, narx=narx, coupled=coupled)
     h = _leaf_hyper(h0)
-    nll = m._nll_exact(h, coupled, need_grad=True)
+    nll = exact_nll(m.data, h, coupled, need_grad=True)
     g_trick = _grads(h)
     ha = _leaf_hyper(h0)
-    nll_a = _plain_autograd_nll(m, ha, coupled)
+    nll_a = exact_nll_autograd(m, ha, coupled)
     nll_a.backward()
     g_auto = _grads(ha)
     assert nll == pytest.approx(float(nll_a.detach()), rel=1e-10)
@@ -389,7 +377,7 @@ def test_w_trick_gradient(coupled: bool, Q: int, gg: bool, ind: bool) -> None:
         np.testing.assert_allclose(g_trick[f], g_auto[f], rtol=1e-8, atol=1e-8 * scale, err_msg=f)
     # the jitter's own (tiny) dependence on the parameters, seen by finite differences only
     hl = _leaf_hyper(h0)
-    _plain_autograd_nll(m, hl, coupled, live_jitter=True).backward()
+    exact_nll_autograd(m, hl, coupled, live_jitter=True).backward()
     g_jit = {f: v - g_auto[f] for f, v in _grads(hl).items()}
     for f in g_jit:
         assert np.abs(g_jit[f]).max() <= 1e-4 * max(np.abs(g_auto[f]).max(), 1.0), f
@@ -408,7 +396,7 @@ def test_w_trick_gradient(coupled: bool, Q: int, gg: bool, ind: bool) -> None:
                 else:
                     w[i] = w[i] * math.exp(sgn * eps)
                 hh = Hyper(**{**base, f: w.reshape(v.shape)})
-                vals.append(m._nll_exact(hh, coupled, need_grad=False))
+                vals.append(exact_nll(m.data, hh, coupled, need_grad=False))
             fd = (vals[0] - vals[1]) / (2 * eps)
             g = g_trick[f].reshape(-1)[i] + g_jit[f].reshape(-1)[i]
             an = g * (1.0 if f == "S" else float(flat[i]))  # chain rule to log space
@@ -416,16 +404,6 @@ def test_w_trick_gradient(coupled: bool, Q: int, gg: bool, ind: bool) -> None:
 
 
 # ----------------------------------------------------------------------------- 7. Jacobian
-def block_code_mean(m: MOGP, x: torch.Tensor) -> torch.Tensor:
-    """The predictive mean through the general block code, with autograd (the exact engine of
-    :mod:`surrogates.exact_predictor` runs without it)."""
-    m._use_engine = False
-    try:
-        return MOGP.predict_mean.__wrapped__(m, x)  # undo @torch.no_grad
-    finally:
-        del m._use_engine
-
-
 @pytest.mark.parametrize("layout,coupled,ind", [("all", True, False), ("all", False, False), ("own", True, True),
                                                 ("own", False, False)])
 def test_mean_jacobian_matches_jacrev(layout: str, coupled: bool, ind: bool) -> None:
@@ -440,11 +418,10 @@ def test_mean_jacobian_matches_jacrev(layout: str, coupled: bool, ind: bool) -> 
     Xs = t64(rng.uniform(-1, 1, size=(5, narx.n_regressors)))
     J_auto = jacrev(lambda x: block_code_mean(m, x))(Xs)  # (B, D, B, p_full)
     J_auto = torch.stack([J_auto[b, :, b] for b in range(len(Xs))])
-    m._use_engine = False
-    J_blocks = m.mean_jacobian(Xs)
-    del m._use_engine  # the analytic Jacobians of the engine ("all" layout) and of the block code
-    J = m.mean_jacobian(Xs)
-    assert (m._engine is not None) == (layout == "all")
+    with block_code(m):
+        J_blocks = m.mean_jacobian(Xs)
+    J = m.mean_jacobian(Xs)  # the analytic Jacobians of the engine ("all" layout) and of the block code
+    assert (m.inference.engine is not None) == (layout == "all")
     for jac in (J, J_blocks):
         assert jac.shape == (5, D, narx.n_regressors)
         np.testing.assert_allclose(jac.numpy(), J_auto.numpy(), rtol=1e-8, atol=1e-10 * float(J_auto.abs().max()))
@@ -645,9 +622,9 @@ def test_sparse_correction_psd() -> None:
     h = Hyper(t64(0.3 * lu[:, None, :] * np.ones((1, D, 1))), t64(rng.uniform(0.5, 1.5, (1, D))),
               t64(np.full(D, 0.1)), t64(lu))
     setups.append((fixed_model(X, Y, h, Z=t64(X[None]), inference="pitc"), h, X, Y))
-    for m, h, X, Y in setups:
+    for m, h, X, _Y in setups:
         Q = h.Q
-        Kff_d, Kfu, Kuu = m._sparse_blocks(h, m.Z)
+        Kff_d, Kfu, Kuu = sparse_gp.sparse_blocks(m.data.X, h, m.inference.Z)
         Kuu = Kuu + 1e-10 * torch.eye(Kuu.shape[0])
         Qff = (Kfu @ torch.linalg.solve(Kuu, Kfu.T)).numpy()
         N = len(X)
@@ -668,13 +645,13 @@ def test_sparse_correction_psd() -> None:
 def test_sparse_matches_dense_formulas(inference: str) -> None:
     """Section 8.2: the Woodbury NLL and predictive mean/covariance equal the dense formulas with
     Sigma_approx = Q_ff + blockdiag/diag(K_ff - Q_ff) + Sigma built explicitly here; for PITC
-    the test value of output d is in block d (PIC, ``MOGP._precompute_sparse``)."""
+    the test value of output d is in block d (PIC, ``PITCInference.precompute``)."""
     rng = np.random.default_rng(61)
     m, h, X, Y = _sparse_setup(rng, Q=2, inference=inference)
     N = len(X)
     Kff = full_K(m, h).numpy()
-    Kfu = m._Kfu(m.X, h, m.Z).numpy()
-    Zq = m.Z.numpy()
+    Kfu = sparse_gp.Kfu(m.data.X, h, m.inference.Z).numpy()
+    Zq = m.inference.Z.numpy()
     Kuu = np.zeros((2 * Zq.shape[1],) * 2)
     for q in range(2):
         sl = slice(q * Zq.shape[1], (q + 1) * Zq.shape[1])
@@ -696,10 +673,10 @@ def test_sparse_matches_dense_formulas(inference: str) -> None:
     Xs = rng.uniform(-1, 1, size=(6, P1))
     pred = m.predict(Xs)
     Xs_t = t64(np.tile(Xs[None], (D, 1, 1)))
-    Ksu = m._Kfu(Xs_t, h, m.Z).numpy().reshape(D, 6, -1).transpose(1, 0, 2)  # (B, D, QM)
+    Ksu = sparse_gp.Kfu(Xs_t, h, m.inference.Z).numpy().reshape(D, 6, -1).transpose(1, 0, 2)  # (B, D, QM)
     kss = kernels.prior_cov(kernels.components(h, True)).numpy()
     Sinv = np.linalg.inv(Sigma)
-    Ks_own = kernels.cross_blocks(Xs_t, m.X, kernels.components(h, True), diagonal_only=True).numpy()  # (D, B, N)
+    Ks_own = kernels.cross_blocks(Xs_t, m.data.X, kernels.components(h, True), diagonal_only=True).numpy()  # (D, B, N)
     for b in range(6):
         Ksf = Ksu[b] @ Kuu_inv @ Kfu.T  # (D, DN): Q_*f
         if inference == "pitc":  # PIC: f_d(x_*) joins block d, where its covariances are exact
@@ -733,9 +710,9 @@ def test_sparse_with_inducing_at_training_inputs_approaches_exact(inference: str
 @pytest.mark.parametrize("inference,Q,ind", [("pitc", 1, False), ("pitc", 2, True), ("fitc", 1, False),
                                              ("fitc", 2, True)])
 def test_sparse_hand_gradient(inference: str, Q: int, ind: bool) -> None:
-    """The hand-derived sparse gradient (``_nll_sparse_w``, the sparse W trick) equals plain
-    autograd through the same whitened Woodbury form's Cholesky factors (``_nll_sparse``, the
-    same jitters held constant) and central finite differences in log space."""
+    """The hand-derived sparse gradient (``sparse_gp.sparse_nll``, the sparse W trick) equals plain
+    autograd through the same whitened Woodbury form's Cholesky factors (``sparse_nll_autograd``,
+    the same jitters held constant) and central finite differences in log space."""
     rng = np.random.default_rng(63 + Q + 2 * ind)
     m, _, X, Y = _sparse_setup(rng, Q=Q, inference=inference)
     h0 = random_hyper(rng, P1, Q=Q, gg=True, ind=ind, lo=0.6, hi=2.0)
@@ -744,14 +721,14 @@ def test_sparse_hand_gradient(inference: str, Q: int, ind: bool) -> None:
                 for f in FIELDS if (v := getattr(hh, f)) is not None}
 
     h = _leaf_hyper(h0)
-    nll = m._nll_sparse_w(h, m.Z)
+    nll = m.inference.nll(h, need_grad=True)
     g_hand = grads(h)
     ha = _leaf_hyper(h0)
-    nll_a = m._nll_sparse(ha, m.Z)
+    nll_a = sparse_nll_autograd(m, ha)
     nll_a.backward()
     g_auto = grads(ha)
     assert nll == pytest.approx(float(nll_a.detach()), rel=1e-11)
-    assert m._nll_sparse_w(h0, m.Z, need_grad=False) == pytest.approx(nll, rel=1e-12)
+    assert m.inference.nll(h0) == pytest.approx(nll, rel=1e-12)
     for f in g_auto:
         scale = max(np.abs(g_auto[f]).max(), 1.0)
         np.testing.assert_allclose(g_hand[f], g_auto[f], rtol=0, atol=1e-7 * scale, err_msg=f)
@@ -764,7 +741,7 @@ def test_sparse_hand_gradient(inference: str, Q: int, ind: bool) -> None:
             for sgn in (+1, -1):
                 w = flat.clone()
                 w[i] = w[i] + sgn * eps if f == "S" else w[i] * math.exp(sgn * eps)
-                vals.append(m._nll_sparse_w(Hyper(**{**base, f: w.reshape(v.shape)}), m.Z, need_grad=False))
+                vals.append(m.inference.nll(Hyper(**{**base, f: w.reshape(v.shape)})))
             fd = (vals[0] - vals[1]) / (2 * eps)
             an = g_hand[f].reshape(-1)[i] * (1.0 if f == "S" else float(flat[i]))  # log space
             assert fd == pytest.approx(an, rel=1e-5, abs=1e-6 * max(1.0, np.abs(g_hand[f]).max())), (f, int(i))
@@ -772,15 +749,15 @@ def test_sparse_hand_gradient(inference: str, Q: int, ind: bool) -> None:
 
 @pytest.mark.parametrize("gg,ind,Q", [(False, False, 1), (True, False, 1), (False, True, 2)])
 def test_independent_stage_objective_matches_uncoupled_exact(gg: bool, ind: bool, Q: int) -> None:
-    """Sparse stage 1 (``_nll_independent_w``: one GP per output, hand-contracted W trick) equals
+    """Sparse stage 1 (``sparse_gp.independent_nll``: one GP per output, hand-contracted W trick) equals
     the uncoupled exact NLL and its W-trick gradient (autograd through the kernel)."""
     rng = np.random.default_rng(64 + Q + 2 * gg + 4 * ind)
     X, Y = random_data(rng, 40, P1)
     h0 = random_hyper(rng, P1, Q=Q, gg=gg, ind=ind)
     m = fixed_model(X, Y, h0, coupled=False)
     he, hw = _leaf_hyper(h0), _leaf_hyper(h0)
-    nll_e = m._nll_exact(he, False, need_grad=True)
-    nll_w = m._nll_independent_w(hw, m.X, m.Y)
+    nll_e = exact_nll(m.data, he, False, need_grad=True)
+    nll_w = sparse_gp.independent_nll(hw, m.data.X, m.data.Y)
     assert nll_w == pytest.approx(nll_e, rel=1e-12)
     ge, gw = _grads(he), _grads(hw)
     for f in ge:
@@ -788,28 +765,30 @@ def test_independent_stage_objective_matches_uncoupled_exact(gg: bool, ind: bool
 
 
 @pytest.mark.parametrize("inference", ["pitc", "fitc"])
-def test_sparse_training_smoke(inference: str) -> None:
+def test_sparse_training_smoke(inference: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """A short sparse fit (M = 15) lowers the NLL from the median-heuristic start; PITC first fits
-    the independent GPs (stage 1) on every other row when the rows exceed ``_sparse_stage1_rows``,
+    the independent GPs (stage 1) on every other row when the rows exceed ``PITCInference.stage1_rows``,
     and the reported NLL is the training objective's."""
     rng = np.random.default_rng(81)
     X, Y = random_data(rng, 60, P1, noise=0.05)
     cfg = MOGPConfig(narx=NARX1, inference=inference, num_inducing=15, max_iter=15, max_iter_independent=15, seed=0)
     m = MOGP(cfg)
-    m._sparse_stage1_rows = 30  # instance attribute: stage 1 on X[::2]
+    monkeypatch.setattr(PITCInference, "stage1_rows", 30)  # stage 1 on X[::2]
     stage1 = []
-    orig = m._nll_independent_w
-    m._nll_independent_w = lambda h, Xs, Ys: (stage1.append(Xs.shape[1]), orig(h, Xs, Ys))[1]
+    orig = sparse_gp.independent_nll
+    monkeypatch.setattr(sparse_gp, "independent_nll",
+                        lambda h, Xs, Ys: (stage1.append(Xs.shape[1]), orig(h, Xs, Ys))[1])
     m.fit((X, Y))
     probe = MOGP(cfg)
     probe._set_data(X, Y)
     r = np.random.default_rng(0)
-    Z = probe._inducing(r)
-    nll0 = probe._nll_sparse_w(probe.initial_hyper(r), Z, need_grad=False)
-    assert torch.equal(Z, m.Z)
+    probe.inference.prepare(r)
+    Z = probe.inference.Z
+    nll0 = probe.inference.nll(probe.initial_hyper(r))
+    assert torch.equal(Z, m.inference.Z)
     nll = m.nll()
     assert np.isfinite(nll) and nll < nll0 - 1.0
-    assert nll == pytest.approx(float(m._nll_sparse(m.hyper, m.Z).detach()), rel=1e-10)
+    assert nll == pytest.approx(float(sparse_nll_autograd(m, m.hyper).detach()), rel=1e-10)
     if inference == "pitc":
         assert len(stage1) > 3 and set(stage1) == {30}
         assert len(m.history) > len(stage1)
@@ -867,10 +846,10 @@ def test_training_decreases_nll_and_finds_negative_coupling() -> None:
     probe = MOGP(cfg)
     probe._set_data(X, Y)
     h0 = probe.initial_hyper(np.random.default_rng(0))
-    nll0 = probe._nll_exact(h0, True, need_grad=False)
+    nll0 = exact_nll(probe.data, h0, True)
     nll_fit = m.nll()
     assert np.isfinite(nll_fit) and nll_fit < nll0 - 1.0
-    assert nll_fit == pytest.approx(m._nll_exact(m.hyper, True, need_grad=False), rel=1e-12)
+    assert nll_fit == pytest.approx(exact_nll(m.data, m.hyper, True), rel=1e-12)
     assert len(m.history) > 5
     S = m.hyper.S[0].numpy()
     assert S[0] * S[1] < 0

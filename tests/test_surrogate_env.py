@@ -29,6 +29,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from gp_oracles import block_code  # noqa: E402  (tests/ is on sys.path: the engine's reference, the block code)
 from test_rnn import tiny_config  # noqa: E402  (tests/ is on sys.path: fast network configurations)
 
 import surrogates  # noqa: E402,F401  (registers Remus100Surrogate-v0)
@@ -432,12 +433,9 @@ def _engine_vs_blocks(m: MOGP, X: np.ndarray) -> None:
     assert len(X) >= exact_predictor.SOLVE_ROWS
     for rows in (X[:3], X):
         with_engine = (m.predict(rows), m.predict_mean(rows), m.mean_jacobian(rows))
-        assert isinstance(m._engine, ExactPredictor)
-        m._use_engine = False
-        try:
+        assert isinstance(m.inference.engine, ExactPredictor)
+        with block_code(m):
             blocks = (m.predict(rows), m.predict_mean(rows), m.mean_jacobian(rows))
-        finally:
-            del m._use_engine
         for key, value in blocks[0].items():
             scale = float(value.abs().max())
             torch.testing.assert_close(with_engine[0][key], value, rtol=0, atol=1e-10 * max(scale, 1e-3))
@@ -456,7 +454,7 @@ def test_exact_engine_matches_block_code(models, record) -> None:
         cfg = MOGPConfig(Q=Q, coupled=coupled, independent_term=True)
         g = MOGP(cfg)
         g.scaler = m.scaler
-        g._set_data(m.X_full.numpy(), m.Y.numpy())
+        g._set_data(m.data.X_full.numpy(), m.data.Y.numpy())
         rng = np.random.default_rng(Q)
         g.hyper = Hyper(h.ell.repeat(Q, 1, 1) * torch.as_tensor(rng.uniform(0.8, 1.2, (Q, 6, 27))),
                         torch.as_tensor(rng.normal(size=(Q, 6))), h.noise, None, h.noise * 10,
@@ -466,7 +464,7 @@ def test_exact_engine_matches_block_code(models, record) -> None:
     own = MOGP(MOGPConfig(narx=NARXConfig(layout="own"), restarts=1, max_iter=2, max_iter_independent=2))
     own.fit([models["train"]])
     own.predict(X[:3])
-    assert own._exact_engine() is None and own._engine is None  # the "own" layout: block code only
+    assert own.inference.engine is None  # the "own" layout: block code only
 
 
 def test_pose_kinematics_follow_the_simulator(record) -> None:

@@ -1,0 +1,146 @@
+"""Reference implementations ("oracles") the MOGP tests compare the production code with.
+
+Nothing in the package uses them; they are the textbook routes that the fast code replaces:
+
+- :func:`exact_nll_autograd`: the exact NLL with autograd through ``torch.linalg.cholesky``, the
+  reference of the W-trick gradient of :func:`surrogates.exact_gp.exact_nll`
+  (``docs/mogp-math.md`` sections 5.6, 12.5);
+- :func:`sparse_nll_autograd`: the PITC / FITC NLL in the whitened Woodbury form with plain
+  autograd through its Cholesky factors, the reference of the hand-derived gradient of
+  :func:`surrogates.sparse_gp.sparse_nll` (section 8.2);
+- :func:`block_code` / :func:`use_block_code`: an exact ``"all"``-layout model predicting through
+  the general block code of :class:`~surrogates.exact_gp.ExactInference` instead of the cached
+  engine of :mod:`surrogates.exact_predictor` (which it is tested against), and
+  :func:`block_code_mean`, that mean with autograd.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from typing import Iterator
+
+import torch
+
+from surrogates import kernels, sparse_gp
+from surrogates.exact_gp import ExactInference
+from surrogates.exact_predictor import ExactPredictor
+from surrogates.kernels import Hyper
+from surrogates.linalg import robust_cholesky
+from surrogates.mogp import MOGP
+from surrogates.narx import N_OUT
+
+LOG_2PI = math.log(2.0 * math.pi)
+
+
+# ----------------------------------------------------------------------------- likelihoods
+def exact_nll_autograd(m: MOGP, h: Hyper, coupled: bool, live_jitter: bool = False) -> torch.Tensor:
+    """NLL by the textbook route, autograd through torch.linalg.cholesky. The model adds a relative
+    jitter 1e-8 mean(diag K_y) (per output when uncoupled): held constant (as the W trick does) or,
+    with ``live_jitter``, differentiated too (what finite differences of the NLL value see)."""
+    X, y = m.data.X, m.data.y
+    comps = kernels.components(h, coupled)
+    K = kernels.assemble(kernels.cross_blocks(X, X, comps))
+    Ky = K + torch.diag(h.noise.repeat_interleave(X.shape[1]))
+    N = X.shape[1]
+    diag = Ky.diagonal()
+    if coupled:
+        jit = (1e-8 * diag.mean()).expand(diag.shape[0])
+    else:
+        jit = torch.cat([(1e-8 * diag[d * N:(d + 1) * N].mean()).expand(N) for d in range(N_OUT)])
+    Ky = Ky + torch.diag(jit if live_jitter else jit.detach())
+    L = torch.linalg.cholesky(Ky)
+    alpha = torch.cholesky_solve(y[:, None], L)[:, 0]
+    return 0.5 * y @ alpha + torch.log(L.diagonal()).sum() + 0.5 * y.numel() * LOG_2PI
+
+
+def differentiable_cholesky(K: torch.Tensor, name: str) -> torch.Tensor:
+    """chol(K + jitter I) with the jitter found by :func:`~surrogates.linalg.robust_cholesky`;
+    differentiable (plain torch Cholesky) when ``K`` requires grad."""
+    L, jitter = robust_cholesky(K.detach().clone(), name=name)
+    if not K.requires_grad:
+        return L
+    return torch.linalg.cholesky(K + jitter * torch.eye(K.shape[-1], dtype=K.dtype))
+
+
+def sparse_nll_autograd(m: MOGP, h: Hyper) -> torch.Tensor:
+    """PITC/FITC negative log marginal likelihood (Woodbury form, section 8.2) of a sparse model
+    at ``h``, plain autograd (the jitters held constant).
+
+    Sigma' = Lambda = bd(K_ff - Q_ff) + Sigma (PITC: the output blocks, FITC: the diagonal),
+    V = L_uu^-1 K_uf and B = I + V Sigma'^-1 V^T (= L_uu^-1 A L_uu^-T):
+    log|K~| = log|Sigma'| + log|B| and y^T K~^-1 y = y^T Sigma'^-1 y - |L_B^-1 V Sigma'^-1 y|^2.
+    """
+    inference = m.inference
+    assert isinstance(inference, sparse_gp.SparseInference) and inference.Z is not None
+    data, Z, pitc = inference.data, inference.Z, inference.pitc
+    D, N, y = N_OUT, data.N, data.y
+    Kff_d, Kfu, Kuu = sparse_gp.sparse_blocks(data.X, h, Z, with_kff=pitc)
+    Lj, jit = robust_cholesky(Kuu.detach().clone(), name="K_uu")
+    Kuu = Kuu + jit * torch.eye(Kuu.shape[0], dtype=Kuu.dtype)  # the matrix factorised
+    Luu = torch.linalg.cholesky(Kuu) if Kuu.requires_grad else Lj
+    V = torch.linalg.solve_triangular(Luu, Kfu.T, upper=False)  # (QM, DN): Q_ff = V^T V
+    noise = h.noise.repeat_interleave(N)
+    if not pitc:
+        kss = kernels.prior_cov(kernels.components(h, coupled=True)).diagonal().repeat_interleave(N)
+        lam = (kss - (V * V).sum(0)).clamp_min(0.0) + noise
+        logdet = torch.log(lam).sum()
+
+        def solve(B: torch.Tensor) -> torch.Tensor:
+            return B / (lam if B.ndim == 1 else lam[:, None])
+    else:
+        assert Kff_d is not None
+        Vd = V.reshape(V.shape[0], D, N)
+        Ls, logdet = [], 0.0
+        for d in range(D):
+            Sd = Kff_d[d] - Vd[:, d].T @ Vd[:, d] + h.noise[d] * torch.eye(N, dtype=Kff_d.dtype)
+            Ld = differentiable_cholesky(Sd, f"Sigma'[{d}]")
+            Ls.append(Ld)
+            logdet = logdet + 2.0 * torch.log(Ld.diagonal()).sum()
+
+        def solve(B: torch.Tensor) -> torch.Tensor:
+            B2 = B.reshape(D, N, -1)
+            return torch.cat([torch.cholesky_solve(B2[d], Ls[d]) for d in range(D)]).reshape(B.shape)
+    Sy = solve(y)
+    B = V @ solve(V.T) + torch.eye(V.shape[0], dtype=V.dtype)
+    LB = differentiable_cholesky(B, "B")
+    c = torch.linalg.solve_triangular(LB, (V @ Sy)[:, None], upper=False)
+    logdet = logdet + 2.0 * torch.log(LB.diagonal()).sum()
+    return 0.5 * y.numel() * LOG_2PI + 0.5 * (logdet + y @ Sy - c.square().sum())
+
+
+# ----------------------------------------------------------------------------- block code
+class BlockCodeExact(ExactInference):
+    """Exact inference that never builds the engine: every prediction runs the general block code."""
+
+    def prediction_engine(self) -> "ExactPredictor | None":
+        return None
+
+
+def use_block_code(model: MOGP) -> MOGP:
+    """Make an exact model predict through the general block code from now on (its factors
+    shared, not recomputed); returns the model."""
+    inference = model.inference
+    assert isinstance(inference, ExactInference), "the block code is exact inference's"
+    ref = BlockCodeExact(inference.data, inference.coupled)
+    ref.factors = inference.factors
+    model.inference = ref
+    return model
+
+
+@contextlib.contextmanager
+def block_code(model: MOGP) -> Iterator[MOGP]:
+    """Context: ``model`` predicts through the general block code (see :func:`use_block_code`)."""
+    inference = model.inference
+    try:
+        yield use_block_code(model)
+    finally:
+        model.inference = inference
+
+
+def block_code_mean(m: MOGP, x: torch.Tensor) -> torch.Tensor:
+    """The predictive mean through the general block code, with autograd (the exact engine of
+    :mod:`surrogates.exact_predictor`, and ``MOGP.predict_mean``, run without it)."""
+    with block_code(m):
+        assert m.inference is not None and m.data is not None
+        return m.inference.predict_mean(m.data.inputs(x))
