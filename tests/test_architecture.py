@@ -114,7 +114,7 @@ def test_every_document_reference_is_inside_the_repository() -> None:
             if pattern.search(line):
                 hits.append(f"{f}:{i}")
     assert not hits, hits
-    # the project's own pages (docs/NAME.md); docs/guide/... and the like are other projects' docs
+    # the project's own pages, docs/<page>.md; deeper paths (docs/guide/...) are other projects' docs
     cited = {m for f in files if f.endswith((".py", ".md"))
              for m in re.findall(r"(?<![\w/.])docs/[A-Za-z0-9_-]+\.md", (ROOT / f).read_text(errors="replace"))}
     missing = sorted(c for c in cited if not (ROOT / c).is_file())
