@@ -104,11 +104,12 @@ def test_no_module_probes_a_model_outside_the_registry() -> None:
 
 def test_every_document_reference_is_inside_the_repository() -> None:
     files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
-    pattern = re.compile(r"reference/[A-Za-z0-9_-]+\.md|DESIGN\.md")
+    # written in two pieces so that this file does not match the pattern it looks for
+    pattern = re.compile(r"refer" r"ence/[A-Za-z0-9_-]+\.md|DES" r"IGN\.md")
     hits = []
     for f in files:
         path = ROOT / f
-        if path.suffix in {".png", ".npz", ".pt"} or f == "tests/test_architecture.py" or not path.is_file():
+        if path.suffix in {".png", ".npz", ".pt"} or not path.is_file():
             continue
         for i, line in enumerate(path.read_text(errors="replace").splitlines(), 1):
             if pattern.search(line):
