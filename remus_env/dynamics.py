@@ -35,6 +35,7 @@ import math
 import numba
 import numpy as np
 
+from . import state as st  # named state indices (the force code below uses X, Y, Z, K, M, N for forces)
 from .params import Remus100Params, thruster_coefficients
 
 #: LLVM fast-math flags for the kernels: reassociation and contraction (FMA), but no
@@ -187,10 +188,10 @@ def derivative(s, cmd, c, Minv, Vc, T, out):
     :param Vc: constant ocean current in NED (3,)
     :param T: actuator time constants (3,); 0 means instantaneous (actuator = command)
     """
-    u, v, w, p, q, r = s[0], s[1], s[2], s[3], s[4], s[5]
-    sphi, cphi = sincos(s[9])
-    sth, cth = sincos(s[10])
-    spsi, cpsi = sincos(s[11])
+    u, v, w, p, q, r = s[st.U], s[st.V], s[st.W], s[st.P], s[st.Q], s[st.R]
+    sphi, cphi = sincos(s[st.PHI])
+    sth, cth = sincos(s[st.THETA])
+    spsi, cpsi = sincos(s[st.PSI])
     # actuators: first-order lag towards the command, or the command itself
     n = s[12] if T[0] > 0.0 else cmd[0]
     dr = s[13] if T[1] > 0.0 else cmd[1]
@@ -209,12 +210,12 @@ def derivative(s, cmd, c, Minv, Vc, T, out):
             acc += Minv[i, j] * F[j]
         out[i] = acc
     eta_dot = kinematics(u, v, w, p, q, r, sphi, cphi, sth, cth, spsi, cpsi)
-    out[6] = eta_dot[0] + Vc[0]
-    out[7] = eta_dot[1] + Vc[1]
-    out[8] = eta_dot[2] + Vc[2]
-    out[9] = eta_dot[3]
-    out[10] = eta_dot[4]
-    out[11] = eta_dot[5]
+    out[st.X] = eta_dot[0] + Vc[0]  # eta_dot = J(eta) nu_r + [V_c, 0] (current on the position only)
+    out[st.Y] = eta_dot[1] + Vc[1]
+    out[st.Z] = eta_dot[2] + Vc[2]
+    out[st.PHI] = eta_dot[3]
+    out[st.THETA] = eta_dot[4]
+    out[st.PSI] = eta_dot[5]
     for k in range(3):
         out[12 + k] = (cmd[k] - s[12 + k]) / T[k] if T[k] > 0.0 else 0.0
 
