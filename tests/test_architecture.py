@@ -45,7 +45,9 @@ def imports_of(name: str, path: Path, known: set[str]) -> set[str]:
                 stem = ".".join(base[: len(base) - node.level + 1] + ([node.module] if node.module else []))
             else:
                 stem = node.module or ""
-            targets = [stem] + [f"{stem}.{a.name}" for a in node.names]
+            subs = [f"{stem}.{a.name}" for a in node.names]
+            # `from pkg import submodule` imports the submodule; `from pkg import name` the package
+            targets = subs + ([stem] if not all(t in known for t in subs) else [])
         for t in targets:
             while t and t not in known:  # `from pkg import submodule` or an attribute of a module
                 t = t.rpartition(".")[0]
