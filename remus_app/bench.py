@@ -19,9 +19,10 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
-from remus_env.files import atomic_write, machine_info
+from remus_env.files import machine_info
 
-from .requires import UsageError, require_torch
+from .jsonio import write_json
+from .requires import UsageError, check_out_dir, require_torch
 
 BENCHMARKS = {
     "env": "bench_env.py",
@@ -54,20 +55,15 @@ def check_bench(out: "str | os.PathLike[str]", only: "Sequence[str] | None" = No
     benchmarks of :data:`WITHOUT_TORCH` are asked for) and an output folder it can write;
     returns the benchmarks folder.
 
+    :param out: the output folder (created if missing, and test-written:
+        :func:`~remus_app.requires.check_out_dir`)
+    :param only: the benchmarks asked for (default all)
     :raises UsageError: one of them is missing
     """
     folder = benchmarks_dir()
     if not set(only or BENCHMARKS) <= WITHOUT_TORCH:
         require_torch("remus bench")
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"remus bench: --out {out} exists and is not a folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise UsageError(f"remus bench: cannot create --out {out}: {e.strerror or e}") from None
-    if not os.access(out, os.W_OK):
-        raise UsageError(f"remus bench: --out {out} is not writable")
+    check_out_dir(out, "remus bench")
     return folder
 
 
@@ -84,7 +80,7 @@ def run_benchmarks(out: "str | os.PathLike[str]", quick: bool = False, only: "Se
     names = list(only or BENCHMARKS)
     unknown = [n for n in names if n not in BENCHMARKS]
     if unknown:
-        raise SystemExit(f"remus bench: unknown benchmark(s) {unknown}; choose from {list(BENCHMARKS)}")
+        raise UsageError(f"remus bench: unknown benchmark(s) {unknown}; choose from {list(BENCHMARKS)}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     folder = benchmarks_dir()
@@ -116,8 +112,8 @@ def run_benchmarks(out: "str | os.PathLike[str]", quick: bool = False, only: "Se
 
 
 def _write_doc(path: Path, doc: dict[str, Any]) -> None:
-    data = (json.dumps(doc, indent=2) + "\n").encode()
-    atomic_write(path, lambda f: f.write(data))
+    """Write ``bench.json`` (strict JSON: a benchmark's NaN or inf becomes null)."""
+    write_json(path, doc)
 
 
 def _last_json(stdout: str) -> dict[str, Any]:

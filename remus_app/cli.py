@@ -10,7 +10,15 @@
     remus reproduce --out DIR [--quick] [--jobs N] [--resume]
     remus bench --out DIR [--quick]
 
-Each sub-command explains itself with ``--help``. Importing this module imports neither torch
+Each sub-command explains itself with ``--help``. Every user error (a bad option value, a missing
+or corrupt file, an output folder that cannot be written, a model that cannot do what is asked)
+is one line on stderr, ``remus <command>: <message>``, and exit status 2, never a traceback:
+argparse's errors through :class:`~remus_app.argtypes.RemusArgumentParser`, the rest as
+:class:`~remus_app.requires.UsageError`, which :func:`main` prints. The library's documented
+errors (:class:`remus_env.dataset.DatasetError`, :class:`surrogates.persistence.ModelFileError`,
+the ``ValueError`` of a bad argument) are turned into that line around the calls that raise
+them, and only there: anything else is a bug and shows its traceback. ``--out`` is checked
+(created, written to) before any work. Importing this module imports neither torch
 nor :mod:`surrogates`: ``remus --help`` is instant and ``remus collect`` runs in a base install.
 The commands that learn import torch when they run; without it they print one line, how to
 install it (:mod:`remus_app.requires`), and exit with status 2. The model kinds (``--model``)
@@ -26,8 +34,10 @@ from typing import Any, Callable, Iterator, Sequence
 
 from remus_env import __version__
 
+from . import argtypes
+from .argtypes import RemusArgumentParser
 from .collect_cli import add_collect_parser
-from .requires import UsageError, require_torch
+from .requires import UsageError, check_out_dir, reported, require_torch
 
 
 class _LazyChoices:
@@ -63,7 +73,9 @@ def _propagation_names() -> Sequence[str]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    """The ``remus`` parser with its five sub-commands (every parser a
+    :class:`~remus_app.argtypes.RemusArgumentParser`)."""
+    parser = RemusArgumentParser(
         prog="remus",
         description="REMUS 100 simulator, identification datasets and learned surrogates.",
     )
@@ -81,7 +93,11 @@ def build_parser() -> argparse.ArgumentParser:
 TRAIN_SETTINGS = {"restarts": "--restarts", "max_iter": "--max-iter", "num_inducing": "--inducing", "epochs": "--epochs"}
 
 
-def add_train_parser(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
+def add_train_parser(sub: "argparse._SubParsersAction[RemusArgumentParser]") -> None:
+    """Add ``remus train`` to the sub-parsers of ``remus``.
+
+    :param sub: what ``add_subparsers`` returned
+    """
     p = sub.add_parser("train", help="train a surrogate on the training split of datasets (needs torch)",
                        description="Fit a model on the first part (--split) of each dataset and write a "
                                    "model directory (model.json + tensors.pt) that load() and the "
@@ -90,24 +106,30 @@ def add_train_parser(sub: "argparse._SubParsersAction[argparse.ArgumentParser]")
                    help="model kind: %(choices)s")
     p.add_argument("--data", required=True, nargs="+", help="dataset files (.npz or .json)")
     p.add_argument("--out", required=True, help="model directory to write")
-    p.add_argument("--split", type=float, default=0.5, help="training fraction of each record (default 0.5)")
+    p.add_argument("--split", type=argtypes.fraction, default=0.5,
+                   help="training fraction of each record, in (0, 1) (default 0.5)")
     p.add_argument("--layout", choices=("all", "own"), default="all", help="NARX regressors (default all)")
-    p.add_argument("--lags", type=int, default=3, help="output and input lags (default 3)")
+    p.add_argument("--lags", type=argtypes.positive_int, default=3, help="output and input lags, >= 1 (default 3)")
     p.add_argument("--target", choices=("absolute", "delta"), default="absolute",
                    help="next-step velocities (default, the paper) or their increments v_k - v_{k-1}")
-    p.add_argument("--restarts", type=int, default=None,
+    p.add_argument("--restarts", type=argtypes.positive_int, default=None,
                    help="training starts: the GP's uncoupled stage, the networks' seeded trainings (default: the model's)")
-    p.add_argument("--max-iter", type=int, default=None,
+    p.add_argument("--max-iter", type=argtypes.positive_int, default=None,
                    help="L-BFGS-B iterations of the GP's coupled/sparse stage (default: the model's, 40)")
-    p.add_argument("--inducing", dest="num_inducing", type=int, default=None,
+    p.add_argument("--inducing", dest="num_inducing", type=argtypes.positive_int, default=None,
                    help="inducing points of the sparse GPs (default: the model's, 200)")
-    p.add_argument("--epochs", type=int, default=None, help="training epochs of the networks (default: the model's)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--epochs", type=argtypes.positive_int, default=None,
+                   help="training epochs of the networks (default: the model's)")
+    p.add_argument("--seed", type=argtypes.seed, default=0, help="training seed (default 0)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=run_train)
 
 
-def add_evaluate_parser(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
+def add_evaluate_parser(sub: "argparse._SubParsersAction[RemusArgumentParser]") -> None:
+    """Add ``remus evaluate`` to the sub-parsers of ``remus``.
+
+    :param sub: what ``add_subparsers`` returned
+    """
     p = sub.add_parser("evaluate", help="free-run a trained model over a dataset and write metrics + figures (needs torch)",
                        description="Simulate the model free-run over the whole record (true commands, its "
                                    "own outputs fed back) and write OUT/metrics.json and +/-2 sigma figures.")
@@ -116,41 +138,56 @@ def add_evaluate_parser(sub: "argparse._SubParsersAction[argparse.ArgumentParser
     p.add_argument("--propagation", default="naive", metavar="PROPAGATION",
                    choices=_LazyChoices("remus evaluate", _propagation_names),
                    help="uncertainty propagation: %(choices)s (default naive)")
-    p.add_argument("--particles", type=int, default=100, help="Monte Carlo particles (default 100)")
+    p.add_argument("--particles", type=argtypes.particles, default=100, help="Monte Carlo particles, >= 2 (default 100)")
     p.add_argument("--split", choices=("validation", "all"), default="validation",
                    help="samples the headline metrics cover (default: the validation part)")
-    p.add_argument("--train-fraction", type=float, default=0.5)
-    p.add_argument("--out", required=True)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--train-fraction", type=argtypes.fraction, default=0.5,
+                   help="the model's training part of the record, in (0, 1) (default 0.5)")
+    p.add_argument("--out", required=True, help="output folder (created if missing)")
+    p.add_argument("--seed", type=argtypes.seed, default=0, help="Monte Carlo seed (default 0)")
     p.set_defaults(func=run_evaluate)
 
 
-def _load_datasets(paths: Sequence[str]) -> list[Any]:
+def _load_datasets(paths: Sequence[str], who: str) -> list[Any]:
+    """The datasets at ``paths``; a :class:`~remus_env.dataset.DatasetError` (missing, corrupt,
+    foreign file) is ``who``'s one-line :class:`UsageError`.
+
+    :param paths: dataset files (.npz or .json)
+    :param who: the command
+    """
     from remus_env.dataset import DatasetError, load_dataset
 
-    try:
+    with reported(who, DatasetError):
         return [load_dataset(p) for p in paths]
-    except DatasetError as e:
-        raise SystemExit(f"remus: {e}") from None
 
 
 def train_settings(kind: Any, args: argparse.Namespace) -> dict[str, Any]:
     """The registry settings of ``kind`` that the ``remus train`` options give (options left at
-    their default are the model's own); an option the kind has no setting for is an error."""
+    their default are the model's own); an option the kind has no setting for is an error.
+
+    :param kind: the registry entry (:class:`surrogates.registry.ModelKind`)
+    :param args: the parsed ``remus train`` options
+    :raises UsageError: an option that does not apply to ``kind``
+    """
     settings: dict[str, Any] = {}
     for key, option in TRAIN_SETTINGS.items():
         value = getattr(args, key)  # the option's dest is the setting's name
         if value is None:
             continue
         if key not in kind.settings:
-            raise SystemExit(f"remus train: {option} does not apply to {kind.name} "
+            raise UsageError(f"remus train: {option} does not apply to {kind.name} "
                              f"(its options: {', '.join(TRAIN_SETTINGS[k] for k in TRAIN_SETTINGS if k in kind.settings)})")
         settings[key] = value
     return settings
 
 
 def run_train(args: argparse.Namespace) -> int:
-    require_torch("remus train")
+    """``remus train``: check everything (options, data, ``--out``), fit, save.
+
+    :param args: the parsed options
+    """
+    who = "remus train"
+    require_torch(who)
     import time
 
     from remus_env.dataset import split_dataset
@@ -159,10 +196,12 @@ def run_train(args: argparse.Namespace) -> int:
 
     kind = registry.get(args.model)
     settings = train_settings(kind, args)
-    datasets = _load_datasets(args.data)
-    train = [split_dataset(d, args.split)[0] for d in datasets]
-    narx = NARXConfig(output_lags=args.lags, input_lags=args.lags, layout=args.layout, target=args.target)
-    model = registry.make(kind.name, narx, args.seed, settings)
+    datasets = _load_datasets(args.data, who)
+    with reported(who, ValueError):  # a split leaving too little data, a bad NARX or budget setting
+        train = [split_dataset(d, args.split)[0] for d in datasets]
+        narx = NARXConfig(output_lags=args.lags, input_lags=args.lags, layout=args.layout, target=args.target)
+        model = registry.make(kind.name, narx, args.seed, settings)
+    check_out_dir(args.out, who)
     if kind.family == "gp":  # the callback counts likelihood evaluations of both stages
         c = model.config
         total, unit = c.max_iter + (c.restarts * c.max_iter_independent if c.inference == "exact" else 0), "eval"
@@ -182,9 +221,8 @@ def run_train(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     try:
-        model.fit(train, callback=progress)
-    except ValueError as e:
-        raise SystemExit(f"remus train: {e}") from None
+        with reported(who, ValueError):  # data the model cannot use (too short, not finite, ...)
+            model.fit(train, callback=progress)
     finally:
         if bar is not None:
             bar.close()
@@ -198,39 +236,57 @@ def run_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_evaluate(args: argparse.Namespace) -> int:
-    require_torch("remus evaluate")
-    import json
-    from pathlib import Path
+def check_propagation(kind: Any, propagation: str) -> None:
+    """Refuse a propagation the model's kind does not offer (the registry says which), before
+    any run: Monte Carlo and Taylor need a predictive variance, Taylor an analytic Jacobian.
 
-    from remus_env.files import atomic_write
+    :param kind: the registry entry of the loaded model
+    :param propagation: ``naive``, ``mc`` or ``taylor``
+    :raises UsageError: the kind does not offer it
+    """
+    if propagation != "naive" and not kind.has_variance:
+        raise UsageError(f"remus evaluate: --propagation {propagation} needs a model with a predictive variance; "
+                         f"{kind.name} ({kind.family}) offers only naive")
+    if propagation == "taylor" and not kind.taylor:
+        raise UsageError(f"remus evaluate: --propagation taylor needs an analytic mean Jacobian; {kind.name} "
+                         "offers naive and mc")
+
+
+def run_evaluate(args: argparse.Namespace) -> int:
+    """``remus evaluate``: check everything (model, data, propagation, ``--out``), free-run,
+    write ``metrics.json`` (strict JSON: a diverged run's metrics are null) and the figures.
+
+    :param args: the parsed options
+    """
+    who = "remus evaluate"
+    require_torch(who)
     from surrogates.metrics import evaluate
+    from surrogates.narx import check_dataset
     from surrogates.persistence import ModelFileError
     from surrogates.plots import plot_freerun, plot_one_step
     from surrogates.registry import kind_of, load
     from surrogates.simulate import simulate
 
-    try:
+    from .jsonio import write_json
+
+    with reported(who, ModelFileError):
         model = load(args.model)
-    except ModelFileError as e:
-        raise SystemExit(f"remus evaluate: {e}") from None
     kind = kind_of(model)
-    (ds,) = _load_datasets([args.data])
-    try:
+    (ds,) = _load_datasets([args.data], who)
+    check_propagation(kind, args.propagation)
+    with reported(who, ValueError):  # a record too short for the model's lags, or not finite
+        check_dataset(ds, model.narx)
+    out = check_out_dir(args.out, who)
+    with reported(who, ValueError):  # what simulate and evaluate refuse about this record
         run = simulate(model, ds, args.propagation, particles=args.particles, seed=args.seed)
-    except ValueError as e:  # a propagation the kind does not have, a record that does not fit
-        raise SystemExit(f"remus evaluate: {e}") from None
-    result = evaluate(run, args.split, args.train_fraction)
-    result_all = evaluate(run, "all", args.train_fraction)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+        result = evaluate(run, args.split, args.train_fraction)
+        result_all = evaluate(run, "all", args.train_fraction)
     doc = {"model": kind.name, "propagation": args.propagation, "dataset": ds.name, **result,
            "whole_record": {k: result_all[k] for k in ("metrics", "physical", "range")}}
     if kind.leave_one_out:
         doc["press_loo"] = {"per_output": dict(zip(("u", "v", "w", "p", "q", "r"), map(float, model.press_loo()))),
                             "note": "leave-one-time-step-out on the training rows, normalised units"}
-    text = json.dumps(doc, indent=2, allow_nan=True) + "\n"
-    atomic_write(out / "metrics.json", lambda f: f.write(text.encode()))
+    write_json(out / "metrics.json", doc)
     title = f"{kind.name} on {ds.name}: free run, {args.propagation} propagation"
     plot_freerun(run, out / f"freerun_{args.propagation}.png", title, args.train_fraction)
     if kind.has_variance:
@@ -243,7 +299,11 @@ def run_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_reproduce_parser(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
+def add_reproduce_parser(sub: "argparse._SubParsersAction[RemusArgumentParser]") -> None:
+    """Add ``remus reproduce`` to the sub-parsers of ``remus``.
+
+    :param sub: what ``add_subparsers`` returned
+    """
     p = sub.add_parser(
         "reproduce", help="re-run the seed paper's study end to end (tables, figures, sensitivity; needs torch)",
         description="Collect the paper's 8 experiments, train MOGP, independent GP, RNN1, RNN2 and GRU on the "
@@ -254,11 +314,14 @@ def add_reproduce_parser(sub: "argparse._SubParsersAction[argparse.ArgumentParse
                     "--resume skips them.")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--quick", action="store_true", help="the reduced study (make demo)")
-    p.add_argument("--jobs", type=int, default=1, help="units trained in parallel processes (default 1)")
+    p.add_argument("--jobs", type=argtypes.positive_int, default=1, help="units trained in parallel processes (default 1)")
     p.add_argument("--resume", action="store_true", help="skip units already finished with the same settings")
-    p.add_argument("--threads", type=int, default=None, help="torch threads per job (default: cores / jobs)")
-    p.add_argument("--experiments", type=int, nargs="+", default=None, help="subset of experiments 1..8")
-    p.add_argument("--seeds", type=int, nargs="+", default=None,
+    p.add_argument("--threads", type=argtypes.positive_int, default=None,
+                   help="torch threads per job (default: cores / jobs); part of each unit's fingerprint, so "
+                        "changing it (or --jobs) reruns the units on --resume")
+    p.add_argument("--experiments", type=argtypes.experiment_number, nargs="+", default=None,
+                   help="subset of experiments 1..8")
+    p.add_argument("--seeds", type=argtypes.seed, nargs="+", default=None,
                    help="training seeds of the networks (default 0); the GPs are fitted once")
     p.add_argument("--no-sensitivity", action="store_true", help="skip the training-size study")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -266,25 +329,30 @@ def add_reproduce_parser(sub: "argparse._SubParsersAction[argparse.ArgumentParse
 
 
 def run_reproduce(args: argparse.Namespace) -> int:
-    require_torch("remus reproduce")
+    """``remus reproduce``: check the options and ``--out``, run (or resume) the study.
+
+    :param args: the parsed options
+    """
+    who = "remus reproduce"
+    require_torch(who)
     import dataclasses
 
     from .study import FULL, QUICK, run_study
 
     config = QUICK if args.quick else FULL
     changes: dict[str, Any] = {}
+    for option, values in (("--experiments", args.experiments), ("--seeds", args.seeds)):
+        if values and len(set(values)) < len(values):
+            raise UsageError(f"{who}: {option} lists a value twice: {' '.join(map(str, values))}")
     if args.experiments:
         changes["experiments"] = tuple(args.experiments)
     if args.seeds:
         changes["seeds"] = tuple(args.seeds)
     if args.no_sensitivity:
         changes["sensitivity_seconds"] = ()
-    if args.jobs < 1:
-        raise SystemExit("remus reproduce: --jobs must be >= 1")
-    try:
+    with reported(who, ValueError):  # the study's own checks of its configuration
         config = dataclasses.replace(config, **changes)
-    except ValueError as e:
-        raise SystemExit(f"remus reproduce: {e}") from None
+    check_out_dir(args.out, who)
     results = run_study(config, args.out, jobs=args.jobs, resume=args.resume, progress=not args.quiet,
                         threads=args.threads)
     failed = sum(a["failed_or_diverged"] for a in results["average"].values())
@@ -297,7 +365,11 @@ def run_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_bench_parser(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
+def add_bench_parser(sub: "argparse._SubParsersAction[RemusArgumentParser]") -> None:
+    """Add ``remus bench`` to the sub-parsers of ``remus``.
+
+    :param sub: what ``add_subparsers`` returned
+    """
     from .bench import BENCHMARKS
 
     p = sub.add_parser("bench", help="run every benchmark and write one JSON with machine information "
@@ -313,6 +385,10 @@ def add_bench_parser(sub: "argparse._SubParsersAction[argparse.ArgumentParser]")
 
 
 def run_bench(args: argparse.Namespace) -> int:
+    """``remus bench``: check the checkout, torch and ``--out``, then run the benchmarks.
+
+    :param args: the parsed options
+    """
     from .bench import check_bench, run_benchmarks
 
     check_bench(args.out, args.only)
@@ -324,8 +400,12 @@ def run_bench(args: argparse.Namespace) -> int:
 
 def main(argv: "Sequence[str] | None" = None) -> int:
     """Run ``remus`` with ``argv`` (default ``sys.argv[1:]``); returns the exit status. A
-    :class:`~remus_app.requires.UsageError` (a missing optional dependency, a command that needs
-    a source checkout) is printed as one line on stderr and returns 2."""
+    :class:`~remus_app.requires.UsageError` (any user error: a bad option, a missing optional
+    dependency, a bad input file, an output folder that cannot be written, a command that needs
+    a source checkout) is printed as one line on stderr and returns 2 (its ``exit_status``).
+
+    :param argv: the arguments after ``remus``
+    """
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -334,7 +414,7 @@ def main(argv: "Sequence[str] | None" = None) -> int:
             return 2
         return int(args.func(args) or 0)
     except UsageError as e:
-        print(e, file=sys.stderr)
+        print(" ".join(str(e).split()), file=sys.stderr)
         return e.exit_status
 
 

@@ -12,6 +12,12 @@ units' ``freerun.npz`` files:
 - per unit, under ``runs/<dataset>/<model>_seed<s>/``: ``one_step.png`` (training fit and
   validation, one step ahead, +/-2 sigma; GP models), ``freerun_naive.png`` and, where run,
   ``freerun_taylor.png``.
+
+A ``freerun.npz`` that cannot be read (missing arrays, a truncated or foreign file) is an
+:class:`ArtefactError` naming the file, never a raw numpy or zipfile traceback; units whose
+entry in ``results.json`` is an error are not drawn. :func:`render_report` draws the figures
+and returns the text without writing ``report.md``, so that :func:`remus_app.study.run_study`
+writes ``results.json`` and ``report.md`` together, after everything was read.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+import zipfile
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -28,6 +35,39 @@ from remus_env.files import atomic_write, save_figure
 from surrogates import registry
 
 from .paper_results import PAPER, PAPER_AVERAGE, PAPER_MODELS, paper_value, sample_std
+from .requires import UsageError
+
+#: the arrays of a unit's ``freerun.npz`` that the figures use
+FREERUN_ARRAYS = ("t", "truth", "mean", "var")
+
+
+class ArtefactError(UsageError):
+    """A file the report is drawn from cannot be read; the message names it and the fix (rerun
+    the study with ``--resume``, which reruns a unit whose artefacts changed). One line on the
+    command line, like every :class:`~remus_app.requires.UsageError`."""
+
+
+def load_freerun(path: Path) -> dict[str, np.ndarray]:
+    """The figure arrays (:data:`FREERUN_ARRAYS`) of a unit's ``freerun.npz``.
+
+    :param path: the file
+    :raises ArtefactError: missing, truncated, not an ``.npz``, or lacking an array
+    """
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = [k for k in FREERUN_ARRAYS if k not in z.files]
+            if missing:
+                raise ArtefactError(f"remus reproduce: {path} lacks the arrays {missing}; rerun with --resume")
+            arrays = {k: np.asarray(z[k], dtype=float) for k in FREERUN_ARRAYS}
+    except ArtefactError:
+        raise
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as e:
+        raise ArtefactError(f"remus reproduce: cannot read {path} ({type(e).__name__}: {e}); "
+                            "rerun with --resume") from None
+    n = len(arrays["t"])
+    if any(a.shape[:1] != (n,) for a in arrays.values()):
+        raise ArtefactError(f"remus reproduce: {path} has arrays of different lengths; rerun with --resume")
+    return arrays
 
 
 def title(model: str) -> str:
@@ -242,7 +282,27 @@ Why our numbers differ from the paper's (what is known to differ; see
 
 
 def write_report(results: dict[str, Any], out: "str | os.PathLike[str]") -> Path:
-    """Write ``out/report.md`` and the study figures from ``results``; returns the report path."""
+    """Write ``out/report.md`` and the study figures from ``results``; returns the report path.
+
+    :param results: the ``results.json`` document
+    :param out: the study folder
+    :raises ArtefactError: a ``freerun.npz`` cannot be read (``report.md`` is then not written)
+    """
+    out = Path(out)
+    text = render_report(results, out)
+    path = out / "report.md"
+    atomic_write(path, lambda f: f.write(text.encode()))
+    return path
+
+
+def render_report(results: dict[str, Any], out: "str | os.PathLike[str]") -> str:
+    """Draw the study figures under ``out/figures`` and return the text of ``report.md``
+    (not written: see :func:`write_report`).
+
+    :param results: the ``results.json`` document
+    :param out: the study folder
+    :raises ArtefactError: a ``freerun.npz`` cannot be read
+    """
     out = Path(out)
     figures = write_figures(results, out)
     cfg = results["config"]
@@ -290,28 +350,34 @@ def write_report(results: dict[str, Any], out: "str | os.PathLike[str]") -> Path
             lines += [f"- Experiment {e['id']} ({e['name']}): ![free run]({figures[e['dataset']]})"]
     lines += ["", "Per-model figures (training fit and validation with ±2σ, free runs) are in "
               "`runs/<dataset>/<model>_seed<s>/`.", "", "## Discussion", "", DISCUSSION]
-    path = out / "report.md"
-    text = "\n".join(lines) + "\n"
-    atomic_write(path, lambda f: f.write(text.encode()))
-    return path
+    return "\n".join(lines) + "\n"
 
 
 def write_figures(results: dict[str, Any], out: Path) -> dict[str, str]:
-    """Draw the comparison and sensitivity figures; returns ``{key: relative path}``."""
+    """Draw the comparison and sensitivity figures; returns ``{key: relative path}``. Every
+    ``freerun.npz`` of the comparison figures is read (:func:`load_freerun`) before any is drawn.
+
+    :param results: the ``results.json`` document
+    :param out: the study folder
+    :raises ArtefactError: a ``freerun.npz`` of a unit that ``results`` says finished cannot be read
+    """
     from surrogates.plots import plot_bands
 
     made: dict[str, str] = {}
     units = results["config"].get("units", {})
     seed = results["config"]["seeds"][0]
-    (out / "figures").mkdir(parents=True, exist_ok=True)
+    inputs = []
     for e in results["experiments"]:
         runs = []
-        for m in e["models"]:
+        for m, entry in e["models"].items():
             folder = units.get(f"{e['dataset']}/{m}/seed{seed}")
-            path = out / folder / "freerun.npz" if folder else None
-            if path is not None and path.exists():
-                with np.load(path) as z:
-                    runs.append((m, z["t"], z["truth"], z["mean"], z["var"]))
+            if not folder or entry.get("error"):
+                continue  # not run or failed: the tables say so, the figure leaves it out
+            z = load_freerun(out / folder / "freerun.npz")
+            runs.append((m, z["t"], z["truth"], z["mean"], z["var"]))
+        inputs.append((e, runs))
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    for e, runs in inputs:
         if not runs:
             continue
         t, truth = runs[0][1], runs[0][2]
@@ -360,8 +426,19 @@ def main(argv: "Sequence[str] | None" = None) -> int:
         print("usage: python -m remus_app.report DIR", file=sys.stderr)
         return 2
     out = Path(args[0])
-    results = json.loads((out / "results.json").read_text())
-    print(f"{write_report(results, out)}\n")
+    try:
+        results = json.loads((out / "results.json").read_text())
+        if not isinstance(results, dict):
+            raise ValueError("not a JSON object")
+    except (OSError, ValueError) as e:
+        print(f"python -m remus_app.report: cannot read {out / 'results.json'}: {e}", file=sys.stderr)
+        return 2
+    try:
+        path = write_report(results, out)
+    except ArtefactError as e:
+        print(" ".join(str(e).split()), file=sys.stderr)
+        return 2
+    print(f"{path}\n")
     print(summary_table(results))
     return 0
 

@@ -6,13 +6,22 @@ the ``rl`` extra (stable-baselines3). :func:`require` imports a module or raises
 :class:`MissingDependency`, whose message names the command and the ``pip install`` that fixes
 it; :func:`remus_app.cli.main` prints that one line to stderr and exits with status 2 (no
 traceback). Scripts use :func:`require_or_exit`.
+
+The other things a command needs before it starts work live here too: an output folder it can
+write (:func:`check_out_dir`) and the turning of a library's documented error into the
+command's one line (:func:`reported`).
 """
 
 from __future__ import annotations
 
 import importlib
+import os
 import sys
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
 from types import ModuleType
+from typing import Iterator
 
 #: distribution name (``pip install "remus100-gym[extra]"``)
 DISTRIBUTION = "remus100-gym"
@@ -64,3 +73,43 @@ def require_or_exit(module: str, who: str) -> ModuleType:
     except MissingDependency as e:
         print(e, file=sys.stderr)
         raise SystemExit(UsageError.exit_status) from None
+
+
+def check_out_dir(out: "str | os.PathLike[str]", who: str, option: str = "--out") -> Path:
+    """Make sure ``out`` is a folder that ``who`` can write, before any work: create it (and its
+    parents) if missing, then create and remove a temporary file in it; returns the folder.
+
+    :param out: the output folder
+    :param who: the command, e.g. ``"remus train"`` (the message's prefix)
+    :param option: the option that named it
+    :raises UsageError: ``out`` exists and is not a folder, cannot be created or is not writable
+    """
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"{who}: {option} {path} exists and is not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UsageError(f"{who}: cannot create {option} {path}: {e.strerror or e}") from None
+    try:
+        with tempfile.TemporaryFile(dir=path, prefix=".remus-write-test-"):
+            pass
+    except OSError as e:
+        raise UsageError(f"{who}: cannot write in {option} {path}: {e.strerror or e}") from None
+    return path
+
+
+@contextmanager
+def reported(who: str, *errors: type[Exception]) -> Iterator[None]:
+    """Turn the given (documented, user-facing) exceptions raised inside the block into
+    :class:`UsageError` ``"<who>: <message>"``; anything else passes through untouched, so a
+    real bug still shows its traceback. Use it around the one library call whose errors are
+    about the user's input, e.g. ``with reported("remus train", ValueError): model.fit(...)``.
+
+    :param who: the command (the message's prefix)
+    :param errors: the exception classes to report
+    """
+    try:
+        yield
+    except errors as e:
+        raise UsageError(f"{who}: {e}") from None

@@ -16,11 +16,29 @@ into its own folder ``runs/<dataset>/<model>_seed<s>/``: the model directory, ``
 (the free-run arrays the report's figures are drawn from), its figures and, last,
 ``result.json``, all atomically. ``result.json`` carries the unit's *fingerprint*, a hash of
 everything its result depends on (the dataset's arrays hash, model kind, budget, seed, NARX
-layout, split, package version); with ``resume=True`` a unit whose ``result.json`` has the
-current fingerprint is skipped. A crash or Ctrl-C loses at most the units in flight; finished
-units and earlier results stay intact. Without ``resume`` every unit is recomputed, each
-result replaced only when its new one is complete. Units with the same fingerprint (the
-2000 s sensitivity record is experiment 4's record) run once.
+layout, split, package version and the number of torch threads per job), and the SHA-256 of
+every artefact file the unit wrote (``"artefacts"``: the model files, ``freerun.npz``, the
+figures). With ``resume=True`` a unit is skipped only when its ``result.json`` has the current
+fingerprint and every artefact it lists is there with that checksum; otherwise it is rerun and
+one line says why (e.g. ``model/tensors.pt is missing``, ``freerun.npz has changed``). A crash
+or Ctrl-C loses at most the units in flight; finished units and earlier results stay intact.
+Without ``resume`` every unit is recomputed, each result replaced only when its new one is
+complete: a unit is built in ``.<folder>.staging`` beside its folder and swapped in whole
+(:func:`run_unit`), and a swap a crash interrupted is undone at the next start
+(:func:`recover_unit_folder`). Units with the same fingerprint (the 2000 s sensitivity record is experiment 4's
+record) run once.
+
+**The thread count is part of the fingerprint**: the MOGP's results differ measurably (up to a
+few per cent of RMSE) between 1 and 2 torch threads (the order of floating-point reductions
+changes), so a result is only reused with the same threads per job. Changing ``--threads``, or
+``--jobs`` while the threads are left to their default (cores / jobs), or moving to a machine
+with another number of cores, reruns every unit on ``--resume``.
+
+``results.json`` and ``report.md`` are written together at the end, only after every file they
+need was read and checked: a unit whose artefacts fail the check is reported as failed (rerun
+it with ``--resume``), and a figure input that cannot be read stops the run with one line
+(:class:`remus_app.report.ArtefactError`) before either file is touched, so the two never
+disagree.
 
 Budgets [ours] (the paper does not give its optimiser budgets): :data:`FULL` keeps each
 model's own training defaults except one restart/seeded training per unit, so that the
@@ -35,6 +53,7 @@ import dataclasses
 import hashlib
 import json
 import os
+import shutil
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -49,7 +68,8 @@ from remus_env.experiments import EXPERIMENT_NAMES, Experiment, paper_experiment
 from remus_env.files import atomic_write, machine_info
 from surrogates import registry
 
-from .report import write_report
+from .jsonio import write_json
+from .report import render_report
 
 #: the study's choice of models for the experiment tables (registry names, in table order);
 #: titles, families and what each can do come from :mod:`surrogates.registry`
@@ -211,6 +231,7 @@ class Unit:
     train_fraction: float
     taylor: bool
     fingerprint: str
+    threads: int = 1
 
     @property
     def folder(self) -> str:
@@ -231,8 +252,14 @@ class Plan:
         return [u for us in self.stages.values() for u in us]
 
 
-def plan_units(config: StudyConfig, paths: dict[str, Path]) -> Plan:
-    """Plan the study's units on the collected records ``paths``."""
+def plan_units(config: StudyConfig, paths: dict[str, Path], threads: int = 1) -> Plan:
+    """Plan the study's units on the collected records ``paths``.
+
+    :param config: the study
+    :param paths: ``{record name: dataset file}`` (:func:`collect_datasets`)
+    :param threads: torch threads per job the units will run with (part of the fingerprint:
+        results differ with the thread count)
+    """
     exps, sens = study_experiments(config)
     shas = {name: load_dataset(p).meta["arrays_sha256"] for name, p in paths.items()}
     # records that get the Taylor-propagated run too (a sensitivity record equal to one of
@@ -248,9 +275,10 @@ def plan_units(config: StudyConfig, paths: dict[str, Path]) -> Plan:
                     taylor = registry.get(model).taylor and shas[e.name] in calibrated
                     fp = _fingerprint({"sha": shas[e.name], "model": model, "seed": seed, "budget": budget,
                                        "train_fraction": config.train_fraction, "taylor": taylor,
-                                       "version": __version__})
+                                       "version": __version__, "threads": int(threads)})
                     if fp not in seen:
-                        seen[fp] = Unit(e.name, str(paths[e.name]), model, seed, budget, config.train_fraction, taylor, fp)
+                        seen[fp] = Unit(e.name, str(paths[e.name]), model, seed, budget, config.train_fraction, taylor,
+                                        fp, int(threads))
                         plan.stages[stage].append(seen[fp])
                     plan.index[(e.name, model, seed)] = seen[fp]
     return plan
@@ -271,40 +299,166 @@ def _fingerprint(d: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
+#: :func:`unit_problem` of a unit that has never written a ``result.json``
+NOT_RUN = "not run yet"
+#: artefacts every finished unit has (the model directory's files are checked as listed)
+REQUIRED_ARTEFACTS = ("freerun.npz",)
+
+
 def unit_done(out: Path, unit: Unit) -> bool:
-    """Whether ``unit`` has a complete result with the current fingerprint under ``out``."""
+    """Whether ``unit`` has a complete result with the current fingerprint under ``out`` and
+    every artefact it lists is intact (:func:`unit_problem` is None).
+
+    :param out: the study folder
+    :param unit: the unit
+    """
+    return unit_problem(out, unit) is None
+
+
+def unit_problem(out: Path, unit: Unit) -> "str | None":
+    """Why ``unit`` must be (re)run, in a few words, or None when its result can be reused: it
+    has no or an unreadable ``result.json``, other settings (fingerprint), an error, or an
+    artefact that is missing or whose SHA-256 differs from the one recorded.
+
+    :param out: the study folder
+    :param unit: the unit
+    """
+    path = out / unit.folder / "result.json"
+    if not path.exists():
+        return NOT_RUN
     result = read_result(out, unit)
-    return result is not None and result.get("fingerprint") == unit.fingerprint and "error" not in result
+    if result is None:
+        return "result.json is unreadable"
+    if result.get("fingerprint") != unit.fingerprint:
+        return "its settings changed (fingerprint)"
+    if "error" in result:
+        return f"it failed before ({result['error']})"
+    return artefact_problem(out / unit.folder, result)
+
+
+def artefact_problem(folder: Path, result: dict[str, Any]) -> "str | None":
+    """The first artefact of ``result["artefacts"]`` (``{relative path: SHA-256}``) that is
+    missing or changed under ``folder``, in words, or None when all are intact.
+
+    :param folder: the unit's folder
+    :param result: its ``result.json``
+    """
+    artefacts = result.get("artefacts")
+    if not isinstance(artefacts, dict) or not artefacts:
+        return "result.json lists no artefact checksums (written by an older version)"
+    missing = [name for name in REQUIRED_ARTEFACTS if name not in artefacts]
+    if missing or not any(str(name).startswith("model/") for name in artefacts):
+        return f"result.json does not list {', '.join(missing) or 'the model files'}"
+    for name, sha in artefacts.items():
+        path = folder / name
+        if not path.is_file():
+            return f"{name} is missing"
+        try:
+            actual = sha256_file(path)
+        except OSError as e:
+            return f"{name} is unreadable ({e.strerror or e})"
+        if actual != sha:
+            return f"{name} has changed (SHA-256 differs from result.json)"
+    return None
+
+
+def sha256_file(path: Path) -> str:
+    """The SHA-256 (hex) of a file's bytes.
+
+    :param path: the file
+    """
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def read_result(out: Path, unit: Unit) -> "dict[str, Any] | None":
+    """The unit's ``result.json``, or None when it is missing or not a JSON object.
+
+    :param out: the study folder
+    :param unit: the unit
+    """
     path = out / unit.folder / "result.json"
     try:
-        return json.loads(path.read_text())
+        doc = json.loads(path.read_text())
     except (OSError, ValueError):
         return None
+    return doc if isinstance(doc, dict) else None
 
 
 def run_unit(unit: Unit, out: str, threads: "int | None" = None) -> dict[str, Any]:
     """Train, simulate, evaluate and draw one unit; writes its folder and returns the result.
 
     Exceptions are caught and written as ``{"error": ...}`` so that one failing unit does
-    not stop the study (the report marks it).
+    not stop the study (the report marks it). A finished unit's ``result.json`` lists the
+    SHA-256 of every artefact it wrote (``"artefacts"``), which :func:`unit_problem` checks.
+
+    :param unit: the unit
+    :param out: the study folder
+    :param threads: torch threads (default the unit's own, the count its fingerprint holds)
     """
     import torch
 
+    threads = threads or unit.threads
     if threads:
         torch.set_num_threads(int(threads))
     folder = Path(out) / unit.folder
-    folder.mkdir(parents=True, exist_ok=True)
+    recover_unit_folder(folder)
+    staging = _staging(folder)
+    staging.mkdir(parents=True)
     base = {"fingerprint": unit.fingerprint, "dataset": unit.dataset, "model": unit.model, "seed": unit.seed,
             "budget": unit.budget, "train_fraction": unit.train_fraction}
     try:
-        result = {**base, **_train_and_evaluate(unit, folder)}
+        result = {**base, **_train_and_evaluate(unit, staging)}
+        result["artefacts"] = {name: sha256_file(staging / name) for name in sorted(result.get("artefacts") or ())}
     except Exception as e:  # noqa: BLE001 - recorded, reported, never silent
         result = {**base, "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}
-    _write_json(folder / "result.json", result)
+    _write_json(staging / "result.json", result)
+    _swap_in(staging, folder)
     return result
+
+
+def _staging(folder: Path) -> Path:
+    """Where :func:`run_unit` builds a unit's new folder before swapping it in."""
+    return folder.with_name(f".{folder.name}.staging")
+
+
+def _previous(folder: Path) -> Path:
+    """Where the old folder of a unit waits during the swap."""
+    return folder.with_name(f".{folder.name}.previous")
+
+
+def _swap_in(staging: Path, folder: Path) -> None:
+    """Replace ``folder`` by the complete ``staging``: the old folder is renamed aside, the new one
+    into place, then the old one removed. A directory cannot be renamed over a non-empty one, so
+    there is a moment with only the old folder aside; :func:`recover_unit_folder` puts it back."""
+    previous = _previous(folder)
+    if previous.exists():
+        shutil.rmtree(previous)
+    if folder.exists():
+        os.rename(folder, previous)
+    os.rename(staging, folder)
+    shutil.rmtree(previous, ignore_errors=True)
+
+
+def recover_unit_folder(folder: Path) -> None:
+    """Undo what a crash (SIGKILL, power cut) left of a unit's rerun: a half-built staging folder
+    is removed, and an old folder renamed aside but not yet replaced is put back, so a rerun
+    killed at any point leaves the unit's previous result in place.
+
+    :param folder: the unit's folder (``runs/<dataset>/<model>_seed<s>``)
+    """
+    previous = _previous(folder)
+    if previous.is_dir():
+        if folder.exists():
+            shutil.rmtree(previous)
+        else:
+            os.rename(previous, folder)
+    staging = _staging(folder)
+    if staging.exists():
+        shutil.rmtree(staging)
 
 
 def _train_and_evaluate(unit: Unit, folder: Path) -> dict[str, Any]:
@@ -345,9 +499,14 @@ def _train_and_evaluate(unit: Unit, folder: Path) -> dict[str, Any]:
                      unit.train_fraction)
     atomic_write(folder / "freerun.npz", lambda f: np.savez(f, **arrays))  # type: ignore[arg-type]
     plot_freerun(run, folder / "freerun_naive.png", f"{kind.name} on {ds.name}: free run (naive)", unit.train_fraction)
+    written = ["freerun.npz", "freerun_naive.png"] + (["freerun_taylor.png"] if unit.taylor else [])
     if kind.has_variance:
         plot_one_step(model, ds, folder / "one_step.png",
                       f"{kind.name} on {ds.name}: training fit and validation (one step ahead)", unit.train_fraction)
+        written.append("one_step.png")
+    model_files = sorted(f"model/{p.name}" for p in (folder / "model").iterdir()
+                         if p.is_file() and not p.name.startswith("."))
+    result["artefacts"] = model_files + written  # run_unit replaces the names by their SHA-256
     return result
 
 
@@ -358,21 +517,8 @@ def _threads() -> int:
 
 
 def _write_json(path: Path, doc: Any) -> None:
-    text = json.dumps(_finite(doc), indent=2) + "\n"
-    atomic_write(path, lambda f: f.write(text.encode()))
-
-
-def _finite(x: Any) -> Any:
-    """JSON without NaN/Infinity: non-finite floats become null (a diverged run says so)."""
-    if isinstance(x, float) or isinstance(x, np.floating):
-        return float(x) if np.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_finite(v) for v in x]
-    if isinstance(x, np.integer):
-        return int(x)
-    return x
+    """Strict JSON (non-finite numbers as null), atomically: :func:`remus_app.jsonio.write_json`."""
+    write_json(path, doc)
 
 
 # --------------------------------------------------------------------------- driver
@@ -415,25 +561,42 @@ def run_study(config: StudyConfig, out: "str | os.PathLike[str]", jobs: int = 1,
     :param resume: skip units already finished with the same fingerprint
     :param progress: tqdm bars (one per stage)
     :param log: where the stage messages go
-    :param threads: torch threads per job (default: the cores divided between the jobs)
+    :param threads: torch threads per job (default: the cores divided between the jobs); part of
+        every unit's fingerprint, so a different count reruns the units on ``resume``
     :returns: the ``results.json`` document
+    :raises remus_app.report.ArtefactError: a file the report needs cannot be read (neither
+        ``results.json`` nor ``report.md`` is then written)
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     cores = os.cpu_count() or 1
+    threads = int(threads or max(1, cores // jobs))
     paths = collect_datasets(config, out / "data", progress)
-    plan = plan_units(config, paths)
-    todo = {s: [u for u in us if not (resume and unit_done(out, u))] for s, us in plan.stages.items()}
+    plan = plan_units(config, paths, threads)
+    for u in plan.units:  # a unit rerun that an earlier crash interrupted: its previous folder back in place
+        recover_unit_folder(out / u.folder)
+    todo: dict[str, list[Unit]] = {}
+    for stage, units in plan.stages.items():
+        todo[stage] = []
+        for u in units:
+            why = unit_problem(out, u) if resume else NOT_RUN
+            if why is None:
+                continue
+            if why != NOT_RUN:
+                log(f"remus reproduce: rerunning {u.folder}: {why}")
+            todo[stage].append(u)
     n_all = len(plan.units)
     n_todo = sum(map(len, todo.values()))
     eta = estimate_seconds([u for us in todo.values() for u in us], cores)
-    log(f"remus reproduce: {n_all} units ({n_all - n_todo} already done), {jobs} job(s) on {cores} cores; "
-        f"rough estimate {eta / 60:.0f} min ({'quick' if config.quick else 'full'} study)")
-    _run_units(todo, out, jobs, threads or max(1, cores // jobs), progress)
+    log(f"remus reproduce: {n_all} units ({n_all - n_todo} already done), {jobs} job(s) x {threads} thread(s) on "
+        f"{cores} cores; rough estimate {eta / 60:.0f} min ({'quick' if config.quick else 'full'} study)")
+    _run_units(todo, out, jobs, threads, progress)
     results = collect_results(config, out, plan, wall_seconds=time.perf_counter() - t_start)
+    text = render_report(results, out)  # reads every freerun.npz it needs, draws the figures
     _write_json(out / "results.json", results)
-    report = write_report(results, out)
+    report = out / "report.md"
+    atomic_write(report, lambda f: f.write(text.encode()))
     failed = [f"{e['dataset']}/{m}" for e in results["experiments"] + results["sensitivity"]
               for m, r in e["models"].items() if r.get("error")]
     log(f"remus reproduce: {out / 'results.json'} and {report} written in {results['wall_seconds'] / 60:.1f} min"
@@ -539,13 +702,39 @@ def _merge_seeds(entries: list[dict[str, Any]], seeds: Sequence[int]) -> dict[st
     return merged
 
 
+def unit_entry(out: Path, unit: Unit) -> dict[str, Any]:
+    """The results.json entry of ``unit`` (:func:`_summary`), from a result that is checked
+    first: one with other settings, or whose artefacts are missing or changed, is an error entry
+    saying so (rerun it with ``--resume``).
+
+    :param out: the study folder
+    :param unit: the unit
+    """
+    result = read_result(out, unit)
+    if result is not None and result.get("fingerprint") == unit.fingerprint and "error" in result:
+        return _summary(result)  # the unit's own error
+    why = unit_problem(out, unit)
+    if why == NOT_RUN:
+        return _summary(None)
+    if why is not None:
+        return {"error": f"{why}; rerun with --resume"}
+    return _summary(result)
+
+
 def collect_results(config: StudyConfig, out: Path, plan: Plan, wall_seconds: float = 0.0) -> dict[str, Any]:
-    """Assemble ``results.json`` (docs/design.md schema) from the finished units' results."""
+    """Assemble ``results.json`` (docs/design.md schema) from the finished units' results
+    (each checked by :func:`unit_entry`).
+
+    :param config: the study
+    :param out: the study folder
+    :param plan: its units
+    :param wall_seconds: the invocation's wall time
+    """
     exps, sens = study_experiments(config)
 
     def entry(name: str, model: str) -> dict[str, Any]:
         seeds = seeds_for(config, model)
-        return _merge_seeds([_summary(read_result(out, plan.index[(name, model, seed)])) for seed in seeds], seeds)
+        return _merge_seeds([unit_entry(out, plan.index[(name, model, seed)]) for seed in seeds], seeds)
 
     experiments = [{"id": e.number, "name": EXPERIMENT_NAMES[e.number], "dataset": e.name,
                     "record_seconds": e.record_seconds, "models": {m: entry(e.name, m) for m in config.models}}
@@ -570,6 +759,8 @@ def _unit_seconds(out: Path, plan: Plan) -> float:
     total = 0.0
     for u in plan.units:
         r = read_result(out, u) or {}
+        if r.get("fingerprint") != u.fingerprint:
+            continue
         total += (r.get("train_seconds") or 0.0) + (r.get("simulate_seconds") or 0.0) + \
             ((r.get("taylor") or {}).get("simulate_seconds") or 0.0)
     return total

@@ -34,9 +34,9 @@ import numpy as np
 
 from . import __version__
 from .dataset import Dataset
-from .experiments import Experiment
+from .experiments import Experiment, check_sample_time, n_samples
 from .params import Remus100Params, provenance, resolve_params
-from .simulator import _lag_constants, _noise_std
+from .simulator import MAX_CURRENT, _lag_constants, _noise_std, positive_seconds
 from .state import PHI, PSI, THETA, Q, R, Z
 from .tasks import wrap_angle
 from .vector_env import Remus100VectorEnv
@@ -118,6 +118,21 @@ class DepthHeadingAutopilot:
         return {"type": "DepthHeadingAutopilot", **dataclasses.asdict(self)}
 
 
+#: the largest sensor-noise multiplier of :class:`DomainRandomization`
+MAX_NOISE_SCALE = 10.0
+
+
+def _check_range(name: str, value: Any, maximum: float, unit: str) -> None:
+    """``value`` must be (min, max) with 0 <= min <= max <= ``maximum`` (ValueError naming ``name``)."""
+    try:
+        low, high = (float(v) for v in value)
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"{name} must be a pair (min, max), got {value!r}") from None
+    if not (0.0 <= low <= high <= maximum):
+        raise ValueError(f"{name} must satisfy 0 <= min <= max <= {maximum:g}{' ' + unit if unit else ''}, "
+                         f"got {value!r}")
+
+
 @dataclass(frozen=True)
 class DomainRandomization:
     """Per-episode randomisation for batch collection.
@@ -131,6 +146,13 @@ class DomainRandomization:
     coefficient_scale: float = 0.0
     current_speed: tuple[float, float] = (0.0, 0.0)
     sensor_noise_scale: tuple[float, float] = (1.0, 1.0)
+
+    def __post_init__(self) -> None:
+        s = self.coefficient_scale
+        if isinstance(s, bool) or not isinstance(s, (int, float, np.integer, np.floating)) or not 0.0 <= s < 1.0:
+            raise ValueError(f"coefficient_scale must be in [0, 1) (at 1 a coefficient could change sign), got {s!r}")
+        _check_range("current_speed", self.current_speed, MAX_CURRENT, "m/s")
+        _check_range("sensor_noise_scale", self.sensor_noise_scale, MAX_NOISE_SCALE, "")
 
     def draw(self, rng: np.random.Generator, base: Remus100Params) -> tuple[Remus100Params, np.ndarray, float]:
         """(params, NED current, noise multiplier) for one episode."""
@@ -169,12 +191,16 @@ def collect_batch(
 
     :param experiments: what to run; they must share ``sample_time``
     :param mode: ``"open"`` or ``"closed"`` (see the module docstring)
-    :param seed: seeds sensor noise and randomisation; same seed, same arrays (byte for byte)
+    :param seed: seeds sensor noise and randomisation (an integer >= 0); same seed, same arrays (byte for byte)
     :param params: parameter set name / overrides / :class:`Remus100Params`
     :param current: constant NED current [m/s]
     :param sensor_noise: 12 standard deviations or ``{name: std}`` (added to recorded states)
     :param actuator_lag: as for ``Remus100-v0``
-    :param control_period: command update (ZOH) period [s]; ``sample_time`` must be a multiple
+    :param control_period: command update (ZOH) period [s]; ``sample_time`` must be a whole multiple
+    :raises ValueError: for an unknown mode or parameter set (the message lists the known ones), a
+        negative seed, a sample time that is not a whole multiple of ``control_period``, or any
+        argument out of its documented range
+    :raises TypeError: when ``experiments`` holds something else than :class:`Experiment`
     :param integration_step: largest RK4 step [s]
     :param autopilot: closed-loop controller (default :class:`DepthHeadingAutopilot`)
     :param randomization: per-episode domain randomisation, or None
@@ -182,16 +208,20 @@ def collect_batch(
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer (numpy's generators refuse negative seeds), got {seed!r}")
     experiments = list(experiments)
     if not experiments:
         raise ValueError("no experiments to collect")
+    wrong = [e for e in experiments if not isinstance(e, Experiment)]
+    if wrong:
+        raise TypeError(f"experiments must be remus_env.experiments.Experiment objects, got {type(wrong[0]).__name__}")
     sample_time = experiments[0].sample_time
     if any(e.sample_time != sample_time for e in experiments):
         raise ValueError("all experiments of a batch must share one sample_time")
-    ratio = sample_time / control_period
-    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-        raise ValueError(f"sample_time {sample_time} s must be a whole multiple of control_period {control_period} s")
-    ratio = int(round(ratio))
+    control_period = positive_seconds("control_period", control_period)
+    integration_step = positive_seconds("integration_step", integration_step)
+    ratio = int(round(check_sample_time(sample_time, control_period) / control_period))
     n = len(experiments)
     rng = np.random.default_rng(seed)
     base = resolve_params(params)
@@ -295,7 +325,7 @@ def collect_batch(
 
 def n_samples_for(record_seconds: float, sample_time: float) -> int:
     """Samples in a record covering [0, record_seconds): ceil(T / dt); 2000 s at 1.5 s -> 1334."""
-    return int(math.ceil(record_seconds / sample_time - 1e-9))
+    return n_samples(record_seconds, sample_time)
 
 
 def _hold_values(experiments: Sequence[Experiment]) -> np.ndarray:

@@ -11,26 +11,36 @@ the excitation, the seed, the mode (open/closed loop, controller), the options, 
 version and a SHA-256 of the arrays. :func:`load_dataset` checks all of it and raises
 :class:`DatasetError` naming the file and the problem; it never modifies the file.
 
-Write order: arrays first, then the sidecar, each to a temporary name in the same folder and
-renamed into place. An interrupted write leaves either nothing or a ``.npz`` without sidecar
-under the final names (which the loader reports), never a partial file.
+Writing goes through :func:`remus_env.files.atomic_write_pair`: both files are written under
+temporary names, the current ``.npz`` is kept as :func:`remus_env.files.previous_version`, then
+the arrays and the sidecar are renamed into place. An interrupted write leaves the old pair, the
+new pair, a ``.npz`` without sidecar (which the loader reports), or the new arrays beside the old
+sidecar with the old arrays kept: the loader then loads the old arrays with a ``RuntimeWarning``
+saying "interrupted write". Never a partial file.
+
+Names (the file stem, the sidecar's ``name``) are :data:`NAME_PATTERN` and never ``.`` or
+``..``, so a dataset is always written inside the folder it is saved to. The loader reads the
+``.npz`` member by member: each must be a ``.npy`` of float64 whose header agrees with the
+member's size (a crafted header cannot make it allocate memory) and at most :data:`MAX_SAMPLES`
+rows long.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import math
 import os
+import re
+import warnings
 import zipfile
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .files import atomic_write
+from .files import atomic_write_pair, previous_version
+from .numbers import finite_real
 from .simulator import COMMAND_NAMES, COMMAND_UNITS, OBSERVATION_NAMES, OBSERVATION_UNITS
 from .state import VELOCITIES
 
@@ -40,10 +50,41 @@ REQUIRED_ARRAYS = ("t", "commands", "states")
 OPTIONAL_ARRAYS = ("demanded",)
 REQUIRED_META = ("schema", "schema_version", "name", "n_samples", "sample_time", "channels",
                  "params", "mode", "seed", "package_version", "arrays_sha256")
+MODES = ("open", "closed")
+
+#: what a dataset name (the file stem, the sidecar's ``name``) may be: letters, digits, ``_``,
+#: ``.`` and ``-``, at most 200 characters, and neither ``.`` nor ``..``; no separator, so
+#: ``save(dir)`` writes inside ``dir`` whatever the name
+NAME_PATTERN = re.compile(r"[A-Za-z0-9_.-]{1,200}")
+
+#: the most samples a dataset may hold: 750 times the paper's 1334-sample record (1e6 s at the
+#: paper's 1.5 s, or 27 hours at 0.1 s), 168 MB of float64 arrays; the loader refuses larger
+#: claims before allocating anything, the collector longer records (it keeps every sample and
+#: every control period's command in memory)
+MAX_SAMPLES = 1_000_000
+
+#: the largest sidecar read (a real one is a few kB)
+MAX_SIDECAR_BYTES = 16 * 2 ** 20
+
+_WIDTHS = {"t": 0, "commands": 3, "states": 12, "demanded": 3}
 
 
 class DatasetError(ValueError):
     """A dataset file is missing, corrupt, truncated or inconsistent (the message says which)."""
+
+
+def check_name(name: Any, where: str, error: type[ValueError] = ValueError) -> str:
+    """``name`` checked as a dataset name (:data:`NAME_PATTERN`, not ``.`` or ``..``).
+
+    :param name: the name to check
+    :param where: what the message starts with (the dataset or file)
+    :param error: the exception to raise (``ValueError`` at save, :class:`DatasetError` at load)
+    :raises error: naming the name and what a name may be
+    """
+    if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name) or name in (".", ".."):
+        raise error(f"{where}: dataset name {name!r} is not allowed; a name is 1 to 200 letters, digits, "
+                    f"'_', '.' or '-' (no path separators) and not '.' or '..'")
+    return name
 
 
 @dataclass
@@ -114,23 +155,42 @@ def channel_metadata() -> dict[str, Any]:
 
 
 def save_dataset(ds: Dataset, directory: "str | os.PathLike[str]") -> Path:
-    """Write ``ds`` as ``directory/NAME.npz`` + ``NAME.json`` (atomic renames, arrays first)."""
+    """Write ``ds`` as ``directory/NAME.npz`` + ``NAME.json`` (:func:`remus_env.files.atomic_write_pair`).
+
+    :param ds: the dataset; its ``meta`` must hold the keys of :data:`REQUIRED_META` that
+        :func:`save_dataset` does not fill in itself, and its name must be :data:`NAME_PATTERN`
+    :param directory: the folder (created if needed); nothing is written outside it
+    :raises ValueError: for a name that is not allowed, missing metadata, or metadata that is
+        not JSON (NaN and inf included)
+    :raises DatasetError: for arrays of the wrong shape or with NaN/inf
+    """
+    name = check_name(ds.meta.get("name", "dataset"), f"dataset {ds.meta.get('name', 'dataset')!r}")
     directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    arrays = {k: np.ascontiguousarray(v, dtype=np.float64) for k, v in ds.arrays().items()}
-    _validate_arrays(arrays, f"dataset {ds.name!r}")
-    meta = {**ds.meta, "schema": SCHEMA, "schema_version": SCHEMA_VERSION, "name": ds.name,
+    arrays = {}
+    for k, v in ds.arrays().items():
+        try:
+            arrays[k] = np.ascontiguousarray(v, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise DatasetError(f"dataset {name!r}: array {k!r} is not numeric") from None
+    _validate_arrays(arrays, f"dataset {name!r}")
+    meta = {**ds.meta, "schema": SCHEMA, "schema_version": SCHEMA_VERSION, "name": name,
             "n_samples": int(arrays["t"].shape[0]), "channels": channel_metadata(),
             "arrays_sha256": arrays_sha256(arrays)}
     missing = [k for k in REQUIRED_META if k not in meta]
     if missing:
-        raise ValueError(f"dataset {ds.name!r}: metadata lacks {missing}")
-    npz_path, json_path = directory / f"{ds.name}.npz", directory / f"{ds.name}.json"
+        raise ValueError(f"dataset {name!r}: metadata lacks {missing}")
+    try:
+        text = json.dumps(meta, indent=2, sort_keys=True, allow_nan=False) + "\n"
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"dataset {name!r}: metadata cannot be written as JSON ({e})") from None
+    directory.mkdir(parents=True, exist_ok=True)
+    npz_path, json_path = directory / f"{name}.npz", directory / f"{name}.json"
+    if npz_path.resolve().parent != directory.resolve():  # pragma: no cover - NAME_PATTERN rules it out
+        raise ValueError(f"dataset {name!r}: {npz_path} would be written outside {directory}")
     # the stub lets **arrays bind allow_pickle (numpy >= 2.1); the keys are array names, and passing
     # allow_pickle=False instead would store an extra array on numpy < 2.1
-    atomic_write(npz_path, lambda f: np.savez_compressed(f, **arrays))  # type: ignore[arg-type]
-    text = json.dumps(meta, indent=2, sort_keys=True, allow_nan=False) + "\n"
-    atomic_write(json_path, lambda f: f.write(text.encode()))
+    atomic_write_pair(npz_path, lambda f: np.savez_compressed(f, **arrays),  # type: ignore[arg-type]
+                      json_path, lambda f: f.write(text.encode()))
     ds.meta = meta
     return npz_path
 
@@ -138,7 +198,16 @@ def save_dataset(ds: Dataset, directory: "str | os.PathLike[str]") -> Path:
 def _paths(path: "str | os.PathLike[str]") -> tuple[Path, Path]:
     p = Path(path)
     stem = p.with_suffix("") if p.suffix in (".npz", ".json") else p
-    return stem.with_suffix(".npz"), stem.with_suffix(".json")
+    # by name, not with_suffix: a stem with a dot ("a.b") keeps it
+    return stem.with_name(stem.name + ".npz"), stem.with_name(stem.name + ".json")
+
+
+def _check_dtype(dtype: np.dtype, key: str, where: str) -> None:
+    """The format stores float64 only: refuse anything else (float16 would lose the data silently)."""
+    if not np.issubdtype(dtype, np.floating):
+        raise DatasetError(f"{where}: '{key}' must be floating point, got {dtype} (the format stores float64)")
+    if dtype != np.float64:
+        raise DatasetError(f"{where}: '{key}' must be float64, got {dtype}")
 
 
 def _validate_arrays(arrays: dict[str, np.ndarray], where: str) -> None:
@@ -162,8 +231,7 @@ def _validate_arrays(arrays: dict[str, np.ndarray], where: str) -> None:
             raise DatasetError(f"{where}: '{key}' has {a.shape[0]} rows but 't' has {n} (truncated arrays?)")
     names = {"t": ("t",), "commands": COMMAND_NAMES, "states": OBSERVATION_NAMES, "demanded": COMMAND_NAMES}
     for key, a in arrays.items():
-        if not np.issubdtype(a.dtype, np.floating):
-            raise DatasetError(f"{where}: '{key}' must be floating point, got {a.dtype}")
+        _check_dtype(a.dtype, key, where)
         bad = ~np.isfinite(a)
         if bad.any():
             row, *col = np.argwhere(bad)[0]
@@ -174,55 +242,183 @@ def _validate_arrays(arrays: dict[str, np.ndarray], where: str) -> None:
         raise DatasetError(f"{where}: 't' is not strictly increasing")
 
 
-def load_dataset(path: "str | os.PathLike[str]") -> Dataset:
-    """Load and validate ``NAME.npz`` + ``NAME.json`` (``path`` may name either or the stem).
-
-    :raises DatasetError: naming the file and what is wrong: missing file or sidecar, invalid
-        JSON, schema mismatch, missing metadata, corrupt or truncated arrays, checksum
-        mismatch, wrong shapes, NaN/inf values, sample times inconsistent with the sidecar.
-    """
-    npz_path, json_path = _paths(path)
-    where = f"dataset {npz_path}"
-    if not npz_path.exists():
-        raise DatasetError(f"{where}: file not found")
-    if not json_path.exists():
-        raise DatasetError(f"{where}: sidecar {json_path.name} is missing")
+def _is_file(path: Path, where: str, what: str) -> bool:
+    """Whether ``path`` exists; a DatasetError when it exists but is not a regular file."""
     try:
-        meta = json.loads(json_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        if not path.exists():
+            return False
+        if not path.is_file():
+            raise DatasetError(f"{where}: {what} {path.name} is not a regular file (a directory?)")
+    except OSError as e:  # a name too long, a permission problem
+        raise DatasetError(f"{where}: cannot read {what} {path.name} ({type(e).__name__}: {e})") from None
+    return True
+
+
+def _refuse_constant(name: str) -> None:
+    raise ValueError(f"{name} is not a JSON number (remus100-gym never writes NaN or Infinity)")
+
+
+def _read_sidecar(json_path: Path, where: str) -> dict[str, Any]:
+    """The sidecar's JSON object, or DatasetError saying why it cannot be one."""
+    try:
+        with open(json_path, "rb") as f:
+            raw = f.read(MAX_SIDECAR_BYTES + 1)
+    except OSError as e:
+        raise DatasetError(f"{where}: cannot read sidecar {json_path.name} ({type(e).__name__}: {e})") from None
+    if len(raw) > MAX_SIDECAR_BYTES:
+        raise DatasetError(f"{where}: sidecar {json_path.name} is larger than {MAX_SIDECAR_BYTES} bytes")
+    try:
+        meta = json.loads(raw.decode("utf-8"), parse_constant=_refuse_constant)
+    except RecursionError:
+        raise DatasetError(f"{where}: sidecar {json_path.name} is not valid JSON (nested too deeply)") from None
+    except (ValueError, UnicodeDecodeError) as e:  # JSONDecodeError is a ValueError; so are huge integers
         raise DatasetError(f"{where}: sidecar {json_path.name} is not valid JSON ({e})") from None
     if not isinstance(meta, dict):
         raise DatasetError(f"{where}: sidecar {json_path.name} must hold a JSON object")
+    return meta
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _check_meta(meta: dict[str, Any], where: str) -> float:
+    """Check the sidecar's keys and types; returns the sample time [s]."""
     if meta.get("schema") != SCHEMA:
         raise DatasetError(f"{where}: sidecar schema is {meta.get('schema')!r}, expected {SCHEMA!r}")
-    if meta.get("schema_version") != SCHEMA_VERSION:
-        raise DatasetError(f"{where}: schema_version {meta.get('schema_version')!r}; "
-                           f"this version of remus100-gym reads version {SCHEMA_VERSION}")
+    version = meta.get("schema_version")
+    if not _is_int(version) or version != SCHEMA_VERSION:
+        raise DatasetError(f"{where}: schema_version {version!r}; "
+                           f"this version of remus100-gym reads version {SCHEMA_VERSION} (an integer)")
     missing = [k for k in REQUIRED_META if k not in meta]
     if missing:
         raise DatasetError(f"{where}: sidecar lacks {missing}")
     dt = meta["sample_time"]
-    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not (math.isfinite(dt) and dt > 0):
-        raise DatasetError(f"{where}: sample_time must be a positive number of seconds, got {dt!r}")
-    if isinstance(meta["n_samples"], bool) or not isinstance(meta["n_samples"], int):
-        raise DatasetError(f"{where}: n_samples must be an integer, got {meta['n_samples']!r}")
+    seconds = finite_real(dt)
+    if seconds is None or seconds <= 0:
+        raise DatasetError(f"{where}: sample_time must be a positive, finite number of seconds, got {str(dt)[:40]}")
+    n = meta["n_samples"]
+    if not _is_int(n) or not 0 <= n <= MAX_SAMPLES:
+        raise DatasetError(f"{where}: n_samples must be an integer in [0, {MAX_SAMPLES}], got {str(n)[:40]}")
+    check_name(meta["name"], where, DatasetError)
     if meta["channels"] != channel_metadata():
-        raise DatasetError(f"{where}: channels {meta['channels']} do not match the expected {channel_metadata()}")
+        raise DatasetError(f"{where}: channels {str(meta['channels'])[:300]} do not match the expected "
+                           f"{channel_metadata()}")
+    if not isinstance(meta["params"], dict):
+        raise DatasetError(f"{where}: params must be a JSON object, got {str(meta['params'])[:40]}")
+    if meta["mode"] not in MODES:
+        raise DatasetError(f"{where}: mode must be one of {MODES}, got {str(meta['mode'])[:40]}")
+    if not _is_int(meta["seed"]) or meta["seed"] < 0:
+        raise DatasetError(f"{where}: seed must be a non-negative integer, got {str(meta['seed'])[:40]}")
+    if not isinstance(meta["package_version"], str):
+        raise DatasetError(f"{where}: package_version must be a string, got {str(meta['package_version'])[:40]}")
+    sha = meta["arrays_sha256"]
+    if not isinstance(sha, str) or not re.fullmatch(r"[0-9a-f]{64}", sha):
+        raise DatasetError(f"{where}: arrays_sha256 must be 64 hexadecimal digits, got {str(sha)[:80]!r}")
+    return float(dt)
+
+
+def _read_member(z: zipfile.ZipFile, info: zipfile.ZipInfo, where: str) -> tuple[str, np.ndarray]:
+    """One ``.npy`` member: its header is checked against the member's size and
+    :data:`MAX_SAMPLES` before anything is allocated; only float64 is read."""
+    if not info.filename.endswith(".npy") or info.is_dir():
+        raise DatasetError(f"{where}: member {info.filename!r} of the .npz is not a .npy array")
+    key = info.filename[:-4]
+    with z.open(info) as f:
+        version = np.lib.format.read_magic(f)
+        if version == (1, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_1_0(f, max_header_size=10000)
+        elif version == (2, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_2_0(f, max_header_size=10000)
+        else:
+            raise DatasetError(f"{where}: array {key!r} has .npy format version {version}, not 1.0 or 2.0")
+        _check_dtype(dtype, key, where)
+        if len(shape) not in (1, 2) or shape[0] > MAX_SAMPLES or any(d > 12 for d in shape[1:]):
+            raise DatasetError(f"{where}: array {key!r} has shape {shape}; at most {MAX_SAMPLES} rows of "
+                               f"at most 12 columns")
+        size = int(np.prod(shape)) * dtype.itemsize
+        header = f.tell()
+        if info.file_size - header != size:
+            raise DatasetError(f"{where}: array {key!r}: its header says shape {shape} ({size} bytes) but the "
+                               f"member holds {info.file_size - header} bytes (corrupt or truncated)")
+        data = f.read(size + 1)  # reading to the end checks the CRC
+    if len(data) != size:
+        raise DatasetError(f"{where}: array {key!r} holds {len(data)} bytes, not {size} (truncated)")
+    a = np.frombuffer(bytearray(data), dtype=dtype).reshape(shape, order="F" if fortran else "C")
+    return key, a
+
+
+def _read_arrays(npz_path: Path, where: str) -> dict[str, np.ndarray]:
+    """The arrays of ``npz_path``, every problem of the zip or of a member as a DatasetError."""
+    arrays: dict[str, np.ndarray] = {}
     try:
-        with np.load(npz_path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError) as e:
-        raise DatasetError(f"{where}: corrupt or truncated arrays ({type(e).__name__}: {e})") from None
+        with zipfile.ZipFile(npz_path) as z:
+            for info in z.infolist():
+                key, a = _read_member(z, info, where)
+                if key in arrays:
+                    raise DatasetError(f"{where}: array {key!r} appears twice in the .npz")
+                arrays[key] = a
+    except DatasetError:
+        raise
+    except Exception as e:  # noqa: BLE001 - any failure of the zip or .npy parsers on a damaged file
+        raise DatasetError(f"{where}: corrupt or truncated arrays ({type(e).__name__}: {str(e)[:200]})") from None
+    return arrays
+
+
+def load_dataset(path: "str | os.PathLike[str]") -> Dataset:
+    """Load and validate ``NAME.npz`` + ``NAME.json`` (``path`` may name either or the stem).
+
+    When the arrays do not match the sidecar's checksum and the previous arrays that
+    :func:`remus_env.files.atomic_write_pair` keeps during an overwrite are there and match it,
+    the overwrite was interrupted between its two renames: those previous arrays are loaded, with
+    a ``RuntimeWarning`` saying so.
+
+    :param path: the ``.npz``, the ``.json`` or their common stem
+    :raises DatasetError: naming the file and what is wrong: missing file or sidecar, a folder
+        in its place, invalid JSON (NaN/Infinity, nesting, huge numbers included), schema
+        mismatch, missing or mistyped metadata, a name that is not :data:`NAME_PATTERN`,
+        corrupt or truncated arrays, members that are not float64 ``.npy`` arrays, headers that
+        disagree with the data, checksum mismatch, wrong shapes, NaN/inf values, sample times
+        inconsistent with the sidecar.
+    """
+    npz_path, json_path = _paths(path)
+    where = f"dataset {npz_path}"
+    if not _is_file(npz_path, where, "array file"):
+        raise DatasetError(f"{where}: file not found")
+    if not _is_file(json_path, where, "sidecar"):
+        raise DatasetError(f"{where}: sidecar {json_path.name} is missing")
+    meta = _read_sidecar(json_path, where)
+    dt = _check_meta(meta, where)
+    arrays = _read_arrays(npz_path, where)
     _validate_arrays(arrays, where)
     if arrays_sha256(arrays) != meta["arrays_sha256"]:
-        raise DatasetError(f"{where}: arrays do not match the sidecar's checksum (file replaced or modified)")
+        arrays = _previous_arrays(npz_path, meta, where)
     n = arrays["t"].shape[0]
     if n != meta["n_samples"]:
         raise DatasetError(f"{where}: {n} samples but the sidecar says {meta['n_samples']}")
-    dt = float(dt)
     if n > 1 and not np.allclose(np.diff(arrays["t"]), dt, rtol=1e-9, atol=1e-9):
         raise DatasetError(f"{where}: sample times are not spaced by the sidecar's sample_time {dt} s")
     return Dataset(arrays["t"], arrays["commands"], arrays["states"], meta, arrays.get("demanded"))
+
+
+def _previous_arrays(npz_path: Path, meta: dict[str, Any], where: str) -> dict[str, np.ndarray]:
+    """The arrays of an interrupted overwrite: the previous version, if it matches the sidecar."""
+    mismatch = (f"{where}: arrays do not match the sidecar's checksum "
+                f"(interrupted write or files from different saves)")
+    backup = previous_version(npz_path)
+    if backup is None:
+        raise DatasetError(mismatch)
+    try:
+        arrays = _read_arrays(backup, f"{where} (previous version {backup.name})")
+        _validate_arrays(arrays, f"{where} (previous version {backup.name})")
+    except DatasetError:
+        raise DatasetError(mismatch) from None
+    if arrays_sha256(arrays) != meta["arrays_sha256"]:
+        raise DatasetError(mismatch)
+    warnings.warn(f"{where}: interrupted write: the arrays do not match the sidecar, the previous version "
+                  f"{backup.name} does; the previous version was loaded (save the dataset again to finish "
+                  f"the write)", RuntimeWarning, stacklevel=3)
+    return arrays
 
 
 def split_dataset(ds: Dataset, fraction: float = 0.5) -> tuple[Dataset, Dataset]:

@@ -59,14 +59,22 @@ other states 0, actuators at the cruise command [1500 rpm, 0, 0]. ``reset_noise_
 perturbs it with seeded noise of that scale (0.1 m/s on u v w, 0.02 rad/s on p q r, 1 m on z,
 0.05 rad on phi theta, 0.5 rad on psi). ``reset(options={"state": 12 floats})`` starts at an
 exact state and ``options={"command": [rpm, delta_r, delta_s]}`` sets the initial actuators;
-the depth-heading task also takes ``"depth_setpoint"`` and ``"heading_setpoint"``.
+the depth-heading task also takes ``"depth_setpoint"`` and ``"heading_setpoint"``. ``options``
+must be a dict (``TypeError`` otherwise) and unknown keys raise ``ValueError`` naming them.
+
+Parameters are checked when the env is made (``ValueError`` naming the parameter): drag and
+added-mass coefficients must be <= 0, thrust coefficients >= 0, masses, inertias and
+``thruster_ref_rpm`` > 0, every value finite and at most 1e6 in magnitude, and the mass matrix
+positive definite (see :class:`remus_env.params.Remus100Params`).
 
 ## Episode End
 
 - Terminated: on a blown-up state (non-finite, speed > 50 m/s, rate > 50 rad/s or pitch >
   85 deg; the observation is then the last finite state), and for ``"depth_heading"`` on
-  leaving the envelope: z < 0 (surfaced), z > 100 m, |theta| > 30 deg. ``info["termination"]``
-  says why ('' while running).
+  leaving the envelope: z < 0 (surfaced), z > 100 m, |theta| > 30 deg. Whatever the cause, a
+  step whose observation is not finite terminates with ``"non-finite observation"`` (its NaN
+  entries then read 0, its infinities +/-3.4e38). ``info["termination"]`` says why ('' while
+  running).
 - Truncated: by ``max_episode_steps`` (1000 steps = 100 s at the default dt, registered).
 
 ## Info
@@ -83,10 +91,10 @@ keys.
 | ``integration_step`` | 0.02 | largest RK4 step [s] |
 | ``params`` | None | set name or dict of overrides (below) |
 | ``task`` | ``"free"`` | ``"free"`` or ``"depth_heading"`` |
-| ``current`` | None | constant NED current [m/s], 3 values |
-| ``sensor_noise`` | None | 12 standard deviations or ``{name: std}`` |
+| ``current`` | None | constant NED current [m/s], 3 values, speed at most 10 m/s |
+| ``sensor_noise`` | None | 12 standard deviations or ``{name: std}`` (at most 10 m/s, 10 rad/s, 1000 m, pi rad) |
 | ``actuator_lag`` | None | off; ``True`` (rpm 1.0 s, fins 0.1 s) or ``{"rpm": T, "rudder": T, "stern": T}`` |
-| ``reset_noise_scale`` | 0.0 | scale of the seeded start-state perturbation |
+| ``reset_noise_scale`` | 0.0 | scale of the seeded start-state perturbation, in [0, 10] |
 | ``render_mode`` | None | ``"rgb_array"``: track from above, depth over time, attitude |
 
 ``params``: a set name (``"prestero_appendixB"``, ``"prestero_symmetric"``, ``"prestero_table82"``,
@@ -110,6 +118,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from .numbers import finite_real
 from .simulator import Remus100Simulator, default_state
 from .vehicle_env import (
     OBS_BOUND,
@@ -128,6 +137,26 @@ __all__ = ["Remus100Env", "PhysicsVehicles", "RESET_NOISE", "OBS_BOUND", "action
 
 #: seeded start-state perturbation per unit of ``reset_noise_scale``
 RESET_NOISE = np.array([0.1, 0.1, 0.1, 0.02, 0.02, 0.02, 0.0, 0.0, 1.0, 0.05, 0.05, 0.5])
+
+
+#: largest ``reset_noise_scale``: at 10 the start is perturbed by 1 m/s on u v w, 0.2 rad/s on
+#: p q r, 10 m in depth and 0.5 rad in roll and pitch, no longer "near cruise"; beyond it the
+#: start states leave the envelope the simulator treats as physical (``BLOW_UP_*``)
+MAX_RESET_NOISE_SCALE = 10.0
+
+
+def reset_noise(scale: Any) -> float:
+    """``reset_noise_scale`` checked: a finite number in [0, :data:`MAX_RESET_NOISE_SCALE`].
+
+    :param scale: what the caller gave
+    :raises ValueError: naming ``reset_noise_scale`` and the problem
+    """
+    value = finite_real(scale)
+    if value is None:
+        raise ValueError(f"reset_noise_scale must be a finite number, got {scale!r}"[:300])
+    if not 0.0 <= value <= MAX_RESET_NOISE_SCALE:
+        raise ValueError(f"reset_noise_scale must be in [0, {MAX_RESET_NOISE_SCALE:g}], got {scale!r}")
+    return value
 
 
 def start_states(sim: Remus100Simulator, rng: np.random.Generator, k: int,
@@ -157,10 +186,10 @@ class PhysicsVehicles(SimulatorActions):
     def __init__(self, num: int = 1, dt: float = 0.1, integration_step: float = 0.02, params: Any = None,
                  current: Any = None, sensor_noise: Any = None, actuator_lag: Any = None,
                  reset_noise_scale: float = 0.0) -> None:
+        self.reset_noise_scale = reset_noise(reset_noise_scale)
         self.sim = Remus100Simulator(num, dt, integration_step, params, current, sensor_noise, actuator_lag)
         self.num = self.sim.n
         self.dt = self.sim.dt
-        self.reset_noise_scale = float(reset_noise_scale)
 
     @property
     def state(self) -> np.ndarray:

@@ -42,6 +42,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from .dataset import MAX_SAMPLES, check_name
+from .numbers import finite_real
 from .params import Remus100Params
 from .signals import Chirp, Constant, Ramp, Sequence, Signal, Step, signal_from_dict
 from .simulator import cruise_speed
@@ -51,6 +53,44 @@ from .state import U, Z
 CRUISE_SPEED = cruise_speed(Remus100Params())
 
 DEG = math.pi / 180.0
+
+#: longest record accepted [s]: 500 times the paper's 2000 s (11.6 days). The collector keeps the
+#: command of every control period in memory (1e7 periods x 3 float64 = 240 MB per vehicle at the
+#: default 0.1 s) besides every sample (at most :data:`remus_env.dataset.MAX_SAMPLES`)
+MAX_RECORD_SECONDS = 1.0e6
+
+#: the collector's default control period [s] (:func:`remus_env.collect.collect_batch`): the
+#: simulator can only sample the state at the end of a control period, so a sample time must be
+#: a whole multiple of it
+DEFAULT_CONTROL_PERIOD = 0.1
+
+
+def _seconds(name: str, value: Any, maximum: float = math.inf) -> float:
+    """``value`` as positive, finite seconds no larger than ``maximum`` (ValueError naming ``name``)."""
+    seconds = finite_real(value)
+    if seconds is None or seconds <= 0:
+        raise ValueError(f"{name} must be a positive, finite number of seconds, got {value!r}"[:300])
+    if seconds > maximum:
+        raise ValueError(f"{name} = {seconds:g} s is longer than the {maximum:g} s accepted")
+    return seconds
+
+
+def check_sample_time(sample_time: Any, control_period: Any = DEFAULT_CONTROL_PERIOD) -> float:
+    """``sample_time`` checked: positive, finite and a whole multiple of ``control_period``.
+
+    :param sample_time: the dataset's sample time [s]
+    :param control_period: the command (ZOH) period [s]; the state is sampled at its ends
+    :raises ValueError: naming the parameter and the problem
+    """
+    sample_time = _seconds("sample_time", sample_time)
+    control_period = _seconds("control_period", control_period)
+    ratio = sample_time / control_period
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        k = max(1, round(ratio))
+        raise ValueError(f"sample_time {sample_time:g} s must be a whole multiple of the control period "
+                         f"{control_period:g} s (the state is sampled at the end of a control period), "
+                         f"e.g. {k * control_period:g} s")
+    return sample_time
 INPUTS = ("propeller", "rudder", "stern")
 
 #: paper Table 2: number -> (name, excited inputs, second-half shape)
@@ -127,6 +167,20 @@ class Experiment:
     initial_state: tuple[float, ...] = (CRUISE_SPEED, 0, 0, 0, 0, 0, 0, 0, 50.0, 0, 0, 0)
     number: int = 0
 
+    def __post_init__(self) -> None:
+        check_name(self.name, f"experiment {self.name!r}")
+        record = _seconds("record_seconds", self.record_seconds, MAX_RECORD_SECONDS)
+        dt = _seconds("sample_time", self.sample_time)
+        if n_samples(record, dt) > MAX_SAMPLES:
+            raise ValueError(f"record_seconds {record:g} s at sample_time {dt:g} s gives {n_samples(record, dt)} "
+                             f"samples; at most {MAX_SAMPLES} are accepted")
+        try:
+            state = np.asarray(self.initial_state, dtype=float)
+        except (TypeError, ValueError, OverflowError):
+            state = np.full(0, np.nan)
+        if state.shape != (12,) or not np.isfinite(state).all():
+            raise ValueError(f"initial_state must be 12 finite numbers, got {self.initial_state!r}")
+
     def to_dict(self) -> dict[str, Any]:
         return {"name": self.name, "title": self.title, "number": self.number,
                 "record_seconds": self.record_seconds, "sample_time": self.sample_time,
@@ -165,10 +219,28 @@ def excitation_for(inputs: "tuple[str, ...]", shape: str, record_seconds: float)
     return Excitation(**signals)
 
 
-def paper_experiment(number: int, record_seconds: float = 2000.0, sample_time: float = 1.5) -> Experiment:
-    """The seed paper's experiment ``number`` (1..8) for a record of ``record_seconds``."""
-    if number not in EXPERIMENT_NAMES:
-        raise ValueError(f"experiment must be 1..8, got {number!r}")
+def n_samples(record_seconds: float, sample_time: float) -> int:
+    """Samples in a record covering [0, record_seconds): ceil(T / dt); 2000 s at 1.5 s -> 1334."""
+    return int(math.ceil(record_seconds / sample_time - 1e-9))
+
+
+def paper_experiment(number: int, record_seconds: float = 2000.0, sample_time: float = 1.5,
+                     control_period: float = DEFAULT_CONTROL_PERIOD) -> Experiment:
+    """The seed paper's experiment ``number`` (1..8) for a record of ``record_seconds``.
+
+    :param number: the experiment, an integer 1..8 (:data:`EXPERIMENT_NAMES`)
+    :param record_seconds: record length [s], in (0, :data:`MAX_RECORD_SECONDS`]
+    :param sample_time: sample time [s], a whole multiple of ``control_period``; at most
+        :data:`remus_env.dataset.MAX_SAMPLES` samples per record
+    :param control_period: the control period the experiment will be collected with [s]
+    :raises ValueError: naming the argument and the problem
+    """
+    if isinstance(number, bool) or not isinstance(number, (int, np.integer)) or number not in EXPERIMENT_NAMES:
+        known = ", ".join(f"{k}: {v}" for k, v in EXPERIMENT_NAMES.items())
+        raise ValueError(f"experiment must be an integer 1..8 ({known}), got {number!r}")
+    number = int(number)
+    record_seconds = _seconds("record_seconds", record_seconds, MAX_RECORD_SECONDS)
+    sample_time = check_sample_time(sample_time, control_period)
     shape = "ramp" if number <= 4 else "step"
     inputs = {1: ("propeller",), 2: ("rudder",), 3: ("stern",), 4: INPUTS}[(number - 1) % 4 + 1]
     which = "all" if len(inputs) > 1 else {"propeller": "propeller", "rudder": "rudder", "stern": "stern"}[inputs[0]]
@@ -187,7 +259,12 @@ def paper_experiment(number: int, record_seconds: float = 2000.0, sample_time: f
 
 
 def sensitivity_experiment(record_seconds: float, sample_time: float = 1.5) -> Experiment:
-    """Training-size study (paper section 4.3): chirp then ramp on all inputs, any length."""
+    """Training-size study (paper section 4.3): chirp then ramp on all inputs, any length.
+
+    :param record_seconds: record length [s], in (0, :data:`MAX_RECORD_SECONDS`]
+    :param sample_time: sample time [s] (see :func:`paper_experiment`)
+    :raises ValueError: naming the argument and the problem
+    """
     e = paper_experiment(4, record_seconds, sample_time)
     return Experiment(name=f"sensitivity_{int(record_seconds)}s", title=f"chirp+ramp all surfaces, {record_seconds:g} s",
                       excitation=e.excitation, record_seconds=e.record_seconds, sample_time=sample_time,

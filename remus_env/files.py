@@ -2,13 +2,18 @@
 
 Nothing here knows about vehicles or models; :mod:`remus_env.dataset`,
 :mod:`surrogates.persistence` and the application layer (:mod:`remus_app`) all write through
-:func:`atomic_write`, so a crash mid-write leaves the previous file whole.
+:func:`atomic_write`, so a crash mid-write leaves the previous file whole. A file that only means
+something together with its JSON sidecar (a dataset's ``.npz``, a model's ``tensors.pt``) is
+written with :func:`atomic_write_pair`, which keeps the previous data file until the new sidecar
+is in place; :func:`previous_version` lets a loader recognise, and recover from, an interrupted
+overwrite.
 """
 
 from __future__ import annotations
 
 import os
 import platform
+import shutil
 import tempfile
 from pathlib import Path
 from typing import IO, Any, Callable
@@ -36,6 +41,88 @@ def atomic_write(path: "str | os.PathLike[str]", write: Callable[[IO[bytes]], An
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def previous_version(data: "str | os.PathLike[str]") -> "Path | None":
+    """The copy of ``data`` that :func:`atomic_write_pair` keeps while it overwrites the pair
+    (``.NAME.previous`` beside it), or ``None`` when there is none. A loader whose data file does
+    not match its sidecar and finds this copy knows that an overwrite was interrupted between the
+    two renames: the copy is the data that the (old) sidecar describes."""
+    backup = _backup_path(Path(data))
+    return backup if backup.is_file() else None
+
+
+def _backup_path(data: Path) -> Path:
+    return data.with_name(f".{data.name}.previous")
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:  # pragma: no cover  (platforms without directory file descriptors)
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # pragma: no cover
+        pass
+    finally:
+        os.close(fd)
+
+
+def _write_temporary(path: Path, write: Callable[[IO[bytes]], Any]) -> str:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        os.chmod(tmp, 0o666 & ~_umask())
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+    except BaseException:
+        os.unlink(tmp)
+        raise
+    return tmp
+
+
+def atomic_write_pair(data: "str | os.PathLike[str]", write_data: Callable[[IO[bytes]], Any],
+                      sidecar: "str | os.PathLike[str]", write_sidecar: Callable[[IO[bytes]], Any]) -> None:
+    """Write a data file and the JSON sidecar that describes it (its checksum) so that a crash
+    at any point leaves a pair that loads with its right content: the old pair, or the new one.
+
+    1. both files are written and fsynced under temporary names;
+    2. the current data file, if any, is hard-linked (copied where links fail) to
+       :func:`previous_version`'s name;
+    3. the data file, then the sidecar are renamed into place (the sidecar's rename commits);
+    4. the previous copy is removed.
+
+    A crash between the two renames leaves the new data beside the old sidecar *and* the old
+    data under the previous-version name; the loaders find it there and say "interrupted write".
+    Temporary files of an earlier killed write (``.NAME.*.tmp``) are removed first."""
+    data, sidecar = Path(data), Path(sidecar)
+    for stale in (*data.parent.glob(f".{data.name}.*.tmp"), *sidecar.parent.glob(f".{sidecar.name}.*.tmp")):
+        stale.unlink(missing_ok=True)
+    tmp_data = _write_temporary(data, write_data)
+    try:
+        tmp_sidecar = _write_temporary(sidecar, write_sidecar)
+    except BaseException:
+        os.unlink(tmp_data)
+        raise
+    backup = _backup_path(data)
+    try:
+        backup.unlink(missing_ok=True)
+        if data.is_file() and sidecar.is_file():
+            try:
+                os.link(data, backup)
+            except OSError:  # a file system without hard links
+                shutil.copy2(data, backup)
+        os.replace(tmp_data, data)
+        os.replace(tmp_sidecar, sidecar)
+        _fsync_dir(data.parent)
+    except BaseException:
+        for tmp in (tmp_data, tmp_sidecar):
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+        raise
+    backup.unlink(missing_ok=True)
 
 
 def save_figure(fig: Any, path: "str | os.PathLike[str]", dpi: int = 100) -> Path:

@@ -31,7 +31,39 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from .numbers import finite_real, is_real
+
 THRUSTER_LAWS = ("prestero_scaled", "ariza", "prestero_constant")
+
+#: largest magnitude accepted for any numeric parameter. The largest Appendix B value is
+#: |Yvv| = 1.31e3 kg/m (max_rpm is 2e3); a bound a thousand times above every tabulated number
+#: catches typos such as 1e300 while leaving any plausible variant of a 30 kg vehicle possible.
+MAX_MAGNITUDE = 1.0e6
+
+#: parameters that must be > 0 (a mass, an inertia, a density, a limit or a reference rpm)
+POSITIVE = ("W", "B", "g", "rho", "Ixx", "Iyy", "Izz", "max_fin", "max_rpm", "thruster_ref_rpm")
+
+#: coefficients whose sign the physics fixes (Prestero 2001, Appendix B and Tables C.2-C.10):
+#: they must be <= 0 (zero is allowed: the ideal-fluid checks remove drag)
+NON_POSITIVE = {
+    "Xuu": "axial drag opposes the surge velocity", "Yvv": "crossflow drag opposes sway",
+    "Zww": "crossflow drag opposes heave", "Kpp": "rolling resistance opposes roll",
+    "Mqq": "crossflow drag opposes pitching", "Nrr": "crossflow drag opposes yawing",
+    "Xudot": "added mass is positive, so X_udot is negative", "Yvdot": "added mass is positive, so Y_vdot is negative",
+    "Zwdot": "added mass is positive, so Z_wdot is negative", "Kpdot": "added inertia is positive, so K_pdot is negative",
+    "Mqdot": "added inertia is positive, so M_qdot is negative",
+    "Nrdot": "added inertia is positive, so N_rdot is negative",
+}
+
+#: coefficients that must be >= 0: positive rpm thrusts forward (docs/remus100-model.md section 1)
+NON_NEGATIVE = {"Xprop": "positive rpm gives forward thrust", "ariza_Kt": "positive rpm gives forward thrust"}
+
+#: the parameters the mass matrix M = M_RB + M_A is built from, by degree of freedom
+MASS_MATRIX_PARAMETERS = {
+    "surge": ("W", "g", "y_G", "z_G", "Xudot"), "sway": ("W", "g", "x_G", "z_G", "Yvdot", "Yrdot"),
+    "heave": ("W", "g", "x_G", "y_G", "Zwdot", "Zqdot"), "roll": ("Ixx", "y_G", "z_G", "Kpdot"),
+    "pitch": ("Iyy", "x_G", "z_G", "Mqdot", "Mwdot"), "yaw": ("Izz", "x_G", "y_G", "Nrdot", "Nvdot"),
+}
 
 
 @dataclass(frozen=True)
@@ -40,6 +72,13 @@ class Remus100Params:
 
     Defaults are Prestero 2001, Appendix B, with W and B from Table 2.3. Use
     :meth:`replace` (or :func:`resolve_params`) for variants; instances are immutable.
+
+    Checked at construction (``ValueError`` naming the parameter and the rule): every number
+    finite and at most :data:`MAX_MAGNITUDE` in magnitude; :data:`POSITIVE` fields > 0 and
+    ``max_fin`` <= pi/2; the quadratic drag (Xuu, Yvv, Zww, Kpp, Mqq, Nrr) and the diagonal added
+    masses (Xudot ... Nrdot) <= 0, as the thesis tabulates them (:data:`NON_POSITIVE`; zero
+    allowed for ideal-fluid checks); Xprop and ariza_Kt >= 0 (:data:`NON_NEGATIVE`); and a mass
+    matrix M = M_RB + M_A that is positive definite and well conditioned.
     """
 
     # --- mass properties and environment (Prestero 2001, Table 2.3 / A.1) ---
@@ -126,18 +165,38 @@ class Remus100Params:
     name: str = field(default="prestero_appendixB", compare=False)
 
     def __post_init__(self) -> None:
-        if self.thruster_law not in THRUSTER_LAWS:
+        if not isinstance(self.thruster_law, str) or self.thruster_law not in THRUSTER_LAWS:
             raise ValueError(
                 f"thruster_law={self.thruster_law!r} is not one of {THRUSTER_LAWS}"
             )
-        for key in ("W", "B", "g", "rho", "Ixx", "Iyy", "Izz", "max_fin", "max_rpm"):
-            value = getattr(self, key)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"parameter {key}={value!r} must be finite and positive")
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            if isinstance(v, float) and not math.isfinite(v):
-                raise ValueError(f"parameter {f.name}={v!r} is not finite")
+            if f.name in ("thruster_law", "name"):
+                continue
+            if not is_real(v):
+                raise ValueError(f"parameter {f.name}={v!r} must be a number"[:300])
+            if finite_real(v) is None:
+                raise ValueError(f"parameter {f.name}={v!r} is not finite"[:300])
+            if abs(v) > MAX_MAGNITUDE:
+                raise ValueError(f"parameter {f.name}={v!r} is implausibly large: |{f.name}| must be at most "
+                                 f"{MAX_MAGNITUDE:g} (the largest Appendix B value is |Yvv| = 1.31e3)")
+        for key in POSITIVE:
+            value = getattr(self, key)
+            if not value > 0:
+                raise ValueError(f"parameter {key}={value!r} must be positive")
+        if self.max_fin > math.pi / 2:
+            raise ValueError(f"parameter max_fin={self.max_fin!r} rad must be at most pi/2 (90 deg)")
+        for key, why in NON_POSITIVE.items():
+            value = getattr(self, key)
+            if value > 0:
+                raise ValueError(f"parameter {key}={value!r} must be <= 0 ({why}; Appendix B: "
+                                 f"{_default(key)!r})")
+        for key, why in NON_NEGATIVE.items():
+            value = getattr(self, key)
+            if value < 0:
+                raise ValueError(f"parameter {key}={value!r} must be >= 0 ({why}; Appendix B: "
+                                 f"{_default(key)!r})")
+        _check_mass_matrix(self)
 
     # ------------------------------------------------------------------ derived
     @property
@@ -173,6 +232,34 @@ class Remus100Params:
     def thrust_torque(self, rpm: float) -> tuple[float, float]:
         """Propeller thrust X_prop [N] and torque K_prop [N m] at ``rpm`` (the chosen law)."""
         return _thrust_torque(self, rpm)
+
+
+def _default(key: str) -> Any:
+    """The Appendix B (default) value of field ``key``."""
+    return Remus100Params.__dataclass_fields__[key].default
+
+
+def _check_mass_matrix(p: Remus100Params) -> None:
+    """Refuse a mass matrix M = M_RB + M_A that is singular or not positive definite.
+
+    The kinetic energy 1/2 nu^T M nu must be positive for every velocity, i.e. the symmetric
+    part of M must be positive definite; its smallest eigenvalue must also stay above 1e-9 of
+    the largest, so that M^-1 (which the dynamics apply every step) is well conditioned.
+
+    :param p: the parameters to check
+    :raises ValueError: naming the degrees of freedom and the parameters that make M invalid
+    """
+    M = p.mass_matrix()
+    lam, vec = np.linalg.eigh(0.5 * (M + M.T))
+    if lam[0] > 1e-9 * max(lam[-1], 0.0):
+        return
+    dofs = [name for name, weight in zip(MASS_MATRIX_PARAMETERS, np.abs(vec[:, 0])) if weight > 0.2]
+    names = sorted({k for d in dofs for k in MASS_MATRIX_PARAMETERS[d]})
+    raise ValueError(
+        f"the mass matrix M = M_RB + M_A is {'singular' if abs(lam[0]) <= 1e-9 * abs(lam[-1]) else 'not positive definite'} "
+        f"(smallest eigenvalue of its symmetric part {lam[0]:.4g}, in {'/'.join(dofs)}): check "
+        f"{', '.join(names)}; the inertias about the CB must exceed m times the squared CG offset "
+        f"(e.g. Ixx > m (y_G^2 + z_G^2)) and the cross added masses must be small beside the diagonal ones")
 
 
 def skew(a: np.ndarray) -> np.ndarray:
@@ -297,7 +384,7 @@ def _as_field_value(key: str, value: Any) -> Any:
         return str(value)
     try:
         return float(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise ValueError(f"parameter {key}={value!r} is not a number") from None
 
 

@@ -34,6 +34,8 @@ from typing import Any, Callable, ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .numbers import finite_real, is_real
+
 FloatArray = NDArray[np.float64]
 
 __all__ = [
@@ -70,10 +72,6 @@ def _register(kind: str) -> Callable[[type[Signal]], type[Signal]]:
     return deco
 
 
-def _is_real(x: Any) -> bool:
-    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
-
-
 def _real(name: str, x: Any, *, positive: bool = False, nonnegative: bool = False) -> float:
     """Check that ``x`` is a finite real number and return it as a float.
 
@@ -82,11 +80,11 @@ def _real(name: str, x: Any, *, positive: bool = False, nonnegative: bool = Fals
     :param positive: require ``x > 0``.
     :param nonnegative: require ``x >= 0``.
     """
-    if not _is_real(x):
-        raise ValueError(f"{name} must be a real number, got {x!r}")
-    v = float(x)
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {v}")
+    if not is_real(x):
+        raise ValueError(f"{name} must be a real number, got {x!r}"[:300])
+    v = finite_real(x)
+    if v is None:
+        raise ValueError(f"{name} must be finite, got {x!r}"[:300])
     if positive and v <= 0.0:
         raise ValueError(f"{name} must be > 0, got {v}")
     if nonnegative and v < 0.0:
@@ -173,7 +171,7 @@ class Signal:
     def _coerce(x: Any) -> Signal | None:
         if isinstance(x, Signal):
             return x
-        if _is_real(x):
+        if is_real(x):
             return Constant(x)
         return None
 
@@ -191,7 +189,7 @@ class Signal:
         return NotImplemented if o is None else o.__add__(self)
 
     def __mul__(self, gain: Any) -> Signal:
-        if not _is_real(gain):
+        if not is_real(gain):
             return NotImplemented
         if isinstance(self, Constant):
             return Constant(self.value * float(gain))

@@ -24,6 +24,7 @@ import numba
 import numpy as np
 
 from .dynamics import N_ACT, N_STATE, integrate, pack_params
+from .numbers import finite_real
 from .params import Remus100Params, resolve_params
 from .state import STATE_NAMES, STATE_UNITS, THETA, P, U, Z
 
@@ -43,6 +44,16 @@ BLOW_UP_PITCH = math.radians(85.0)
 DEFAULT_LAGS = {"rpm": 1.0, "rudder": 0.1, "stern": 0.1}
 
 CRUISE_RPM = 1500.0
+
+#: largest accepted ocean-current speed [m/s]: the strongest tidal races run at about 5 m/s
+#: (10 knots), four times the REMUS 100's 2.5 m/s top speed; twice that is the limit
+MAX_CURRENT = 10.0
+
+#: largest accepted sensor-noise standard deviation per observation: 10 m/s on u v w, 10 rad/s
+#: on p q r (both far beyond the blow-up-free envelope), 1000 m on x y z, pi rad on the angles
+#: (noise beyond a half turn carries no information). Finite bounds keep the float32
+#: observation finite.
+MAX_SENSOR_NOISE = np.array([10.0] * 3 + [10.0] * 3 + [1000.0] * 3 + [math.pi] * 3)
 DEFAULT_DEPTH = 10.0
 
 
@@ -97,9 +108,21 @@ def _non_finite(a: np.ndarray) -> ValueError:
 
 
 def cruise_speed(params: Remus100Params, rpm: float = CRUISE_RPM) -> float:
-    """Surge-only steady speed sqrt(X_prop(rpm) / -Xuu) [m/s]; 1.5436 m/s at 1500 rpm."""
+    """Surge-only steady speed sqrt(X_prop(rpm) / -Xuu) [m/s]; 1.5436 m/s at 1500 rpm.
+
+    :param params: the parameters (``Xuu <= 0`` and ``Xprop >= 0`` are checked by
+        :class:`~remus_env.params.Remus100Params`)
+    :param rpm: propeller speed [rpm]
+    :raises ValueError: when there is thrust but no axial drag (``Xuu = 0``): no steady speed
+    """
     thrust, _ = params.thrust_torque(rpm)
-    return float(np.sqrt(max(thrust, 0.0) / -params.Xuu))
+    thrust = max(thrust, 0.0)
+    if thrust == 0.0:
+        return 0.0
+    if params.Xuu == 0.0:
+        raise ValueError(f"parameters {params.name!r}: Xuu = 0 (no axial drag) with a thrust of {thrust:g} N at "
+                         f"{rpm:g} rpm has no steady cruise speed; give Xuu < 0 or no thrust (Xprop = 0)")
+    return float(math.sqrt(thrust / -params.Xuu))
 
 
 def default_state(params: Remus100Params, depth: float = DEFAULT_DEPTH) -> np.ndarray:
@@ -108,6 +131,19 @@ def default_state(params: Remus100Params, depth: float = DEFAULT_DEPTH) -> np.nd
     s[U] = cruise_speed(params)
     s[Z] = depth
     return s
+
+
+def positive_seconds(name: str, value: Any) -> float:
+    """``value`` as a float of seconds, checked to be a finite, positive number.
+
+    :param name: the argument's name, for the message
+    :param value: what the caller gave
+    :raises ValueError: naming ``name`` when ``value`` is not a finite number > 0
+    """
+    seconds = finite_real(value)
+    if seconds is None or seconds <= 0:
+        raise ValueError(f"{name} must be a positive, finite number of seconds, got {value!r}"[:300])
+    return seconds
 
 
 def _lag_constants(actuator_lag: Any) -> np.ndarray:
@@ -132,28 +168,63 @@ def _lag_constants(actuator_lag: Any) -> np.ndarray:
 
 
 def _noise_std(sensor_noise: Any) -> "np.ndarray | None":
+    """The 12 sensor-noise standard deviations of ``sensor_noise`` (None when all are zero).
+
+    :param sensor_noise: None, 12 standard deviations or ``{observation name: std}``; each must
+        be finite, >= 0 and at most :data:`MAX_SENSOR_NOISE` (per channel)
+    :raises ValueError: naming the channel and the problem
+    """
     if sensor_noise is None:
         return None
     if isinstance(sensor_noise, Mapping):
         unknown = set(sensor_noise) - set(OBSERVATION_NAMES)
         if unknown:
-            raise ValueError(f"sensor_noise keys must be observation names {OBSERVATION_NAMES}, got {sorted(unknown)}")
-        std = np.array([float(sensor_noise.get(k, 0.0)) for k in OBSERVATION_NAMES])
-    else:
-        std = np.asarray(sensor_noise, dtype=float)
-        if std.shape != (N_STATE,):
-            raise ValueError(f"sensor_noise must be a dict or 12 standard deviations, got shape {std.shape}")
+            raise ValueError(f"sensor_noise keys must be observation names {OBSERVATION_NAMES}, "
+                             f"got {sorted(map(str, unknown))}")
+    try:
+        if isinstance(sensor_noise, Mapping):
+            std = np.array([float(sensor_noise.get(k, 0.0)) for k in OBSERVATION_NAMES])
+        else:
+            std = np.asarray(sensor_noise, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"sensor_noise must be a dict or 12 standard deviations (numbers), got {sensor_noise!r}") from None
+    if std.shape != (N_STATE,):
+        raise ValueError(f"sensor_noise must be a dict or 12 standard deviations, got shape {std.shape}")
     if not np.all(np.isfinite(std)) or np.any(std < 0):
         raise ValueError(f"sensor_noise standard deviations must be finite and >= 0, got {std.tolist()}")
+    too_big = np.flatnonzero(std > MAX_SENSOR_NOISE)
+    if too_big.size:
+        j = too_big[0]
+        raise ValueError(f"sensor_noise for {OBSERVATION_NAMES[j]!r} is {std[j]:g} {OBSERVATION_UNITS[j]}; at most "
+                         f"{MAX_SENSOR_NOISE[j]:g} {OBSERVATION_UNITS[j]} is accepted (limits: "
+                         + ", ".join(f"{n} {m:g}" for n, m in zip(OBSERVATION_NAMES, MAX_SENSOR_NOISE)) + ")")
     return std if np.any(std > 0) else None
 
 
 def _current_vector(current: Any, n: int) -> np.ndarray:
+    """The (n, 3) NED current [m/s] of ``current`` (None: still water).
+
+    :param current: None, 3 NED components or (n, 3); each current's speed must be finite and at
+        most :data:`MAX_CURRENT`
+    :param n: number of vehicles
+    :raises ValueError: for a wrong shape, a non-finite value or a speed above the limit
+    """
     Vc = np.zeros((n, 3))
     if current is not None:
-        c = np.asarray(current, dtype=float)
+        try:
+            c = np.asarray(current, dtype=float)
+        except (TypeError, ValueError, OverflowError):
+            raise ValueError(f"current must be 3 finite NED components [m/s], got {current!r}") from None
         if c.shape not in ((3,), (n, 3)) or not np.all(np.isfinite(c)):
-            raise ValueError(f"current must be 3 finite NED components [m/s], got {current!r}")
+            raise ValueError("current must be 3 finite NED components [m/s]"
+                             + (f" or ({n}, 3)" if n > 1 else "") + f", got {current!r}")
+        rows = c.reshape(-1, 3)
+        speed = float(np.abs(rows).max())  # a component first: 1e300 would overflow the norm
+        if speed <= MAX_CURRENT:
+            speed = float(np.max(np.linalg.norm(rows, axis=1)))
+        if speed > MAX_CURRENT:
+            raise ValueError(f"current speed {speed:g} m/s is above the {MAX_CURRENT:g} m/s accepted "
+                             f"(twice the strongest tidal currents, four times the REMUS 100's top speed)")
         Vc[:] = c
     return Vc
 
@@ -181,15 +252,11 @@ class Remus100Simulator:
         sensor_noise: Any = None,
         actuator_lag: Any = None,
     ) -> None:
-        if int(num_vehicles) < 1:
-            raise ValueError(f"num_vehicles must be >= 1, got {num_vehicles}")
-        if not (np.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
-        if not (np.isfinite(integration_step) and integration_step > 0):
-            raise ValueError(f"integration_step must be positive, got {integration_step!r}")
+        if isinstance(num_vehicles, bool) or not isinstance(num_vehicles, (int, np.integer)) or num_vehicles < 1:
+            raise ValueError(f"num_vehicles must be an integer >= 1, got {num_vehicles!r}")
         self.n = int(num_vehicles)
-        self.dt = float(dt)
-        self.integration_step = float(integration_step)
+        self.dt = positive_seconds("dt", dt)
+        self.integration_step = positive_seconds("integration_step", integration_step)
         self.lag = _lag_constants(actuator_lag)
         self.noise_std = _noise_std(sensor_noise)
         self.current = _current_vector(current, self.n)
@@ -261,9 +328,13 @@ class Remus100Simulator:
         """Check an (n, 3) action batch (a single vehicle also takes (3,)): shape and, unless
         ``finite=False`` (:meth:`step_actions` checks it anyway), finiteness, with errors naming
         the problem; returns a float64 (n, 3) copy."""
-        a = np.array(action, dtype=np.float64, ndmin=2)
+        want = f"({N_ACT},)" if self.n == 1 else f"({self.n}, {N_ACT})"
+        try:
+            a = np.array(action, dtype=np.float64, ndmin=2)
+        except (TypeError, ValueError, OverflowError):
+            raise ValueError(f"action must be numbers of shape {want} [propeller, rudder, stern plane], "
+                             f"got {action!r}"[:300]) from None
         if a.shape != (self.n, N_ACT):
-            want = f"({N_ACT},)" if self.n == 1 else f"({self.n}, {N_ACT})"
             raise ValueError(f"action must have shape {want} [propeller, rudder, stern plane], got {np.shape(action)}")
         if finite and not np.isfinite(a).all():
             raise _non_finite(a)

@@ -109,9 +109,9 @@ class DepthHeadingTask(Task):
         depth = np.clip(states[:, Z] + rng.uniform(-self.depth_range, self.depth_range, k), 2.0, MAX_DEPTH - 2.0)
         heading = wrap_angle(states[:, PSI] + rng.uniform(-self.heading_range, self.heading_range, k))
         if options.get("depth_setpoint") is not None:
-            depth = np.broadcast_to(np.asarray(options["depth_setpoint"], dtype=float), (k,)).copy()
+            depth = _setpoint_option(options, "depth_setpoint", k)
         if options.get("heading_setpoint") is not None:
-            heading = np.broadcast_to(np.asarray(options["heading_setpoint"], dtype=float), (k,)).copy()
+            heading = _setpoint_option(options, "heading_setpoint", k)
         sp = np.stack([depth, heading], axis=1)
         if not np.isfinite(sp).all():
             raise ValueError(f"set-points must be finite, got {sp.tolist()}")
@@ -145,6 +145,22 @@ class DepthHeadingTask(Task):
         e_z = (states[:, Z] - setpoints[:, 0]) / self.depth_scale
         e_psi = wrap_angle(states[:, PSI] - setpoints[:, 1])
         return np.stack([e_z, np.sin(e_psi), np.cos(e_psi)], axis=1).astype(np.float32)
+
+
+def _setpoint_option(options: Mapping[str, Any], name: str, k: int) -> np.ndarray:
+    """``options[name]``: one number or k of them (one per vehicle being reset), as (k,) floats.
+
+    :raises ValueError: naming the option, the expected and the given shape
+    """
+    value = options[name]
+    want = "one number" + (f" or {k} numbers, shape ({k},)" if k > 1 else "")
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"options[{name!r}] must be {want}, got {value!r}"[:300]) from None
+    if a.shape not in ((), (1,), (k,)):
+        raise ValueError(f"options[{name!r}] must be {want} for the {k} vehicle(s) being reset, got shape {a.shape}")
+    return np.broadcast_to(a, (k,)).copy()
 
 
 def make_task(task: "str | Task") -> Task:

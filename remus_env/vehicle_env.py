@@ -24,7 +24,7 @@ reset by :func:`select_rows`.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Mapping, Protocol
+from typing import Any, Mapping, Protocol, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -43,6 +43,9 @@ OBS_BOUND = float(np.finfo(np.float32).max)
 #: the reset options of every backend, as {name: number of axes of one vehicle's value}
 STATE_OPTIONS: dict[str, Any] = {"state": 1, "command": 1}
 
+#: ``info["termination"]`` of a vehicle whose observation is not finite (:func:`finite_observations`)
+NON_FINITE = "non-finite observation"
+
 
 def action_space() -> spaces.Box:
     """The normalised action space Box(-1, 1, (3,), float32)."""
@@ -55,29 +58,84 @@ def observation_space() -> spaces.Box:
 
 
 # ----------------------------------------------------------------------------- reset options
+def check_options(options: Any, known: "Sequence[str]") -> "dict[str, Any] | None":
+    """The ``options`` of ``reset`` checked: None, or a dict whose keys are all in ``known``.
+
+    :param options: what the caller passed to ``reset(options=...)``
+    :param known: the option names this env reads
+    :raises TypeError: when ``options`` is not a dict (a mapping) or None
+    :raises ValueError: naming the unknown keys and the known ones
+    """
+    if options is None:
+        return None
+    if not isinstance(options, Mapping):
+        raise TypeError(f"reset options must be a dict (or None), got {type(options).__name__}: {options!r}"[:300])
+    unknown = [key for key in options if key not in known]
+    if unknown:
+        raise ValueError(f"unknown reset option(s) {sorted(map(str, unknown))}; this env reads {sorted(known)}")
+    return dict(options)
+
+
+def _float_array(name: str, value: Any, what: str) -> np.ndarray:
+    """``value`` as a float64 array, or a ValueError saying what ``options[name]`` must be."""
+    try:
+        return np.array(value, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"options[{name!r}] must be {what}, got {value!r}"[:300]) from None
+
+
 def state_option(k: int, options: "Mapping[str, Any] | None") -> "np.ndarray | None":
-    """``options["state"]`` as the start states (k, 12) of k vehicles (a (12,) state is shared), or None."""
+    """``options["state"]`` as the start states (k, 12) of k vehicles (a (12,) state is shared), or None.
+
+    :param k: number of vehicles being started
+    :param options: the reset options (already cut to those vehicles)
+    :raises ValueError: naming the expected and the given shape, or the non-finite values (each
+        value must also fit the float32 observation, |value| <= 3.4e38)
+    """
     if not options or options.get("state") is None:
         return None
-    s = np.array(options["state"], dtype=np.float64)
+    want = "(12,)" + (f" or ({k}, 12)" if k > 1 else "")
+    s = _float_array("state", options["state"], f"12 numbers [u v w p q r x y z phi theta psi], shape {want}")
     if s.shape == (12,):
         s = np.tile(s, (k, 1))
     if s.shape != (k, 12):
-        raise ValueError("options['state'] must be 12 finite floats [u v w p q r x y z phi theta psi], shape (12,)"
-                         + (f" or ({k}, 12)" if k > 1 else "") + f", got shape {np.shape(options['state'])}")
-    if not np.isfinite(s).all():
-        raise ValueError("options['state'] contains NaN or inf")
+        raise ValueError(f"options['state'] must be 12 finite floats [u v w p q r x y z phi theta psi]: expected "
+                         f"shape {want} for the {k} vehicle(s) being reset, got shape {np.shape(options['state'])}")
+    if not np.isfinite(s).all() or np.abs(s).max(initial=0.0) > OBS_BOUND:
+        raise ValueError("options['state'] contains NaN, inf or values beyond the float32 range (3.4e38)")
     return s
 
 
 def start_command(k: int, options: "Mapping[str, Any] | None") -> "np.ndarray | None":
-    """Initial actuator values (k, 3) from ``options["command"]`` or None for cruise."""
+    """Initial actuator values (k, 3) from ``options["command"]`` or None for cruise.
+
+    :param k: number of vehicles being started
+    :param options: the reset options (already cut to those vehicles)
+    :raises ValueError: naming the expected and the given shape, or the non-finite values
+    """
     if not options or options.get("command") is None:
         return None
-    c = np.asarray(options["command"], dtype=np.float64)
-    if c.shape not in ((3,), (k, 3)) or not np.isfinite(c).all():
-        raise ValueError(f"options['command'] must be 3 finite values [rpm, delta_r, delta_s], got {options['command']!r}")
+    want = "(3,)" + (f" or ({k}, 3)" if k > 1 else "")
+    c = _float_array("command", options["command"], f"3 numbers [rpm, delta_r, delta_s], shape {want}")
+    if c.shape not in ((3,), (k, 3)):
+        raise ValueError(f"options['command'] must be 3 finite values [rpm, delta_r, delta_s]: expected shape {want} "
+                         f"for the {k} vehicle(s) being reset, got shape {c.shape}")
+    if not np.isfinite(c).all():
+        raise ValueError(f"options['command'] contains NaN or inf: {c.tolist()}"[:300])
     return np.broadcast_to(c, (k, 3)).copy()
+
+
+def finite_observations(obs: np.ndarray) -> np.ndarray:
+    """The last line of defence of the contract "never a non-finite observation without
+    ``terminated``": (n,) bool, the rows of ``obs`` (n, 12) that are entirely finite. The rows
+    that are not have their NaN replaced by 0 and their infinities by +/-:data:`OBS_BOUND` in
+    place, so that they stay inside the observation space; the envs terminate those vehicles
+    with reason :data:`NON_FINITE` whatever the cause (a backend that let a NaN through, sensor
+    noise beyond the float32 range)."""
+    ok = np.isfinite(obs).all(axis=1)
+    if not ok.all():
+        np.nan_to_num(obs, copy=False, nan=0.0, posinf=OBS_BOUND, neginf=-OBS_BOUND)
+    return ok
 
 
 def select_rows(options: "Mapping[str, Any] | None", rows: np.ndarray, n: int,
@@ -95,8 +153,13 @@ def select_rows(options: "Mapping[str, Any] | None", rows: np.ndarray, n: int,
         if isinstance(nd, Mapping):
             if isinstance(value, Mapping):
                 out[name] = select_rows(value, rows, n, nd)
-        elif np.ndim(value) == nd + 1 and np.shape(value)[0] == n:
-            out[name] = np.asarray(value)[rows]
+        else:
+            try:
+                shape = np.shape(value)
+            except ValueError:  # ragged nested lists: the parser reports them
+                continue
+            if len(shape) == nd + 1 and shape[0] == n:
+                out[name] = np.asarray(value)[rows]
     return out
 
 
@@ -224,6 +287,11 @@ class TaskBatch:
         self.setpoints = np.zeros((vehicles.num, len(self.task.setpoint_names)))
         self._option_axes = {**vehicles.option_axes, **dict.fromkeys(self.task.setpoint_names, 0)}
 
+    @property
+    def option_names(self) -> tuple[str, ...]:
+        """The reset options this batch reads: the backend's and the task's set-points."""
+        return tuple(self._option_axes)
+
     def task_features(self) -> np.ndarray:
         """Task error features (n, k) for the current states (see ``remus_env.wrappers.TaskObservation``)."""
         return self.task.features(self.vehicles.state, self.setpoints)
@@ -292,6 +360,16 @@ def _row(info: dict) -> dict:
     return {key: value.item(0) if value.ndim == 1 else value[0] for key, value in info.items()}
 
 
+def _refuse_non_finite_start(obs: np.ndarray, rows: np.ndarray) -> None:
+    """``reset`` cannot terminate: a non-finite start observation of vehicles ``rows`` is an error."""
+    bad = np.flatnonzero(~np.isfinite(obs[rows]).all(axis=1))
+    if bad.size:
+        row = obs[rows[bad[0]]]
+        names = [OBSERVATION_NAMES[j] for j in np.flatnonzero(~np.isfinite(row))]
+        raise ValueError(f"reset gave {bad.size} vehicle(s) a non-finite observation (vehicle {int(rows[bad[0]])}: "
+                         f"{names}); the start state or the sensor noise is out of range")
+
+
 class VehicleEnv(TaskBatch, gym.Env):
     """One vehicle of a backend as a ``gymnasium.Env``: the vector plumbing with n = 1.
 
@@ -330,18 +408,22 @@ class VehicleEnv(TaskBatch, gym.Env):
         return TaskBatch.task_features(self)[0]
 
     def reset(self, *, seed: "int | None" = None, options: "dict[str, Any] | None" = None):
+        options = check_options(options, self.option_names)
         super().reset(seed=seed)
         self.vehicles.seed(self.np_random)
         self.start(self._rows, self.np_random, options)
         self._history = [self._pose()] if self.render_mode else []
-        return self.vehicles.observe(self.np_random)[0], _row(self.vehicle_info())
+        obs = self.vehicles.observe(self.np_random)
+        _refuse_non_finite_start(obs, self._rows)
+        return obs[0], _row(self.vehicle_info())
 
     def step(self, action: Any):
         out = self.advance(action)
         if self.render_mode:
             self._history.append(self._pose())
-        obs = self.vehicles.observe(self.np_random)[0]
-        return obs, float(out.rewards[0]), bool(out.reasons[0]), False, _row(self.vehicle_info(out))
+        obs = self.vehicles.observe(self.np_random)
+        out.reasons[~finite_observations(obs)] = NON_FINITE
+        return obs[0], float(out.rewards[0]), bool(out.reasons[0]), False, _row(self.vehicle_info(out))
 
     def _pose(self) -> np.ndarray:
         v = self.vehicles
@@ -400,25 +482,34 @@ class VehicleVectorEnv(TaskBatch, VectorEnv):
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
 
     def reset(self, *, seed: "int | None" = None, options: "dict[str, Any] | None" = None):
-        super().reset(seed=seed)
-        self.vehicles.seed(self.np_random)
+        options = check_options(options, (*self.option_names, "reset_mask"))
         rows = np.arange(self.num_envs)
         if options and options.get("reset_mask") is not None:
-            mask = np.asarray(options["reset_mask"], dtype=bool)
+            try:
+                mask = np.asarray(options["reset_mask"], dtype=bool)
+            except (TypeError, ValueError, OverflowError):
+                mask = np.asarray(None)
             if mask.shape != (self.num_envs,):
-                raise ValueError(f"options['reset_mask'] must have shape ({self.num_envs},), got {mask.shape}")
+                raise ValueError(f"options['reset_mask'] must be {self.num_envs} booleans, shape ({self.num_envs},), "
+                                 f"got shape {np.shape(options['reset_mask'])}")
             rows = np.flatnonzero(mask)
             options = {k: v for k, v in options.items() if k != "reset_mask"}
+        super().reset(seed=seed)
+        self.vehicles.seed(self.np_random)
         self.start(rows, self.np_random, options)
         self.steps[rows] = 0
         self._autoreset[rows] = False
-        return self.vehicles.observe(self.np_random), self._masked(self.vehicle_info())
+        obs = self.vehicles.observe(self.np_random)
+        _refuse_non_finite_start(obs, rows)
+        return obs, self._masked(self.vehicle_info())
 
     def step(self, actions: Any):
         restart = np.flatnonzero(self._autoreset)
         out = self.advance(actions, restart, self.np_random)
         self.steps += 1
         self.steps[restart] = 0
+        obs = self.vehicles.observe(self.np_random)
+        out.reasons[~finite_observations(obs)] = NON_FINITE
         terminated = out.reasons != ""
         if self.max_episode_steps is None:
             truncated = np.zeros(self.num_envs, dtype=bool)
@@ -426,7 +517,6 @@ class VehicleVectorEnv(TaskBatch, VectorEnv):
             truncated = (self.steps >= self.max_episode_steps) & ~terminated
             truncated[restart] = False
         self._autoreset = terminated | truncated
-        obs = self.vehicles.observe(self.np_random)
         return obs, out.rewards, terminated, truncated, self._masked(self.vehicle_info(out))
 
     def _masked(self, info: dict) -> dict:

@@ -194,10 +194,16 @@ class Inference(ABC):
         """Tensors of the inference saved with the model (``tensors.pt``); none by default."""
         return {}
 
+    def tensor_names(self) -> tuple[str, ...]:
+        """Names of the tensors :meth:`tensors` saves (to tell a model file's unknown tensors)."""
+        return ()
+
     def load_tensors(self, tensors: dict[str, Tensor]) -> None:
         """Restore what :meth:`tensors` saved.
 
+        :param tensors: a model file's tensors
         :raises KeyError: a tensor is missing
+        :raises ValueError: a tensor of the wrong shape, type or with NaN or inf
         """
         return None
 

@@ -2,7 +2,9 @@
 the BLAS thread limit around scipy's optimiser.
 
 ``docs/mogp-math.md`` section 5.3: relative jitter 1e-8 of the mean diagonal, x10 up to
-1e-5, with a warning whenever any was needed.
+1e-5, with a warning whenever any was needed. The tries are bounded; a matrix with NaN or inf
+raises :class:`NonFiniteMatrixError` at once, and a zero (or vanishing) diagonal takes the
+jitter's scale from an absolute floor.
 """
 
 from __future__ import annotations
@@ -37,29 +39,59 @@ class CholeskyError(RuntimeError):
     """K_y could not be factorised even with the largest jitter."""
 
 
+class NonFiniteMatrixError(CholeskyError, ValueError):
+    """The matrix to factorise holds NaN or inf (e.g. from NaN or infinite hyperparameters): no
+    jitter can help, so :func:`robust_cholesky` refuses it at once. Also a ``ValueError``: the
+    cause is a bad input, not a numerical accident."""
+
+
+#: absolute floor of the jitter's scale: a matrix whose mean |diagonal| is below it (all zeros,
+#: say) gets jitter relative to this instead, so that the escalation starts from a positive value
+SCALE_FLOOR = 1e-12
+
+
 def robust_cholesky(K: torch.Tensor, rel_jitter: float = 1e-8, max_rel_jitter: float = 1e-5,
                     name: str = "K_y") -> tuple[torch.Tensor, float]:
-    """Cholesky with escalating relative jitter (x10 per try); warns when more than the first
-    jitter was needed. ``K`` is left unchanged.
+    """Cholesky with escalating relative jitter (``docs/mogp-math.md`` section 5.3): jitter
+    ``rel_jitter * scale`` with scale = mean |diag K| (at least :data:`SCALE_FLOOR`), x10 per
+    try, at most ``max_rel_jitter * scale``, so a bounded number of tries (4 at the defaults);
+    warns when more than the first jitter was needed. ``K`` is left unchanged.
 
+    :param K: symmetric matrix (n, n)
+    :param rel_jitter: first jitter, relative to the scale
+    :param max_rel_jitter: largest jitter, relative to the scale
+    :param name: the matrix's name in warnings and errors
     :returns: (L, jitter added)
+    :raises NonFiniteMatrixError: ``K`` holds NaN or inf
+    :raises CholeskyError: not positive definite even with the largest jitter
     """
-    scale = float(K.diagonal().mean())
-    jitter = rel_jitter * scale
+    if not (0 < rel_jitter <= max_rel_jitter and math.isfinite(max_rel_jitter)):
+        raise ValueError(f"robust_cholesky({name}): need 0 < rel_jitter <= max_rel_jitter, finite; "
+                         f"got {rel_jitter}, {max_rel_jitter}")
+    if not bool(torch.isfinite(K).all()):
+        raise NonFiniteMatrixError(f"{name} holds NaN or inf (non-finite hyperparameters or inputs?): "
+                                   f"it cannot be factorised")
     diag = K.diagonal()
+    scale = float(diag.abs().mean()) if diag.numel() else 1.0
+    floored = not scale >= SCALE_FLOOR
+    if floored:
+        scale = SCALE_FLOOR
+    tries = 1 + max(0, round(math.log10(max_rel_jitter / rel_jitter)))
     original = diag.clone()
+    jitter = rel_jitter * scale
     try:
-        while True:
+        for attempt in range(tries):
             diag.copy_(original + jitter)
             L, info = torch.linalg.cholesky_ex(K)
             if int(info) == 0:
-                if jitter > rel_jitter * scale * 1.01:
-                    warnings.warn(f"{name}: Cholesky needed jitter {jitter:.3g} ({jitter / scale:.1g} x mean diagonal)",
+                if attempt > 0 or floored:
+                    warnings.warn(f"{name}: Cholesky needed jitter {jitter:.3g} ({jitter / scale:.1g} x "
+                                  f"{'the absolute floor' if floored else 'mean diagonal'} {scale:.3g})",
                                   RuntimeWarning, stacklevel=2)
                 return L, jitter
-            jitter *= 10.0
-            if jitter > max_rel_jitter * scale * 1.01:
-                raise CholeskyError(f"{name} is not positive definite even with jitter {jitter / 10:.3g}")
+            if attempt < tries - 1:
+                jitter *= 10.0
     finally:
         diag.copy_(original)
-
+    raise CholeskyError(f"{name} is not positive definite even with jitter {jitter:.3g} "
+                        f"({tries} tries from {rel_jitter * scale:.3g})")

@@ -40,8 +40,8 @@ from .exact_gp import ExactInference
 from .inference import Inference, TrainingData, package
 from .kernels import Hyper
 from .linalg import LOG_2PI, CholeskyError, _one_blas_thread, robust_cholesky
-from .narx import N_OUT, VELOCITY_NAMES, VELOCITY_UNITS, NARXConfig, Scaler, training_data
-from .persistence import ModelFileError, save_model_files
+from .narx import N_OUT, VELOCITY_NAMES, VELOCITY_UNITS, NARXConfig, Scaler, common_sample_time, training_data
+from .persistence import ModelFileError, checked_tensor, read_training, save_model_files
 from .sparse_gp import FITCInference, PITCInference
 
 __all__ = ["MOGP", "MOGPConfig", "INFERENCE", "make_inference", "CholeskyError", "robust_cholesky", "LOG_2PI"]
@@ -101,10 +101,22 @@ class MOGPConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if self.inference not in INFERENCE:
+        if not isinstance(self.narx, NARXConfig):
+            raise ValueError(f"narx must be a NARXConfig, got {type(self.narx).__name__}")
+        if not isinstance(self.inference, str) or self.inference not in INFERENCE:
             raise ValueError(f"inference must be 'exact', 'pitc' or 'fitc', got {self.inference!r}")
-        if self.Q < 1:
-            raise ValueError(f"Q must be >= 1, got {self.Q}")
+        for name, least in (("Q", 1), ("num_inducing", 1), ("restarts", 0), ("max_iter", 0),
+                            ("max_iter_independent", 0), ("seed", 0)):
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)) or isinstance(value, (bool, np.bool_)) or value < least:
+                raise ValueError(f"{name} must be an integer >= {least}, got {value!r}")
+            setattr(self, name, int(value))
+        for name in ("ard", "coupled", "independent_term"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
+        floor = self.noise_floor
+        if isinstance(floor, bool) or not isinstance(floor, (int, float)) or not (0 < floor < math.inf):
+            raise ValueError(f"noise_floor must be a positive number, got {floor!r}")
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -312,7 +324,7 @@ class MOGP:
             data = list(data)
             X, Y, self.scaler = training_data(data, self.narx, scaler)
             self.trained_on = [d.name for d in data]
-            self.sample_time = data[0].sample_time
+            self.sample_time = common_sample_time(data)  # training_data checked they agree
         self._set_data(np.asarray(X, float), np.asarray(Y, float))
         rows = self._data().N
         if rows < 2 * self.narx.n_regressors // 3 + 2:
@@ -469,24 +481,76 @@ class MOGP:
 
     @classmethod
     def from_state(cls, meta: dict[str, Any], tensors: dict[str, torch.Tensor], where: str = "model") -> "MOGP":
+        """Rebuild a saved model, checking everything that enters: the configuration, the scaler
+        (required: the model scales records with it), the training set and the hyperparameters
+        (finite; widths, noise and independent-term variances > 0; every output with a non-zero
+        sensitivity), their shapes against the configuration, and the factorisation.
+
+        :param meta: ``model.json``'s content
+        :param tensors: ``tensors.pt``'s content
+        :param where: the model, for messages (``"model DIR"``)
+        :raises ModelFileError: naming the problem
+        """
         try:
             config = MOGPConfig.from_dict(meta["config"])
-        except (KeyError, TypeError, ValueError) as e:
+        except (KeyError, TypeError, ValueError, OverflowError) as e:
             raise ModelFileError(f"{where}: incompatible MOGP configuration ({e})") from None
         model = cls(config)
         try:
-            model.scaler = None if meta.get("scaler") is None else Scaler.from_dict(meta["scaler"])
-            model._set_data(tensors["X"].numpy(), tensors["Y"].numpy())
-            model.hyper = Hyper(tensors["ell"], tensors["S"], tensors["noise"], tensors.get("ell_u"),
-                                tensors.get("ind_var"), tensors.get("ind_ell"))
-            model._inference().load_tensors(tensors)
-            expected = (config.Q, N_OUT, model._data().p)
-            if tuple(model.hyper.ell.shape) != expected:
-                raise ValueError(f"widths have shape {tuple(model.hyper.ell.shape)}, expected {expected}")
+            if meta.get("scaler") is None:
+                raise ValueError("model.json has no scaler: the model could not scale a record")
+            model.scaler = Scaler.from_dict(meta["scaler"])
+            training = read_training(meta)
+        except (TypeError, ValueError) as e:
+            raise ModelFileError(f"{where}: {e}") from None
+        try:
+            model._load_hyper(tensors)
         except (KeyError, ValueError) as e:
             raise ModelFileError(f"{where}: tensors do not fit the configuration ({e})") from None
-        model.train_seconds = float(meta.get("training", {}).get("train_seconds", 0.0))
-        model.trained_on = meta.get("training", {}).get("datasets", [])
-        model.sample_time = meta.get("training", {}).get("sample_time")
-        model._precompute()
+        model.train_seconds = training["train_seconds"]
+        model.trained_on = training["datasets"]
+        model.sample_time = training["sample_time"]
+        try:
+            model._precompute()
+        except CholeskyError as e:
+            raise ModelFileError(f"{where}: the saved hyperparameters give no valid factorisation ({e})") from None
         return model
+
+    def _load_hyper(self, tensors: dict[str, torch.Tensor]) -> None:
+        """Training set, hyperparameters and inference tensors from a model file, each checked.
+
+        :param tensors: ``tensors.pt``'s content
+        :raises ValueError: naming the tensor and the problem
+        """
+        c = self.config
+        X, Y = checked_tensor(tensors, "X"), checked_tensor(tensors, "Y")
+        assert X is not None and Y is not None
+        self._set_data(X.to(torch.float64).numpy(), Y.to(torch.float64).numpy())
+        Q, D, p = c.Q, N_OUT, self._data().p
+        inference = self._inference()
+        ell = checked_tensor(tensors, "ell", (Q, D, p), positive=True)
+        S = checked_tensor(tensors, "S", (Q, D))
+        noise = checked_tensor(tensors, "noise", (D,), positive=True)
+        for name, wanted in (("ell_u", inference.latent), ("ind_var", c.independent_term),
+                             ("ind_ell", c.independent_term)):
+            if name in tensors and not wanted:
+                raise ValueError(f"tensor {name!r} is not part of this {self.kind} configuration "
+                                 f"(latent widths: sparse inference; independent terms: independent_term)")
+        ell_u = checked_tensor(tensors, "ell_u", (Q, p), positive=True, optional=not inference.latent)
+        ind_var = checked_tensor(tensors, "ind_var", (D,), positive=True, optional=not c.independent_term)
+        ind_ell = checked_tensor(tensors, "ind_ell", (D, p), positive=True, optional=not c.independent_term)
+        assert ell is not None and S is not None and noise is not None
+        silent = [VELOCITY_NAMES[d] for d in range(D) if not bool((S[:, d] != 0).any())]
+        if silent:
+            raise ValueError(f"tensor 'S': the sensitivities of outputs {silent} are all 0 (no signal)")
+        known = {"X", "Y", "ell", "S", "noise", "ell_u", "ind_var", "ind_ell", *inference.tensor_names()}
+        unknown = sorted(set(tensors) - known)
+        if unknown:
+            raise ValueError(f"tensors {unknown} are not part of a {self.kind} model")
+
+        def f64(t: "torch.Tensor | None") -> "torch.Tensor | None":
+            return None if t is None else t.to(torch.float64)
+
+        self.hyper = Hyper(ell.to(torch.float64), S.to(torch.float64), noise.to(torch.float64), f64(ell_u),
+                           f64(ind_var), f64(ind_ell))
+        inference.load_tensors(tensors)

@@ -20,8 +20,9 @@ scalers; ``docs/paper-protocol.md`` section 5, item 15).
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -35,8 +36,13 @@ VELOCITY_UNITS = OBSERVATION_UNITS[:N_OUT]
 #: the NARX inputs: the three actuator commands
 N_CMD = len(COMMAND_NAMES)
 
-__all__ = ["COMMAND_NAMES", "N_CMD", "N_OUT", "VELOCITY_NAMES", "VELOCITY_UNITS", "NARXConfig", "Scaler",
-           "check_dataset", "regressors", "training_data"]
+__all__ = ["COMMAND_NAMES", "N_CMD", "N_OUT", "VELOCITY_NAMES", "VELOCITY_UNITS", "MAX_LAGS", "NARXConfig", "Scaler",
+           "check_dataset", "check_sample_time", "common_sample_time", "record_sample_time", "regressors",
+           "training_data"]
+
+#: the most lags of either kind a configuration may have (far beyond any use; it keeps a model
+#: file's configuration from asking for absurd regressors or networks)
+MAX_LAGS = 1000
 
 
 @dataclass(frozen=True)
@@ -57,8 +63,14 @@ class NARXConfig:
     target: str = "absolute"
 
     def __post_init__(self) -> None:
-        if self.output_lags < 1 or self.input_lags < 1:
-            raise ValueError(f"output_lags and input_lags must be >= 1, got {self.output_lags}, {self.input_lags}")
+        for name in ("output_lags", "input_lags"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)) or isinstance(value, (bool, np.bool_)):
+                raise ValueError(f"{name} must be an integer, got {value!r}")
+            object.__setattr__(self, name, int(value))
+        if not (1 <= self.output_lags <= MAX_LAGS and 1 <= self.input_lags <= MAX_LAGS):
+            raise ValueError(f"output_lags and input_lags must be in 1..{MAX_LAGS}, got {self.output_lags}, "
+                             f"{self.input_lags}")
         if self.layout not in ("all", "own"):
             raise ValueError(f"layout must be 'all' or 'own', got {self.layout!r}")
         if self.command_lags not in ("previous", "current"):
@@ -144,20 +156,105 @@ class Scaler:
                 "variables": list(VELOCITY_NAMES + COMMAND_NAMES), "range": [-1.0, 1.0]}
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "Scaler":
-        return cls(tuple(map(float, d["lo"])), tuple(map(float, d["hi"])))
+    def from_dict(cls, d: Mapping[str, Any]) -> "Scaler":
+        """The scaler of :meth:`to_dict`, checked: 9 finite ``lo`` < ``hi`` pairs (a zero, negative
+        or non-finite range would scale to inf or NaN), ``variables`` (if given) the 9 names.
+
+        :param d: ``{"lo": [9 numbers], "hi": [9 numbers], "variables": [...]}``
+        :raises ValueError: naming the problem
+        """
+        if not isinstance(d, Mapping):
+            raise ValueError(f"a scaler must be an object with 'lo' and 'hi', got {type(d).__name__}")
+        n = N_OUT + N_CMD
+        names = VELOCITY_NAMES + COMMAND_NAMES
+        bounds = []
+        for key in ("lo", "hi"):
+            values = d.get(key)
+            if not (isinstance(values, (list, tuple)) and len(values) == n
+                    and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)):
+                raise ValueError(f"scaler {key!r} must be a list of {n} numbers (the 6 velocities and 3 commands)")
+            bounds.append(np.asarray(values, dtype=float))
+        lo, hi = bounds
+        with np.errstate(all="ignore"):
+            a = 2.0 / (hi - lo)
+        bad = [names[i] for i in range(n) if not (np.isfinite(lo[i]) and np.isfinite(hi[i]) and hi[i] > lo[i]
+                                                   and np.isfinite(a[i]))]
+        if bad:
+            raise ValueError(f"scaler ranges of {bad} are not finite with hi > lo (lo {lo.tolist()}, hi {hi.tolist()})")
+        variables = d.get("variables")
+        if variables is not None and not (isinstance(variables, list) and variables == list(names)):
+            raise ValueError(f"scaler variables {str(variables)[:120]} are not {list(names)}")
+        return cls(tuple(map(float, lo)), tuple(map(float, hi)))
 
 
 def check_dataset(ds: Dataset, config: NARXConfig) -> None:
-    """Raise ``ValueError`` naming the problem for data the NARX model cannot use."""
-    if ds.states.ndim != 2 or ds.states.shape[1] != 12 or ds.commands.shape[1:] != (3,):
+    """Raise ``ValueError`` naming the problem for data the NARX model cannot use: other
+    channels, rows of different lengths, NaN or inf, or too few samples for the lags.
+
+    :param ds: the record
+    :param config: the NARX lags
+    """
+    states, commands, t = np.asarray(ds.states), np.asarray(ds.commands), np.asarray(ds.t)
+    if states.ndim != 2 or states.shape[1] != 12 or commands.ndim != 2 or commands.shape[1] != 3:
         raise ValueError(f"dataset {ds.name!r}: expected states (n, 12) and commands (n, 3), "
-                         f"got {ds.states.shape} and {ds.commands.shape} (mismatched channels)")
+                         f"got {states.shape} and {commands.shape} (mismatched channels)")
+    if not (t.ndim == 1 and len(t) == len(states) == len(commands)):
+        raise ValueError(f"dataset {ds.name!r}: times {t.shape}, states {states.shape} and commands "
+                         f"{commands.shape} must have the same number of rows")
     if not (np.isfinite(ds.states).all() and np.isfinite(ds.commands).all()):
         raise ValueError(f"dataset {ds.name!r}: NaN or inf in the training data")
     if len(ds) <= config.max_lag + 1:
         raise ValueError(f"dataset {ds.name!r}: {len(ds)} samples are too few for {config.max_lag} lags "
-                         f"(need at least {config.max_lag + 2})")
+                         f"(need at least {config.max_lag + 2}: the lag window and two more)")
+
+
+def record_sample_time(ds: Dataset) -> "float | None":
+    """A record's sample time [s] from its metadata, or None where it records none.
+
+    :param ds: the record
+    """
+    dt = ds.meta.get("sample_time") if isinstance(ds.meta, Mapping) else None
+    return None if dt is None else float(dt)
+
+
+def common_sample_time(datasets: Sequence[Dataset]) -> "float | None":
+    """The one sample time of training records (None if none records one).
+
+    :param datasets: the training records
+    :raises ValueError: two records sampled at different times, naming both records and times
+        (a NARX model has one sample time: its lags are samples)
+    """
+    first: "Dataset | None" = None
+    for d in datasets:
+        dt = record_sample_time(d)
+        if dt is None:
+            continue
+        if first is None:
+            first = d
+            continue
+        dt0 = record_sample_time(first)
+        assert dt0 is not None
+        if not math.isclose(dt, dt0, rel_tol=1e-9, abs_tol=1e-12):
+            raise ValueError(f"records {first.name!r} (sample time {dt0:g} s) and {d.name!r} (sample time {dt:g} s) "
+                             f"have different sample times: a NARX model is trained at one; resample the records "
+                             f"or train on records of one sample time")
+    return None if first is None else record_sample_time(first)
+
+
+def check_sample_time(trained: "float | None", given: "float | None", where: str, what: str) -> None:
+    """The one check that a model meets data (a record, an env's ``dt``) at its own sample time.
+
+    :param trained: the model's sample time [s] (None: unknown, nothing to check)
+    :param given: the other sample time [s] (None: unknown)
+    :param where: the model, for the message (e.g. ``"model models/mogp"``)
+    :param what: the other side, for the message (e.g. ``"the sample time of record 'exp4'"``)
+    :raises ValueError: the two differ
+    """
+    if trained is None or given is None:
+        return
+    if not math.isclose(float(trained), float(given), rel_tol=1e-9, abs_tol=1e-12):
+        raise ValueError(f"{where}: trained at a sample time of {float(trained):g} s, but {what} is "
+                         f"{float(given):g} s: its lags would span other intervals")
 
 
 def regressors(ds: Dataset, config: NARXConfig, scaler: Scaler) -> tuple[np.ndarray, np.ndarray]:
@@ -185,6 +282,7 @@ def training_data(datasets: Sequence[Dataset], config: NARXConfig,
         raise ValueError("no training data")
     for d in datasets:
         check_dataset(d, config)
+    common_sample_time(datasets)
     scaler = scaler or Scaler.fit(datasets)
     parts = [regressors(d, config, scaler) for d in datasets]
     return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]), scaler

@@ -50,9 +50,9 @@ import numpy as np
 import torch
 
 from .narx import N_CMD, N_OUT, NARXConfig
-from .registry import ModelKind, kind_of
+from .registry import PROPAGATIONS, ModelKind, kind_of
 
-PROPAGATIONS = ("naive", "mc", "taylor")
+__all__ = ["PROPAGATIONS", "FEEDBACKS", "DIVERGENCE_BOUND", "Propagator", "Step", "diverged_rows"]
 FEEDBACKS = ("latent", "noisy")
 DIVERGENCE_BOUND = 1e3
 
@@ -103,12 +103,9 @@ class Propagator:
         self.model = model
         self.variance = self.spec.has_variance
         self.recurrent = self.spec.stepping == "recurrent"
-        if not self.variance and propagation != "naive":
-            raise ValueError(f"{self.spec.name} has no predictive variance: only propagation='naive'")
+        self.spec.check_propagation(propagation)  # ValueError listing the kind's propagations
         if propagation == "mc" and int(particles) < 2:
             raise ValueError(f"Monte Carlo needs at least 2 particles, got {particles}")
-        if propagation == "taylor" and not self.spec.taylor:
-            raise ValueError(f"{self.spec.name} has no analytic mean Jacobian: Taylor propagation is not available")
         narx: NARXConfig = model.narx
         self.narx = narx
         self.B = int(batch)

@@ -25,6 +25,8 @@ from .rnn import GRU, RNN1, RNN2, _Network
 
 #: what a model kind's ``stepping`` may be (one protocol of :mod:`surrogates.contract` each)
 STEPPINGS = ("gaussian", "deterministic", "recurrent")
+#: the free-run propagations (:mod:`surrogates.propagation`); each kind has some of them
+PROPAGATIONS = ("naive", "mc", "taylor")
 
 
 @dataclass(frozen=True)
@@ -58,6 +60,29 @@ class ModelKind:
     def has_variance(self) -> bool:
         """True for kinds with a predictive distribution (naive, Monte Carlo, Taylor propagation)."""
         return self.stepping == "gaussian"
+
+    @property
+    def propagations(self) -> tuple[str, ...]:
+        """The propagations this kind has: ``"naive"`` always, ``"mc"`` with a predictive
+        variance, ``"taylor"`` with an analytic mean Jacobian."""
+        return ("naive",) + (("mc",) if self.has_variance else ()) + (("taylor",) if self.taylor else ())
+
+    def check_propagation(self, propagation: str, where: str = "") -> None:
+        """Raise ``ValueError`` naming the propagations this kind has unless it has ``propagation``.
+
+        :param propagation: ``"naive"``, ``"mc"`` or ``"taylor"``
+        :param where: prefix of the message (e.g. ``"model models/rnn1: "``)
+        """
+        if propagation not in PROPAGATIONS:
+            raise ValueError(f"{where}propagation must be one of {PROPAGATIONS}, got {propagation!r}")
+        if propagation in self.propagations:
+            return
+        if not self.has_variance:
+            why = f"{self.name} has no predictive variance"
+        else:
+            why = f"{self.name} has no analytic mean Jacobian (Taylor propagation needs that of an exact GP)"
+        have = ", ".join(repr(p) for p in self.propagations)
+        raise ValueError(f"{where}{why}: propagation {propagation!r} is not available; {self.name} has only {have}")
 
     def make(self, narx: "NARXConfig | None" = None, seed: int = 0,
              settings: "Mapping[str, Any] | None" = None) -> Any:
@@ -148,11 +173,24 @@ def make(name: str, narx: "NARXConfig | None" = None, seed: int = 0,
 def load(directory: "str | os.PathLike[str]") -> Any:
     """Load any saved model from its directory (``model.json`` + ``tensors.pt``).
 
+    :param directory: the model directory
     :raises surrogates.persistence.ModelFileError: missing, corrupt, foreign, of an unknown kind
-        or not fitting its configuration
+        or not fitting its configuration -- the only exception bad directory content raises
     """
     meta, tensors = load_model_files(directory)
+    where = f"model {directory}"
     entry = KINDS.get(meta["kind"])
     if entry is None:
-        raise ModelFileError(f"model {directory}: unknown model kind {meta['kind']!r}; known kinds: {', '.join(KINDS)}")
-    return entry.cls.from_state(meta, tensors, where=f"model {directory}")
+        raise ModelFileError(f"{where}: unknown model kind {meta['kind'][:80]!r}; known kinds: {', '.join(KINDS)}")
+    try:
+        model = entry.cls.from_state(meta, tensors, where=where)
+    except ModelFileError:
+        raise
+    except (ValueError, TypeError, KeyError, IndexError, AttributeError, OverflowError, RuntimeError) as e:
+        # a check the kind's from_state does not make itself: still bad content, never a traceback
+        raise ModelFileError(f"{where}: the {entry.name} model's content does not fit together "
+                             f"({type(e).__name__}: {str(e)[:300]})") from None
+    if model.kind != entry.name:
+        raise ModelFileError(f"{where}: model.json says kind {entry.name!r} but its configuration is that of "
+                             f"{model.kind!r}")
+    return model

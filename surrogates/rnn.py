@@ -58,8 +58,19 @@ from torch import nn
 
 from remus_env.dataset import Dataset
 
-from .narx import COMMAND_NAMES, N_CMD, N_OUT, VELOCITY_NAMES, VELOCITY_UNITS, NARXConfig, Scaler, check_dataset, regressors
-from .persistence import ModelFileError, save_model_files
+from .narx import (
+    COMMAND_NAMES,
+    N_CMD,
+    N_OUT,
+    VELOCITY_NAMES,
+    VELOCITY_UNITS,
+    NARXConfig,
+    Scaler,
+    check_dataset,
+    common_sample_time,
+    regressors,
+)
+from .persistence import ModelFileError, read_training, save_model_files
 from .rnn_lm import LMConfig, LMResult, levenberg_marquardt
 
 if TYPE_CHECKING:
@@ -198,6 +209,8 @@ class RNN1Config(_ConfigIO):
     narx: NARXConfig = field(default_factory=NARXConfig)
 
     def __post_init__(self) -> None:
+        if isinstance(self.hidden, (str, bytes)) or not all(_is_int(h) for h in self.hidden):
+            raise ValueError(f"hidden must be one or more integer sizes, got {self.hidden!r}")
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
         if not self.hidden or min(self.hidden) < 1:
             raise ValueError(f"hidden must be one or more positive sizes, got {self.hidden}")
@@ -227,8 +240,7 @@ class RNN2Config(_ConfigIO):
     narx: NARXConfig = field(default_factory=NARXConfig)
 
     def __post_init__(self) -> None:
-        if self.hidden < 1:
-            raise ValueError(f"hidden must be >= 1, got {self.hidden}")
+        _check_ints(self, ("hidden",))
         _check_common(self)
 
 
@@ -268,19 +280,51 @@ class GRUConfig(_ConfigIO):
     narx: NARXConfig = field(default_factory=NARXConfig)
 
     def __post_init__(self) -> None:
-        for name in ("hidden", "window", "batch_size", "batches_per_epoch", "val_every"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        _check_ints(self, ("hidden", "window", "batch_size", "batches_per_epoch", "val_every"))
+        _check_ints(self, ("epochs",), least=0)
+        if not isinstance(self.feedback, bool):
+            raise ValueError(f"feedback must be true or false, got {self.feedback!r}")
+        if not all(_is_number(getattr(self, name)) for name in ("lr", "lr_final_factor", "clip")):
+            raise ValueError("lr, lr_final_factor and clip must be finite numbers")
         if self.epochs < 0 or self.lr <= 0 or self.clip <= 0:
             raise ValueError("epochs must be >= 0, lr and clip > 0")
         _check_common(self)
 
 
+def _is_int(value: Any) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+def _is_number(value: Any) -> bool:
+    """A finite number (not bool; an int too large for a float is not)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        return False
+    return bool(-1e308 < value < 1e308)  # compares huge ints exactly, without converting them
+
+
+def _check_ints(config: Any, names: Sequence[str], least: int = 1) -> None:
+    """Integer fields >= ``least`` (not bool, not float: they size tensors), stored as int."""
+    for name in names:
+        value = getattr(config, name)
+        if not _is_int(value) or value < least:
+            raise ValueError(f"{name} must be an integer >= {least}, got {value!r}")
+        object.__setattr__(config, name, int(value))
+
+
 def _check_common(config: Any) -> None:
-    if not 0.0 <= config.val_fraction < 0.5:
+    if not isinstance(config.narx, NARXConfig):
+        raise ValueError(f"narx must be a NARXConfig, got {type(config.narx).__name__}")
+    lm = getattr(config, "lm", None)
+    if lm is not None and not isinstance(lm, LMConfig):
+        raise ValueError(f"lm must be an LMConfig, got {type(lm).__name__}")
+    if lm is not None and not (_is_number(lm.mu_max) and _is_number(lm.mu_inc) and _is_int(lm.epochs)):
+        # an infinite mu_max would let a step that never improves raise mu for ever
+        raise ValueError(f"lm.mu_max and lm.mu_inc must be finite numbers and lm.epochs an integer, got "
+                         f"{lm.mu_max!r}, {lm.mu_inc!r}, {lm.epochs!r}")
+    if not _is_number(config.val_fraction) or not 0.0 <= config.val_fraction < 0.5:
         raise ValueError(f"val_fraction must be in [0, 0.5), got {config.val_fraction}")
-    if config.restarts < 1:
-        raise ValueError(f"restarts must be >= 1, got {config.restarts}")
+    _check_ints(config, ("restarts",))
+    _check_ints(config, ("seed",), least=0)
 
 
 def _nested(d: dict[str, Any]) -> dict[str, Any]:
@@ -336,6 +380,7 @@ class _Network:
         L = self.init_window
         for d in datasets:
             check_dataset(d, self.narx)
+        sample_time = common_sample_time(datasets)  # ValueError naming both records and times
         splits = [_split_point(len(d), self.config.val_fraction, L, d.name) for d in datasets]
         self.scaler = Scaler.fit(datasets)
         out = []
@@ -344,7 +389,7 @@ class _Network:
             c = torch.as_tensor(self.scaler.scale_commands(d.commands), dtype=F64)
             out.append(_Record(v, c, n_fit, d))
         self.trained_on = [d.name for d in datasets]
-        self.sample_time = datasets[0].meta.get("sample_time")
+        self.sample_time = sample_time
         return out
 
     # ------------------------------------------------------------------ training
@@ -444,21 +489,29 @@ class _Network:
         """Rebuild a saved model; :class:`ModelFileError` when the files do not fit together."""
         try:
             config = cls.config_cls.from_dict(meta["config"])
-        except (KeyError, TypeError, ValueError) as e:
+        except (KeyError, TypeError, ValueError, OverflowError) as e:
             raise ModelFileError(f"{where}: incompatible {cls.kind} configuration ({e})") from None
         model = cls(config)
         try:
             model.scaler = Scaler.from_dict(meta["scaler"])
         except (KeyError, TypeError, ValueError) as e:
             raise ModelFileError(f"{where}: missing or bad scaler ({e})") from None
+        bad = sorted(k for k, v in tensors.items() if not v.is_floating_point() or not bool(torch.isfinite(v).all()))
+        if bad:
+            raise ModelFileError(f"{where}: weight tensors {bad} are not floating point or hold NaN or inf")
         model._load_tensors(tensors, where)
-        training = meta.get("training", {})
-        model.train_seconds = float(training.get("train_seconds", 0.0))
-        model.history = [math.inf if v is None else float(v) for v in training.get("history", [])]
-        model.trained_on = training.get("datasets", [])
-        model.sample_time = training.get("sample_time")
-        model.training = {"restarts": training.get("restarts", []), "selected": training.get("selected_restart"),
-                          "val_score": math.inf if training.get("val_score") is None else float(training["val_score"])}
+        try:
+            training = read_training(meta)
+            model.history = [math.inf if v is None else float(v) for v in training.get("history", [])]
+            val_score = training.get("val_score")
+            model.training = {"restarts": list(training.get("restarts", [])),
+                              "selected": training.get("selected_restart"),
+                              "val_score": math.inf if val_score is None else float(val_score)}
+        except (TypeError, ValueError, OverflowError) as e:
+            raise ModelFileError(f"{where}: bad training record in model.json ({e})") from None
+        model.train_seconds = training["train_seconds"]
+        model.trained_on = training["datasets"]
+        model.sample_time = training["sample_time"]
         return model
 
     # ------------------------------------------------------------------ per network
@@ -867,9 +920,11 @@ class GRU(_Network):
         return {k: v.detach().clone() for k, v in self.net.state_dict().items()}
 
     def _load_tensors(self, tensors: dict[str, torch.Tensor], where: str) -> None:
-        net = self._new_net()
-        expected = ParamLayout(tuple((k, tuple(v.shape)) for k, v in net.state_dict().items()))
+        with torch.device("meta"):  # the expected shapes without allocating (the configuration may be wrong)
+            shapes = self._new_net().state_dict()
+        expected = ParamLayout(tuple((k, tuple(v.shape)) for k, v in shapes.items()))
         expected.check(tensors, where)
+        net = self._new_net()
         net.load_state_dict({k: v.to(F32) for k, v in tensors.items()})
         self.net = net
 

@@ -37,7 +37,7 @@ import torch
 
 from remus_env.dataset import Dataset
 
-from .narx import N_OUT, check_dataset
+from .narx import N_OUT, check_dataset, check_sample_time, record_sample_time
 from .propagation import DIVERGENCE_BOUND, PROPAGATIONS, Propagator
 
 __all__ = ["FreeRun", "simulate", "PROPAGATIONS", "DIVERGENCE_BOUND"]
@@ -93,6 +93,9 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
     :param particles: Monte Carlo particles
     :param seed: Monte Carlo seed
     :param feedback: ``"latent"`` or ``"noisy"`` (see the module docstring)
+    :raises ValueError: a propagation the model's kind does not have (the message lists those it
+        has), a record of other channels, too short for the lags or sampled at another sample time
+        than the model's
     """
     if propagation not in PROPAGATIONS:
         raise ValueError(f"propagation must be one of {PROPAGATIONS}, got {propagation!r}")
@@ -100,11 +103,16 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
         raise ValueError(f"feedback must be 'latent' or 'noisy', got {feedback!r}")
     gen = torch.Generator().manual_seed(int(seed)) if propagation == "mc" else None
     prop = Propagator(model, 1, propagation, particles, gen, feedback)  # checks model and propagation
+    narx = model.narx
+    check_dataset(dataset, narx)  # channels, lengths, NaN, enough samples for the lags
+    check_sample_time(model.sample_time, record_sample_time(dataset), f"model {model.kind}",
+                      f"the sample time of record {dataset.name!r}")
     scaler = model.scaler
+    if scaler is None:
+        raise ValueError(f"model {model.kind}: has no scaler (trained on arrays without one): it cannot "
+                         f"scale a record")
     truth = scaler.scale_velocities(dataset.velocities)
     cmds = scaler.scale_commands(dataset.commands)
-    narx = model.narx
-    check_dataset(dataset, narx)
     n, L = len(dataset), narx.max_lag
     ny, nu = prop.velocity_lags, prop.command_history + 1
     first = narx.command_offsets()[0]  # 1 ("previous") or 0 ("current")

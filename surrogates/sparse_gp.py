@@ -467,8 +467,26 @@ class SparseInference(Inference):
         """The inducing inputs, ``Z``."""
         return {"Z": self._inducing()}
 
+    def tensor_names(self) -> tuple[str, ...]:
+        return ("Z",)
+
     def load_tensors(self, tensors: dict[str, Tensor]) -> None:
-        self.Z = tensors["Z"]
+        """The inducing inputs ``Z`` (Q, M, p), 1 <= M <= N, finite.
+
+        :param tensors: a model file's tensors
+        :raises KeyError: no ``Z``
+        :raises ValueError: ``Z`` of the wrong shape or type, or with NaN or inf
+        """
+        Z = tensors["Z"]
+        N, p = self.data.N, self.data.p
+        if not (isinstance(Z, Tensor) and Z.is_floating_point()):
+            raise ValueError(f"tensor 'Z' (inducing inputs) must be floating point, got {getattr(Z, 'dtype', Z)}")
+        if Z.ndim != 3 or Z.shape[0] != self.Q or Z.shape[2] != p or not 1 <= Z.shape[1] <= N:
+            raise ValueError(f"tensor 'Z' (inducing inputs) has shape {tuple(Z.shape)}, expected ({self.Q}, M, {p}) "
+                             f"with 1 <= M <= {N}")
+        if not bool(torch.isfinite(Z).all()):
+            raise ValueError("tensor 'Z' (inducing inputs) holds NaN or inf")
+        self.Z = Z.to(torch.float64)
 
 
 class FITCInference(SparseInference):

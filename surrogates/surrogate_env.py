@@ -98,10 +98,14 @@ zero (co)variances.
 | ``feedback`` | ``"latent"`` | uncertainty fed back through the lags: ``"latent"`` or ``"noisy"`` |
 | ``render_mode`` | None | ``"rgb_array"``: the picture of ``Remus100-v0`` |
 
-Errors at ``gym.make``: a missing directory, another schema or version, corrupt files
-(:class:`surrogates.persistence.ModelFileError`); an untrained model or an object of no
-registered kind, ``command_lags="current"``, other lags than ``lags``, other channels, no sample
-time, Taylor on a sparse GP, or mc/taylor on a network (``ValueError``).
+Errors at ``gym.make``: a missing directory, another schema or version, corrupt files, content
+that does not fit together (NaN, infinite or zero hyperparameters or weights, a missing or
+degenerate scaler, a bad configuration) (:class:`surrogates.persistence.ModelFileError`, never
+another exception); an untrained model or an object of no registered kind,
+``command_lags="current"``, other lags than ``lags``, other channels, no sample time, a ``dt``
+other than the model's, or a propagation the kind does not have (the message lists those it
+has) (``ValueError``). ``reset`` raises ``ValueError`` for a ``history`` with fewer rows than the
+model needs or of the wrong shape (the message says which).
 
 ```python
 import gymnasium as gym

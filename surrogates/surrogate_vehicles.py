@@ -35,7 +35,8 @@ from remus_env.state import POSE, VELOCITIES
 from remus_env.vehicle_env import STATE_OPTIONS, SimulatorActions, VehicleStep, start_command, state_option
 
 from .contract import Surrogate
-from .narx import N_CMD, N_OUT, VELOCITY_NAMES
+from .narx import N_CMD, N_OUT, VELOCITY_NAMES, check_sample_time
+from .persistence import ModelFileError
 from .propagation import PROPAGATIONS, Propagator
 from .registry import ModelKind, kind_of, load
 
@@ -100,10 +101,14 @@ def prepare_model(model: Any, propagation: str = "naive", lags: Any = None,
     if isinstance(model, (str, os.PathLike)):
         source = str(model)
         model = load(source)  # ModelFileError: missing, schema, version, kind, checksum
-        meta = json.loads((Path(source) / "model.json").read_text())
+        try:  # load() has read and checked it: this can only fail if the file changed since
+            meta = json.loads((Path(source) / "model.json").read_text())
+        except (OSError, ValueError, RecursionError) as e:
+            raise ModelFileError(f"model {source}: model.json changed while it was loaded ({type(e).__name__})") from None
+        if not isinstance(meta, dict):
+            raise ModelFileError(f"model {source}: model.json changed while it was loaded")
     where = f"model {source}" if source else f"model {type(model).__name__}"
     spec = kind_of(model)  # ValueError for an object of no registered kind
-    kind = spec.name
     if not model.trained:
         raise ValueError(f"{where}: the model is not trained")
     _check_channels(model, meta, where)
@@ -116,16 +121,11 @@ def prepare_model(model: Any, propagation: str = "naive", lags: Any = None,
     if want is not None and want != (narx.output_lags, narx.input_lags):
         raise ValueError(f"{where}: trained with {narx.output_lags} output and {narx.input_lags} input lags, "
                          f"the env expects {want[0]} and {want[1]}")
-    if propagation != "naive" and not spec.has_variance:
-        raise ValueError(f"{where}: {kind} has no predictive variance: only propagation='naive'")
-    if propagation == "taylor" and not spec.taylor:
-        raise ValueError(f"{where}: Taylor propagation needs the analytic mean Jacobian of an exact GP; "
-                         f"{kind} has none: use propagation='naive' or 'mc'")
+    spec.check_propagation(propagation, f"{where}: ")  # ValueError listing the kind's propagations
     sample_time = model.sample_time
     if sample_time is None and dt is None:
         raise ValueError(f"{where}: the model records no sample time; pass dt=<seconds>")
-    if sample_time is not None and dt is not None and abs(float(sample_time) - float(dt)) > 1e-9:
-        raise ValueError(f"{where}: trained at a sample time of {sample_time} s, dt={dt} given")
+    check_sample_time(sample_time, dt, where, "the given dt")  # the check simulate() makes against a record
     step = float(sample_time) if sample_time is not None else float(dt or 0.0)
     if not (np.isfinite(step) and step > 0):
         raise ValueError(f"{where}: sample time must be a positive number of seconds, got {step!r}")
@@ -149,14 +149,27 @@ def _check_channels(model: Surrogate, meta: Mapping[str, Any], where: str) -> No
 
 
 # ----------------------------------------------------------------------------- start windows
-def _rows(value: Any, k: int, width: int, name: str) -> np.ndarray:
-    """(m, width) or (k, m, width) -> (k, m, width) float array."""
-    a = np.asarray(value, dtype=np.float64)
+def _rows(value: Any, k: int, width: int, name: str, need: int, what: str) -> np.ndarray:
+    """(m, width) or (k, m, width) -> (k, m, width) float array with m >= ``need`` rows.
+
+    :param value: the history entry
+    :param k: vehicles started
+    :param width: values per row
+    :param name: the entry's key, for messages
+    :param need: rows the model needs
+    :param what: what those rows are, for messages
+    """
+    try:
+        a = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"history {name!r} must be an array of numbers of shape (m, {width}), m >= {need}") from None
     if a.ndim == 2 and a.shape[1] == width:
         a = np.broadcast_to(a, (k, *a.shape))
     if a.ndim != 3 or a.shape[0] != k or a.shape[2] != width:
         raise ValueError(f"history {name!r} must have shape (m, {width})" + (f" or ({k}, m, {width})" if k > 1 else "")
-                         + f", oldest row first, got {np.shape(value)}")
+                         + f" with m >= {need}, oldest row first, got {np.shape(value)}")
+    if a.shape[1] < need:
+        raise ValueError(f"history holds {a.shape[1]} {name} rows; the model needs the last {need} ({what})")
     if not np.isfinite(a).all():
         raise ValueError(f"history {name!r} contains NaN or inf")
     return a
@@ -196,27 +209,23 @@ def start_windows(k: int, ny: int, nu: int, default: np.ndarray,
                          f"and 'commands'")
     if ("states" in history) == ("velocities" in history):
         raise ValueError("options['history'] needs exactly one of 'states' (m, 12) or 'velocities' (m, 6)")
+    what = "v_k, v_k-1, ...: the last row is the current sample"
     if "states" in history:
-        rec = _rows(history["states"], k, 12, "states")
+        rec = _rows(history["states"], k, 12, "states", max(ny, 1), what)
         vel = rec[:, :, VELOCITIES]
         if states is None:
             states = rec[:, -1].copy()
     else:
-        vel = _rows(history["velocities"], k, 6, "velocities")
+        vel = _rows(history["velocities"], k, 6, "velocities", max(ny, 1), what)
         if states is None:
             states = np.tile(default, (k, 1))
             states[:, VELOCITIES] = vel[:, -1]
-    if vel.shape[1] < ny:
-        raise ValueError(f"history holds {vel.shape[1]} velocity rows; the model needs the last {ny} "
-                         f"(v_k, v_k-1, ...), the last row being the current sample")
     if not np.allclose(states[:, VELOCITIES], vel[:, -1], rtol=0, atol=1e-9):
         raise ValueError("options['state'] velocities must equal the last history row (the current sample)")
     velocities = vel[:, ::-1][:, :ny].copy()  # newest first
     if history.get("commands") is not None:
-        cmd = _rows(history["commands"], k, 3, "commands")
-        if cmd.shape[1] < nu - 1:
-            raise ValueError(f"history holds {cmd.shape[1]} command rows; the model needs the last {nu - 1} "
-                             f"(c_k-1, ...: the commands held over the intervals before the current sample)")
+        cmd = _rows(history["commands"], k, 3, "commands", nu - 1,
+                    "c_k-1, ...: the commands held over the intervals before the current sample")
         commands = cmd[:, ::-1][:, :nu - 1].copy()
         last = cmd[:, -1].copy() if cmd.shape[1] else held
     else:

@@ -22,3 +22,13 @@ def _float32_default_dtype():
     changed = torch.get_default_dtype()
     torch.set_default_dtype(torch.float32)
     assert changed == torch.float32, f"the test left torch's default dtype at {changed}"
+
+
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """Tiny models: one torch thread is fastest and immune to oversubscribed cores. A module that
+    trains tiny models sets ``pytestmark = pytest.mark.usefixtures("one_torch_thread")``."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

@@ -128,14 +128,14 @@ def test_train_with_registry_names_and_old_spellings_rejected(tmp_path, capsys) 
     assert "independent_gp trained on" in capsys.readouterr().out
     assert load(tmp_path / "gp").kind == "independent_gp"
     for old in ("independent-gp", "mogp-pitc", "mogp-fitc"):
-        with pytest.raises(SystemExit) as e:
-            main(["train", "--model", old, "--data", npz, "--out", str(tmp_path / "x")])
-        assert e.value.code == 2
+        assert main(["train", "--model", old, "--data", npz, "--out", str(tmp_path / "x")]) == 2
         err = capsys.readouterr().err
+        assert err.startswith("remus train: ") and len(err.strip().splitlines()) == 1
         assert f"invalid choice: {old!r}" in err and all(repr(k) in err for k in KINDS)
     # an option the kind has no setting for is refused, not ignored
-    with pytest.raises(SystemExit, match="--epochs does not apply to independent_gp"):
-        main(["train", "--model", "independent_gp", "--data", npz, "--out", str(tmp_path / "y"), "--epochs", "3"])
+    assert main(["train", "--model", "independent_gp", "--data", npz, "--out", str(tmp_path / "y"),
+                 "--epochs", "3"]) == 2
+    assert capsys.readouterr().err.startswith("remus train: --epochs does not apply to independent_gp")
     assert not (tmp_path / "y").exists()
 
 

@@ -168,8 +168,8 @@ def test_cli_collect_writes_valid_datasets(tmp_path, capsys) -> None:
         assert (tmp_path / f"{name}.png").stat().st_size > 10_000
     assert main(["collect", "--list"]) == 0
     assert "chirp+step all surfaces" in capsys.readouterr().out
-    with pytest.raises(SystemExit, match="unknown experiment"):
-        main(["collect", "--experiment", "9", "--out", str(tmp_path)])
+    assert main(["collect", "--experiment", "9", "--out", str(tmp_path)]) == 2
+    assert "unknown experiment" in capsys.readouterr().err
 
 
 @pytest.mark.filterwarnings("ignore::UserWarning")

@@ -7,7 +7,7 @@ import os
 import re
 import zipfile
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import pytest
@@ -425,23 +425,20 @@ def test_crash_during_npz_write_keeps_old_dataset(saved: Path, monkeypatch: pyte
 
 
 def _crash_on_sidecar(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The .npz write succeeds; the sidecar write dies half way (power cut after the first rename)."""
-    real: Callable[..., None] = dataset_mod.atomic_write
-    calls: list[Path] = []
+    """The .npz is renamed into place; the sidecar's rename dies (power cut between the two renames).
 
-    def atomic_write(path: Path, write: Callable[[Any], None]) -> None:
-        calls.append(path)
-        if len(calls) == 1:
-            assert path.suffix == ".npz"  # arrays first
-            return real(path, write)
+    save_dataset writes through remus_env.files.atomic_write_pair, so the crash is injected in
+    its os.replace (the sidecar's rename is the one whose destination is the .json)."""
+    import remus_env.files as files_mod
 
-        def half(f: Any) -> None:
-            f.write(b'{"schema": ')
+    real = os.replace
+
+    def replace(src: Any, dst: Any) -> None:
+        if str(dst).endswith(".json"):
             raise KeyboardInterrupt
+        real(src, dst)
 
-        real(path, half)
-
-    monkeypatch.setattr(dataset_mod, "atomic_write", atomic_write)
+    monkeypatch.setattr(files_mod.os, "replace", replace)
 
 
 def test_crash_before_sidecar_new_name(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -453,14 +450,19 @@ def test_crash_before_sidecar_new_name(tmp_path: Path, monkeypatch: pytest.Monke
 
 
 def test_crash_before_sidecar_old_sidecar_new_npz(saved: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Issue 14: the old pair stays loadable (the previous arrays were kept), with a warning.
+    (Before, the loader could only say "replaced or modified" and the old data were lost.)"""
     old_json = sidecar(saved).read_bytes()
     _crash_on_sidecar(monkeypatch)
     with pytest.raises(KeyboardInterrupt):
         save_dataset(make_dataset(seed=5), saved.parent)
-    assert sorted(os.listdir(saved.parent)) == ["demo.json", "demo.npz"]
+    monkeypatch.undo()
+    assert sorted(os.listdir(saved.parent)) == [".demo.npz.previous", "demo.json", "demo.npz"]
     assert sidecar(saved).read_bytes() == old_json
     assert np.array_equal(read_arrays(saved)["states"], make_dataset(seed=5).states)
-    expect_error(saved, r"do not match the sidecar's checksum")
+    with pytest.warns(RuntimeWarning, match=r"interrupted write.*previous version"):
+        back = load_dataset(saved)
+    assert_same_arrays(make_dataset(), back)
 
 
 # ---------------------------------------------------------------- 5. save refuses bad data

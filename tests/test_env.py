@@ -125,8 +125,9 @@ def test_reset_to_exact_state() -> None:
 
 
 def test_blow_up_terminates_without_nan_observation() -> None:
-    # a positive "damping" coefficient makes roll explode within one step
-    env = gym.make("Remus100-v0", params={"Kpp": 1.0e5})
+    # a huge propeller torque makes roll explode within one step (a positive damping
+    # coefficient, which this test used before, is now refused by Remus100Params)
+    env = gym.make("Remus100-v0", params={"Kprop": 1.0e5})
     state = np.zeros(12)
     state[U], state[P], state[Z] = 1.5, 2.0, 10.0
     obs, _ = env.reset(options={"state": state})

@@ -53,13 +53,7 @@ def tiny_config(kind: str, **kw):
                         "val_every": 10, "restarts": 1, **kw})
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Tiny networks: one thread is fastest and immune to oversubscribed cores."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
@@ -225,7 +219,11 @@ def test_divergence_is_reported_not_hidden(trained, record, kind, tmp_path) -> N
     for bad in (1e8, math.nan):
         broken = {k: v.clone() for k, v in tensors.items()}
         broken[out_w] = broken[out_w] * bad if bad == bad else torch.full_like(broken[out_w], bad)
-        m = model_from_state(meta, broken)
+        if bad == bad:
+            m = model_from_state(meta, broken)
+        else:  # NaN weights are refused at load (issue 14): poison a loaded model in memory instead
+            m = model_from_state(meta, tensors)
+            m._load_tensors(broken, "test")
         out = m.free_run(m.scaler.scale_commands(record.commands),
                          m.scaler.scale_velocities(record.velocities)[:m.init_window])  # must not raise
         assert out.shape == (len(record), 6)

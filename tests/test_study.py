@@ -6,6 +6,8 @@ import dataclasses
 import json
 import os
 import re
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -126,6 +128,130 @@ def test_resume_skips_finished_and_redoes_broken(tiny_study, monkeypatch):
     assert again["experiments"][0]["models"] == json.loads(json.dumps(results["experiments"][0]["models"]))
 
 
+def _strict_json(text):
+    """json.loads that refuses NaN and Infinity, like strict parsers do."""
+    def refuse(name):
+        raise ValueError(f"non-standard JSON constant {name}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def _folder(out, results, experiment, model):
+    return out / results["config"]["units"][f"{results['experiments'][experiment]['dataset']}/{model}/seed0"]
+
+
+def test_results_are_strict_json_and_units_record_artefact_checksums(tiny_study):
+    out, results = tiny_study
+    _strict_json((out / "results.json").read_text())
+    files = sorted(out.glob("runs/*/*/result.json"))
+    assert files
+    for f in files:
+        r = _strict_json(f.read_text())
+        artefacts = r["artefacts"]
+        assert {"model/model.json", "model/tensors.pt", "freerun.npz", "freerun_naive.png"} <= set(artefacts)
+        assert ("one_step.png" in artefacts) == (r["model"] in ("mogp", "independent_gp"))
+        for name, sha in artefacts.items():
+            assert study.sha256_file(f.parent / name) == sha
+        assert study.artefact_problem(f.parent, r) is None
+        assert r["threads"] == (os.cpu_count() or 1)  # what the fingerprint holds: cores / 1 job
+
+
+@pytest.mark.parametrize("damage", ["delete tensors.pt", "corrupt freerun.npz"])
+def test_resume_reruns_a_unit_whose_artefact_is_missing_or_changed(tiny_study, monkeypatch, damage):
+    out, results = tiny_study
+    folder = _folder(out, results, 1, "rnn1")
+    rel = str(folder.relative_to(out))
+    if damage == "delete tensors.pt":
+        (folder / "model" / "tensors.pt").unlink()
+        why = "model/tensors.pt is missing"
+    else:
+        (folder / "freerun.npz").write_bytes(b"PK\x03\x04 not a zip file")
+        why = "freerun.npz has changed"
+    calls, logs = [], []
+    real = study._train_and_evaluate
+    monkeypatch.setattr(study, "_train_and_evaluate", lambda unit, f: calls.append(unit.folder) or real(unit, f))
+    again = run_study(TINY, out, resume=True, progress=False, log=logs.append)
+    assert calls == [rel]
+    reruns = [line for line in logs if "rerunning" in line]
+    assert len(reruns) == 1 and reruns[0].startswith(f"remus reproduce: rerunning {rel}: {why}"), logs
+    assert study.artefact_problem(folder, json.loads((folder / "result.json").read_text())) is None
+    entry = again["experiments"][1]["models"]["rnn1"]
+    assert "error" not in entry and np.isfinite(entry["rmse"])
+    assert _strict_json((out / "results.json").read_text()) == json.loads(json.dumps(again))
+    from remus_app.report import _fmt
+
+    row = next(line for line in (out / "report.md").read_text().splitlines()
+               if line.startswith(f"| {again['experiments'][1]['id']} | "))
+    assert _fmt(entry["rmse"]) in row  # report.md and results.json from the same, complete read
+
+
+def test_results_mark_a_unit_whose_artefact_changed(tiny_study):
+    """collect_results checks the artefacts too: a changed file is a failed entry, never a stale number."""
+    out, results = tiny_study
+    paths = {name: out / "data" / f"{name}.npz" for name in {e["dataset"] for e in results["experiments"]}
+             | {s["dataset"] for s in results["sensitivity"]}}
+    plan = study.plan_units(TINY, paths, threads=os.cpu_count() or 1)
+    npz = _folder(out, results, 1, "rnn2") / "freerun.npz"
+    original = npz.read_bytes()
+    try:
+        npz.write_bytes(original[:100])
+        doc = study.collect_results(TINY, out, plan)
+        error = doc["experiments"][1]["models"]["rnn2"]["error"]
+        assert "freerun.npz has changed" in error and "rerun with --resume" in error
+        assert "error" not in doc["experiments"][0]["models"]["rnn2"]
+    finally:
+        npz.write_bytes(original)
+    assert "error" not in study.collect_results(TINY, out, plan)["experiments"][1]["models"]["rnn2"]
+
+
+def test_unreadable_figure_input_writes_neither_results_nor_report(tiny_study, monkeypatch):
+    """A freerun.npz damaged after its unit was checked: one clean error, and results.json and
+    report.md are left as they were (they are written together, after every read)."""
+    from remus_app.report import ArtefactError
+    from remus_app.requires import UsageError
+
+    out, results = tiny_study
+    npz = _folder(out, results, 0, "mogp") / "freerun.npz"
+    original = npz.read_bytes()
+    before = {name: (out / name).read_bytes() for name in ("results.json", "report.md")}
+    monkeypatch.setattr(study, "unit_problem", lambda out, unit: None)  # checked before the damage
+    try:
+        npz.write_bytes(original[: len(original) // 2])
+        with pytest.raises(ArtefactError, match=r"cannot read .*freerun\.npz .*rerun with --resume"):
+            run_study(TINY, out, resume=True, progress=False, log=lambda s: None)
+    finally:
+        npz.write_bytes(original)
+    assert {name: (out / name).read_bytes() for name in before} == before
+    assert issubclass(ArtefactError, UsageError)  # the CLI prints it as one line, exit 2
+
+
+class _Stop(Exception):
+    pass
+
+
+def test_fingerprint_follows_threads(tmp_path, monkeypatch):
+    """MOGP results differ between 1 and 2 torch threads: the thread count per job is part of
+    every unit's fingerprint, and run_study plans with the count its jobs get."""
+    cfg = dataclasses.replace(TINY, experiments=(4,), sensitivity_seconds=())
+    paths = study.collect_datasets(cfg, tmp_path / "data", progress=False)
+    one = {u.folder: u for u in study.plan_units(cfg, paths, threads=1).units}
+    two = {u.folder: u for u in study.plan_units(cfg, paths, threads=2).units}
+    assert one.keys() == two.keys() and all(one[k].fingerprint != two[k].fingerprint for k in one)
+    assert {u.threads for u in two.values()} == {2}
+    seen = []
+
+    def stop(config, paths, threads=1):
+        seen.append(threads)
+        raise _Stop
+
+    monkeypatch.setattr(study, "plan_units", stop)
+    for kwargs in ({"jobs": 2}, {"jobs": 2, "threads": 3}, {}):
+        with pytest.raises(_Stop):
+            run_study(cfg, tmp_path, progress=False, log=lambda s: None, **kwargs)
+    cores = os.cpu_count() or 1
+    assert seen == [max(1, cores // 2), 3, cores]
+
+
 def test_failed_unit_is_recorded_and_others_kept(tmp_path, monkeypatch):
     cfg = dataclasses.replace(TINY, experiments=(4,), models=("mogp", "rnn1"), sensitivity_seconds=(), calibration=())
     real = study._train_and_evaluate
@@ -180,8 +306,9 @@ def test_bad_config_and_budget():
 def test_cli_reproduce_rejects_bad_experiment(capsys):
     from remus_app.cli import main
 
-    with pytest.raises(SystemExit, match="experiments must be in 1..8"):
-        main(["reproduce", "--out", "/nonexistent/never", "--experiments", "12"])
+    assert main(["reproduce", "--out", "/nonexistent/never", "--experiments", "12"]) == 2
+    assert capsys.readouterr().err == "remus reproduce: argument --experiments: experiments are 1..8, got '12'\n"
+    assert not os.path.exists("/nonexistent/never")
 
 
 def test_paper_tables_copied_consistently():
@@ -197,22 +324,24 @@ def test_paper_tables_copied_consistently():
 
 def test_bench_collects_json_and_errors(tmp_path, monkeypatch):
     from remus_app import bench
+    from remus_app.requires import UsageError
 
     scripts = tmp_path / "benchmarks"
     scripts.mkdir()
     (scripts / "bench_env.py").write_text(
         "import json, sys\nprint('warming up', file=sys.stderr)\n"
-        "print(json.dumps({'steps_per_second': 123.0, 'quick': '--quick' in sys.argv}))\n")
+        "print(json.dumps({'steps_per_second': 123.0, 'quick': '--quick' in sys.argv, 'ratio': float('nan')}))\n")
     (scripts / "bench_mogp.py").write_text("raise SystemExit('boom')\n")
     monkeypatch.setattr(bench, "benchmarks_dir", lambda: scripts)
     doc = bench.run_benchmarks(tmp_path / "out", quick=True, only=["env", "mogp", "rnn"])
-    written = json.loads((tmp_path / "out" / "bench.json").read_text())
+    written = _strict_json((tmp_path / "out" / "bench.json").read_text())
     assert written["benchmarks"]["env"]["steps_per_second"] == 123.0 and written["benchmarks"]["env"]["quick"]
+    assert written["benchmarks"]["env"]["ratio"] is None  # a benchmark's NaN is null: strict JSON
     assert "exit status 1" in written["benchmarks"]["mogp"]["error"] and "boom" in written["benchmarks"]["mogp"]["stderr"]
     assert "not found" in written["benchmarks"]["rnn"]["error"]
     assert written["machine"]["cpu_count"] == os.cpu_count()
     assert doc["path"] == str(tmp_path / "out" / "bench.json")
-    with pytest.raises(SystemExit, match="unknown benchmark"):
+    with pytest.raises(UsageError, match="unknown benchmark"):
         bench.run_benchmarks(tmp_path / "out", only=["nope"])
 
 
@@ -237,3 +366,41 @@ def test_network_seeds_are_averaged_and_gps_fitted_once(tmp_path):
     assert avg["per_seed"]["rmse"] == pytest.approx(by_seed, rel=1e-12)
     assert avg["seed_std"]["rmse"] == pytest.approx(np.std(by_seed, ddof=1), rel=1e-12)
     assert "(2 seeds)" in (tmp_path / "report.md").read_text()
+
+
+def test_rerun_swap_interrupted_at_any_rename_keeps_the_previous_unit(tmp_path: Path, monkeypatch) -> None:
+    # guards the loss of a finished unit by a plain rerun killed mid-way: the new folder is built
+    # aside and swapped in whole; a crash between the swap's renames is undone by the next start
+    from remus_app import study
+
+    folder = tmp_path / "runs" / "ds" / "mogp_seed0"
+    real = os.rename
+    for crash_at in (1, 2):
+        if folder.exists():
+            shutil.rmtree(folder)
+        folder.mkdir(parents=True)
+        (folder / "result.json").write_text('{"old": true}')
+        staging = study._staging(folder)
+        staging.mkdir()
+        (staging / "result.json").write_text('{"new": true}')
+        calls = {"n": 0}
+
+        def rename(src, dst, _n=crash_at, _calls=calls):
+            _calls["n"] += 1
+            if _calls["n"] == _n:
+                raise OSError("simulated crash")
+            real(src, dst)
+
+        monkeypatch.setattr(study.os, "rename", rename)
+        with pytest.raises(OSError, match="simulated crash"):
+            study._swap_in(staging, folder)
+        monkeypatch.setattr(study.os, "rename", real)
+        study.recover_unit_folder(folder)
+        assert json.loads((folder / "result.json").read_text()) == {"old": True}, crash_at
+        assert sorted(p.name for p in folder.parent.iterdir()) == ["mogp_seed0"], crash_at
+    staging = study._staging(folder)
+    staging.mkdir()
+    (staging / "result.json").write_text('{"new": true}')
+    study._swap_in(staging, folder)
+    assert json.loads((folder / "result.json").read_text()) == {"new": True}
+    assert sorted(p.name for p in folder.parent.iterdir()) == ["mogp_seed0"]

@@ -59,12 +59,7 @@ GP_SETTINGS = {"restarts": 1, "max_iter": 3, "max_iter_independent": 5}
 SPARSE_SETTINGS = {**GP_SETTINGS, "num_inducing": 20}
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

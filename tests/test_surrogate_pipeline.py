@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -124,6 +125,7 @@ class _Exploding:
 
     kind = "mogp"
     trained = True
+    sample_time = None  # no record of its own: simulate() has nothing to check it against
     noise_variance = np.zeros(6)
 
     def __init__(self, scaler: Scaler) -> None:
@@ -249,7 +251,8 @@ def test_cli_train_and_evaluate(tmp_path, capsys) -> None:
     assert main(["evaluate", "--model", str(tmp_path / "gpd"), "--data", str(npz), "--propagation", "mc",
                  "--particles", "8", "--out", str(tmp_path / "evd")]) == 0
     assert json.loads((tmp_path / "evd" / "metrics.json").read_text())["metrics"]["coverage_2sigma"] > 0
-    with pytest.raises(SystemExit, match="model .*not found"):
-        main(["evaluate", "--model", str(tmp_path / "none"), "--data", str(npz), "--out", str(tmp_path / "x")])
-    with pytest.raises(SystemExit, match="file not found"):
-        main(["train", "--model", "mogp", "--data", str(tmp_path / "missing.npz"), "--out", str(tmp_path / "y")])
+    capsys.readouterr()
+    assert main(["evaluate", "--model", str(tmp_path / "none"), "--data", str(npz), "--out", str(tmp_path / "x")]) == 2
+    assert re.fullmatch(r"remus evaluate: model .*none: directory not found\n", capsys.readouterr().err)
+    assert main(["train", "--model", "mogp", "--data", str(tmp_path / "missing.npz"), "--out", str(tmp_path / "y")]) == 2
+    assert re.fullmatch(r"remus train: dataset .*missing.npz: file not found\n", capsys.readouterr().err)
