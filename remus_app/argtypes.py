@@ -19,12 +19,12 @@ import argparse
 import math
 from typing import Callable, NoReturn
 
+from remus_env.experiments import MAX_RECORD_SECONDS
+
 from .requires import UsageError
 
 #: largest seed accepted (the seeds go to numpy and torch generators: 32 bits everywhere)
 MAX_SEED = 2**32 - 1
-#: longest record ``remus collect`` accepts [s] (50 times the paper's 2000 s; 66 667 samples at 1.5 s)
-MAX_RECORD_SECONDS = 100_000.0
 
 
 class RemusArgumentParser(argparse.ArgumentParser):

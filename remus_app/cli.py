@@ -236,22 +236,6 @@ def run_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def check_propagation(kind: Any, propagation: str) -> None:
-    """Refuse a propagation the model's kind does not offer (the registry says which), before
-    any run: Monte Carlo and Taylor need a predictive variance, Taylor an analytic Jacobian.
-
-    :param kind: the registry entry of the loaded model
-    :param propagation: ``naive``, ``mc`` or ``taylor``
-    :raises UsageError: the kind does not offer it
-    """
-    if propagation != "naive" and not kind.has_variance:
-        raise UsageError(f"remus evaluate: --propagation {propagation} needs a model with a predictive variance; "
-                         f"{kind.name} ({kind.family}) offers only naive")
-    if propagation == "taylor" and not kind.taylor:
-        raise UsageError(f"remus evaluate: --propagation taylor needs an analytic mean Jacobian; {kind.name} "
-                         "offers naive and mc")
-
-
 def run_evaluate(args: argparse.Namespace) -> int:
     """``remus evaluate``: check everything (model, data, propagation, ``--out``), free-run,
     write ``metrics.json`` (strict JSON: a diverged run's metrics are null) and the figures.
@@ -273,7 +257,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
         model = load(args.model)
     kind = kind_of(model)
     (ds,) = _load_datasets([args.data], who)
-    check_propagation(kind, args.propagation)
+    with reported(who, ValueError):  # a propagation the kind does not offer (the registry says which)
+        kind.check_propagation(args.propagation)
     with reported(who, ValueError):  # a record too short for the model's lags, or not finite
         check_dataset(ds, model.narx)
     out = check_out_dir(args.out, who)

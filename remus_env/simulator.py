@@ -157,11 +157,17 @@ def _lag_constants(actuator_lag: Any) -> np.ndarray:
             raise ValueError(f"actuator_lag keys must be among {sorted(DEFAULT_LAGS)}, got {sorted(unknown)}")
         lag = {**DEFAULT_LAGS, **actuator_lag}
     else:
-        values = np.asarray(actuator_lag, dtype=float)
+        try:
+            values = np.asarray(actuator_lag, dtype=float)
+        except (TypeError, ValueError, OverflowError):
+            values = np.asarray(None)
         if values.shape != (N_ACT,):
-            raise ValueError(f"actuator_lag must be a bool, a dict or 3 time constants, got {actuator_lag!r}")
+            raise ValueError(f"actuator_lag must be a bool, a dict or 3 time constants, got {actuator_lag!r}"[:300])
         lag = dict(zip(DEFAULT_LAGS, values))
-    T = np.array([lag["rpm"], lag["rudder"], lag["stern"]], dtype=float)
+    try:
+        T = np.array([lag["rpm"], lag["rudder"], lag["stern"]], dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"actuator time constants must be finite numbers >= 0, got {actuator_lag!r}"[:300]) from None
     if not np.all(np.isfinite(T)) or np.any(T < 0):
         raise ValueError(f"actuator time constants must be finite and >= 0, got {T.tolist()}")
     return T

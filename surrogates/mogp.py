@@ -540,9 +540,12 @@ class MOGP:
         ind_var = checked_tensor(tensors, "ind_var", (D,), positive=True, optional=not c.independent_term)
         ind_ell = checked_tensor(tensors, "ind_ell", (D, p), positive=True, optional=not c.independent_term)
         assert ell is not None and S is not None and noise is not None
-        silent = [VELOCITY_NAMES[d] for d in range(D) if not bool((S[:, d] != 0).any())]
+        # the kernel's amplitude of output d is sum_q S_qd^2: zero, or so small that it
+        # underflows (|S| ~ 1e-300), leaves the output without a kernel term
+        silent = [VELOCITY_NAMES[d] for d in range(D) if not float((S[:, d].double() ** 2).sum()) > 0.0]
         if silent:
-            raise ValueError(f"tensor 'S': the sensitivities of outputs {silent} are all 0 (no signal)")
+            raise ValueError(f"tensor 'S': the sensitivities of outputs {silent} are all 0 or vanishing "
+                             f"(their squares underflow): no signal")
         known = {"X", "Y", "ell", "S", "noise", "ell_u", "ind_var", "ind_ell", *inference.tensor_names()}
         unknown = sorted(set(tensors) - known)
         if unknown:

@@ -317,10 +317,6 @@ def _check_common(config: Any) -> None:
     lm = getattr(config, "lm", None)
     if lm is not None and not isinstance(lm, LMConfig):
         raise ValueError(f"lm must be an LMConfig, got {type(lm).__name__}")
-    if lm is not None and not (_is_number(lm.mu_max) and _is_number(lm.mu_inc) and _is_int(lm.epochs)):
-        # an infinite mu_max would let a step that never improves raise mu for ever
-        raise ValueError(f"lm.mu_max and lm.mu_inc must be finite numbers and lm.epochs an integer, got "
-                         f"{lm.mu_max!r}, {lm.mu_inc!r}, {lm.epochs!r}")
     if not _is_number(config.val_fraction) or not 0.0 <= config.val_fraction < 0.5:
         raise ValueError(f"val_fraction must be in [0, 0.5), got {config.val_fraction}")
     _check_ints(config, ("restarts",))

@@ -53,6 +53,12 @@ class LMConfig:
     goal: float = 0.0
 
     def __post_init__(self) -> None:
+        numbers = (self.mu, self.mu_dec, self.mu_inc, self.mu_max, self.min_grad, self.goal)
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in numbers):
+            # an infinite mu_max would let a step that never improves raise mu for ever
+            raise ValueError(f"mu, mu_dec, mu_inc, mu_max, min_grad and goal must be finite numbers, got {numbers}")
+        if not all(isinstance(v, int) and not isinstance(v, bool) for v in (self.epochs, self.max_fail)):
+            raise ValueError(f"epochs and max_fail must be integers, got {self.epochs!r}, {self.max_fail!r}")
         if self.epochs < 0 or self.max_fail < 1:
             raise ValueError(f"epochs must be >= 0 and max_fail >= 1, got {self.epochs}, {self.max_fail}")
         if not (0 < self.mu_dec < 1 < self.mu_inc) or not (0 < self.mu <= self.mu_max):

@@ -209,6 +209,9 @@ def check_study_files(out: Path, ref: Path, ref_predictions: dict[str, list[np.n
             problems.append(f"{label}: dataset {npz.name} loads with content unlike the reference")
     for model_dir in sorted((out / "runs").glob("*/*/model")) if (out / "runs").is_dir() else []:
         key = str(model_dir.relative_to(out))
+        unit = model_dir.parent.name
+        if unit.startswith(".") and unit.endswith(".staging"):  # a unit the kill interrupted, built aside:
+            key = str(model_dir.parent.with_name(unit[1:-len(".staging")]).relative_to(out) / "model")  # its unit's
         try:
             model = registry.load(model_dir)
         except ModelFileError:
