@@ -15,6 +15,7 @@ import os
 import platform
 import shutil
 import tempfile
+import time
 from pathlib import Path
 from typing import IO, Any, Callable
 
@@ -41,6 +42,11 @@ def atomic_write(path: "str | os.PathLike[str]", write: Callable[[IO[bytes]], An
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+#: age [s] beyond which a temporary file of :func:`atomic_write_pair` is taken for the remains
+#: of a killed write (a write of these files takes seconds)
+STALE_SECONDS = 600.0
 
 
 def previous_version(data: "str | os.PathLike[str]") -> "Path | None":
@@ -96,10 +102,17 @@ def atomic_write_pair(data: "str | os.PathLike[str]", write_data: Callable[[IO[b
 
     A crash between the two renames leaves the new data beside the old sidecar *and* the old
     data under the previous-version name; the loaders find it there and say "interrupted write".
-    Temporary files of an earlier killed write (``.NAME.*.tmp``) are removed first."""
+    Temporary files of an earlier killed write (``.NAME.*.tmp`` older than
+    :data:`STALE_SECONDS`: a younger one may belong to another process writing the same pair
+    right now) are removed first."""
     data, sidecar = Path(data), Path(sidecar)
+    now = time.time()
     for stale in (*data.parent.glob(f".{data.name}.*.tmp"), *sidecar.parent.glob(f".{sidecar.name}.*.tmp")):
-        stale.unlink(missing_ok=True)
+        try:
+            if now - stale.stat().st_mtime > STALE_SECONDS:
+                stale.unlink()
+        except OSError:  # removed meanwhile by its own writer
+            pass
     tmp_data = _write_temporary(data, write_data)
     try:
         tmp_sidecar = _write_temporary(sidecar, write_sidecar)

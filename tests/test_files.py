@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 from typing import Any
 
@@ -66,10 +67,13 @@ def test_crash_between_the_renames_keeps_the_previous_data(tmp_path: Path, monke
 
 
 def test_stale_temporaries_of_a_killed_write_are_removed(tmp_path: Path) -> None:
-    (tmp_path / ".a.npz.abc123.tmp").write_bytes(b"partial")
-    (tmp_path / ".a.json.def456.tmp").write_bytes(b"partial")
+    old = time.time() - files.STALE_SECONDS - 60
+    for name in (".a.npz.abc123.tmp", ".a.json.def456.tmp"):
+        (tmp_path / name).write_bytes(b"partial")
+        os.utime(tmp_path / name, (old, old))
+    (tmp_path / ".a.npz.young.tmp").write_bytes(b"another writer's, in progress")
     _write(b"new", b"new-sidecar", tmp_path)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json", "a.npz"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".a.npz.young.tmp", "a.json", "a.npz"]
 
 
 def test_first_write_failing_in_the_writer_leaves_nothing(tmp_path: Path) -> None:
