@@ -3,8 +3,8 @@ the BLAS thread limit around scipy's optimiser.
 
 ``docs/mogp-math.md`` section 5.3: relative jitter 1e-8 of the mean diagonal, x10 up to
 1e-5, with a warning whenever any was needed. The tries are bounded; a matrix with NaN or inf
-raises :class:`NonFiniteMatrixError` at once, and a zero (or vanishing) diagonal takes the
-jitter's scale from an absolute floor.
+raises :class:`NonFiniteMatrixError` at once, and one whose diagonal is zero (or vanishing, below
+:data:`SCALE_FLOOR`) :class:`CholeskyError` at once: there is no scale to make a jitter of.
 """
 
 from __future__ import annotations
@@ -45,8 +45,9 @@ class NonFiniteMatrixError(CholeskyError, ValueError):
     cause is a bad input, not a numerical accident."""
 
 
-#: absolute floor of the jitter's scale: a matrix whose mean |diagonal| is below it (all zeros,
-#: say) gets jitter relative to this instead, so that the escalation starts from a positive value
+#: smallest mean |diagonal| a matrix may have: below it (all zeros, say) the relative jitter would
+#: be zero too, the matrix is no covariance of anything (a zero noise and a zero kernel), and
+#: :func:`robust_cholesky` refuses it
 SCALE_FLOOR = 1e-12
 
 
@@ -63,7 +64,8 @@ def robust_cholesky(K: torch.Tensor, rel_jitter: float = 1e-8, max_rel_jitter: f
     :param name: the matrix's name in warnings and errors
     :returns: (L, jitter added)
     :raises NonFiniteMatrixError: ``K`` holds NaN or inf
-    :raises CholeskyError: not positive definite even with the largest jitter
+    :raises CholeskyError: not positive definite even with the largest jitter, or a diagonal
+        (mean |diag K|) below :data:`SCALE_FLOOR`
     """
     if not (0 < rel_jitter <= max_rel_jitter and math.isfinite(max_rel_jitter)):
         raise ValueError(f"robust_cholesky({name}): need 0 < rel_jitter <= max_rel_jitter, finite; "
@@ -73,9 +75,9 @@ def robust_cholesky(K: torch.Tensor, rel_jitter: float = 1e-8, max_rel_jitter: f
                                    f"it cannot be factorised")
     diag = K.diagonal()
     scale = float(diag.abs().mean()) if diag.numel() else 1.0
-    floored = not scale >= SCALE_FLOOR
-    if floored:
-        scale = SCALE_FLOOR
+    if not scale >= SCALE_FLOOR:
+        raise CholeskyError(f"{name} has a vanishing diagonal (mean |diag| {scale:.3g} < {SCALE_FLOOR:g}; zero noise "
+                            f"and zero kernel amplitude?): it is no covariance to factorise")
     tries = 1 + max(0, round(math.log10(max_rel_jitter / rel_jitter)))
     original = diag.clone()
     jitter = rel_jitter * scale
@@ -84,10 +86,9 @@ def robust_cholesky(K: torch.Tensor, rel_jitter: float = 1e-8, max_rel_jitter: f
             diag.copy_(original + jitter)
             L, info = torch.linalg.cholesky_ex(K)
             if int(info) == 0:
-                if attempt > 0 or floored:
-                    warnings.warn(f"{name}: Cholesky needed jitter {jitter:.3g} ({jitter / scale:.1g} x "
-                                  f"{'the absolute floor' if floored else 'mean diagonal'} {scale:.3g})",
-                                  RuntimeWarning, stacklevel=2)
+                if attempt > 0:
+                    warnings.warn(f"{name}: Cholesky needed jitter {jitter:.3g} ({jitter / scale:.1g} x mean "
+                                  f"diagonal {scale:.3g})", RuntimeWarning, stacklevel=2)
                 return L, jitter
             if attempt < tries - 1:
                 jitter *= 10.0

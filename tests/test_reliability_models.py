@@ -127,8 +127,11 @@ def test_robust_cholesky_terminates_on_degenerate_matrices() -> None:
     """Guards the hang: the jitter scaled by a NaN/inf/0 mean diagonal never reached the exit test
     (``robust_cholesky(torch.zeros(3, 3))`` never returned). Run with a deadline, so that a
     regression fails instead of hanging the suite."""
-    with pytest.warns(RuntimeWarning, match="absolute floor"):
-        L, jitter = _finishes(lambda: robust_cholesky(torch.zeros(3, 3, dtype=torch.float64)))
+    t0 = time.perf_counter()
+    with pytest.raises(CholeskyError, match="vanishing diagonal"):  # the issue's one-line case
+        _finishes(lambda: robust_cholesky(torch.zeros(3, 3, dtype=torch.float64)))
+    assert time.perf_counter() - t0 < 1.0
+    L, jitter = _finishes(lambda: robust_cholesky(torch.eye(3, dtype=torch.float64)))
     assert bool(torch.isfinite(L).all()) and jitter > 0
     for value in (math.nan, math.inf, -math.inf):
         K = torch.eye(3, dtype=torch.float64)
