@@ -43,10 +43,9 @@ from typing import Any, Mapping
 import numpy as np
 
 from .dataset import MAX_SAMPLES, check_name
-from .numbers import finite_real
 from .params import Remus100Params
 from .signals import Chirp, Constant, Ramp, Sequence, Signal, Step, signal_from_dict
-from .simulator import cruise_speed
+from .simulator import cruise_speed, positive_seconds
 from .state import U, Z
 
 #: the surge-only steady speed at 1500 rpm, sqrt(3.86 / 1.62) = 1.5436 m/s (Appendix B)
@@ -66,10 +65,9 @@ DEFAULT_CONTROL_PERIOD = 0.1
 
 
 def _seconds(name: str, value: Any, maximum: float = math.inf) -> float:
-    """``value`` as positive, finite seconds no larger than ``maximum`` (ValueError naming ``name``)."""
-    seconds = finite_real(value)
-    if seconds is None or seconds <= 0:
-        raise ValueError(f"{name} must be a positive, finite number of seconds, got {value!r}"[:300])
+    """``value`` as positive, finite seconds (:func:`~remus_env.simulator.positive_seconds`) no
+    larger than ``maximum`` (ValueError naming ``name``)."""
+    seconds = positive_seconds(name, value)
     if seconds > maximum:
         raise ValueError(f"{name} = {seconds:g} s is longer than the {maximum:g} s accepted")
     return seconds
