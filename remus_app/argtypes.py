@@ -152,6 +152,28 @@ def experiment_list(text: str) -> list[int]:
     return numbers
 
 
+#: the ``--experiment`` values of ``remus collect`` that are not paper experiments: closed-loop
+#: control episodes (:mod:`remus_env.control_data`) and the standard manoeuvres
+#: (:mod:`remus_env.manoeuvres`)
+FAMILIES = ("control", "manoeuvres")
+
+
+def experiment_spec(text: str) -> "list[int] | str":
+    """``type=`` for ``remus collect --experiment``: one of :data:`FAMILIES` (returned as that
+    name), or what :func:`experiment_list` takes (``all``, 1..8, a comma list).
+
+    :param text: the option's value
+    """
+    word = text.strip().lower()
+    if word in FAMILIES:
+        return word
+    try:
+        return experiment_list(text)
+    except argparse.ArgumentTypeError as e:
+        also = " or ".join(repr(f) for f in FAMILIES)
+        raise argparse.ArgumentTypeError(f"{e}; besides 1..8 and 'all', --experiment takes {also}") from None
+
+
 def parameter_set(text: str) -> str:
     """``type=`` for ``remus collect --params``: a name the simulator's parameter sets know
     (:func:`remus_env.params.resolve_params` decides, and its message names the known sets).
@@ -165,3 +187,16 @@ def parameter_set(text: str) -> str:
     except ValueError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
     return text
+
+
+def split_fraction(text: str) -> float:
+    """``type=`` for ``remus train --split``: the training fraction of each record, in (0, 1];
+    1 means the whole records (data collected for training only, such as the control episodes,
+    that have no validation part).
+
+    :param text: the option's value
+    """
+    value = _number(text)
+    if not 0.0 < value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be a fraction > 0 and <= 1 (1: whole records), got {text!r}")
+    return value

@@ -29,6 +29,7 @@ BENCHMARKS = {
     "mogp": "bench_mogp.py",
     "rnn": "bench_rnn.py",
     "surrogate": "bench_surrogate.py",
+    "horizon": "bench_horizon.py",
 }
 
 

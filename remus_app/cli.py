@@ -2,13 +2,33 @@
 
     remus collect --experiment 1..8|all --out DIR [--seed S] [--mode open|closed]
                   [--record-seconds T] [--sample-time DT]
+    remus collect --experiment control --out DIR [--episodes N] [--record-seconds T]
+                  [--sample-time DT] [--randomize]      (closed-loop control episodes, 0.5 s)
+    remus collect --experiment manoeuvres --out DIR     (the standard manoeuvres, test records)
     remus collect --list
-    remus train --model KIND --data FILE.. --out DIR     (KIND: a name of surrogates.registry.KINDS,
-                                                          mogp, independent_gp, mogp_pitc, mogp_fitc,
-                                                          rnn1, rnn2, gru)
+    remus train --model KIND --data FILE.. --out DIR [--split F|1] [--lags N | --output-lags N
+                [--input-lags N]] [--layout all|own] [--target absolute|delta] [--attitude none|sin]
+                [--restarts N] [--max-iter N] [--max-iter-independent N] [--inducing M] [--epochs N]
+                [--calibrate H [--calibration-fraction F]] [--seed S]
+                (KIND: a name of surrogates.registry.KINDS: mogp, independent_gp, mogp_pitc,
+                 mogp_fitc, greybox, rnn1, rnn2, gru)
+    remus train --model greybox --data DIR/control_s0_*.npz --split 1 --out DIR
+                [--nominal SET|FILE.json|perturbed:REL:SEED] [--inference exact|fitc|pitc]
+                [--coupled|--independent] [--identify|--no-identify] [--calibrate H]
     remus evaluate --model DIR --data FILE --propagation naive|mc|taylor --out DIR
     remus reproduce --out DIR [--quick] [--jobs N] [--resume]
     remus bench --out DIR [--quick]
+
+``remus train --split 1`` trains on whole records (the control episodes have no validation
+half); the default 0.5 is the paper's halves. The options of one kind only (``--epochs``: the
+networks; ``--inducing``: the sparse GPs and the grey-box; ``--nominal``, ``--inference``,
+``--coupled``/``--independent``, ``--identify``/``--no-identify``: the grey-box; ``--calibrate``: the kinds with a predictive
+variance; ``--attitude sin``: not the recurrent rnn2 and gru) are a usage error with any other
+kind. The grey-box model always has ``--attitude sin`` and defaults to one lag of each (3
+for the others). ``--calibrate H`` holds out part of the
+training records (:func:`surrogates.horizon.split_for_calibration`), fits on the rest, stores
+``model.calibration["naive"]`` (:func:`surrogates.horizon.calibrate`) and prints the raw 2-sigma
+coverage and the calibrated factor at step H.
 
 Each sub-command explains itself with ``--help``. Every user error (a bad option value, a missing
 or corrupt file, an output folder that cannot be written, a model that cannot do what is asked)
@@ -90,7 +110,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: ``remus train`` options that set a model kind's training settings (registry key -> option)
-TRAIN_SETTINGS = {"restarts": "--restarts", "max_iter": "--max-iter", "num_inducing": "--inducing", "epochs": "--epochs"}
+TRAIN_SETTINGS = {"restarts": "--restarts", "max_iter": "--max-iter", "max_iter_independent": "--max-iter-independent",
+                  "num_inducing": "--inducing", "epochs": "--epochs", "nominal": "--nominal",
+                  "inference": "--inference", "coupled": "--coupled/--independent",
+                  "identify": "--identify/--no-identify"}
+#: the two-way switches among them: setting -> (option when true, option when false)
+SWITCHES = {"coupled": ("--coupled", "--independent"), "identify": ("--identify", "--no-identify")}
+#: the kind whose nominal physics needs the attitude (``--attitude sin``, forced) and one lag of each
+GREYBOX = "greybox"
+#: ``--lags`` when neither it nor ``--output-lags``/``--input-lags`` is given: the paper's 3, and 1
+#: for the grey-box model (with the attitude, one lag of each is the vehicle's whole state)
+DEFAULT_LAGS = 3
+GREYBOX_LAGS = 1
+#: ``--calibration-fraction`` default: the share of the training records held out for the calibration
+CALIBRATION_FRACTION = 0.2
+#: the largest ``--nominal`` JSON file read (a full parameter set is about 2 kB)
+MAX_NOMINAL_BYTES = 1 << 20
 
 
 def add_train_parser(sub: "argparse._SubParsersAction[RemusArgumentParser]") -> None:
@@ -99,27 +134,68 @@ def add_train_parser(sub: "argparse._SubParsersAction[RemusArgumentParser]") -> 
     :param sub: what ``add_subparsers`` returned
     """
     p = sub.add_parser("train", help="train a surrogate on the training split of datasets (needs torch)",
-                       description="Fit a model on the first part (--split) of each dataset and write a "
-                                   "model directory (model.json + tensors.pt) that load() and the "
-                                   "surrogate env accept.")
+                       description="Fit a model on the first part (--split) of each dataset (or on whole "
+                                   "records, --split 1) and write a model directory (model.json + tensors.pt) "
+                                   "that load() and the surrogate env accept. With --calibrate H (the GP kinds) "
+                                   "part of the training records is held out and the model's predictive std is "
+                                   "calibrated over H-step predictions on it (stored in the model).")
     p.add_argument("--model", required=True, metavar="KIND", choices=_LazyChoices("remus train", _kind_names),
                    help="model kind: %(choices)s")
-    p.add_argument("--data", required=True, nargs="+", help="dataset files (.npz or .json)")
+    p.add_argument("--data", required=True, nargs="+",
+                   help="dataset files (.npz or .json), all at one sample time, e.g. DIR/control_s0_*.npz")
     p.add_argument("--out", required=True, help="model directory to write")
-    p.add_argument("--split", type=argtypes.fraction, default=0.5,
-                   help="training fraction of each record, in (0, 1) (default 0.5)")
+    p.add_argument("--split", type=argtypes.split_fraction, metavar="F", default=0.5,
+                   help="training fraction of each record, in (0, 1]; 1: the whole records (data collected for "
+                        "training only, e.g. remus collect --experiment control) (default 0.5, the paper's halves)")
     p.add_argument("--layout", choices=("all", "own"), default="all", help="NARX regressors (default all)")
-    p.add_argument("--lags", type=argtypes.positive_int, default=3, help="output and input lags, >= 1 (default 3)")
+    p.add_argument("--lags", type=argtypes.positive_int, metavar="N", default=None,
+                   help=f"output and input lags, >= 1 (default {DEFAULT_LAGS}; {GREYBOX_LAGS} for {GREYBOX})")
+    p.add_argument("--output-lags", type=argtypes.positive_int, metavar="N", default=None,
+                   help="velocity lags ny alone, >= 1 (not with --lags)")
+    p.add_argument("--input-lags", type=argtypes.positive_int, metavar="N", default=None,
+                   help="command lags nu alone, >= 1 (not with --lags)")
     p.add_argument("--target", choices=("absolute", "delta"), default="absolute",
-                   help="next-step velocities (default, the paper) or their increments v_k - v_{k-1}")
+                   help="next-step velocities (default, the paper) or their increments v_k - v_{k-1} "
+                        f"(not {GREYBOX}: its GP learns the residual of the absolute nominal step)")
+    p.add_argument("--attitude", choices=("none", "sin"), default=None,
+                   help="'sin' appends [sin phi_{k-1}, sin theta_{k-1}] to the regressors (needs records with roll "
+                        f"and pitch; not the recurrent rnn2/gru); default none, and always sin for {GREYBOX} "
+                        "(its nominal physics starts from roll and pitch)")
     p.add_argument("--restarts", type=argtypes.positive_int, default=None,
                    help="training starts: the GP's uncoupled stage, the networks' seeded trainings (default: the model's)")
     p.add_argument("--max-iter", type=argtypes.positive_int, default=None,
                    help="L-BFGS-B iterations of the GP's coupled/sparse stage (default: the model's, 40)")
+    p.add_argument("--max-iter-independent", type=argtypes.positive_int, metavar="N", default=None,
+                   help="L-BFGS-B iterations of the GP's uncoupled stage, per restart (default: the model's)")
     p.add_argument("--inducing", dest="num_inducing", type=argtypes.positive_int, default=None,
-                   help="inducing points of the sparse GPs (default: the model's, 200)")
+                   help=f"inducing points of the sparse GPs and of {GREYBOX} (default: the model's)")
     p.add_argument("--epochs", type=argtypes.positive_int, default=None,
                    help="training epochs of the networks (default: the model's)")
+    p.add_argument("--nominal", default=None, metavar="SPEC",
+                   help=f"{GREYBOX}: its nominal parameter set: a set name (remus_env.params.PARAMETER_SETS), a "
+                        "JSON file of overrides such as {\"set\": \"prestero_appendixB\", \"Xuu\": -2.0}, or "
+                        "perturbed:REL:SEED (every hydrodynamic coefficient off by REL, signs drawn with SEED; "
+                        "surrogates.greybox.perturbed_params) (default prestero_appendixB)")
+    p.add_argument("--inference", choices=("exact", "fitc", "pitc"), default=None,
+                   help=f"{GREYBOX}: inference of its residual GP (default: the model's, fitc)")
+    coupling = p.add_mutually_exclusive_group()
+    coupling.add_argument("--coupled", dest="coupled", action="store_const", const=True, default=None,
+                          help=f"{GREYBOX}: a coupled (multi-output) residual GP")
+    coupling.add_argument("--independent", dest="coupled", action="store_const", const=False,
+                          help=f"{GREYBOX}: one residual GP per output (the model's default)")
+    identify = p.add_mutually_exclusive_group()
+    identify.add_argument("--identify", dest="identify", action="store_const", const=True, default=None,
+                          help=f"{GREYBOX}: fit least-squares corrections of the nominal hydrodynamic coefficients "
+                               "before the residual GP (the model's default)")
+    identify.add_argument("--no-identify", dest="identify", action="store_const", const=False,
+                          help=f"{GREYBOX}: keep the --nominal coefficients as given")
+    p.add_argument("--calibrate", type=argtypes.positive_int, default=None, metavar="H",
+                   help="the kinds with a predictive variance (the GPs, greybox): hold out part of the training "
+                        "records (--calibration-fraction), fit on the rest and store the horizon calibration of the "
+                        "naive propagation over H steps (default off)")
+    p.add_argument("--calibration-fraction", type=argtypes.fraction, metavar="F", default=None,
+                   help=f"with --calibrate: the share held out, in (0, 1): every round(1/F)-th record with 5 or more "
+                        f"records, else the last F of each (default {CALIBRATION_FRACTION:g})")
     p.add_argument("--seed", type=argtypes.seed, default=0, help="training seed (default 0)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=run_train)
@@ -161,28 +237,171 @@ def _load_datasets(paths: Sequence[str], who: str) -> list[Any]:
         return [load_dataset(p) for p in paths]
 
 
+def nominal_overrides(spec: str, who: str = "remus train") -> "str | dict[str, Any]":
+    """What ``--nominal SPEC`` names, as :class:`surrogates.greybox.GreyBoxConfig` ``nominal``:
+    a parameter set name (returned as is), the overrides object of a JSON file, or
+    ``perturbed:REL:SEED`` (``SEED`` may be left out: 0), the overrides of
+    :func:`surrogates.greybox.perturbed_params` ``(REL, SEED)``. The result is checked with
+    :func:`remus_env.params.resolve_params` (every value finite).
+
+    :param spec: the option's value
+    :param who: the command (the message's prefix)
+    :raises UsageError: an unknown set, a missing or unreadable file, a file that is not a JSON
+        object, an unknown parameter or a value that is not a finite number, a bad ``perturbed:``
+    """
+    import json
+    import math
+    from pathlib import Path
+
+    from remus_env.params import PARAMETER_SETS, resolve_params
+
+    where = f"{who}: --nominal {spec}"
+    nominal: "str | dict[str, Any]"
+    if spec.startswith("perturbed:"):
+        parts = spec.split(":")[1:]
+        try:
+            if len(parts) not in (1, 2):
+                raise ValueError
+            relative, seed = float(parts[0]), int(parts[1]) if len(parts) == 2 else 0
+        except ValueError:
+            raise UsageError(f"{where}: expected perturbed:REL:SEED, e.g. perturbed:0.3:0") from None
+        if not (math.isfinite(relative) and 0 <= seed <= argtypes.MAX_SEED):
+            raise UsageError(f"{where}: REL must be a finite number and SEED in 0..{argtypes.MAX_SEED}")
+        from surrogates.greybox import perturbed_params
+
+        with reported(where, ValueError):  # REL outside [0, 1)
+            nominal = perturbed_params(relative, seed)
+    elif spec in PARAMETER_SETS:
+        nominal = spec
+    elif spec.lower().endswith(".json") or "/" in spec or "\\" in spec or Path(spec).exists():
+        path = Path(spec)
+        if not path.is_file():
+            raise UsageError(f"{where}: no such file" if not path.exists() else f"{where}: not a file")
+        try:
+            with path.open("rb") as f:
+                raw = f.read(MAX_NOMINAL_BYTES + 1)
+        except OSError as e:
+            raise UsageError(f"{where}: cannot read the file: {e.strerror or e}") from None
+        if len(raw) > MAX_NOMINAL_BYTES:
+            raise UsageError(f"{where}: the file is larger than {MAX_NOMINAL_BYTES} bytes; a parameter file is a few kB")
+
+        def refuse(name: str) -> None:
+            raise ValueError(f"non-finite number {name}")
+
+        try:
+            doc = json.loads(raw.decode("utf-8"), parse_constant=refuse)
+        except (UnicodeDecodeError, ValueError) as e:
+            raise UsageError(f"{where}: not a JSON file ({e})") from None
+        if not isinstance(doc, dict):
+            raise UsageError(f"{where}: the file must hold a JSON object of parameter overrides, e.g. "
+                             f"{{\"set\": \"prestero_appendixB\", \"Xuu\": -2.0}}, not a {type(doc).__name__}")
+        nominal = doc
+    else:
+        raise UsageError(f"{where}: unknown parameter set (known: {', '.join(sorted(PARAMETER_SETS))}); "
+                         f"SPEC is a set name, a JSON file of overrides or perturbed:REL:SEED")
+    with reported(where, ValueError):  # an unknown set or parameter, a value that is not a number
+        params = resolve_params(nominal)
+    bad = sorted(k for k, v in params.to_dict().items() if isinstance(v, float) and not math.isfinite(v))
+    if bad:
+        raise UsageError(f"{where}: parameter(s) {', '.join(bad)} are not finite")
+    return nominal
+
+
 def train_settings(kind: Any, args: argparse.Namespace) -> dict[str, Any]:
     """The registry settings of ``kind`` that the ``remus train`` options give (options left at
     their default are the model's own); an option the kind has no setting for is an error.
+    ``--nominal`` becomes the set name or overrides dict of :func:`nominal_overrides`.
 
     :param kind: the registry entry (:class:`surrogates.registry.ModelKind`)
     :param args: the parsed ``remus train`` options
-    :raises UsageError: an option that does not apply to ``kind``
+    :raises UsageError: an option that does not apply to ``kind``, a bad ``--nominal``
     """
     settings: dict[str, Any] = {}
     for key, option in TRAIN_SETTINGS.items():
-        value = getattr(args, key)  # the option's dest is the setting's name
+        value = getattr(args, key, None)  # the option's dest is the setting's name
         if value is None:
             continue
         if key not in kind.settings:
-            raise UsageError(f"remus train: {option} does not apply to {kind.name} "
+            given = SWITCHES[key][0 if value else 1] if key in SWITCHES else option
+            raise UsageError(f"remus train: {given} does not apply to {kind.name} "
                              f"(its options: {', '.join(TRAIN_SETTINGS[k] for k in TRAIN_SETTINGS if k in kind.settings)})")
-        settings[key] = value
+        settings[key] = nominal_overrides(value) if key == "nominal" else value
     return settings
 
 
+def narx_options(kind: Any, args: argparse.Namespace) -> dict[str, Any]:
+    """The :class:`surrogates.narx.NARXConfig` arguments that the ``remus train`` options give
+    for ``kind``: the lags (``--lags`` or ``--output-lags``/``--input-lags``, default
+    :data:`DEFAULT_LAGS`, :data:`GREYBOX_LAGS` for the grey-box model), ``--layout``,
+    ``--target`` and ``--attitude`` (``sin`` for the grey-box model).
+
+    :param kind: the registry entry
+    :param args: the parsed options
+    :raises UsageError: ``--lags`` with ``--output-lags`` or ``--input-lags``; an ``--attitude``
+        or ``--target`` the kind cannot use
+    """
+    who = "remus train"
+    separate = [o for o, v in (("--output-lags", args.output_lags), ("--input-lags", args.input_lags)) if v is not None]
+    if args.lags is not None and separate:
+        raise UsageError(f"{who}: --lags sets both lags; give it or {' and '.join(separate)}, not both")
+    default = GREYBOX_LAGS if kind.name == GREYBOX else DEFAULT_LAGS
+    lags = default if args.lags is None else args.lags
+    output_lags = lags if args.output_lags is None else args.output_lags
+    input_lags = lags if args.input_lags is None else args.input_lags
+    attitude = args.attitude
+    if kind.name == GREYBOX:
+        if attitude == "none":
+            raise UsageError(f"{who}: --attitude none does not apply to {GREYBOX} (its nominal physics starts from "
+                             f"roll and pitch: it always uses --attitude sin)")
+        if args.target == "delta":
+            raise UsageError(f"{who}: --target delta does not apply to {GREYBOX} (its GP learns the residual of the "
+                             f"absolute nominal step)")
+        attitude = "sin"
+    elif attitude == "sin" and kind.stepping == "recurrent":
+        raise UsageError(f"{who}: --attitude sin does not apply to {kind.name} (a recurrent network: its inputs are "
+                         f"the commands only)")
+    return {"output_lags": output_lags, "input_lags": input_lags, "layout": args.layout, "target": args.target,
+            "attitude": attitude or "none"}
+
+
+def _calibration_options(kind: Any, args: argparse.Namespace) -> "tuple[int, float] | None":
+    """(H, fraction) of ``--calibrate``/``--calibration-fraction``, or None without calibration.
+
+    :raises UsageError: calibration of a kind without predictive variance, a horizon beyond
+        :data:`surrogates.calibration.MAX_HORIZON`, a fraction without ``--calibrate``
+    """
+    from surrogates.calibration import MAX_HORIZON
+
+    who = "remus train"
+    if args.calibrate is None:
+        if args.calibration_fraction is not None:
+            raise UsageError(f"{who}: --calibration-fraction applies only with --calibrate H")
+        return None
+    if not kind.has_variance:
+        raise UsageError(f"{who}: --calibrate does not apply to {kind.name}: it has no predictive variance to "
+                         f"calibrate (only the GP kinds have)")
+    if args.calibrate > MAX_HORIZON:
+        raise UsageError(f"{who}: --calibrate {args.calibrate}: the horizon must be in 1..{MAX_HORIZON}")
+    fraction = CALIBRATION_FRACTION if args.calibration_fraction is None else args.calibration_fraction
+    return args.calibrate, fraction
+
+
+def _distinct_records(paths: Sequence[str], who: str) -> None:
+    """Refuse a record given twice (``X.npz`` and ``X.json`` are one record, e.g. from ``DIR/*``)."""
+    from pathlib import Path
+
+    seen: dict[Path, str] = {}
+    for p in paths:
+        path = Path(p)
+        key = (path.with_suffix("") if path.suffix.lower() in (".npz", ".json") else path).resolve()
+        if key in seen:
+            raise UsageError(f"{who}: --data names the record {key.name} twice ({seen[key]} and {p}; X.npz and "
+                             f"X.json are one record): list the .npz files, e.g. DIR/control_s0_*.npz")
+        seen[key] = p
+
+
 def run_train(args: argparse.Namespace) -> int:
-    """``remus train``: check everything (options, data, ``--out``), fit, save.
+    """``remus train``: check everything (options, data, ``--out``), fit, calibrate, save.
 
     :param args: the parsed options
     """
@@ -192,15 +411,33 @@ def run_train(args: argparse.Namespace) -> int:
 
     from remus_env.dataset import split_dataset
     from surrogates import registry
-    from surrogates.narx import NARXConfig
+    from surrogates.horizon import calibrate, split_for_calibration
+    from surrogates.narx import VELOCITY_NAMES, NARXConfig, check_dataset, common_sample_time
 
     kind = registry.get(args.model)
+    narx_args = narx_options(kind, args)
+    calibration = _calibration_options(kind, args)
     settings = train_settings(kind, args)
+    _distinct_records(args.data, who)
     datasets = _load_datasets(args.data, who)
     with reported(who, ValueError):  # a split leaving too little data, a bad NARX or budget setting
-        train = [split_dataset(d, args.split)[0] for d in datasets]
-        narx = NARXConfig(output_lags=args.lags, input_lags=args.lags, layout=args.layout, target=args.target)
+        train = list(datasets) if args.split == 1.0 else [split_dataset(d, args.split)[0] for d in datasets]
+        narx = NARXConfig(**narx_args)
         model = registry.make(kind.name, narx, args.seed, settings)
+    with reported(who, ValueError):  # records of other sample times, without the attitude, too short, not finite
+        common_sample_time(train)
+        for d in train:
+            check_dataset(d, model.narx)
+    held: list[Any] = []
+    if calibration is not None:
+        horizon, fraction = calibration
+        with reported(who, ValueError):  # too short to hold a part out
+            train, held = split_for_calibration(train, fraction)
+        need = model.narx.max_lag + horizon + 1
+        if not any(len(d) >= need for d in held):
+            raise UsageError(f"{who}: --calibrate {horizon}: no held-out record is long enough ({need} samples needed "
+                             f"for {model.narx.max_lag} lags and {horizon} steps, the longest has "
+                             f"{max(len(d) for d in held)}); lower --calibrate or raise --calibration-fraction")
     check_out_dir(args.out, who)
     if kind.family == "gp":  # the callback counts likelihood evaluations of both stages
         c = model.config
@@ -226,13 +463,25 @@ def run_train(args: argparse.Namespace) -> int:
     finally:
         if bar is not None:
             bar.close()
+    train_seconds = time.perf_counter() - t0
+    cal = None
+    if calibration is not None:
+        with reported(who, ValueError):  # no held-out record long enough for the lags and the horizon
+            cal = calibrate(model, held, calibration[0])
+        model.calibration["naive"] = cal
     out = model.save(args.out)
     if kind.family == "gp":
         score = f"log marginal likelihood {-model.nll():.2f}"
     else:
         score = f"final training loss {model.history[-1]:.4g}" if model.history else ""
     print(f"{out}: {kind.name} trained on {sum(len(d) for d in train)} samples of {len(train)} record(s) "
-          f"in {time.perf_counter() - t0:.1f} s, {score}")
+          f"in {train_seconds:.1f} s, {score}")
+    if cal is not None:
+        coverage = ", ".join(f"{n} {c:.0%}" for n, c in zip(VELOCITY_NAMES, cal.coverage_raw))
+        factors = ", ".join(f"{n} {s:.3g}" for n, s in zip(VELOCITY_NAMES, cal.table[-1]))
+        print(f"{out}: naive calibration over {cal.horizon} steps on {cal.runs} run(s) of {len(cal.records)} held-out "
+              f"record(s) ({sum(len(d) for d in held)} samples): raw 2-sigma coverage {coverage}; "
+              f"calibrated std factor at step {cal.horizon}: {factors}")
     return 0
 
 

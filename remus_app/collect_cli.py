@@ -1,5 +1,17 @@
 """``remus collect``: the simulator side of the command line.
 
+    remus collect --experiment 1..8|all --out DIR [--mode open|closed] [--record-seconds T] [--sample-time DT]
+    remus collect --experiment control --out DIR [--episodes N] [--record-seconds T] [--sample-time DT]
+                  [--randomize]
+    remus collect --experiment manoeuvres --out DIR [--sample-time DT]
+
+(all with ``[--seed S] [--params SET] [--no-plots] [--quiet]``; ``--list`` lists what there is).
+The paper's experiments default to 2000 s at 1.5 s (:mod:`remus_env.experiments`); ``control``
+(closed-loop control episodes, :mod:`remus_env.control_data`) to 8 episodes of 600 s at 0.5 s;
+``manoeuvres`` (the five standard manoeuvres, :mod:`remus_env.manoeuvres`, fixed lengths) to 0.5 s.
+``--episodes`` and ``--randomize`` apply to ``control`` only, ``--mode`` to the paper's
+experiments only, ``--record-seconds`` not to ``manoeuvres``: anything else is a usage error.
+
 Adds the ``collect`` sub-command to the ``remus`` parser (:mod:`remus_app.cli`). It uses only
 :mod:`remus_env` (base dependencies): it never imports :mod:`surrogates` or torch, so it runs
 in a base install without the ``learn`` extra. Its option values are checked when parsed
@@ -11,11 +23,28 @@ from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
+from typing import Callable
 
+from remus_env.dataset import Dataset
 from remus_env.experiments import EXPERIMENT_NAMES, PROTOCOL, paper_experiment
 
 from . import argtypes
 from .requires import UsageError, check_out_dir, reported
+
+#: ``--experiment control`` defaults: episodes, record length [s] and sample time [s] (the sample
+#: time is also the longest accepted: :data:`remus_env.control_data.MAX_CONTROL_SAMPLE_TIME`)
+CONTROL_EPISODES = 8
+CONTROL_RECORD_SECONDS = 600.0
+CONTROL_SAMPLE_TIME = 0.5
+
+#: what ``--list`` says about the two closed-loop families
+FAMILY_LINES = (
+    "control     control_s{SEED}_{I:03d}        closed-loop control episodes: random depth/heading/rpm set-points, "
+    "perturbed autopilot (default 8 x 600 s at 0.5 s)",
+    "manoeuvres  zigzag_10_10 zigzag_20_20 turning_circle depth_steps speed_steps   standard manoeuvres (test "
+    "records, at 0.5 s)",
+)
 
 
 def add_collect_parser(subparsers: "argparse._SubParsersAction") -> argparse.ArgumentParser:
@@ -25,21 +54,30 @@ def add_collect_parser(subparsers: "argparse._SubParsersAction") -> argparse.Arg
     """
     p = subparsers.add_parser(
         "collect",
-        help="record the seed paper's identification experiments (1..8) as datasets",
-        description="Run the paper's excitation experiments on Remus100-v0 and write "
-                    "DIR/NAME.npz + DIR/NAME.json (+ DIR/NAME.png) per experiment.",
+        help="record identification datasets: the seed paper's experiments (1..8), closed-loop control "
+             "episodes, the standard manoeuvres",
+        description="Run the paper's excitation experiments, closed-loop control episodes (--experiment control) "
+                    "or the standard manoeuvres (--experiment manoeuvres) on Remus100-v0 and write "
+                    "DIR/NAME.npz + DIR/NAME.json (+ DIR/NAME.png) per dataset.",
     )
-    p.add_argument("--experiment", default=None, type=argtypes.experiment_list,
-                   help="1..8, a comma list such as 1,4,8, or 'all'")
+    p.add_argument("--experiment", default=None, type=argtypes.experiment_spec,
+                   help="1..8, a comma list such as 1,4,8, 'all', 'control' or 'manoeuvres'")
     p.add_argument("--out", default=None, help="output folder (created if missing)")
     p.add_argument("--seed", type=argtypes.seed, default=0, help="seed for sensor noise/randomisation (default 0)")
-    p.add_argument("--mode", choices=("open", "closed"), default="open",
-                   help="open loop (paper) or closed loop (depth/heading autopilot + excitation)")
-    p.add_argument("--record-seconds", type=argtypes.record_seconds, default=PROTOCOL["record_seconds"],
-                   help=f"record length [s], at most {argtypes.MAX_RECORD_SECONDS:g} (default 2000; the switch "
-                        "from chirp to step/ramp is at half)")
-    p.add_argument("--sample-time", type=argtypes.sample_time, default=PROTOCOL["sample_time"],
-                   help="sample time [s], a multiple of the 0.1 s control period (default 1.5)")
+    p.add_argument("--mode", choices=("open", "closed"), default=None,
+                   help="experiments 1..8: open loop (paper, default) or closed loop (depth/heading autopilot + "
+                        "excitation)")
+    p.add_argument("--episodes", type=argtypes.positive_int, default=None,
+                   help=f"--experiment control: number of episodes (default {CONTROL_EPISODES})")
+    p.add_argument("--randomize", action="store_true",
+                   help="--experiment control: per-episode domain randomisation (coefficients +/-10 %%, current "
+                        "up to 0.2 m/s)")
+    p.add_argument("--record-seconds", type=argtypes.record_seconds, default=None,
+                   help=f"record length [s], at most {argtypes.MAX_RECORD_SECONDS:g} (default 2000 for 1..8, the "
+                        f"switch from chirp to step/ramp at half; {CONTROL_RECORD_SECONDS:g} for control)")
+    p.add_argument("--sample-time", type=argtypes.sample_time, default=None,
+                   help="sample time [s], a multiple of the 0.1 s control period (default 1.5 for 1..8; "
+                        f"{CONTROL_SAMPLE_TIME:g}, at most {CONTROL_SAMPLE_TIME:g}, for control and manoeuvres)")
     p.add_argument("--params", default=None, type=argtypes.parameter_set,
                    help="parameter set name (default prestero_appendixB)")
     p.add_argument("--no-plots", action="store_true", help="do not write the PNG figure of each dataset")
@@ -49,14 +87,15 @@ def add_collect_parser(subparsers: "argparse._SubParsersAction") -> argparse.Arg
     return p
 
 
-def parse_experiments(text: str) -> list[int]:
-    """The experiment numbers of an ``--experiment`` value (``all``, ``4`` or ``1,4,8``).
+def parse_experiments(text: str) -> "list[int] | str":
+    """What an ``--experiment`` value names: experiment numbers (``all``, ``4`` or ``1,4,8``) or
+    one of :data:`remus_app.argtypes.FAMILIES` (``control``, ``manoeuvres``).
 
     :param text: the value
     :raises UsageError: not such a value
     """
     try:
-        return argtypes.experiment_list(text)
+        return argtypes.experiment_spec(text)
     except argparse.ArgumentTypeError as e:
         raise UsageError(f"remus collect: --experiment {e}") from None
 
@@ -71,23 +110,84 @@ def run_collect(args: argparse.Namespace) -> int:
         for n, name in EXPERIMENT_NAMES.items():
             e = paper_experiment(n)
             print(f"{n}  {e.name:28s} {name}")
+        for line in FAMILY_LINES:
+            print(line)
         return 0
     if args.experiment is None or args.out is None:
         raise UsageError(f"{who}: --experiment and --out are required (or use --list)")
-    from remus_env.collect import collect_batch, envelope_usage
-    from remus_env.plots import plot_dataset
+    what = parse_experiments(args.experiment) if isinstance(args.experiment, str) else args.experiment
+    _check_applicable(who, what, args)
+    if what in argtypes.FAMILIES:
+        return _collect_family(who, str(what), args)
+    from remus_env.collect import collect_batch
 
-    numbers = parse_experiments(args.experiment) if isinstance(args.experiment, str) else args.experiment
-    if args.sample_time > args.record_seconds / 2:
-        raise UsageError(f"{who}: --record-seconds {args.record_seconds:g} holds fewer than 2 samples of "
-                         f"--sample-time {args.sample_time:g}")
+    numbers = list(what)
+    record_seconds = PROTOCOL["record_seconds"] if args.record_seconds is None else args.record_seconds
+    sample_time = PROTOCOL["sample_time"] if args.sample_time is None else args.sample_time
+    mode = args.mode or "open"
+    if sample_time > record_seconds / 2:
+        raise UsageError(f"{who}: --record-seconds {record_seconds:g} holds fewer than 2 samples of "
+                         f"--sample-time {sample_time:g}")
     with reported(who, ValueError):  # what the experiment and signal definitions refuse
-        experiments = [paper_experiment(n, args.record_seconds, args.sample_time) for n in numbers]
+        experiments = [paper_experiment(n, record_seconds, sample_time) for n in numbers]
     out = check_out_dir(args.out, who)
     t0 = time.perf_counter()
     with reported(who, ValueError):  # the collector's refusals: a sample time off the control period, ...
-        datasets = collect_batch(experiments, mode=args.mode, seed=args.seed, params=args.params,
+        datasets = collect_batch(experiments, mode=mode, seed=args.seed, params=args.params,
                                  progress=not args.quiet)
+    _write(datasets, out, args, lambda ds: f"{mode} loop")
+    print(f"collected {len(datasets)} dataset(s) in {time.perf_counter() - t0:.1f} s -> {out}/")
+    return 0
+
+
+def _check_applicable(who: str, what: "list[int] | str", args: argparse.Namespace) -> None:
+    """Refuse the options that do not apply to ``what`` (one line, exit 2)."""
+    label = f"--experiment {what}" if isinstance(what, str) else "experiments 1..8"
+    misplaced = []
+    if what != "control":
+        misplaced += [o for o, given in (("--episodes", args.episodes is not None), ("--randomize", args.randomize))
+                      if given]
+    if what in argtypes.FAMILIES and args.mode is not None:
+        misplaced.append("--mode")
+    if what == "manoeuvres" and args.record_seconds is not None:
+        misplaced.append("--record-seconds")
+    if misplaced:
+        where = {"--episodes": "control", "--randomize": "control", "--mode": "experiments 1..8",
+                 "--record-seconds": "experiments 1..8 and control"}
+        raise UsageError(f"{who}: {misplaced[0]} does not apply to {label} (only to {where[misplaced[0]]})")
+
+
+def _collect_family(who: str, what: str, args: argparse.Namespace) -> int:
+    """``--experiment control`` or ``--experiment manoeuvres``."""
+    from remus_env.control_data import DEFAULT_RANDOMIZATION, check_control_sample_time, collect_control, record_samples
+    from remus_env.manoeuvres import standard_manoeuvres
+
+    sample_time = CONTROL_SAMPLE_TIME if args.sample_time is None else args.sample_time
+    record_seconds = CONTROL_RECORD_SECONDS if args.record_seconds is None else args.record_seconds
+    with reported(who, ValueError):  # before --out is made: sample time off 0.1 s or above 0.5 s, < 2 samples
+        check_control_sample_time(sample_time)
+        if what == "control":
+            record_samples(record_seconds, sample_time)
+    out = check_out_dir(args.out, who)
+    t0 = time.perf_counter()
+    with reported(who, ValueError):  # the collectors' own refusals
+        if what == "control":
+            datasets = collect_control(
+                CONTROL_EPISODES if args.episodes is None else args.episodes, sample_time=sample_time,
+                record_seconds=record_seconds, seed=args.seed, params=args.params,
+                randomization=DEFAULT_RANDOMIZATION if args.randomize else None, progress=not args.quiet)
+        else:
+            datasets = standard_manoeuvres(sample_time=sample_time, seed=args.seed, params=args.params)
+    _write(datasets, out, args, lambda ds: str(ds.meta.get("title", what)))
+    print(f"collected {len(datasets)} dataset(s) in {time.perf_counter() - t0:.1f} s -> {out}/")
+    return 0
+
+
+def _write(datasets: "list[Dataset]", out: Path, args: argparse.Namespace, describe: Callable[[Dataset], str]) -> None:
+    """Save ``datasets`` (and their figures) in ``out``; one line each."""
+    from remus_env.collect import envelope_usage
+    from remus_env.plots import plot_dataset
+
     for ds in datasets:
         path = ds.save(out)
         if not args.no_plots:
@@ -97,7 +197,5 @@ def run_collect(args: argparse.Namespace) -> int:
         v = ds.velocities
         ended = f", ended at {ds.meta['terminated']['time']:.1f} s ({ds.meta['terminated']['reason']})" \
             if ds.meta.get("terminated") else ""
-        print(f"{path}: {len(ds)} samples x {ds.sample_time:g} s, {args.mode} loop, "
+        print(f"{path}: {len(ds)} samples x {ds.sample_time:g} s, {describe(ds)}, "
               f"u {v[:, 0].min():.2f}..{v[:, 0].max():.2f} m/s, envelope use {use[worst]:.0%} ({worst}){ended}")
-    print(f"collected {len(datasets)} dataset(s) in {time.perf_counter() - t0:.1f} s -> {out}/")
-    return 0

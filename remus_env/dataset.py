@@ -50,7 +50,9 @@ REQUIRED_ARRAYS = ("t", "commands", "states")
 OPTIONAL_ARRAYS = ("demanded",)
 REQUIRED_META = ("schema", "schema_version", "name", "n_samples", "sample_time", "channels",
                  "params", "mode", "seed", "package_version", "arrays_sha256")
-MODES = ("open", "closed")
+#: "open"/"closed": :mod:`remus_env.collect`; "control": :mod:`remus_env.control_data`; "manoeuvre":
+#: :mod:`remus_env.manoeuvres`
+MODES = ("open", "closed", "control", "manoeuvre")
 
 #: what a dataset name (the file stem, the sidecar's ``name``) may be: letters, digits, ``_``,
 #: ``.`` and ``-``, at most 200 characters, and neither ``.`` nor ``..``; no separator, so

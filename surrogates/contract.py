@@ -34,6 +34,7 @@ import torch
 
 from remus_env.dataset import Dataset
 
+from .calibration import HorizonCalibration
 from .narx import NARXConfig, Scaler
 
 #: ``callback(iteration, loss)`` reported by ``fit``
@@ -90,6 +91,9 @@ class GaussianStepModel(Surrogate, Protocol):
     (the propagator adds the previous velocity back).
     """
 
+    #: horizon calibrations by propagation (:mod:`surrogates.calibration`; empty: uncalibrated)
+    calibration: "dict[str, HorizonCalibration]"
+
     def predict(self, X: "np.ndarray | torch.Tensor", full_cov: bool = True) -> dict[str, torch.Tensor]:
         """``{"mean": (B, 6), "cov_f": (B, 6, 6) latent, "cov_y": (B, 6, 6) with noise, ...}``."""
         ...
@@ -109,6 +113,15 @@ class GaussianStepModel(Surrogate, Protocol):
 
     def nll(self) -> float:
         """Negative log marginal likelihood at the trained hyperparameters."""
+        ...
+
+
+class PhysicsStepModel(GaussianStepModel, Protocol):
+    """A Gaussian step model built on a nominal physics step (registry ``physics=True``: the grey-box)."""
+
+    def nominal_pose(self, X: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(scaled nominal velocities (B, 6), nominal pose (B, 6) at the end of the interval) from
+        the state [velocities of X, ``pose``] under the command of X (physical pose units)."""
         ...
 
 

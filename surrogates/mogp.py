@@ -36,6 +36,7 @@ import torch
 
 from remus_env.dataset import Dataset
 
+from .calibration import HorizonCalibration, tables_from_dict
 from .exact_gp import ExactInference
 from .inference import Inference, TrainingData, package
 from .kernels import Hyper
@@ -167,6 +168,8 @@ class MOGP:
         self.data: "TrainingData | None" = None
         #: the inference on it, made from ``config.inference``
         self.inference: "Inference | None" = None
+        #: horizon calibrations by propagation (:mod:`surrogates.calibration`)
+        self.calibration: dict[str, HorizonCalibration] = {}
 
     @property
     def kind(self) -> str:
@@ -471,7 +474,8 @@ class MOGP:
                 "training": {"rows": data.N, "train_seconds": self.train_seconds,
                              "nll": self.nll(), "datasets": self.trained_on,
                              "sample_time": self.sample_time},
-                "predictive_variance": "var_y/cov_y include the noise variance; var_f/cov_f are latent"}
+                "predictive_variance": "var_y/cov_y include the noise variance; var_f/cov_f are latent",
+                "calibration": {k: v.to_dict() for k, v in self.calibration.items()}}
         return meta, tensors
 
     def save(self, directory) -> "Any":
@@ -501,6 +505,7 @@ class MOGP:
                 raise ValueError("model.json has no scaler: the model could not scale a record")
             model.scaler = Scaler.from_dict(meta["scaler"])
             training = read_training(meta)
+            model.calibration = tables_from_dict(meta.get("calibration"), "calibration")
         except (TypeError, ValueError) as e:
             raise ModelFileError(f"{where}: {e}") from None
         try:

@@ -6,7 +6,17 @@ and commands in scaled units::
     x_k = [v_{k-1}, v_{k-2}, ..., v_{k-ny},  c_{k-1}, ..., c_{k-nu}]     (6 ny + 3 nu values)
 
 with v = [u v w p q r] and c = [rpm, delta_r, delta_s]; the target is v_k (or v_k - v_{k-1}
-with ``target="delta"``). ``command_lags="current"`` uses c_k .. c_{k-nu+1} instead (the ship
+with ``target="delta"``). ``attitude="sin"`` appends the attitude at the sample of the newest
+velocity lag, ``[sin phi_{k-1}, sin theta_{k-1}]`` (:data:`ATTITUDE_NAMES`): the restoring
+forces and moments g(eta) of the vehicle (``docs/remus100-model.md`` section 4.3) are
+functions of sin theta, cos theta sin phi and cos theta cos phi, which inside the
+envelope (|phi| <= 45 deg, |theta| <= 60 deg) are smooth functions of the two sines; the
+sines are one-to-one with the angles there and already lie in [-1, 1], so they need no scaler
+entry (the scaler keeps its nine variables). Raw angles would do as well inside the envelope;
+the sines were chosen because they are the quantities g(eta) is written in. With one velocity
+and one command lag and the attitude, the regressor is the vehicle's whole dynamic state for
+commands held over each sample interval (the dynamics depend on neither position nor heading):
+a Markov model of the sampled system. ``command_lags="current"`` uses c_k .. c_{k-nu+1} instead (the ship
 code's 2017 variant). ``layout="all"`` gives every output the whole regressor (27 values at
 the default 3 + 3 lags); ``layout="own"`` gives output d only its own lags plus the commands
 (3 + 9 = 12 values), as the seed author's ship code did. :meth:`NARXConfig.columns` says which
@@ -28,6 +38,7 @@ import numpy as np
 
 from remus_env.dataset import Dataset
 from remus_env.simulator import COMMAND_NAMES, OBSERVATION_NAMES, OBSERVATION_UNITS
+from remus_env.state import PHI, THETA
 
 #: the NARX outputs: the six body velocities, the first six states
 N_OUT = 6
@@ -35,8 +46,13 @@ VELOCITY_NAMES = OBSERVATION_NAMES[:N_OUT]
 VELOCITY_UNITS = OBSERVATION_UNITS[:N_OUT]
 #: the NARX inputs: the three actuator commands
 N_CMD = len(COMMAND_NAMES)
+#: the attitude regressors of ``attitude="sin"`` (at the sample of the newest velocity lag)
+ATTITUDE_NAMES = ("sin_phi", "sin_theta")
+#: the attitude options: ``"none"`` (the paper) or ``"sin"``
+ATTITUDES = ("none", "sin")
+N_ATT = len(ATTITUDE_NAMES)
 
-__all__ = ["COMMAND_NAMES", "N_CMD", "N_OUT", "VELOCITY_NAMES", "VELOCITY_UNITS", "MAX_LAGS", "NARXConfig", "Scaler",
+__all__ = ["ATTITUDES", "ATTITUDE_NAMES", "COMMAND_NAMES", "N_ATT", "N_CMD", "N_OUT", "VELOCITY_NAMES", "VELOCITY_UNITS", "MAX_LAGS", "NARXConfig", "Scaler",
            "check_dataset", "check_sample_time", "common_sample_time", "record_sample_time", "regressors",
            "training_data"]
 
@@ -54,6 +70,7 @@ class NARXConfig:
     :param layout: ``"all"`` (every output sees every velocity lag) or ``"own"``
     :param command_lags: ``"previous"`` (c_{k-1}.., paper eq. 3.16) or ``"current"`` (c_k..)
     :param target: ``"absolute"`` (v_k, paper) or ``"delta"`` (v_k - v_{k-1})
+    :param attitude: ``"none"`` (paper) or ``"sin"`` (append sin phi_{k-1}, sin theta_{k-1})
     """
 
     output_lags: int = 3
@@ -61,6 +78,7 @@ class NARXConfig:
     layout: str = "all"
     command_lags: str = "previous"
     target: str = "absolute"
+    attitude: str = "none"
 
     def __post_init__(self) -> None:
         for name in ("output_lags", "input_lags"):
@@ -77,11 +95,18 @@ class NARXConfig:
             raise ValueError(f"command_lags must be 'previous' or 'current', got {self.command_lags!r}")
         if self.target not in ("absolute", "delta"):
             raise ValueError(f"target must be 'absolute' or 'delta', got {self.target!r}")
+        if self.attitude not in ATTITUDES:
+            raise ValueError(f"attitude must be one of {ATTITUDES}, got {self.attitude!r}")
 
     @property
     def n_regressors(self) -> int:
-        """Width of the full regressor: 6 ny + 3 nu."""
-        return N_OUT * self.output_lags + N_CMD * self.input_lags
+        """Width of the full regressor: 6 ny + 3 nu (+ 2 with the attitude)."""
+        return N_OUT * self.output_lags + N_CMD * self.input_lags + self.n_attitude
+
+    @property
+    def n_attitude(self) -> int:
+        """Attitude regressors: 2 with ``attitude="sin"``, else 0 (the last columns)."""
+        return N_ATT if self.attitude == "sin" else 0
 
     @property
     def max_lag(self) -> int:
@@ -98,7 +123,7 @@ class NARXConfig:
         full = np.arange(self.n_regressors)
         if self.layout == "all":
             return np.tile(full, (N_OUT, 1))
-        cmd = np.arange(N_OUT * self.output_lags, self.n_regressors)
+        cmd = np.arange(N_OUT * self.output_lags, self.n_regressors)  # commands and attitude
         return np.stack([np.r_[[d + N_OUT * k for k in range(self.output_lags)], cmd] for d in range(N_OUT)])
 
     def to_dict(self) -> dict[str, Any]:
@@ -189,7 +214,8 @@ class Scaler:
 
 def check_dataset(ds: Dataset, config: NARXConfig) -> None:
     """Raise ``ValueError`` naming the problem for data the NARX model cannot use: other
-    channels, rows of different lengths, NaN or inf, or too few samples for the lags.
+    channels, rows of different lengths, NaN or inf in the channels it uses (the velocities and
+    commands, and roll and pitch with ``attitude="sin"``), or too few samples for the lags.
 
     :param ds: the record
     :param config: the NARX lags
@@ -201,11 +227,23 @@ def check_dataset(ds: Dataset, config: NARXConfig) -> None:
     if not (t.ndim == 1 and len(t) == len(states) == len(commands)):
         raise ValueError(f"dataset {ds.name!r}: times {t.shape}, states {states.shape} and commands "
                          f"{commands.shape} must have the same number of rows")
-    if not (np.isfinite(ds.states).all() and np.isfinite(ds.commands).all()):
-        raise ValueError(f"dataset {ds.name!r}: NaN or inf in the training data")
+    if not (np.isfinite(states[:, :N_OUT]).all() and np.isfinite(commands).all()):
+        raise ValueError(f"dataset {ds.name!r}: NaN or inf in the training data (velocities or commands)")
+    if config.attitude != "none" and not np.isfinite(states[:, [PHI, THETA]]).all():
+        raise ValueError(f"dataset {ds.name!r}: attitude={config.attitude!r} needs roll and pitch, but the record's "
+                         f"phi/theta hold NaN or inf (a record without attitude); train with attitude='none'")
     if len(ds) <= config.max_lag + 1:
         raise ValueError(f"dataset {ds.name!r}: {len(ds)} samples are too few for {config.max_lag} lags "
                          f"(need at least {config.max_lag + 2}: the lag window and two more)")
+
+
+def attitude_regressors(phi: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """The attitude columns (..., 2) = [sin phi, sin theta] of ``attitude="sin"``.
+
+    :param phi: roll [rad]
+    :param theta: pitch [rad]
+    """
+    return np.stack([np.sin(phi), np.sin(theta)], axis=-1)
 
 
 def record_sample_time(ds: Dataset) -> "float | None":
@@ -258,7 +296,7 @@ def check_sample_time(trained: "float | None", given: "float | None", where: str
 
 
 def regressors(ds: Dataset, config: NARXConfig, scaler: Scaler) -> tuple[np.ndarray, np.ndarray]:
-    """Scaled full regressors X (N, 6 ny + 3 nu) and targets Y (N, 6) of one record.
+    """Scaled full regressors X (N, 6 ny + 3 nu [+ 2]) and targets Y (N, 6) of one record.
 
     Row i predicts sample k = i + max_lag.
     """
@@ -270,6 +308,8 @@ def regressors(ds: Dataset, config: NARXConfig, scaler: Scaler) -> tuple[np.ndar
     ks = np.arange(L, n)
     cols = [v[ks - j] for j in range(1, config.output_lags + 1)]
     cols += [c[ks - j] for j in config.command_offsets()]
+    if config.n_attitude:
+        cols.append(attitude_regressors(ds.states[ks - 1, PHI], ds.states[ks - 1, THETA]))
     X = np.concatenate(cols, axis=1)
     Y = v[ks] - (v[ks - 1] if config.target == "delta" else 0.0)
     return X, Y

@@ -39,6 +39,36 @@ naive only, zero covariance; the command window is empty since they carry their 
 Divergence (non-finite or
 |scaled value| > :data:`DIVERGENCE_BOUND`) is reported per run in ``Step.diverged``; a diverged
 run's windows are left at their last finite values so it never poisons the others.
+
+Pose. The recursion also carries each run's pose eta = [x y z phi theta psi] (physical units),
+integrated over every sample interval from the previous and the new velocities with the exact
+kinematics (:func:`surrogates.pose.integrate_pose`; linear interpolation of the velocities over
+the interval), so that every caller -- ``simulate``, both surrogate envs, ``rollout`` -- gets
+the same pose from the same code. Models with ``narx.attitude="sin"`` read their attitude
+regressors [sin phi, sin theta] from it. Per propagation:
+
+- naive: one pose per run, integrated from the fed-back mean velocities;
+- Monte Carlo: one pose per particle, integrated from that particle's velocities, so each
+  particle's attitude enters its own regressor; ``Step.pose`` is the particles' mean pose and
+  ``Step.pose_cov`` their sample covariance;
+- Taylor: the Gaussian is propagated over the lagged velocities only; the pose (and with it the
+  attitude regressor) is the one integrated from the mean velocities, treated as known: its
+  uncertainty is neither propagated nor reported (``Step.pose_cov`` is None), and the attitude
+  columns of the mean Jacobian are not used.
+
+Sampled velocities do not fix the motion within an interval: linear interpolation over 0.5 s
+misses up to 0.02 rad of roll over 12 s of a zigzag (the roll rate oscillates within a few
+samples), and the attitude error feeds back through the restoring moments. A model with a
+nominal physics step (the grey-box, registry ``physics=True``, ``nominal_pose``) integrates
+the whole state over the interval anyway; its pose is then corrected by the defect of the
+interpolation on the physics' own trajectory,
+``eta_new = K(eta, v_prev, v_pred) + [eta_nom - K(eta, v_prev, v_nom)]`` (K: the interpolated
+kinematics), which is the physics' own pose where the GP residual vanishes.
+
+Calibration. A model may carry a horizon calibration (:mod:`surrogates.calibration`): per-step,
+per-output factors s_{h,d} chosen on held-out training records, by which the reported standard
+deviations of step h after the start are multiplied (``calibrated=True``, the default where the
+model has one for the propagation). It scales what is reported, never what is fed back.
 """
 
 from __future__ import annotations
@@ -49,7 +79,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .narx import N_CMD, N_OUT, NARXConfig
+from .narx import N_CMD, N_OUT, NARXConfig, attitude_regressors
 from .registry import PROPAGATIONS, ModelKind, kind_of
 
 __all__ = ["PROPAGATIONS", "FEEDBACKS", "DIVERGENCE_BOUND", "Propagator", "Step", "diverged_rows"]
@@ -65,12 +95,16 @@ class Step:
     :param cov: (B, 6, 6) reported predictive covariance (with noise), or None when not computed
     :param diverged: (B,) bool, runs whose prediction left the bound at this step
     :param inputs: (B, p) the regressors used (naive/Taylor: at the mean window; MC: None)
+    :param pose: (B, 6) [x y z phi theta psi] at the predicted sample (physical; MC: particle mean)
+    :param pose_cov: (B, 6, 6) the particles' pose covariance (MC only, else None)
     """
 
     mean: np.ndarray
     cov: "np.ndarray | None"
     diverged: np.ndarray
     inputs: "np.ndarray | None"
+    pose: "np.ndarray | None" = None
+    pose_cov: "np.ndarray | None" = None
 
 
 def diverged_rows(v: np.ndarray) -> np.ndarray:
@@ -89,10 +123,16 @@ class Propagator:
     :param particles: Monte Carlo particles per run
     :param generator: ``torch.Generator`` for the Monte Carlo draws (default: seeded 0)
     :param feedback: ``"latent"`` or ``"noisy"``
+    :param dt: sample interval [s] of the pose integration (default the model's sample time;
+        required for a model that records none)
+    :param pose_step: largest RK4 sub-step of the pose integration [s]
+    :param calibrated: report calibrated standard deviations where the model carries a horizon
+        calibration for ``propagation`` (see the module docstring)
     """
 
     def __init__(self, model: Any, batch: int = 1, propagation: str = "naive", particles: int = 100,
-                 generator: "torch.Generator | None" = None, feedback: str = "latent") -> None:
+                 generator: "torch.Generator | None" = None, feedback: str = "latent",
+                 dt: "float | None" = None, pose_step: float = 0.1, calibrated: bool = True) -> None:
         if propagation not in PROPAGATIONS:
             raise ValueError(f"propagation must be one of {PROPAGATIONS}, got {propagation!r}")
         if feedback not in FEEDBACKS:
@@ -129,6 +169,22 @@ class Propagator:
             self.particle_windows = np.zeros((self.B, self.particles, ns))
         if propagation == "taylor":
             self.window_cov = np.zeros((self.B, ns, ns))
+        step = model.sample_time if dt is None else dt
+        if step is None or not (np.isfinite(step) and step > 0):
+            raise ValueError(f"{self.spec.name}: the model records no sample time; pass dt=<seconds> for the pose")
+        self.dt = float(step)
+        self.pose_step = float(pose_step)
+        scaler = model.scaler
+        if scaler is None:
+            raise ValueError(f"{self.spec.name}: the model has no scaler: the pose needs physical velocities")
+        self._va, self._vb = scaler.a[:N_OUT], scaler.b[:N_OUT]
+        self.attitude = narx.n_attitude > 0 and not self.recurrent
+        self.physics = self.spec.physics
+        self.pose = np.zeros((self.B, 6))  # [x y z phi theta psi], physical
+        if propagation == "mc":
+            self.particle_pose = np.zeros((self.B, self.particles, 6))
+        self.age = np.zeros(self.B, dtype=np.int64)  # steps since each run's start
+        self.calibration = model.calibration.get(propagation) if (calibrated and self.variance) else None
 
     # ------------------------------------------------------------------ state
     @property
@@ -141,12 +197,15 @@ class Propagator:
         """nu - 1: older commands held besides the one passed to :meth:`step`."""
         return self.nu - 1
 
-    def start(self, velocities: np.ndarray, commands: np.ndarray, rows: "np.ndarray | slice | None" = None) -> None:
+    def start(self, velocities: np.ndarray, commands: np.ndarray, rows: "np.ndarray | slice | None" = None,
+              pose: "np.ndarray | None" = None) -> None:
         """Set the lag windows of ``rows`` (default all) from known values (zero uncertainty).
 
         :param velocities: (k, ny, 6) scaled, newest first: [v_{k-1}, ..., v_{k-ny}]
         :param commands: (k, nu - 1, 3) scaled, newest first: [c_{k-o-1}, ..., c_{k-o-nu+1}]
         :param rows: which runs to (re)start
+        :param pose: (k, 6) physical [x y z phi theta psi] at the newest velocity sample (default
+            zeros: level, at the origin)
         """
         rows = slice(None) if rows is None else rows
         v = np.asarray(velocities, dtype=float)
@@ -158,6 +217,15 @@ class Propagator:
             raise ValueError(f"command history must have shape ({k}, {self.nu - 1}, {N_CMD}), got {c.shape}")
         self.mean_window[rows] = v.reshape(k, -1)
         self.cmd_window[rows] = c.reshape(k, -1)
+        eta = np.zeros((k, 6)) if pose is None else np.asarray(pose, dtype=float)
+        if eta.shape != (k, 6):
+            raise ValueError(f"pose must have shape ({k}, 6) [x y z phi theta psi], got {eta.shape}")
+        if not np.isfinite(eta).all():
+            raise ValueError("pose contains NaN or inf")
+        self.pose[rows] = eta
+        self.age[rows] = 0
+        if self.propagation == "mc":
+            self.particle_pose[rows] = eta[:, None, :]
         if self.recurrent:
             h = self.model.initial_hidden(np.ascontiguousarray(v[:, ::-1]))  # oldest row first
             if self.hidden is None:
@@ -179,6 +247,9 @@ class Propagator:
         if c.shape != (self.B, N_CMD):
             raise ValueError(f"command must have shape ({self.B}, {N_CMD}), got {c.shape}")
         cmd_part = np.concatenate([c, self.cmd_window], axis=1)  # [c_{k-o}, ..., c_{k-o-nu+1}]
+        if self.attitude and self.propagation != "mc":
+            cmd_part = np.concatenate([cmd_part, attitude_regressors(self.pose[:, 3], self.pose[:, 4])], axis=1)
+        previous = self.mean_window[:, :N_OUT].copy()
         if self.recurrent:
             out = self._step_recurrent(c, need_cov)
         elif self.propagation == "mc":
@@ -190,7 +261,43 @@ class Propagator:
         keep = N_CMD * (self.nu - 2) if self.nu > 1 else 0
         if self.nu > 1:
             self.cmd_window = np.concatenate([c, self.cmd_window[:, :keep]], axis=1)
+        if self.propagation != "mc":  # MC integrated each particle's pose in _step_mc
+            self.pose = self._advance_pose(self.pose, previous, out.mean, out.inputs, out.diverged)
+            out.pose = self.pose.copy()
+        self.age += 1
+        if self.calibration is not None and out.cov is not None:
+            s = self.calibration.factors(self.age)  # (B, 6)
+            out.cov = out.cov * s[:, :, None] * s[:, None, :]
         return out
+
+    def _advance_pose(self, pose: np.ndarray, nu0: np.ndarray, nu1: np.ndarray, x: "np.ndarray | None",
+                      bad: np.ndarray) -> np.ndarray:
+        """The pose (..., 6) one interval on: the kinematics integrated from the velocities; for a
+        model with a nominal physics step (registry ``physics=True``) plus the defect of that
+        integration on the physics' own trajectory (see the module docstring)."""
+        new = self._integrate(pose, nu0, nu1, bad)
+        if not self.physics or x is None:
+            return new
+        shape = pose.shape
+        nom_v, nom_pose = self.model.nominal_pose(x.reshape(-1, x.shape[-1]), pose.reshape(-1, 6))
+        kin_nom = self._integrate(pose, nu0, nom_v.reshape(nu1.shape), bad)
+        corrected = new + (nom_pose.reshape(shape) - kin_nom)
+        keep = bad.reshape((-1,) + (1,) * (len(shape) - 1))
+        return np.where(keep, pose, corrected)
+
+    def _integrate(self, pose: np.ndarray, nu0_scaled: np.ndarray, nu1_scaled: np.ndarray,
+                   bad: np.ndarray) -> np.ndarray:
+        """Poses (..., 6) advanced over one interval from scaled velocities (..., 6); rows ``bad``
+        (the leading axis) keep their pose."""
+        from .pose import integrate_pose  # numba: compiled on first use, not at import
+
+        shape = pose.shape
+        nu0 = (nu0_scaled - self._vb) / self._va
+        nu1 = (nu1_scaled - self._vb) / self._va
+        new = integrate_pose(np.ascontiguousarray(pose.reshape(-1, 6), dtype=np.float64).copy(),
+                             nu0.reshape(-1, 6), nu1.reshape(-1, 6), self.dt, self.pose_step).reshape(shape)
+        keep = bad.reshape((-1,) + (1,) * (len(shape) - 1))
+        return np.where(keep, pose, new)
 
     def _step_recurrent(self, c: np.ndarray, need_cov: bool) -> Step:
         if self.hidden is None:
@@ -230,7 +337,10 @@ class Propagator:
     def _step_mc(self, cmd_part: np.ndarray) -> Step:
         B, P = self.B, self.particles
         W = self.particle_windows  # (B, P, ns)
-        x = np.concatenate([W, np.broadcast_to(cmd_part[:, None, :], (B, P, cmd_part.shape[1]))], axis=2)
+        parts = [W, np.broadcast_to(cmd_part[:, None, :], (B, P, cmd_part.shape[1]))]
+        if self.attitude:  # each particle's own attitude
+            parts.append(attitude_regressors(self.particle_pose[..., 3], self.particle_pose[..., 4]))
+        x = np.concatenate(parts, axis=2)
         pred = self.model.predict(x.reshape(B * P, -1))
         Sig = pred[self.key]
         Sig = 0.5 * (Sig + Sig.transpose(1, 2)) + 1e-12 * torch.eye(N_OUT, dtype=torch.float64)
@@ -246,8 +356,13 @@ class Propagator:
         dev = v - mean[:, None, :]
         cov = np.einsum("bpi,bpj->bij", dev, dev) / (P - 1) + self.noise
         bad = diverged_rows(v)
+        self.particle_pose = self._advance_pose(self.particle_pose, W[:, :, :N_OUT], v, x, bad)
         self.particle_windows = np.where(bad[:, None, None], W, self._shift(W, v))
-        return Step(mean, cov, bad, None)
+        pose = self.particle_pose.mean(axis=1)
+        dev_pose = self.particle_pose - pose[:, None, :]
+        pose_cov = np.einsum("bpi,bpj->bij", dev_pose, dev_pose) / (P - 1)
+        self.pose = pose
+        return Step(mean, cov, bad, None, pose.copy(), pose_cov)
 
     def _step_taylor(self, cmd_part: np.ndarray) -> Step:
         ms, Ss = self.mean_window, self.window_cov

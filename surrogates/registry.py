@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
 from .contract import Surrogate, SurrogateClass
+from .greybox import GreyBox, GreyBoxConfig
 from .mogp import MOGP, MOGPConfig
 from .narx import NARXConfig
 from .persistence import ModelFileError, load_model_files
@@ -42,6 +43,8 @@ class ModelKind:
     :param settings: training-budget keys ``build`` accepts
     :param taylor: the model has an analytic mean Jacobian (Taylor propagation)
     :param leave_one_out: the model has closed-form leave-one-out (``press_loo``)
+    :param physics: the model has a nominal physics step (``nominal_pose``, the grey-box): the
+        propagator corrects the pose integration with it
     :param description: one line for ``--help``
     """
 
@@ -54,6 +57,7 @@ class ModelKind:
     settings: frozenset[str]
     taylor: bool = False
     leave_one_out: bool = False
+    physics: bool = False
     description: str = ""
 
     @property
@@ -107,6 +111,14 @@ def _gp(coupled: bool, inference: str) -> Callable[[NARXConfig, int, Mapping[str
     return build
 
 
+def _greybox(narx: NARXConfig, seed: int, settings: Mapping[str, Any]) -> GreyBox:
+    """Builder of a grey-box model; a NARX configuration without attitude gets ``attitude="sin"``
+    (the nominal physics starts from roll and pitch)."""
+    if narx.attitude == "none":
+        narx = dataclasses.replace(narx, attitude="sin")
+    return GreyBox(GreyBoxConfig(narx=narx, seed=seed, **settings))
+
+
 def _network(cls: type[_Network], lm: bool) -> Callable[[NARXConfig, int, Mapping[str, Any]], _Network]:
     """Builder of a network; ``lm``: ``epochs`` counts Levenberg-Marquardt epochs (``config.lm``)."""
 
@@ -128,6 +140,7 @@ def _network(cls: type[_Network], lm: bool) -> Callable[[NARXConfig, int, Mappin
 _GP_SETTINGS = frozenset({"restarts", "max_iter", "max_iter_independent"})
 _SPARSE_SETTINGS = _GP_SETTINGS | {"num_inducing"}
 _NET_SETTINGS = frozenset({"restarts", "epochs"})
+_GREYBOX_SETTINGS = _SPARSE_SETTINGS | {"nominal", "inference", "coupled", "identify"}
 
 #: every model kind, in the order tables list them
 KINDS: dict[str, ModelKind] = {k.name: k for k in (
@@ -139,6 +152,8 @@ KINDS: dict[str, ModelKind] = {k.name: k for k in (
               description="sparse MOGP, PITC (predictions PIC)"),
     ModelKind("mogp_fitc", "MOGP FITC", "gp", "gaussian", MOGP, _gp(True, "fitc"), _SPARSE_SETTINGS,
               description="sparse MOGP, FITC"),
+    ModelKind("greybox", "grey-box", "gp", "gaussian", GreyBox, _greybox, _GREYBOX_SETTINGS, physics=True,
+              description="nominal physics (a given parameter set) + GP on its residual"),
     ModelKind("rnn1", "RNN1", "network", "deterministic", RNN1, _network(RNN1, lm=True), _NET_SETTINGS,
               description="NARX MLP, Levenberg-Marquardt (the paper's RNN1)"),
     ModelKind("rnn2", "RNN2", "network", "recurrent", RNN2, _network(RNN2, lm=True), _NET_SETTINGS,

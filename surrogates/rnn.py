@@ -57,6 +57,7 @@ import torch
 from torch import nn
 
 from remus_env.dataset import Dataset
+from remus_env.state import PHI, THETA
 
 from .narx import (
     COMMAND_NAMES,
@@ -426,11 +427,21 @@ class _Network:
         errs = []
         with torch.no_grad(), one_thread():
             for rec in records:
-                out = self._run(params, rec.c, rec.v[:L])
+                out = self._run(params, rec.c, rec.v[:L], self._recorded_attitude(rec))
                 lo = rec.n_fit if rec.n_fit < rec.n else L
                 errs.append(((out[lo:] - rec.v[lo:].to(out.dtype)) ** 2).reshape(-1))
         value = float(torch.cat(errs).mean())
         return value if math.isfinite(value) else math.inf
+
+    def _recorded_attitude(self, rec: _Record) -> "torch.Tensor | None":
+        """The record's attitude regressors (n, 2) where the NARX regressors hold the attitude
+        (RNN1 with ``attitude="sin"``): the validation free run, which only ranks the restarts,
+        takes the recorded attitude instead of integrating a pose (:mod:`surrogates.propagation`
+        does that for every real free run)."""
+        if self.narx.n_attitude == 0 or self.kind != "rnn1":
+            return None
+        st = rec.dataset.states
+        return torch.as_tensor(attitude_regressors(st[:, PHI], st[:, THETA]), dtype=F64)
 
     # ------------------------------------------------------------------ free run
     def free_run(self, commands_scaled: np.ndarray, initial_velocities_scaled: np.ndarray) -> np.ndarray:
@@ -519,7 +530,8 @@ class _Network:
         """One seeded training: (parameters, info with at least "epochs" and "history")."""
         raise NotImplementedError
 
-    def _run(self, params: Any, c: torch.Tensor, v0: torch.Tensor) -> torch.Tensor:
+    def _run(self, params: Any, c: torch.Tensor, v0: torch.Tensor,
+             attitude: "torch.Tensor | None" = None) -> torch.Tensor:
         """Free run (n, 6) from commands (n, 3) and the true window (L, 6); rows < L = v0."""
         raise NotImplementedError
 
@@ -679,7 +691,8 @@ class RNN1(_LMNetwork):
         return self._run_lm(residuals, self.init_params(gen), self.jacobian_fn(Xf),
                             validation if len(Xv) else None, callback)
 
-    def _run(self, theta: torch.Tensor, c: torch.Tensor, v0: torch.Tensor) -> torch.Tensor:
+    def _run(self, theta: torch.Tensor, c: torch.Tensor, v0: torch.Tensor,
+             attitude: "torch.Tensor | None" = None) -> torch.Tensor:
         L, ny = self.init_window, self.narx.output_lags
         offsets = list(self.narx.command_offsets())
         delta = self.narx.target == "delta"
@@ -687,8 +700,13 @@ class RNN1(_LMNetwork):
         out = torch.empty((c.shape[0], N_OUT), dtype=F64)
         out[:L] = v0
         window = [v0[L - j] for j in range(1, ny + 1)]  # [v_{k-1}, ..., v_{k-ny}]
+        if self.narx.n_attitude and attitude is None:
+            raise ValueError("rnn1 with attitude regressors: this free run has no pose; use surrogates.simulate")
         for k in range(L, c.shape[0]):
-            x = torch.cat(window + [c[k - j] for j in offsets])[None]
+            parts = window + [c[k - j] for j in offsets]
+            if attitude is not None:
+                parts.append(attitude[k - 1])
+            x = torch.cat(parts)[None]
             y = mlp(params, x, self.n_layers)[0]
             if delta:
                 y = y + window[0]
@@ -820,7 +838,8 @@ class RNN2(_LMNetwork):
         has_val = any(r.n_fit < r.n for r in records)
         return self._run_lm(residuals, self.init_params(gen), jacobian, validation if has_val else None, callback)
 
-    def _run(self, theta: torch.Tensor, c: torch.Tensor, v0: torch.Tensor) -> torch.Tensor:
+    def _run(self, theta: torch.Tensor, c: torch.Tensor, v0: torch.Tensor,
+             attitude: "torch.Tensor | None" = None) -> torch.Tensor:
         L = self.init_window
         return torch.cat([v0, self.simulate_sequence(theta, c, v0[L - 1], c.shape[0])])
 
@@ -924,7 +943,8 @@ class GRU(_Network):
         net.load_state_dict({k: v.to(F32) for k, v in tensors.items()})
         self.net = net
 
-    def _run(self, net: _GRUNet, c: torch.Tensor, v0: torch.Tensor) -> torch.Tensor:
+    def _run(self, net: _GRUNet, c: torch.Tensor, v0: torch.Tensor,
+             attitude: "torch.Tensor | None" = None) -> torch.Tensor:
         L, off = self.init_window, self.narx.command_offsets()[0]
         n = c.shape[0]
         cs = c[L - off: n - off].to(F32)[:, None]

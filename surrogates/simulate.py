@@ -37,6 +37,8 @@ import torch
 
 from remus_env.dataset import Dataset
 
+from remus_env.state import POSE
+
 from .narx import N_OUT, check_dataset, check_sample_time, record_sample_time
 from .propagation import DIVERGENCE_BOUND, PROPAGATIONS, Propagator
 
@@ -50,7 +52,9 @@ class FreeRun:
     Normalised (training-scaler) units: ``mean`` (n, 6), ``var`` (n, 6), ``cov`` (n, 6, 6),
     ``truth`` (n, 6); physical units: ``mean_phys``, ``var_phys``, ``cov_phys``, ``truth_phys``.
     Rows before ``start`` are the initialisation window (true values, zero variance); rows
-    from ``diverged_step`` on are NaN when the run diverged.
+    from ``diverged_step`` on are NaN when the run diverged. ``pose`` (n, 6) is the
+    [x y z phi theta psi] the recursion integrated from the predicted velocities (physical;
+    the record's own before ``start``).
     """
 
     t: np.ndarray
@@ -65,6 +69,7 @@ class FreeRun:
     diverged: bool = False
     diverged_step: "int | None" = None
     info: dict = field(default_factory=dict)
+    pose: "np.ndarray | None" = None
 
     @property
     def mean_phys(self) -> np.ndarray:
@@ -102,7 +107,8 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
     if feedback not in ("latent", "noisy"):
         raise ValueError(f"feedback must be 'latent' or 'noisy', got {feedback!r}")
     gen = torch.Generator().manual_seed(int(seed)) if propagation == "mc" else None
-    prop = Propagator(model, 1, propagation, particles, gen, feedback)  # checks model and propagation
+    prop = Propagator(model, 1, propagation, particles, gen, feedback,  # checks model and propagation
+                      dt=record_sample_time(dataset))
     narx = model.narx
     check_dataset(dataset, narx)  # channels, lengths, NaN, enough samples for the lags
     check_sample_time(model.sample_time, record_sample_time(dataset), f"model {model.kind}",
@@ -120,8 +126,11 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
     cov = np.full((n, N_OUT, N_OUT), np.nan)
     mean[:L] = truth[:L]
     cov[:L] = 0.0
+    pose = np.full((n, 6), np.nan)
+    pose[:L] = dataset.states[:L][:, POSE]
     prop.start(np.stack([truth[L - j] for j in range(1, ny + 1)])[None],
-               np.array([cmds[L - first - j] for j in range(1, nu)]).reshape(1, nu - 1, 3))
+               np.array([cmds[L - first - j] for j in range(1, nu)]).reshape(1, nu - 1, 3),
+               pose=dataset.states[L - 1, POSE][None])
     diverged_at = None
     # naive: the variance does not feed back, so run the means first and evaluate all
     # covariances afterwards at the same (mean-fed) regressors in one batched (BLAS-3) pass
@@ -130,6 +139,8 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
     for k in range(L, n):
         step = prop.step(cmds[k - first][None], need_cov=not batched_cov)
         mean[k] = step.mean[0]
+        if step.pose is not None:
+            pose[k] = step.pose[0]
         if step.cov is not None:
             cov[k] = step.cov[0]
         if batched_cov:
@@ -143,10 +154,15 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
         for i in range(0, len(X), 256):
             j = min(i + 256, len(X))
             cov[L + i: L + j] = model.predict(X[i:j])["cov_y"].numpy()
+        if prop.calibration is not None:  # the same calibration the propagator applies step by step
+            s = prop.calibration.factors(np.arange(1, len(X) + 1))
+            cov[L: L + len(X)] *= s[:, :, None] * s[:, None, :]
     has_var = prop.variance
     run = FreeRun(dataset.t.copy(), mean, np.diagonal(cov, axis1=1, axis2=2).copy(), cov, truth, scaler, L,
                   propagation, has_var, diverged_at is not None, diverged_at,
-                  {"particles": particles if propagation == "mc" else None, "feedback": feedback, "seed": seed})
+                  {"particles": particles if propagation == "mc" else None, "feedback": feedback, "seed": seed,
+                   "calibrated": prop.calibration is not None}, pose)
     if diverged_at is not None:
         run.mean[diverged_at:], run.cov[diverged_at:], run.var[diverged_at:] = np.nan, np.nan, np.nan
+        pose[diverged_at:] = np.nan
     return run

@@ -306,7 +306,8 @@ class SurrogateBatch(SimulatorActions):
         self.variance = bool(variance) or propagation != "naive"
         self.pose_step = float(pose_step)
         self.sim = Remus100Simulator(self.num, self.dt, params=params)  # action mapping, default start
-        self.prop = Propagator(self.model, self.num, propagation, particles, None, feedback)
+        self.prop = Propagator(self.model, self.num, propagation, particles, None, feedback, dt=self.dt,
+                               pose_step=self.pose_step)
         self.ny, self.nu = self.prop.velocity_lags, self.prop.command_history + 1
         self.state = np.tile(default_state(self.sim.params), (self.num, 1))
         self.command = np.tile(CRUISE_COMMAND, (self.num, 1))
@@ -342,7 +343,7 @@ class SurrogateBatch(SimulatorActions):
             self.command[rows] = sw.last_command
             self.time[rows] = 0.0
             self.prop.start(self.scaler.scale_velocities(sw.velocities), self.scaler.scale_commands(sw.commands),
-                            rows)
+                            rows, pose=sw.states[:, POSE])
         return sw.states
 
     def start_info(self, rows: "np.ndarray | slice") -> dict:
@@ -364,7 +365,8 @@ class SurrogateBatch(SimulatorActions):
         nu1 = np.where(out.diverged[:, None], old[:, VELOCITIES], mean)
         new = np.empty_like(old)
         new[:, VELOCITIES] = nu1
-        new[:, POSE] = integrate_pose_rows(old[:, POSE].copy(), old[:, VELOCITIES], nu1, self.dt, self.pose_step)
+        assert out.pose is not None  # the propagator integrates the pose (and keeps a diverged run's)
+        new[:, POSE] = out.pose
         blown = np.empty(self.num, dtype=np.bool_)
         blown_up(new, old, blown)  # the simulator's test; puts blown-up rows back at their last state
         if out.cov is not None:
@@ -380,10 +382,3 @@ class SurrogateBatch(SimulatorActions):
         self.command = command
         self.time = self.time + self.dt
         return BatchStep(a, failures, penalty, new, mean, cov, std_scaled, command)
-
-
-def integrate_pose_rows(pose: np.ndarray, nu0: np.ndarray, nu1: np.ndarray, dt: float, step: float) -> np.ndarray:
-    """:func:`surrogates.pose.integrate_pose` (imported lazily to keep numba compilation off import)."""
-    from .pose import integrate_pose
-
-    return integrate_pose(np.ascontiguousarray(pose), nu0, nu1, dt, step)

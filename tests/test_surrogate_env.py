@@ -88,7 +88,8 @@ def models(record, tmp_path_factory):
 @pytest.fixture(scope="module")
 def saved_kind(models):
     """``saved_kind(kind)``: directory of a tiny trained model of any registered kind (made once)."""
-    budgets = {"independent_gp": GP_SETTINGS, "mogp_pitc": SPARSE_SETTINGS, "mogp_fitc": SPARSE_SETTINGS}
+    budgets = {"independent_gp": GP_SETTINGS, "mogp_pitc": SPARSE_SETTINGS, "mogp_fitc": SPARSE_SETTINGS,
+               "greybox": {**SPARSE_SETTINGS, "inference": "exact"}}
 
     def get(kind: str) -> str:
         if kind not in models:
@@ -174,8 +175,9 @@ def test_every_model_kind_steps_in_the_env(saved_kind, kind) -> None:
     keys = set(info)
     assert {"mean", "variance", "std", "covariance", "std_scaled", "raw_reward", "uncertainty_penalty", "command",
             "time", "termination", "depth_setpoint", "reward_depth"} <= keys
-    for k in range(3):
-        obs, reward, terminated, truncated, info = env.step(np.array([0.5, 0.05, -0.05], np.float32))
+    for k in range(3):  # (a stern plane of -0.05 pitches the true vehicle past the 30 deg abort in 4.5 s, -0.6
+        # keeps it within 10 deg: the grey-box, whose physics is right, follows the truth)
+        obs, reward, terminated, truncated, info = env.step(np.array([0.5, 0.05, -0.6], np.float32))
         assert obs.dtype == np.float32 and np.isfinite(obs).all() and np.isfinite(reward)
         assert set(info) == keys and info["time"] == pytest.approx(1.5 * (k + 1)) and info["termination"] == ""
         assert info["covariance"].shape == (6, 6) and np.isfinite(info["covariance"]).all()

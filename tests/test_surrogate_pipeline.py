@@ -130,6 +130,7 @@ class _Exploding:
 
     def __init__(self, scaler: Scaler) -> None:
         self.narx, self.scaler = NARXConfig(), scaler
+        self.calibration: dict = {}  # uncalibrated (the contract's horizon calibrations)
         self.hyper = type("H", (), {"noise": torch.zeros(6)})()
 
     def predict_mean(self, X):

@@ -1,0 +1,328 @@
+"""Held-out manoeuvre benchmark: H-step-ahead predictions of every model kind; prints one JSON object.
+
+Training data: ``collect_control`` episodes (closed loop, random depth/heading/rpm set-point
+schedules with fin and propeller perturbations, 0.5 s, commands held over each sample); every
+5th episode is held out for the horizon calibration (:func:`surrogates.horizon.split_for_calibration`),
+the rest trains. Test data: the standard manoeuvres of :mod:`remus_env.manoeuvres` (10/10 and
+20/20 zigzags, turning circle, depth steps, speed steps), which no training record contains.
+For each test record the benchmark reports how far it lies outside the training data (share of
+samples outside the per-channel training range, and the median nearest-training-sample distance
+in standard deviations).
+
+Models (``--kinds``): the grey-box (nominal physics with every hydrodynamic, fin and added-mass
+coefficient off by ±30 %, :func:`surrogates.greybox.perturbed_params`, and a structurally wrong
+propeller law, ``prestero_constant``: 3.86 N whatever the rpm; its coefficients identified from
+the data, an FITC GP on the residual, which must carry the propeller error no coefficient can
+fix), ``greybox_fixed`` (the same without the identification: the GP learns the whole residual
+of the wrong physics), the
+pure-data sparse MOGP (FITC) and RNN1 / GRU, all with one velocity and one command lag and the
+attitude (Markov regressors at 0.5 s); beside them two references that are not learned: the
+nominal physics alone and the true physics (the simulator that made the data: zero error up to
+the integration step, a check of the benchmark itself).
+
+Per model and manoeuvre, from every start, H = ``--horizon`` steps ahead (24 = 12 s):
+velocity RMSE over the H steps in training-scaled units, depth and heading error at the
+horizon (median, 90th percentile), 2-sigma coverage per output over the H steps and NLPD, raw
+and calibrated; pooled over all manoeuvres too. Timings: training, and a batched 256-candidate x
+24-step :func:`surrogates.rollout.rollout` with variance. A figure ``horizon.png`` in ``--out``
+shows predicted against true tracks with ±2 sigma for the model with the lowest pooled
+heading error.
+
+Run: ``python benchmarks/bench_horizon.py [--quick] [--out DIR] [--kinds greybox mogp_fitc ...]``.
+Full size: 25 episodes of 600 s (30 000 samples, 24 000 of them training). ``--quick``: 5
+episodes of 300 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from timing import median_time
+
+H_DEFAULT = 24
+
+
+def log(msg: str) -> None:
+    print(f"[bench_horizon {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def outside_training(train: list, test: Any) -> dict[str, float]:
+    """How far a test record lies from the training records: share of its samples with any of
+    u v w p q r phi theta outside the training range, and the median / 90th percentile distance
+    to the nearest training sample in per-channel standard deviations."""
+    from remus_env.state import PHI, THETA
+
+    cols = [0, 1, 2, 3, 4, 5, PHI, THETA]
+    T = np.concatenate([d.states[:, cols] for d in train])
+    X = test.states[:, cols]
+    lo, hi, sd = T.min(0), T.max(0), T.std(0) + 1e-12
+    out = ((X < lo) | (X > hi)).any(axis=1).mean()
+    Ts = torch.from_numpy(T / sd)
+    Xs = torch.from_numpy(X / sd)
+    dist = torch.cdist(Xs, Ts).min(dim=1).values.numpy()
+    return {"share_outside_range": float(out), "nn_distance_median": float(np.median(dist)),
+            "nn_distance_p90": float(np.quantile(dist, 0.9))}
+
+
+def physics_ahead(params: Any, ds: Any, horizon: int, L: int = 1) -> dict[str, np.ndarray]:
+    """H-step predictions of the first-principles model under ``params`` from every start of
+    ``ds`` (the same starts and indexing as :func:`surrogates.horizon.predict_ahead`)."""
+    from remus_env.simulator import Remus100Simulator
+
+    n = len(ds)
+    ks = np.arange(L, n - horizon + 1)
+    sim = Remus100Simulator(len(ks), ds.sample_time, params=params)
+    sim.set_state(np.arange(len(ks)), ds.states[ks - 1].copy(), ds.commands[ks - 1].copy())
+    states = np.zeros((len(ks), horizon, 12))
+    for h in range(horizon):
+        sim.step(ds.commands[ks - 1 + h])
+        states[:, h] = sim.state
+    idx = ks[:, None] + np.arange(horizon)[None, :]
+    return {"starts": ks, "states": states, "truth": ds.states[idx]}
+
+
+def wrap(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def scores(vel: np.ndarray, vel_true: np.ndarray, pose: np.ndarray, pose_true: np.ndarray,
+           var: "np.ndarray | None", var_raw: "np.ndarray | None") -> dict[str, Any]:
+    """The benchmark's numbers for runs (B, H, .): velocities scaled, poses physical."""
+    from surrogates.calibration import coverage, nlpd
+
+    err = vel - vel_true
+    dz = np.abs(pose[:, -1, 2] - pose_true[:, -1, 2])
+    dpsi = np.degrees(np.abs(wrap(pose[:, -1, 5] - pose_true[:, -1, 5])))
+    out: dict[str, Any] = {
+        "runs": int(len(vel)),
+        "velocity_rmse": float(np.sqrt(np.mean(err ** 2))),
+        "velocity_rmse_per_output": np.sqrt(np.mean(err ** 2, axis=(0, 1))).tolist(),
+        "depth_error_median": float(np.median(dz)), "depth_error_p90": float(np.quantile(dz, 0.9)),
+        "heading_error_median_deg": float(np.median(dpsi)), "heading_error_p90_deg": float(np.quantile(dpsi, 0.9)),
+    }
+    for tag, v in (("raw", var_raw), ("calibrated", var)):
+        if v is None:
+            continue
+        v = np.maximum(v, 1e-30)
+        out[f"coverage_{tag}"] = coverage(err, np.sqrt(v)).tolist()
+        out[f"nlpd_{tag}"] = nlpd(err, v)
+        out[f"std_growth_{tag}"] = float(np.sqrt(v[:, -1]).mean() / np.sqrt(v[:, 0]).mean())
+    return out
+
+
+def pooled(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if parts[0][k] is not None}
+
+
+def train_kind(kind: str, train: list, held: list, horizon: int, nominal: Any, quick: bool, seed: int) -> Any:
+    from surrogates import registry
+    from surrogates.horizon import calibrate
+    from surrogates.narx import NARXConfig
+
+    name = kind
+
+    narx = NARXConfig(1, 1, attitude="sin", target="absolute" if kind.startswith("greybox") else "delta")
+    settings: dict[str, Any] = {}
+    if kind.startswith("greybox"):
+        settings = {"nominal": nominal, "num_inducing": 96 if quick else 192, "max_iter": 25 if quick else 40,
+                    "identify": kind == "greybox"}
+        kind = "greybox"
+    elif kind in ("mogp_fitc", "mogp_pitc"):
+        settings = {"num_inducing": 96 if quick else 192, "max_iter": 25 if quick else 40}
+    elif kind in ("rnn1", "rnn2", "gru"):
+        settings = {"restarts": 1}
+    model = registry.make(kind, narx, seed, settings)
+    t0 = time.perf_counter()
+    model.fit(train)
+    train_s = time.perf_counter() - t0
+    cal_s = 0.0
+    if registry.get(kind).has_variance and name:
+        t0 = time.perf_counter()
+        model.calibration["naive"] = calibrate(model, held, horizon)
+        cal_s = time.perf_counter() - t0
+    return model, train_s, cal_s
+
+
+def rollout_seconds(model: Any, start: np.ndarray, horizon: int) -> float:
+    from surrogates.rollout import prepare_model, rollout
+
+    prepared = prepare_model(model)
+    actions = np.random.default_rng(0).uniform(-1, 1, (256, horizon, 3))
+    return median_time(lambda: rollout(prepared, start, actions, variance=True), repeats=3)
+
+
+def figure(path: Path, tracks: dict[str, Any], title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(tracks)
+    fig, axes = plt.subplots(len(names), 3, figsize=(13, 2.6 * len(names)), squeeze=False)
+    for i, name in enumerate(names):
+        tr = tracks[name]
+        t = tr["t"]
+        for j, (key, label, scale) in enumerate((("depth", "depth z [m]", 1.0), ("heading", "heading psi [deg]", 1.0),
+                                                 ("r", "yaw rate r [deg/s]", 1.0))):
+            ax = axes[i, j]
+            ax.plot(t, tr[key + "_true"] * scale, color="k", lw=1.2, label="truth")
+            for s, (tt, m, sd) in enumerate(tr[key + "_runs"]):
+                ax.plot(tt, m * scale, color="C0", lw=1.0, label="24-step prediction" if s == 0 else None)
+                if sd is not None:
+                    ax.fill_between(tt, (m - 2 * sd) * scale, (m + 2 * sd) * scale, color="C0", alpha=0.25,
+                                    label="±2σ" if s == 0 else None)
+            ax.set_ylabel(label, fontsize=8)
+            if i == 0:
+                ax.set_title(["depth", "heading", "yaw rate"][j], fontsize=9)
+            if j == 0:
+                ax.text(0.01, 0.9, name, transform=ax.transAxes, fontsize=8)
+            if i == 0 and j == 2:
+                ax.legend(fontsize=7)
+    for ax in axes[-1]:
+        ax.set_xlabel("time [s]")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def tracks_for(model: Any, tests: list, horizon: int, every: int = 24) -> dict[str, Any]:
+    """Predicted and true depth, heading and yaw rate of runs started every ``every`` samples."""
+    from surrogates.horizon import predict_ahead
+
+    out = {}
+    for ds in tests:
+        hp = predict_ahead(model, ds, horizon)
+        sc = model.scaler
+        dt = ds.sample_time
+        runs: dict[str, list] = {"depth": [], "heading": [], "r": []}
+        for b in range(0, len(hp.starts), every):
+            tt = (hp.starts[b] + np.arange(horizon)) * dt
+            runs["depth"].append((tt, hp.pose[b, :, 2], None))
+            runs["heading"].append((tt, np.degrees(hp.pose[b, :, 5]), None))
+            r = sc.unscale_velocities(hp.mean[b])[:, 5]
+            sd = np.sqrt(sc.unscale_variance(hp.var[b]))[:, 5] if hp.has_variance else None
+            runs["r"].append((tt, np.degrees(r), None if sd is None else np.degrees(sd)))
+        out[ds.name] = {"t": ds.t, "depth_true": ds.states[:, 8], "heading_true": np.degrees(ds.states[:, 11]),
+                        "r_true": np.degrees(ds.states[:, 5]), "depth_runs": runs["depth"],
+                        "heading_runs": runs["heading"], "r_runs": runs["r"]}
+    return out
+
+
+def main(argv: "list[str] | None" = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", default="bench-out/horizon", help="folder for horizon.json and horizon.png "
+                    "(default bench-out/horizon)")
+    ap.add_argument("--kinds", nargs="+", default=["greybox", "greybox_fixed", "mogp_fitc", "rnn1", "gru"])
+    ap.add_argument("--horizon", type=int, default=H_DEFAULT)
+    ap.add_argument("--episodes", type=int, default=None)
+    ap.add_argument("--record-seconds", type=float, default=None)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=None)
+    args = ap.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    from remus_env.control_data import collect_control
+    from remus_env.manoeuvres import standard_manoeuvres
+    from remus_env.params import resolve_params
+    from surrogates.greybox import perturbed_params
+    from surrogates.horizon import predict_ahead, split_for_calibration
+    from surrogates.narx import Scaler
+
+    H = args.horizon
+    episodes = args.episodes or (5 if args.quick else 25)
+    seconds = args.record_seconds or (300.0 if args.quick else 600.0)
+    t0 = time.perf_counter()
+    data = collect_control(episodes, record_seconds=seconds, seed=args.seed)
+    tests = standard_manoeuvres(sample_time=0.5, seed=args.seed + 1)
+    train, held = split_for_calibration(data, 0.2)
+    log(f"data: {len(train)} training + {len(held)} calibration episodes, "
+        f"{sum(len(d) for d in train)} training samples, {len(tests)} manoeuvres ({time.perf_counter() - t0:.1f} s)")
+    scaler = Scaler.fit(train)  # the common units of the velocity RMSE (every model's own: the same data)
+    nominal = {**perturbed_params(0.3, seed=1), "thruster_law": "prestero_constant"}
+    result: dict[str, Any] = {
+        "benchmark": "horizon", "quick": args.quick, "horizon_steps": H, "sample_time": 0.5,
+        "horizon_seconds": H * 0.5, "training_samples": int(sum(len(d) for d in train)),
+        "calibration_samples": int(sum(len(d) for d in held)), "episodes": episodes, "record_seconds": seconds,
+        "test_records": {ds.name: {"samples": len(ds), **outside_training(train, ds)} for ds in tests},
+        "nominal": {"relative_error": 0.3, "seed": 1, "thruster_law": "prestero_constant",
+                    "what": "every hydrodynamic, fin and added-mass coefficient off by +/-30 % and a propeller "
+                            "law that ignores the rpm (3.86 N at any rpm)"},
+        "machine": {"python": platform.python_version(), "torch": torch.__version__, "threads": torch.get_num_threads(),
+                    "cpus": os.cpu_count()},
+        "models": {},
+    }
+
+    def evaluate(name: str, runs: list[dict[str, np.ndarray]], extra: dict[str, Any]) -> None:
+        per = {ds.name: scores(r["vel"], r["vel_true"], r["pose"], r["pose_true"], r.get("var"), r.get("var_raw"))
+               for ds, r in zip(tests, runs)}
+        allr = pooled(runs)
+        result["models"][name] = {**extra, "pooled": scores(allr["vel"], allr["vel_true"], allr["pose"],
+                                                           allr["pose_true"], allr.get("var"), allr.get("var_raw")),
+                                  "manoeuvres": per}
+        p = result["models"][name]["pooled"]
+        log(f"{name}: vel RMSE {p['velocity_rmse']:.3f}, depth {p['depth_error_median']:.3f}/{p['depth_error_p90']:.3f} m, "
+            f"heading {p['heading_error_median_deg']:.2f}/{p['heading_error_p90_deg']:.2f} deg, "
+            f"coverage {np.round(p.get('coverage_calibrated', []), 2).tolist()}")
+
+    for label, params in (("true_physics", resolve_params(None)), ("nominal_physics", resolve_params(nominal))):
+        runs = []
+        for ds in tests:
+            ph = physics_ahead(params, ds, H)
+            runs.append({"vel": scaler.scale_velocities(ph["states"][..., :6]),
+                         "vel_true": scaler.scale_velocities(ph["truth"][..., :6]),
+                         "pose": ph["states"][..., 6:], "pose_true": ph["truth"][..., 6:]})
+        evaluate(label, runs, {"learned": False})
+
+    best = None
+    for kind in args.kinds:
+        log(f"training {kind} ...")
+        model, train_s, cal_s = train_kind(kind, train, held, H, nominal, args.quick, args.seed)
+        runs = []
+        for ds in tests:
+            hp = predict_ahead(model, ds, H)
+            raw = predict_ahead(model, ds, H, calibrated=False) if hp.calibrated else hp
+            mean = scaler.scale_velocities(model.scaler.unscale_velocities(hp.mean))
+            truth = scaler.scale_velocities(model.scaler.unscale_velocities(hp.truth))
+            r = {"vel": mean, "vel_true": truth, "pose": hp.pose, "pose_true": hp.pose_truth}
+            if hp.has_variance:
+                ratio = (scaler.a[:6] / model.scaler.a[:6]) ** 2
+                r["var"], r["var_raw"] = hp.var * ratio, raw.var * ratio
+            runs.append(r)
+        start = tests[0].states[10]
+        roll_s = rollout_seconds(model, start, H)
+        cal = model.calibration.get("naive") if hasattr(model, "calibration") else None
+        evaluate(kind, runs, {"learned": True, "train_seconds": train_s, "calibration_seconds": cal_s,
+                              "rollout_256x24_seconds": roll_s,
+                              "calibration_factor_at_horizon": None if cal is None else cal.table[-1].tolist(),
+                              "calibration_coverage_raw_held_out": None if cal is None else list(cal.coverage_raw)})
+        p = result["models"][kind]["pooled"]
+        if best is None or p["heading_error_p90_deg"] < best[1]:
+            best = (kind, p["heading_error_p90_deg"], model)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        if best is not None:
+            figure(out / "horizon.png", tracks_for(best[2], tests, H),
+                   f"{best[0]}: {H}-step ({H * 0.5:g} s) predictions from every 24th sample, ±2σ calibrated "
+                   f"(held-out manoeuvres)")
+            result["figure"] = str(out / "horizon.png")
+        tmp = out / ".horizon.json.tmp"
+        tmp.write_text(json.dumps(result, indent=1))
+        os.replace(tmp, out / "horizon.json")
+    print(json.dumps(result, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
