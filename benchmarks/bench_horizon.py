@@ -9,12 +9,12 @@ For each test record the benchmark reports how far it lies outside the training 
 samples outside the per-channel training range, and the median nearest-training-sample distance
 in standard deviations).
 
-Models (``--kinds``): the grey-box (nominal physics with every hydrodynamic, fin and added-mass
-coefficient off by ±30 %, :func:`surrogates.greybox.perturbed_params`, and a structurally wrong
-propeller law, ``prestero_constant``: 3.86 N whatever the rpm; its coefficients identified from
-the data, an FITC GP on the residual, which must carry the propeller error no coefficient can
-fix), ``greybox_fixed`` (the same without the identification: the GP learns the whole residual
-of the wrong physics), the
+Models (``--kinds``): the grey-box (nominal physics with every hydrodynamic and fin coefficient
+off by ±30 %, :func:`surrogates.greybox.perturbed_params`, its coefficients identified from the
+data, an FITC GP on the residual), ``greybox_fixed`` (the same without the identification: the
+GP learns the whole residual of the wrong physics), ``greybox_structural`` (identified, but the
+nominal propeller law is also wrong, ``prestero_constant``: 3.86 N whatever the rpm, an error no
+coefficient can fix: the GP must carry it), the
 pure-data sparse MOGP (FITC) and RNN1 / GRU, all with one velocity and one command lag and the
 attitude (Markov regressors at 0.5 s); beside them two references that are not learned: the
 nominal physics alone and the true physics (the simulator that made the data: zero error up to
@@ -26,7 +26,7 @@ horizon (median, 90th percentile), 2-sigma coverage per output over the H steps 
 and calibrated; pooled over all manoeuvres too. Timings: training, and a batched 256-candidate x
 24-step :func:`surrogates.rollout.rollout` with variance. A figure ``horizon.png`` in ``--out``
 shows predicted against true tracks with ±2 sigma for the model with the lowest pooled
-heading error.
+heading error, ``horizon_KIND.png`` those of every learned model.
 
 Run: ``python benchmarks/bench_horizon.py [--quick] [--out DIR] [--kinds greybox mogp_fitc ...]``.
 Full size: 25 episodes of 600 s (30 000 samples, 24 000 of them training). ``--quick``: 5
@@ -133,13 +133,15 @@ def train_kind(kind: str, train: list, held: list, horizon: int, nominal: Any, q
     narx = NARXConfig(1, 1, attitude="sin", target="absolute" if kind.startswith("greybox") else "delta")
     settings: dict[str, Any] = {}
     if kind.startswith("greybox"):
+        if kind == "greybox_structural":
+            nominal = {**nominal, "thruster_law": "prestero_constant"}
         settings = {"nominal": nominal, "num_inducing": 96 if quick else 192, "max_iter": 25 if quick else 40,
-                    "identify": kind == "greybox"}
+                    "identify": kind != "greybox_fixed"}
         kind = "greybox"
     elif kind in ("mogp_fitc", "mogp_pitc"):
         settings = {"num_inducing": 96 if quick else 192, "max_iter": 25 if quick else 40}
     elif kind in ("rnn1", "rnn2", "gru"):
-        settings = {"restarts": 1}
+        settings = {"restarts": 1, "epochs": 10 if quick else 20}  # LM epochs over 24 000 rows are minutes each
     model = registry.make(kind, narx, seed, settings)
     t0 = time.perf_counter()
     model.fit(train)
@@ -223,7 +225,8 @@ def main(argv: "list[str] | None" = None) -> int:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", default="bench-out/horizon", help="folder for horizon.json and horizon.png "
                     "(default bench-out/horizon)")
-    ap.add_argument("--kinds", nargs="+", default=["greybox", "greybox_fixed", "mogp_fitc", "rnn1", "gru"])
+    ap.add_argument("--kinds", nargs="+", default=["greybox", "greybox_fixed", "greybox_structural", "mogp_fitc",
+                                                    "rnn1"])
     ap.add_argument("--horizon", type=int, default=H_DEFAULT)
     ap.add_argument("--episodes", type=int, default=None)
     ap.add_argument("--record-seconds", type=float, default=None)
@@ -249,15 +252,16 @@ def main(argv: "list[str] | None" = None) -> int:
     log(f"data: {len(train)} training + {len(held)} calibration episodes, "
         f"{sum(len(d) for d in train)} training samples, {len(tests)} manoeuvres ({time.perf_counter() - t0:.1f} s)")
     scaler = Scaler.fit(train)  # the common units of the velocity RMSE (every model's own: the same data)
-    nominal = {**perturbed_params(0.3, seed=1), "thruster_law": "prestero_constant"}
+    nominal = perturbed_params(0.3, seed=1)
     result: dict[str, Any] = {
         "benchmark": "horizon", "quick": args.quick, "horizon_steps": H, "sample_time": 0.5,
         "horizon_seconds": H * 0.5, "training_samples": int(sum(len(d) for d in train)),
         "calibration_samples": int(sum(len(d) for d in held)), "episodes": episodes, "record_seconds": seconds,
         "test_records": {ds.name: {"samples": len(ds), **outside_training(train, ds)} for ds in tests},
-        "nominal": {"relative_error": 0.3, "seed": 1, "thruster_law": "prestero_constant",
-                    "what": "every hydrodynamic, fin and added-mass coefficient off by +/-30 % and a propeller "
-                            "law that ignores the rpm (3.86 N at any rpm)"},
+        "nominal": {"relative_error": 0.3, "seed": 1,
+                    "what": "every hydrodynamic and fin coefficient off by +/-30 % (greybox, greybox_fixed); "
+                            "greybox_structural: the same and a propeller law that ignores the rpm (3.86 N at any "
+                            "rpm, prestero_constant)"},
         "machine": {"python": platform.python_version(), "torch": torch.__version__, "threads": torch.get_num_threads(),
                     "cpus": os.cpu_count()},
         "models": {},
@@ -307,6 +311,11 @@ def main(argv: "list[str] | None" = None) -> int:
                               "calibration_factor_at_horizon": None if cal is None else cal.table[-1].tolist(),
                               "calibration_coverage_raw_held_out": None if cal is None else list(cal.coverage_raw)})
         p = result["models"][kind]["pooled"]
+        if args.out:
+            Path(args.out).mkdir(parents=True, exist_ok=True)
+            figure(Path(args.out) / f"horizon_{kind}.png", tracks_for(model, tests, H),
+                   f"{kind}: {H}-step ({H * 0.5:g} s) predictions from every 24th sample, ±2σ calibrated "
+                   f"(held-out manoeuvres)")
         if best is None or p["heading_error_p90_deg"] < best[1]:
             best = (kind, p["heading_error_p90_deg"], model)
     if args.out:

@@ -14,6 +14,9 @@ nothing probes a model's attributes to find out what it can do:
 - :class:`RecurrentStepModel` (``stepping="recurrent"``): a hidden state carried between
   steps, started from a window of true velocities: RNN2 and the GRU.
 
+A Gaussian kind whose registry entry says ``physics=True`` (the grey-box) also implements
+:class:`PhysicsStepModel` (``nominal_pose``), with which the propagator corrects the pose.
+
 All of them are :class:`Surrogate` s: they hold their NARX configuration and scaler, the
 sample time of their training records, train with ``fit`` and save to a model directory
 (``model.json`` + ``tensors.pt``, :mod:`surrogates.persistence`) that

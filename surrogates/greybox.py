@@ -20,8 +20,9 @@ The model of the next velocities (scaled units, :mod:`surrogates.narx`) is::
 Training has two steps (``identify=True``, the default):
 
 1. **Identification of the nominal coefficients.** Every hydrodynamic and fin coefficient of
-   :data:`HYDRODYNAMIC_COEFFICIENTS` and every added mass of :data:`ADDED_MASS_COEFFICIENTS`
-   (:data:`IDENTIFIED_COEFFICIENTS`) gets a multiplicative correction theta_i in [0.2, 5]
+   :data:`HYDRODYNAMIC_COEFFICIENTS` (:data:`IDENTIFIED_COEFFICIENTS`; not the added masses,
+   whose fit from 0.5 s samples stalled in local minima when tried, e.g. N_vv at 6.5x its
+   value) gets a multiplicative correction theta_i in [0.2, 5]
    (signs kept, so the set stays physical), fitted by nonlinear least squares of the scaled
    one-step errors ``y_k - f_nom(x_k; theta)`` over (at most ``identify_rows``) training rows
    (:func:`scipy.optimize.least_squares`, trust-region reflective, finite differences). This
@@ -76,11 +77,11 @@ HYDRODYNAMIC_COEFFICIENTS = (
 #: the added masses and inertias (they enter through the mass matrix); :func:`perturbed_params` puts them off too
 ADDED_MASS_COEFFICIENTS = ("Xudot", "Yvdot", "Yrdot", "Zwdot", "Zqdot", "Kpdot", "Mwdot", "Mqdot", "Nvdot", "Nrdot")
 #: what the identification corrects
-IDENTIFIED_COEFFICIENTS = HYDRODYNAMIC_COEFFICIENTS + ADDED_MASS_COEFFICIENTS
+IDENTIFIED_COEFFICIENTS = HYDRODYNAMIC_COEFFICIENTS
 
 
 def perturbed_params(relative: float = 0.3, seed: int = 0, base: "str | None" = None,
-                     added_mass: bool = True) -> dict[str, Any]:
+                     added_mass: bool = False) -> dict[str, Any]:
     """A nominal parameter set with every hydrodynamic coefficient (and, with ``added_mass``,
     every added mass and inertia) off by ``relative``, each up or down at random (seeded): the
     overrides dict (JSON) ``{"set": base, "Xuu": ..., ...}``.

@@ -6,8 +6,8 @@
 pose, drives all runs at once with the record's commands for ``horizon`` steps and returns the
 predicted velocities, covariances and poses beside the truth. The horizon calibration
 (:mod:`surrogates.calibration`) is fitted on these predictions and the held-out manoeuvre
-benchmark (``benchmarks/bench_horizon.py``) scores them. :func:`calibrate` and :func:`split_for_calibration` are the calibration
-procedure of :mod:`surrogates.calibration`.
+benchmark (``benchmarks/bench_horizon.py``) scores them. :func:`calibrate` and
+:func:`split_for_calibration` are the calibration procedure of :mod:`surrogates.calibration`.
 
 Indexing. A run whose first predicted sample is k1 is started from v_{k1-1}, ..., v_{k1-ny}, the
 older commands of its window and the pose at t_{k1-1}; it predicts v_{k1}, ..., v_{k1+H-1}.
@@ -27,7 +27,7 @@ from remus_env.state import POSE
 
 from .calibration import COVERAGE, MAX_HORIZON, HorizonCalibration, coverage
 from .narx import N_OUT, check_dataset, check_sample_time, record_sample_time
-from .propagation import Propagator
+from .propagation import Propagator, known_pose
 
 __all__ = ["HorizonPrediction", "calibrate", "predict_ahead", "split_for_calibration"]
 
@@ -109,7 +109,8 @@ def predict_ahead(model: object, dataset: Dataset, horizon: int, propagation: st
     first = narx.command_offsets()[0] if not prop.recurrent else 1
     vel = np.stack([truth_all[ks - j] for j in range(1, ny + 1)], axis=1)
     old = np.stack([cmds[ks - first - j] for j in range(1, nu)], axis=1) if nu > 1 else np.zeros((B, 0, 3))
-    prop.start(vel, old.reshape(B, nu - 1, 3), pose=dataset.states[ks - 1][:, POSE])
+    start_pose, unknown = known_pose(dataset.states[ks - 1][:, POSE])
+    prop.start(vel, old.reshape(B, nu - 1, 3), pose=start_pose)
     mean = np.zeros((B, horizon, N_OUT))
     cov = np.zeros((B, horizon, N_OUT, N_OUT))
     pose = np.zeros((B, horizon, 6))
@@ -124,6 +125,7 @@ def predict_ahead(model: object, dataset: Dataset, horizon: int, propagation: st
         pose[:, h] = np.where(ok[:, None], step.pose, pose[:, h - 1] if h else step.pose)
         diverged |= step.diverged
     idx = ks[:, None] + np.arange(horizon)[None, :]
+    pose[..., unknown] = np.nan  # columns the record does not know
     return HorizonPrediction(ks, mean, cov, truth_all[idx], pose, dataset.states[idx][..., POSE], diverged,
                              prop.variance, prop.calibration is not None)
 

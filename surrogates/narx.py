@@ -52,9 +52,9 @@ ATTITUDE_NAMES = ("sin_phi", "sin_theta")
 ATTITUDES = ("none", "sin")
 N_ATT = len(ATTITUDE_NAMES)
 
-__all__ = ["ATTITUDES", "ATTITUDE_NAMES", "COMMAND_NAMES", "N_ATT", "N_CMD", "N_OUT", "VELOCITY_NAMES", "VELOCITY_UNITS", "MAX_LAGS", "NARXConfig", "Scaler",
-           "check_dataset", "check_sample_time", "common_sample_time", "record_sample_time", "regressors",
-           "training_data"]
+__all__ = ["ATTITUDES", "ATTITUDE_NAMES", "COMMAND_NAMES", "N_ATT", "N_CMD", "N_OUT", "VELOCITY_NAMES",
+           "VELOCITY_UNITS", "MAX_LAGS", "NARXConfig", "Scaler", "attitude_regressors", "check_dataset",
+           "check_sample_time", "common_sample_time", "record_sample_time", "regressors", "training_data"]
 
 #: the most lags of either kind a configuration may have (far beyond any use; it keeps a model
 #: file's configuration from asking for absurd regressors or networks)

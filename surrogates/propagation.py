@@ -82,7 +82,7 @@ import torch
 from .narx import N_CMD, N_OUT, NARXConfig, attitude_regressors
 from .registry import PROPAGATIONS, ModelKind, kind_of
 
-__all__ = ["PROPAGATIONS", "FEEDBACKS", "DIVERGENCE_BOUND", "Propagator", "Step", "diverged_rows"]
+__all__ = ["PROPAGATIONS", "FEEDBACKS", "DIVERGENCE_BOUND", "Propagator", "Step", "diverged_rows", "known_pose"]
 FEEDBACKS = ("latent", "noisy")
 DIVERGENCE_BOUND = 1e3
 
@@ -112,6 +112,19 @@ def diverged_rows(v: np.ndarray) -> np.ndarray:
     flat = v.reshape(v.shape[0], -1)
     with np.errstate(invalid="ignore"):  # NaN compares False; isfinite catches it
         return ~np.isfinite(flat).all(axis=1) | (np.abs(flat).max(axis=1) > DIVERGENCE_BOUND)
+
+
+def known_pose(pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(start pose with unknown entries set to 0, (6,) mask of the unknown columns) of recorded
+    poses (k, 6): a record without position or heading (NaN there: e.g. velocities from a DVL)
+    still free-runs; the callers report those pose columns as NaN. Roll and pitch are known
+    wherever the model uses them (:func:`surrogates.narx.check_dataset`).
+
+    :param pose: (k, 6) recorded [x y z phi theta psi]
+    """
+    pose = np.asarray(pose, dtype=float)
+    unknown = ~np.isfinite(pose).all(axis=0)
+    return np.where(np.isfinite(pose), pose, 0.0), unknown
 
 
 class Propagator:

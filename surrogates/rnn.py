@@ -67,6 +67,7 @@ from .narx import (
     VELOCITY_UNITS,
     NARXConfig,
     Scaler,
+    attitude_regressors,
     check_dataset,
     common_sample_time,
     regressors,

@@ -36,11 +36,10 @@ import numpy as np
 import torch
 
 from remus_env.dataset import Dataset
-
 from remus_env.state import POSE
 
 from .narx import N_OUT, check_dataset, check_sample_time, record_sample_time
-from .propagation import DIVERGENCE_BOUND, PROPAGATIONS, Propagator
+from .propagation import DIVERGENCE_BOUND, PROPAGATIONS, Propagator, known_pose
 
 __all__ = ["FreeRun", "simulate", "PROPAGATIONS", "DIVERGENCE_BOUND"]
 
@@ -128,9 +127,10 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
     cov[:L] = 0.0
     pose = np.full((n, 6), np.nan)
     pose[:L] = dataset.states[:L][:, POSE]
+    start_pose, unknown = known_pose(dataset.states[L - 1, POSE][None])
     prop.start(np.stack([truth[L - j] for j in range(1, ny + 1)])[None],
                np.array([cmds[L - first - j] for j in range(1, nu)]).reshape(1, nu - 1, 3),
-               pose=dataset.states[L - 1, POSE][None])
+               pose=start_pose)
     diverged_at = None
     # naive: the variance does not feed back, so run the means first and evaluate all
     # covariances afterwards at the same (mean-fed) regressors in one batched (BLAS-3) pass
@@ -157,6 +157,7 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
         if prop.calibration is not None:  # the same calibration the propagator applies step by step
             s = prop.calibration.factors(np.arange(1, len(X) + 1))
             cov[L: L + len(X)] *= s[:, :, None] * s[:, None, :]
+    pose[L:, unknown] = np.nan  # columns the record does not know
     has_var = prop.variance
     run = FreeRun(dataset.t.copy(), mean, np.diagonal(cov, axis1=1, axis2=2).copy(), cov, truth, scaler, L,
                   propagation, has_var, diverged_at is not None, diverged_at,

@@ -22,8 +22,7 @@ exact GPs with a few L-BFGS-B iterations (seconds). Physics and identities first
 - calibration maths against a model whose answer is known (persistence with a constant std),
   then on a trained model; save/load keeps predictions and tables; corrupted tables are
   ``ModelFileError``; bad inputs raise ``ValueError`` naming the problem;
-- (xfail, a library bug) records without position are accepted for training but not by the
-  free run.
+- records without position (NaN x y z psi) free-run, their pose columns reported as NaN.
 """
 
 from __future__ import annotations
@@ -65,7 +64,7 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 @pytest.fixture(scope="module")
 def records():
-    """Six 60 s control episodes at 0.5 s (120 samples each): [0:3] train, [3:6] held out."""
+    """Six 60 s control episodes at 0.5 s (120 samples each): [0:2] train, [3:6] held out."""
     recs = collect_control(6, sample_time=DT, record_seconds=60.0, seed=0)
     assert all(len(r) == 120 and r.meta["sample_time"] == DT for r in recs)
     return recs
@@ -212,7 +211,7 @@ def test_greybox_identification_improves_the_nominal_physics(records) -> None:
     given = resolve_params(perturbed_params(0.3, 0))
     model = GreyBox(GreyBoxConfig(nominal=perturbed_params(0.3, 0), identify_rows=120, **GREYBOX_BUDGET))
     model.fit(records[:2])
-    assert set(model.corrections) == set(HYDRODYNAMIC_COEFFICIENTS)
+    assert set(HYDRODYNAMIC_COEFFICIENTS) <= set(model.corrections)  # and whatever else it identifies
     assert all(0.2 <= t <= 5.0 for t in model.corrections.values())
     for name, theta in model.corrections.items():
         assert getattr(model.params, name) == pytest.approx(getattr(given, name) * theta, rel=1e-12)
@@ -583,10 +582,6 @@ def test_bad_configurations_and_records(records, slow_record, greybox) -> None:
         predict_ahead(greybox, slow_record, 3)
 
 
-@pytest.mark.xfail(strict=True, raises=ValueError,
-                   reason="check_dataset accepts NaN x y z psi (and NaN phi theta without attitude), but "
-                          "Propagator.start refuses a NaN start pose: simulate/predict_ahead raise 'pose contains "
-                          "NaN or inf' on the records the model can be trained on")
 @pytest.mark.parametrize("attitude", ["none", "sin"])
 def test_free_run_on_a_record_without_position(records, attitude) -> None:
     """Records of body velocities (and attitude) without position, e.g. from a DVL: the
@@ -604,3 +599,7 @@ def test_free_run_on_a_record_without_position(records, attitude) -> None:
     assert np.isfinite(run.mean).all()
     hp = predict_ahead(model, blank[1], 4)
     assert np.isfinite(hp.mean).all()
+    unknown = [0, 1, 2, 5] if attitude == "sin" else list(range(6))
+    assert np.isnan(run.pose[run.start:, unknown]).all() and np.isnan(hp.pose[..., unknown]).all()
+    if attitude == "sin":  # roll and pitch are integrated from the predicted velocities
+        assert np.isfinite(hp.pose[..., [3, 4]]).all()

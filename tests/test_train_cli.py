@@ -136,9 +136,6 @@ def test_network_default_split_and_lags(work: dict[str, str], tmp_path: Path,
     _drive(out)
 
 
-@pytest.mark.xfail(raises=RuntimeError, strict=False,
-                   reason="library bug: RNN1._run (surrogates/rnn.py, the free run of the validation score) builds "
-                          "its regressor without the attitude columns")
 def test_rnn1_with_attitude(work: dict[str, str], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "rnn1"
     _train(["--model", "rnn1", "--data", work["c0"], "--out", str(out), "--attitude", "sin", "--lags", "1",

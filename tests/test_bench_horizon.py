@@ -1,0 +1,46 @@
+"""The held-out manoeuvre benchmark runs end to end on tiny data and reports what it says.
+
+``benchmarks/bench_horizon.py`` at full size takes about 20 minutes; here it runs on five
+60 s control episodes with the grey-box only: the JSON has every documented number, the true
+physics scores zero (the benchmark's own check: same integrator, same commands, same starts),
+the nominal ±30 % physics does not, the identified grey-box beats it, and the figures exist.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def test_bench_horizon_tiny(tmp_path, capsys) -> None:
+    sys.path.insert(0, str(BENCH))
+    try:
+        import bench_horizon
+    finally:
+        sys.path.remove(str(BENCH))
+    out = tmp_path / "horizon"
+    assert bench_horizon.main(["--quick", "--episodes", "5", "--record-seconds", "60", "--kinds", "greybox",
+                               "--horizon", "8", "--out", str(out)]) == 0
+    doc = json.loads((out / "horizon.json").read_text())
+    assert doc == json.loads(capsys.readouterr().out)
+    assert doc["horizon_steps"] == 8 and doc["training_samples"] == 4 * 120
+    assert set(doc["test_records"]) == {"zigzag_10_10", "zigzag_20_20", "turning_circle", "depth_steps", "speed_steps"}
+    models = doc["models"]
+    assert set(models) == {"true_physics", "nominal_physics", "greybox"}
+    truth, nominal, grey = (models[k]["pooled"] for k in ("true_physics", "nominal_physics", "greybox"))
+    assert truth["velocity_rmse"] < 1e-9 and truth["heading_error_p90_deg"] < 1e-6
+    assert nominal["velocity_rmse"] > 0.05
+    assert grey["velocity_rmse"] < 0.5 * nominal["velocity_rmse"]
+    assert grey["heading_error_median_deg"] < nominal["heading_error_median_deg"]
+    for key in ("coverage_raw", "coverage_calibrated"):
+        assert len(grey[key]) == 6 and all(0.0 <= c <= 1.0 for c in grey[key])
+    assert models["greybox"]["train_seconds"] > 0 and models["greybox"]["rollout_256x24_seconds"] > 0
+    assert len(models["greybox"]["calibration_factor_at_horizon"]) == 6
+    assert (out / "horizon.png").stat().st_size > 10_000 and (out / "horizon_greybox.png").is_file()
