@@ -183,6 +183,7 @@ class NominalStep:
             state[:, PHI] = np.arcsin(np.clip(X[:, -2], -1.0, 1.0))
             state[:, THETA] = np.arcsin(np.clip(X[:, -1], -1.0, 1.0))
         command = (X[:, self.cmd:self.cmd + 3] - self.cb) / self.ca
+        # the saturation and float32 action round trip every env applies to a command
         command = sim.action_to_physical(sim.physical_to_action(command).astype(np.float64))
         sim.state[:] = state
         sim.act[:] = command
@@ -197,7 +198,9 @@ class GreyBoxConfig:
     :param narx: NARX regressors (must have ``attitude="sin"``, ``command_lags="previous"``
         and ``target="absolute"``: the GP's target is the residual of the nominal step)
     :param nominal: the nominal parameter set: a set name or an overrides dict (JSON)
-    :param coupled: coupled MOGP residual (True) or one GP per output (False)
+    :param coupled: coupled MOGP residual (True) or the MOGP without cross-covariances (False;
+        with sparse inference the outputs still share the inducing values of its one latent
+        function, which limits what the residual can represent: see ``docs/results.md``)
     :param inference: the residual GP's inference, ``"exact"``, ``"fitc"`` or ``"pitc"``
     :param num_inducing: inducing points of sparse inference
     :param restarts: restarts of the residual GP's uncoupled stage
