@@ -128,7 +128,6 @@ def train_kind(kind: str, train: list, held: list, horizon: int, nominal: Any, q
     from surrogates.horizon import calibrate
     from surrogates.narx import NARXConfig
 
-    name = kind
 
     narx = NARXConfig(1, 1, attitude="sin", target="absolute" if kind.startswith("greybox") else "delta")
     settings: dict[str, Any] = {}
@@ -147,7 +146,7 @@ def train_kind(kind: str, train: list, held: list, horizon: int, nominal: Any, q
     model.fit(train)
     train_s = time.perf_counter() - t0
     cal_s = 0.0
-    if registry.get(kind).has_variance and name:
+    if registry.get(kind).has_variance:
         t0 = time.perf_counter()
         model.calibration["naive"] = calibrate(model, held, horizon)
         cal_s = time.perf_counter() - t0
@@ -305,7 +304,7 @@ def main(argv: "list[str] | None" = None) -> int:
             runs.append(r)
         start = tests[0].states[10]
         roll_s = rollout_seconds(model, start, H)
-        cal = model.calibration.get("naive") if hasattr(model, "calibration") else None
+        cal = model.calibration.get("naive") if hp.has_variance else None
         evaluate(kind, runs, {"learned": True, "train_seconds": train_s, "calibration_seconds": cal_s,
                               "rollout_256x24_seconds": roll_s,
                               "calibration_factor_at_horizon": None if cal is None else cal.table[-1].tolist(),

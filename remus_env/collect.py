@@ -167,6 +167,13 @@ class DomainRandomization:
         return params, current, float(rng.uniform(*self.sensor_noise_scale))
 
 
+def check_seed(seed: Any) -> int:
+    """``seed`` checked: an integer >= 0 (ValueError otherwise); the check of every collector."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer (numpy's generators refuse negative seeds), got {seed!r}")
+    return int(seed)
+
+
 def collect(experiment: Experiment, **kwargs: Any) -> Dataset:
     """Record one experiment (see :func:`collect_batch` for the keyword arguments)."""
     return collect_batch([experiment], **kwargs)[0]
@@ -208,8 +215,7 @@ def collect_batch(
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer (numpy's generators refuse negative seeds), got {seed!r}")
+    seed = check_seed(seed)
     experiments = list(experiments)
     if not experiments:
         raise ValueError("no experiments to collect")

@@ -58,7 +58,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from . import __version__
-from .collect import DepthHeadingAutopilot, DomainRandomization, _progress
+from .collect import DepthHeadingAutopilot, DomainRandomization, _progress, check_seed
 from .dataset import MAX_SAMPLES, Dataset
 from .experiments import MAX_RECORD_SECONDS, check_sample_time, n_samples
 from .params import Remus100Params, provenance, resolve_params
@@ -370,13 +370,6 @@ def check_control_sample_time(sample_time: Any) -> float:
                          f"closed-loop record accepts: the autopilot, evaluated once per sample, cannot "
                          f"stabilise the (open-loop unstable) vehicle at longer holds")
     return sample_time
-
-
-def check_seed(seed: Any) -> int:
-    """``seed`` checked: an integer >= 0 (ValueError otherwise)."""
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer (numpy's generators refuse negative seeds), got {seed!r}")
-    return int(seed)
 
 
 def record_samples(record_seconds: Any, sample_time: float) -> tuple[float, int]:

@@ -36,13 +36,12 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .collect import DepthHeadingAutopilot
+from .collect import DepthHeadingAutopilot, check_seed
 from .control_data import (
     SETTLE_SECONDS,
     ScheduledAutopilot,
     _settle_steps,
     check_control_sample_time,
-    check_seed,
     make_dataset,
     record_metadata,
     record_samples,
