@@ -16,9 +16,9 @@ within +/-90 deg of the start, the observation extended with the task errors by
 Both are evaluated on the real ``Remus100-v0`` over ``--episodes`` seeded episodes (the same
 set-points for both), with the cruise policy (1500 rpm, fins at zero) as a baseline. Writes
 ``OUT/sb3_surrogate.json`` and ``OUT/sb3_surrogate.png`` (evaluation returns, and one episode's
-depth and heading error for each policy). The default model is the CEM example's exact MOGP on
-a closed-loop manoeuvring record (``examples/cem_mpc.py:collect_manoeuvres``, trained once
-into ``OUT/model``; pass ``--model cem-out/model`` to reuse one).
+depth and heading error for each policy). The default model is an exact MOGP on a closed-loop
+manoeuvring record at 1.5 s (:func:`collect_manoeuvres`, trained once into ``OUT/model``; pass
+``--model DIR`` to reuse one).
 
 Result of the defaults (SAC, 5000 env steps each, 80-step episodes, penalty 0.5; evaluated on
 10 seeded episodes of ``Remus100-v0``; 2-core machine: 103 s of training on the surrogate,
@@ -44,11 +44,58 @@ import numpy as np
 import remus_env  # noqa: F401  registers Remus100-v0
 import surrogates  # noqa: F401  registers Remus100Surrogate-v0
 from remus_env.files import atomic_write
+from remus_env.simulator import default_state
 from remus_env.wrappers import TaskObservation
 
 
 def log(msg: str) -> None:
     print(f"[sb3_surrogate {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def collect_manoeuvres(seconds: float, seed: int, sample_time: float = 1.5, fin_noise_deg: float = 3.0):
+    """A closed-loop identification record for control: the depth-heading autopilot of
+    ``remus_env.collect`` tracks random depth (+/-6 m) and heading (+/-40 deg) set-points changed
+    every 60 s, with random fin perturbations (uniform +/-``fin_noise_deg``, new every sample:
+    the fast fin changes a planner makes) and propeller levels (1300-1800 rpm) on top; every
+    command is held over one sample interval (as the planner will hold it)."""
+    from remus_env.collect import DepthHeadingAutopilot
+    from remus_env.dataset import Dataset
+
+    rng = np.random.default_rng(seed)
+    env = gym.make("Remus100-v0", dt=sample_time, max_episode_steps=-1)
+    env.reset(options={"state": default_state(env.unwrapped.params, depth=30.0)})
+    pilot, integral = DepthHeadingAutopilot(), np.zeros(1)
+    ref, rpm = np.array([[30.0, 0.0]]), 1500.0
+    t, states, commands = [], [], []
+    for k in range(int(round(seconds / sample_time))):
+        if k % int(round(60.0 / sample_time)) == 0:
+            ref = np.array([[30.0 + rng.uniform(-6, 6), rng.uniform(-0.7, 0.7)]])
+        if k % int(round(30.0 / sample_time)) == 0:
+            rpm = rng.uniform(1300, 1800)
+        s = env.unwrapped.state
+        fins = pilot.command(s[None], ref, integral, sample_time)[0] + rng.uniform(-1, 1, 2) * np.radians(fin_noise_deg)
+        action = env.unwrapped.physical_to_action([rpm, fins[0], fins[1]])
+        t.append(k * sample_time)
+        states.append(s)
+        commands.append(env.unwrapped.action_to_physical(action))
+        env.step(action)
+    meta = {"name": "closed_loop_manoeuvres", "sample_time": sample_time, "seed": seed, "mode": "closed",
+            "controller": pilot.to_dict()}
+    return Dataset(np.array(t), np.array(commands), np.array(states), meta)
+
+
+def default_model(out: Path, record_seconds: float, seed: int) -> Path:
+    """Train (once) an exact MOGP on :func:`collect_manoeuvres`; returns its directory."""
+    path = out / "model"
+    if (path / "model.json").exists():
+        return path
+    from surrogates.mogp import MOGP, MOGPConfig
+
+    ds = collect_manoeuvres(record_seconds, seed)
+    t0 = time.perf_counter()
+    MOGP(MOGPConfig(restarts=1)).fit([ds]).save(path)
+    log(f"trained an exact MOGP on {len(ds)} closed-loop samples in {time.perf_counter() - t0:.0f} s -> {path}")
+    return path
 
 
 def make_real(dt: float, steps: int) -> gym.Env:
@@ -137,8 +184,6 @@ def main(argv: "list[str] | None" = None) -> dict:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     if args.model is None:
-        from cem_mpc import default_model  # the CEM example's closed-loop MOGP (same folder)
-
         args.model = default_model(out, args.record_seconds, args.seed)
     model_dir = str(args.model)
     probe = gym.make("Remus100Surrogate-v0", model=model_dir)

@@ -30,6 +30,7 @@ BENCHMARKS = {
     "rnn": "bench_rnn.py",
     "surrogate": "bench_surrogate.py",
     "horizon": "bench_horizon.py",
+    "planning": "bench_planning.py",
 }
 
 

@@ -57,7 +57,7 @@ import torch
 from remus_env.dataset import Dataset
 from remus_env.params import Remus100Params, resolve_params
 from remus_env.simulator import Remus100Simulator
-from remus_env.state import PHI, THETA
+from remus_env.state import PHI, PSI, THETA
 
 from .calibration import HorizonCalibration, tables_from_dict
 from .mogp import MOGP, MOGPConfig
@@ -154,6 +154,7 @@ class NominalStep:
         self.ca, self.cb = scaler.a[N_OUT:], scaler.b[N_OUT:]
         self.cmd = N_OUT * narx.output_lags  # first column of c_{k-1}
         self._sim: "Remus100Simulator | None" = None
+        self._last: "tuple[np.ndarray, np.ndarray] | None" = None  # (X, end state) of the last __call__
 
     def _simulator(self, n: int) -> Remus100Simulator:
         if self._sim is None or self._sim.n != n:
@@ -162,12 +163,42 @@ class NominalStep:
 
     def __call__(self, X: np.ndarray) -> np.ndarray:
         """(B, 6) scaled nominal next velocities at scaled regressors X (B, p)."""
-        return self.step(X)[:, :N_OUT] * self.va + self.vb
+        X = np.asarray(X, dtype=np.float64)
+        end = self.step(X)
+        self._last = (X.copy(), end)
+        return end[:, :N_OUT] * self.va + self.vb
 
     def with_pose(self, X: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(scaled next velocities (B, 6), next pose (B, 6)) from the state [v of X, ``pose``]."""
+        """(scaled next velocities (B, 6), next pose (B, 6)) from the state [v of X, ``pose``].
+
+        When X is the one the last :meth:`__call__` stepped and ``pose``'s roll and pitch are
+        X's, that step (taken from the origin, heading 0) is reused, moved to ``pose``: the
+        dynamics do not depend on x, y, z or psi (no current in the nominal model), so the
+        step from ``pose`` is the origin's with its displacement turned by psi_0 (eq. 2.3's
+        R_z) and psi_0 added. The propagator asks for the velocities and then the pose at the
+        same regressors every step: this halves the grey-box rollout's physics.
+        """
+        X = np.asarray(X, dtype=np.float64)
+        pose = np.asarray(pose, dtype=np.float64)
+        last = self._last
+        if last is not None and last[0].shape == X.shape and np.array_equal(last[0], X) and self._same_attitude(X, pose):
+            end = last[1]
+            c, s = np.cos(pose[:, 5]), np.sin(pose[:, 5])
+            dx, dy = end[:, N_OUT], end[:, N_OUT + 1]
+            moved = np.empty_like(pose)
+            moved[:, 0] = pose[:, 0] + c * dx - s * dy
+            moved[:, 1] = pose[:, 1] + s * dx + c * dy
+            moved[:, 2] = pose[:, 2] + end[:, N_OUT + 2]
+            moved[:, 3:5] = end[:, PHI:THETA + 1]
+            moved[:, 5] = pose[:, 5] + end[:, PSI]
+            return end[:, :N_OUT] * self.va + self.vb, moved
         end = self.step(X, pose)
         return end[:, :N_OUT] * self.va + self.vb, end[:, N_OUT:].copy()
+
+    @staticmethod
+    def _same_attitude(X: np.ndarray, pose: np.ndarray) -> bool:
+        """Whether the roll and pitch ``step`` reads from X's sine columns are ``pose``'s."""
+        return bool(np.allclose(np.arcsin(np.clip(X[:, -2:], -1.0, 1.0)), pose[:, 3:5], rtol=0.0, atol=1e-9))
 
     def step(self, X: np.ndarray, pose: "np.ndarray | None" = None) -> np.ndarray:
         """(B, 12) physical state one interval on from the velocities and command of X and the

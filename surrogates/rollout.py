@@ -16,7 +16,7 @@ in :mod:`surrogates.surrogate_vehicles` and are importable from here too.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Mapping, cast
+from typing import Any, Callable, Mapping, cast
 
 import numpy as np
 
@@ -36,10 +36,12 @@ class RolloutResult:
 
     ``states`` (B, T + 1, 12) including the start; ``means`` (B, T, 6); ``variances`` /
     ``std_scaled`` (B, T, 6) and ``covariances`` (B, T, 6, 6) (None without variance);
-    ``commands`` (B, T, 3); ``rewards`` (penalised) and ``raw_rewards`` (B, T), zero after a
-    candidate's termination; ``returns`` (B,); ``terminated`` (B,) bool; ``termination_step``
-    (B,) index of the step that ended it (T if none); ``termination`` (B,) reasons;
-    ``terms`` the task's terms (each (B, T)). After termination a candidate's state is frozen.
+    ``commands`` (B, T, 3) physical and ``actions`` (B, T, 3) normalised, as applied (the
+    sequences plus any ``inner_loop`` feedback, clipped to [-1, 1]); ``rewards`` (penalised) and
+    ``raw_rewards`` (B, T), zero after a candidate's termination; ``returns`` (B,);
+    ``terminated`` (B,) bool; ``termination_step`` (B,) index of the step that ended it (T if
+    none); ``termination`` (B,) reasons; ``terms`` the task's terms (each (B, T)). After
+    termination a candidate's state is frozen.
     """
 
     states: np.ndarray
@@ -48,6 +50,7 @@ class RolloutResult:
     covariances: "np.ndarray | None"
     std_scaled: "np.ndarray | None"
     commands: np.ndarray
+    actions: np.ndarray
     rewards: np.ndarray
     raw_rewards: np.ndarray
     returns: np.ndarray
@@ -60,7 +63,8 @@ class RolloutResult:
 def rollout(model: Any, initial_states: np.ndarray, action_sequences: np.ndarray, propagation: str = "naive",
             task: "str | Task" = "free", setpoints: Any = None, history: "Mapping[str, Any] | None" = None,
             particles: int = 32, seed: int = 0, uncertainty_penalty: float = 0.0, max_std: "float | None" = None,
-            variance: bool = True, params: Any = None, **kwargs: Any) -> RolloutResult:
+            variance: bool = True, params: Any = None,
+            inner_loop: "Callable[[np.ndarray], np.ndarray] | None" = None, **kwargs: Any) -> RolloutResult:
     """Roll out B candidate action sequences through the learned model, all candidates per step at once.
 
     :param model: model directory, loaded model or :class:`PreparedModel` (prepare once when
@@ -79,6 +83,10 @@ def rollout(model: Any, initial_states: np.ndarray, action_sequences: np.ndarray
     :param max_std: terminate candidates whose max(std_scaled) exceeds it
     :param variance: naive only: False predicts means only (fast; no variances returned)
     :param params: parameter set of the action mapping
+    :param inner_loop: a state feedback ``states (B, 12) -> (B, 3)`` added to each step's
+        actions before they are applied, ``a_t = clip(action_sequences[:, t] + inner_loop(s_t),
+        -1, 1)`` (a pre-stabilising loop under a planner, e.g.
+        :class:`remus_control.feedback.RateDamping`); the states are the predicted means
     :param kwargs: passed to :class:`~surrogates.surrogate_vehicles.SurrogateBatch` (``lags``,
         ``dt``, ``feedback``, ``pose_step``)
     """
@@ -109,6 +117,7 @@ def rollout(model: Any, initial_states: np.ndarray, action_sequences: np.ndarray
     states[:, 0] = vehicles.state
     means = np.empty((B, T, N_OUT))
     commands = np.empty((B, T, 3))
+    applied = np.empty((B, T, 3))
     rewards = np.zeros((B, T))
     raw = np.zeros((B, T))
     has_cov = vehicles.variance
@@ -119,7 +128,9 @@ def rollout(model: Any, initial_states: np.ndarray, action_sequences: np.ndarray
     step_at = np.full(B, T)
     reasons = np.full(B, "", dtype=object)
     for t in range(T):
-        out = batch.advance(actions[:, t])
+        a_t = actions[:, t] if inner_loop is None else actions[:, t] + np.asarray(inner_loop(vehicles.state), float)
+        applied[:, t] = a_t = np.clip(a_t, -1.0, 1.0)
+        out = batch.advance(a_t)
         step = cast(BatchStep, out.step)
         frozen = ~alive
         if frozen.any():  # ended candidates keep their terminal state
@@ -139,5 +150,5 @@ def rollout(model: Any, initial_states: np.ndarray, action_sequences: np.ndarray
         reasons[ended] = out.reasons[ended]
         alive &= ~ended
     variances = np.diagonal(cov, axis1=2, axis2=3).copy() if cov is not None else None
-    return RolloutResult(states, means, variances, cov, std, commands, rewards, raw, rewards.sum(axis=1),
+    return RolloutResult(states, means, variances, cov, std, commands, applied, rewards, raw, rewards.sum(axis=1),
                          step_at < T, step_at, reasons, terms)

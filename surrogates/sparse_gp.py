@@ -422,6 +422,7 @@ class SparseInference(Inference):
         #: the factors of :meth:`precompute` (None before)
         self.factors: "WhitenedFactors | None" = None
         self._inverses: "tuple[Tensor, Tensor] | None" = None
+        self._mean_weights: "Tensor | None" = None  # beta = L_uu^-T w~ (FITC means)
 
     def prepare(self, rng: np.random.Generator) -> None:
         """The inducing inputs: :func:`inducing_inputs` of the training inputs."""
@@ -450,6 +451,7 @@ class SparseInference(Inference):
             w = torch.cholesky_solve((V @ Sy)[:, None], LB)[:, 0]
         self.factors = WhitenedFactors(h, comps, kss, f.Luu, LB, w)
         self._inverses = None
+        self._mean_weights = None
         return f, Pt, G
 
     def _triangular_inverses(self) -> tuple[Tensor, Tensor]:
@@ -514,7 +516,15 @@ class FITCInference(SparseInference):
         self._whitened(h)
 
     def predict_mean(self, Xs: Tensor) -> Tensor:
-        return self._whiten(Xs) @ self._ready().w
+        """k_*u L_uu^-T w~: with beta = L_uu^-T w~ computed once per factorisation, one
+        matrix-vector product per prediction instead of whitening every k_*u first (the
+        planners' means-only rollouts spend most of their GP time here)."""
+        f = self._ready()
+        if self._mean_weights is None:
+            self._mean_weights = self._triangular_inverses()[0].T @ f.w
+        D, B, _ = Xs.shape
+        Ksu = Kfu(Xs, f.hyper, self._inducing()).reshape(D * B, -1)  # rows (d, b)
+        return (Ksu @ self._mean_weights).reshape(D, B).T
 
     def predict(self, Xs: Tensor) -> tuple[Tensor, Tensor]:
         """Section 8.2 in whitened coordinates (see :class:`WhitenedFactors`)."""

@@ -566,7 +566,9 @@ def test_naive_variance_below_taylor(linear_model) -> None:
     x0 = np.concatenate([nv.truth[1], nv.truth[0], m.scaler.scale_commands(test.commands)[1]])[None]
     pred = m.predict(x0)
     np.testing.assert_allclose(nv.mean[s], pred["mean"][0].numpy(), rtol=1e-12)
-    np.testing.assert_allclose(nv.cov[s], pred["cov_y"][0].numpy(), rtol=1e-9, atol=1e-14)
+    # the covariances (~1e-4) are differences of prior terms ~1e3 (amplitudes 1e3): rounding of
+    # ~1e-12 absolute, whose exact value depends on the BLAS blocking (thread count, load)
+    np.testing.assert_allclose(nv.cov[s], pred["cov_y"][0].numpy(), rtol=1e-9, atol=1e-10)
 
 
 @pytest.mark.parametrize("feedback", ["latent", "noisy"])

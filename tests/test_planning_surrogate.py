@@ -181,6 +181,31 @@ def test_nominal_step_under_true_parameters_is_the_sampled_system(true_greybox, 
     assert (np.abs(wrong(X) - Y).max(axis=0) > 1e-2).all()
 
 
+def test_nominal_pose_reuses_the_velocity_step_moved_to_the_pose(true_greybox, records) -> None:
+    """The propagator asks for the nominal velocities, then for the pose at the same regressors:
+    the second reuses the first step (taken at the origin, heading 0), turned by psi_0 and moved
+    to x_0, y_0, z_0. It must be the step taken from the pose itself, to rounding."""
+    model = true_greybox
+    X, _ = regressors(records[1], model.narx, model.scaler)
+    X = X[:64]
+    rng = np.random.default_rng(3)
+    pose = np.column_stack([rng.uniform(-50, 50, (64, 2)), rng.uniform(5, 60, 64),
+                            np.arcsin(X[:, -2]), np.arcsin(X[:, -1]), rng.uniform(-7, 7, 64)])
+    fresh = NominalStep(model.params, model.narx, model.scaler, DT)
+    v_direct, pose_direct = fresh.with_pose(X, pose)  # nothing cached: the step from the pose
+    step = NominalStep(model.params, model.narx, model.scaler, DT)
+    v = step(X)
+    v_moved, pose_moved = step.with_pose(X, pose)
+    np.testing.assert_allclose(v_moved, v, rtol=0, atol=0)
+    np.testing.assert_allclose(v_moved, v_direct, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(pose_moved, pose_direct, rtol=0, atol=1e-9)
+    assert np.abs(pose_moved[:, :2] - pose[:, :2]).max() > 0.1  # it did move
+    # another attitude than X's: no reuse, the step from the pose
+    other = pose.copy()
+    other[:, 4] += 0.1
+    np.testing.assert_allclose(step.with_pose(X, other)[1], fresh.with_pose(X, other)[1], rtol=0, atol=0)
+
+
 def test_free_run_of_the_true_physics_is_the_record(true_greybox, records) -> None:
     """Velocities and pose (the physics' own, not the interpolated kinematics': those miss
     ~0.01-0.04 rad of roll over a record at 0.5 s) to rounding for 10 s; later the open-loop

@@ -506,20 +506,3 @@ def test_batch_blow_up_is_the_simulators(models) -> None:
     np.testing.assert_array_equal(out.failures["blown up"], [False, True])
     np.testing.assert_array_equal(batch.state[1], start[1])
     assert not np.array_equal(batch.state[0], start[0])
-
-
-def test_cem_example_runs(models, tmp_path) -> None:
-    """Smoke test of examples/cem_mpc.py with a tiny budget (both planners, one seed)."""
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
-    try:
-        import cem_mpc
-    finally:
-        sys.path.pop(0)
-    result = cem_mpc.main(["--model", models["mogp"], "--out", str(tmp_path), "--duration", "4.5", "--horizon", "2",
-                           "--candidates", "8", "--elites", "2", "--iterations", "1", "--seeds", "0"])
-    assert set(result["planners"]) == {"surrogate", "true"} and "gap_surrogate_minus_true_median" in result
-    assert (tmp_path / "cem_mpc.png").stat().st_size > 0
-    assert json.loads((tmp_path / "cem_mpc.json").read_text())["dt"] == 1.5

@@ -1,0 +1,145 @@
+"""The receding-horizon controller: plan on a model every control period, apply the first action.
+
+:class:`MPC` implements :class:`remus_control.controller.Controller`, so it steps any
+``Remus100-v0``-like env (observation = the 12-state, ``info["command"]`` = the actuators
+applied): each period it records the observation and the last applied command in its
+:class:`~remus_control.backends.History`, scores candidate plans with ``objective`` on
+``backend``'s predictions, lets ``planner`` (warm-started from the previous plan) pick one,
+and returns that plan's first action. The wall time of each plan is in ``plan_seconds``.
+
+Under the planner runs a pre-stabilising inner loop (``inner_loop``, default
+:class:`~remus_control.feedback.RateDamping`): the planner chooses offsets a_t and what is
+applied, in every prediction and on the vehicle, is ``clip(a_t + K s_t)`` (why, and what it
+measured: :mod:`remus_control.feedback`). The objective's rate and effort terms see the
+applied actions. ``inner_loop=None`` plans open-loop sequences.
+
+The control period is the backend's sample time: a surrogate trained at 0.5 s plans (and must
+be stepped) at 0.5 s; :func:`remus_control.episode.run_episode` is given that ``dt``.
+
+The planned actions are kept in an action box: by default all of [-1, 1] for the true model
+and the training commands' range for a surrogate (:meth:`SurrogateModel.command_box`: a
+NARX model has no business being asked about fin angles it never saw).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Mapping
+
+import numpy as np
+
+from remus_env.simulator import CRUISE_RPM, Remus100Simulator
+
+from .backends import Backend, History, InnerLoop
+from .feedback import RateDamping
+from .objective import TrackingObjective
+from .planners import CEM, MPPI, Planner
+
+__all__ = ["MPC", "RATE_DAMPING", "PLANNERS", "make_mpc"]
+
+#: the command a plan starts from before its first warm start: cruise, fins at zero
+CRUISE_COMMAND = (CRUISE_RPM, 0.0, 0.0)
+
+#: the default inner loop (frozen: one instance serves every controller)
+RATE_DAMPING = RateDamping()
+
+
+class MPC:
+    """Model predictive control on ``backend`` with ``planner`` and ``objective``.
+
+    :param backend: what the candidates are scored on (:class:`~remus_control.backends.TrueModel`
+        or :class:`~remus_control.backends.SurrogateModel`)
+    :param planner: the optimiser (:class:`~remus_control.planners.CEM` or ``MPPI``)
+    :param objective: the cost (:class:`~remus_control.objective.TrackingObjective`)
+    :param name: name in reports (default ``"mpc-" + backend.name``)
+    :param params: parameter set of the normalised <-> physical action mapping
+    :param inner_loop: the state feedback under the planner (default rate damping; None: none)
+    """
+
+    def __init__(self, backend: Backend, planner: Planner, objective: "TrackingObjective | None" = None,
+                 name: "str | None" = None, params: Any = None, inner_loop: "InnerLoop | None" = RATE_DAMPING) -> None:
+        self.backend = backend
+        self.inner_loop = inner_loop
+        self.planner = planner
+        self.objective = objective or TrackingObjective()
+        self.name = name or f"mpc-{backend.name}"
+        self._mapping = Remus100Simulator(1, backend.dt, params=params)  # the action <-> command mapping
+        self.dt = backend.dt
+        self.history = History()
+        self.plan_seconds: list[float] = []
+        self.plan: "np.ndarray | None" = None
+        self._previous = np.zeros(3)
+        self._fresh = True
+
+    def _normalised(self, command: Any) -> np.ndarray:
+        return self._mapping.physical_to_action(np.asarray(command, dtype=np.float64)).astype(np.float64)
+
+    def reset(self, obs: np.ndarray, info: Mapping[str, Any]) -> None:
+        """Start at ``obs`` with ``info["command"]`` held before it; the planner forgets its warm start."""
+        self.history.start(np.asarray(obs, dtype=np.float64), np.asarray(info["command"], dtype=np.float64))
+        self._previous = self._normalised(info["command"])
+        self.planner.reset(np.clip(self._previous, self.planner.low, self.planner.high))
+        self.plan_seconds = []
+        self.plan = None
+        self._fresh = True
+
+    def act(self, obs: np.ndarray, info: Mapping[str, Any], setpoint: np.ndarray) -> np.ndarray:
+        """Plan from ``obs`` (after the interval whose applied command is ``info["command"]``) and
+        return the first action (3,) float32 of the plan."""
+        t0 = time.perf_counter()
+        obs = np.asarray(obs, dtype=np.float64)
+        if not self._fresh:  # a new sample (the first act plans from the one reset saw)
+            self.history.append(obs, np.asarray(info["command"], dtype=np.float64))
+            self._previous = self._normalised(info["command"])
+        self._fresh = False
+        sp = np.asarray(setpoint, dtype=np.float64)
+        previous, objective, backend, history = self._previous, self.objective, self.backend, self.history
+        inner = self.inner_loop
+
+        def score(actions: np.ndarray) -> np.ndarray:
+            pred = backend.predict(history, actions, inner)
+            return objective.returns(pred.states, pred.alive, pred.actions, previous, sp, pred.std_scaled)
+
+        self.plan = self.planner.plan(score)
+        action = self.plan[0] if inner is None else self.plan[0] + inner(obs[None])[0]
+        self.plan_seconds.append(time.perf_counter() - t0)
+        return np.clip(action, -1.0, 1.0).astype(np.float32)
+
+
+#: the planners :func:`make_mpc` builds, by name
+PLANNERS = ("cem", "mppi")
+
+
+def make_mpc(backend: Backend, *, planner: str = "cem", horizon: int = 24, candidates: int = 256, iterations: int = 3,
+             objective: "TrackingObjective | None" = None, seed: int = 0, params: Any = None,
+             inner_loop: "InnerLoop | None" = RATE_DAMPING, name: "str | None" = None, **planner_kwargs: Any) -> MPC:
+    """The benchmark's MPC on ``backend``: the planner over the backend's action box, warm-started
+    at the cruise command.
+
+    The box is all of [-1, 1] for the true model, and the commands of a surrogate's training
+    data (:meth:`~remus_control.backends.SurrogateModel.command_box`) for a learned model.
+
+    :param backend: :class:`~remus_control.backends.TrueModel` or ``SurrogateModel``
+    :param planner: ``"cem"`` (:class:`~remus_control.planners.CEM`) or ``"mppi"``
+    :param horizon: planning horizon [steps of the backend's dt]
+    :param candidates: candidate sequences per iteration
+    :param iterations: planner iterations per control step
+    :param objective: the cost (default :class:`~remus_control.objective.TrackingObjective`)
+    :param seed: the planner's seed
+    :param params: parameter set of the action mapping
+    :param inner_loop: the feedback under the planner (see :class:`MPC`)
+    :param name: report name (default ``"mpc-" + backend.name``)
+    :param planner_kwargs: passed to the planner (e.g. ``elites``, default min(25, candidates / 4) for
+        CEM; ``noise_beta``, ``temperature``)
+    """
+    if planner not in PLANNERS:
+        raise ValueError(f"unknown planner {planner!r}; known: {PLANNERS}")
+    mapping = Remus100Simulator(1, backend.dt, params=params)
+    lo, hi = backend.command_box()
+    low, high = mapping.physical_to_action(lo).astype(float), mapping.physical_to_action(hi).astype(float)
+    if planner == "cem":  # 25 elites of 256 (about 10 %), fewer for small populations
+        planner_kwargs.setdefault("elites", max(1, min(25, candidates // 4)))
+    cls = CEM if planner == "cem" else MPPI
+    opt = cls(horizon, candidates, low, high, iterations=iterations, seed=seed,
+              nominal=mapping.physical_to_action(np.array(CRUISE_COMMAND)).astype(float), **planner_kwargs)
+    return MPC(backend, opt, objective, name=name, params=params, inner_loop=inner_loop)
