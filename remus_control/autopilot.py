@@ -60,7 +60,7 @@ from remus_env.params import Remus100Params, resolve_params
 from remus_env.simulator import Remus100Simulator, cruise_speed, default_state, positive_seconds
 from remus_env.state import U, Z
 
-from .controller import DEPTH, HEADING, SPEED
+from .controller import DEPTH, HEADING, SPEED, checked_inputs
 
 __all__ = ["PIDAutopilot", "feedforward_rpm", "K_P_SPEED", "K_I_SPEED", "DEPTH_INTEGRAL_ZONE"]
 
@@ -188,8 +188,8 @@ class PIDAutopilot:
         :param obs: the observation (12,)
         :param setpoint: ``[depth m, heading rad, speed m/s]``
         """
-        s = np.asarray(obs, dtype=np.float64).reshape(1, -1)
-        sp = np.asarray(setpoint, dtype=np.float64)
+        o, sp = checked_inputs(obs, setpoint)
+        s = o.reshape(1, -1)
         zone = self.depth_integral_zone
         hold = zone is not None and not abs(s[0, Z] - sp[DEPTH]) <= zone
         # the pilot integrates e_z dt: a zero period holds its integral (outside the zone)

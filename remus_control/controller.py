@@ -16,7 +16,7 @@ from typing import Any, Mapping, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["Controller", "SETPOINT_NAMES", "DEPTH", "HEADING", "SPEED"]
+__all__ = ["Controller", "SETPOINT_NAMES", "DEPTH", "HEADING", "SPEED", "checked_inputs"]
 
 #: the set-point vector's entries
 SETPOINT_NAMES = ("depth", "heading", "speed")
@@ -46,3 +46,18 @@ class Controller(Protocol):
             the [rpm, delta_r, delta_s] applied over the interval that just ended
         :param setpoint: [depth m, heading rad, speed m/s] to track
         """
+
+
+def checked_inputs(obs: Any, setpoint: Any) -> tuple[np.ndarray, np.ndarray]:
+    """``obs`` (12,) and ``setpoint`` (3,) as float64 arrays, checked: every controller's :meth:`act`
+    calls it first, so a NaN set-point is an error naming it, not a silently bad plan.
+
+    :raises ValueError: a wrong shape or a non-finite entry, naming which
+    """
+    o = np.asarray(obs, dtype=np.float64)
+    sp = np.asarray(setpoint, dtype=np.float64)
+    if o.shape != (12,) or not np.isfinite(o).all():
+        raise ValueError(f"obs must be 12 finite numbers (the state), got shape {o.shape}: {o.tolist()}"[:300])
+    if sp.shape != (3,) or not np.isfinite(sp).all():
+        raise ValueError(f"setpoint must be 3 finite numbers [depth m, heading rad, speed m/s], got {sp.tolist()}")
+    return o, sp

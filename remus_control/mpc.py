@@ -31,6 +31,7 @@ import numpy as np
 from remus_env.simulator import CRUISE_RPM, Remus100Simulator
 
 from .backends import Backend, History, InnerLoop
+from .controller import checked_inputs
 from .feedback import RateDamping
 from .objective import TrackingObjective
 from .planners import CEM, MPPI, Planner
@@ -87,12 +88,11 @@ class MPC:
         """Plan from ``obs`` (after the interval whose applied command is ``info["command"]``) and
         return the first action (3,) float32 of the plan."""
         t0 = time.perf_counter()
-        obs = np.asarray(obs, dtype=np.float64)
+        obs, sp = checked_inputs(obs, setpoint)
         if not self._fresh:  # a new sample (the first act plans from the one reset saw)
             self.history.append(obs, np.asarray(info["command"], dtype=np.float64))
             self._previous = self._normalised(info["command"])
         self._fresh = False
-        sp = np.asarray(setpoint, dtype=np.float64)
         previous, objective, backend, history = self._previous, self.objective, self.backend, self.history
         inner = self.inner_loop
 
@@ -113,8 +113,8 @@ PLANNERS = ("cem", "mppi")
 def make_mpc(backend: Backend, *, planner: str = "cem", horizon: int = 24, candidates: int = 256, iterations: int = 3,
              objective: "TrackingObjective | None" = None, seed: int = 0, params: Any = None,
              inner_loop: "InnerLoop | None" = RATE_DAMPING, name: "str | None" = None, **planner_kwargs: Any) -> MPC:
-    """The benchmark's MPC on ``backend``: the planner over the backend's action box, warm-started
-    at the cruise command.
+    """The benchmark's MPC on ``backend``: the planner over the backend's action box (its first
+    plan starts from the command held at :meth:`MPC.reset`, cruise before that).
 
     The box is all of [-1, 1] for the true model, and the commands of a surrogate's training
     data (:meth:`~remus_control.backends.SurrogateModel.command_box`) for a learned model.

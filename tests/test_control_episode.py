@@ -411,3 +411,13 @@ def test_mbrl_loop_example_runs(tmp_path) -> None:
     assert set(result["vehicle_minutes_to_pid_error"]) == {"greybox", "sac"}
     assert doc["pid"]["depth_abs_error_m"] < 0.5  # the reference line is a working autopilot
     assert (tmp_path / "mbrl_loop.png").stat().st_size > 0
+
+
+def test_pid_refuses_a_non_finite_setpoint_before_touching_its_integrals() -> None:
+    pid = PIDAutopilot(0.5)
+    obs = quick_schedule().start_state()
+    pid.reset(obs, {"command": [1500.0, 0.0, 0.0]})
+    before = (pid.depth_integral.copy(), pid.speed_integral)
+    with pytest.raises(ValueError, match="setpoint must be 3 finite numbers"):
+        pid.act(obs, {}, np.array([20.0, np.nan, 1.5]))
+    assert pid.depth_integral.tolist() == before[0].tolist() and pid.speed_integral == before[1]

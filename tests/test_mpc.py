@@ -780,3 +780,21 @@ def test_non_finite_actions_raise() -> None:
     a[0, 1, 2] = np.nan
     with pytest.raises(ValueError):
         TrueModel(DT).predict(started(default_state(P)), a)
+
+
+def test_mpc_refuses_non_finite_observations_and_setpoints() -> None:
+    """A NaN set-point would otherwise score every candidate alike (the terminal cost) and plan garbage."""
+    from remus_control.mpc import make_mpc
+
+    mpc = make_mpc(TrueModel(DT), candidates=8, horizon=3, iterations=1)
+    start = default_state(P, depth=20.0)
+    mpc.reset(start, {"command": [1500.0, 0.0, 0.0]})
+    with pytest.raises(ValueError, match="setpoint must be 3 finite numbers"):
+        mpc.act(start, {"command": [1500.0, 0.0, 0.0]}, np.array([np.nan, 0.0, 1.5]))
+    with pytest.raises(ValueError, match="setpoint must be 3 finite numbers"):
+        mpc.act(start, {"command": [1500.0, 0.0, 0.0]}, np.array([20.0, 0.0]))
+    bad = start.copy()
+    bad[8] = np.nan
+    with pytest.raises(ValueError, match="obs must be 12 finite numbers"):
+        mpc.act(bad, {"command": [1500.0, 0.0, 0.0]}, np.array([20.0, 0.0, 1.5]))
+    assert mpc.act(start, {"command": [1500.0, 0.0, 0.0]}, np.array([20.0, 0.0, 1.5])).shape == (3,)
