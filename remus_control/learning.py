@@ -13,9 +13,9 @@ the task itself (as in PETS and the model-based RL literature): the loop's data 
 manoeuvres it has to fly, which is what a user with a vehicle would do.
 
 Refits: the grey-box starts its coefficient identification at the previous fit's coefficients
-(its warm start: :meth:`GreyBoxConfig` ``nominal`` = the identified set); other kinds are
-refitted from scratch (the registry has no warm start for networks or GPs; on these data sizes
-a refit takes seconds to a minute).
+(its warm start: :class:`surrogates.greybox.GreyBoxConfig` ``nominal`` = the identified set);
+other kinds are refitted from scratch (the registry has no warm start for networks or GPs; on
+these data sizes a refit takes seconds to a minute).
 
 The PID autopilot on the same schedule is the reference line (:func:`pid_reference`).
 """

@@ -421,3 +421,34 @@ def test_pid_refuses_a_non_finite_setpoint_before_touching_its_integrals() -> No
     with pytest.raises(ValueError, match="setpoint must be 3 finite numbers"):
         pid.act(obs, {}, np.array([20.0, np.nan, 1.5]))
     assert pid.depth_integral.tolist() == before[0].tolist() and pid.speed_integral == before[1]
+
+
+def test_learning_loop_adds_each_episode_and_warm_starts_the_greybox(monkeypatch) -> None:
+    """Two iterations on the quick schedule: the second model is fitted on the initial record plus
+    the first episode's, and the grey-box's identification starts at the first fit's coefficients."""
+    from remus_control import learning
+    from surrogates.greybox import perturbed_params
+
+    starts: list = []
+    models: list = []
+    fit = learning.fit_model
+
+    def spy(kind, data, *, nominal, previous=None, seed=0, settings=None):
+        starts.append(previous)
+        models.append(fit(kind, data, nominal=nominal, previous=previous, seed=seed, settings=settings))
+        return models[-1]
+
+    monkeypatch.setattr(learning, "fit_model", spy)
+    curve = learning.learn_to_control(quick_schedule(), kind="greybox", initial_seconds=60.0, iterations=2,
+                                      mpc={"candidates": 16, "horizon": 4, "iterations": 1})
+    assert [p.samples for p in curve] == [120, 240]  # + the 60 s episode at 0.5 s
+    assert [p.vehicle_minutes for p in curve] == [1.0, 2.0]
+    assert all(p.metrics["termination"] == "" for p in curve)
+    assert starts[0] is None and starts[1] is models[0]  # the second fit starts from the first
+    given = resolve_params(perturbed_params(0.3, seed=1))
+    assert models[0].params != given  # the first identified the coefficients ...
+    assert models[1].config.nominal == models[0].params.to_dict()  # ... and the second started there
+    with pytest.raises(ValueError, match="iterations must be an integer >= 1"):
+        learning.learn_to_control(quick_schedule(), iterations=0)
+    with pytest.raises(ValueError, match="unknown kind"):
+        learning.fit_model("gru", [], nominal=None)
