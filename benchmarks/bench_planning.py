@@ -94,6 +94,8 @@ from typing import Any, Sequence
 import numpy as np
 from timing import median_time
 
+from remus_app.jsonio import dumps, write_json
+
 #: grey-box nominal: relative error and seed of :func:`surrogates.greybox.perturbed_params`
 NOMINAL_ERROR, NOMINAL_SEED = 0.3, 1
 #: a kind whose 256-candidate means-only predict takes longer than this [s] plans with --fast-iterations
@@ -109,20 +111,13 @@ CALIBRATION_SAMPLES = 40
 DEFAULT_KINDS = ("greybox", "rnn1", "mogp_fitc")
 
 
+def fmt(value: "float | None", spec: str) -> str:
+    """``value`` formatted, or "n/a" (a run that ended before the window)."""
+    return "n/a" if value is None else format(value, spec)
+
+
 def log(msg: str) -> None:
     print(f"[bench_planning {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
-
-
-def write_doc(path: Path, doc: Any) -> str:
-    """Write ``doc`` as strict JSON to ``path`` atomically; returns the text written."""
-    from remus_app.jsonio import dumps
-    from remus_env.files import atomic_write
-
-    text = dumps(doc)
-    data = text.encode()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write(path, lambda f: f.write(data))
-    return text
 
 
 def schedules_for(names: Sequence[str]) -> dict[str, Any]:
@@ -365,6 +360,7 @@ def main(argv: "list[str] | None" = None) -> int:
         return rows
 
     episodes_dir = out / "episodes"
+    episodes_dir.mkdir(parents=True, exist_ok=True)
     recorded: dict[str, list[Any]] = {name: [] for name in schedules}
     files: dict[str, Any] = {"json": str(out / "planning.json"), "figures": [], "episodes": []}
     for name, iters, make in factories():
@@ -378,17 +374,13 @@ def main(argv: "list[str] | None" = None) -> int:
             wall = time.perf_counter() - t0
             m = tracking_metrics(ep, schedule)
             path = episodes_dir / f"{name}_{sname}.json"
-            write_doc(path, ep.to_dict())
+            write_json(path, ep.to_dict())
             files["episodes"].append(str(path))
             m["wall_seconds"] = wall
             m["episode_file"] = str(path)
             entry["schedules"][sname] = m
             plan_all.extend(np.asarray(ep.plan_seconds, dtype=float).tolist())
             recorded[sname].append(ep)
-
-            def fmt(v: "float | None", spec: str) -> str:
-                return "n/a" if v is None else format(v, spec)
-
             log(f"{name} on {sname}: return {m['return']:.1f}, |depth err| {fmt(m['depth_abs_error_m'], '.3f')} m, "
                 f"|heading err| {fmt(m['heading_abs_error_deg'], '.2f')} deg, plan {m['plan_seconds_median'] * 1e3:.1f} ms"
                 f"/step{', ' + ep.termination if ep.termination else ''} ({wall:.1f} s)")
@@ -404,8 +396,8 @@ def main(argv: "list[str] | None" = None) -> int:
     doc["bars"] = bars(doc["controllers"], list(trained), list(schedules))
     doc["files"] = files
     doc["wall_seconds"] = time.perf_counter() - t_start
-    text = write_doc(out / "planning.json", doc)
-    sys.stdout.write(text)
+    write_json(out / "planning.json", doc)
+    sys.stdout.write(dumps(doc))
     sys.stdout.flush()
     b = doc["bars"]
     log(f"done in {doc['wall_seconds']:.0f} s: true MPC beats PID {b['true_mpc_beats_pid']['passed']}, "

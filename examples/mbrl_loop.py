@@ -34,10 +34,11 @@ import gymnasium as gym
 import numpy as np
 
 import remus_env  # noqa: F401  registers Remus100-v0
+from remus_app.jsonio import write_json
 from remus_control.learning import KINDS, learn_to_control, pid_reference
 from remus_control.metrics import tracking_metrics
 from remus_control.schedules import quick_schedule, standard_schedules
-from remus_env.files import atomic_write, save_figure
+from remus_env.files import save_figure
 from remus_env.params import resolve_params
 from remus_env.simulator import default_state
 from remus_env.state import PSI
@@ -176,8 +177,7 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
     log(f"PID: |dz| {pid['depth_abs_error_m']:.3f} m, |dpsi| {pid['heading_abs_error_deg']:.2f} deg")
 
     def save() -> None:
-        text = json.dumps(result, indent=2) + "\n"
-        atomic_write(out / "mbrl_loop.json", lambda f: f.write(text.encode()))
+        write_json(out / "mbrl_loop.json", result)
 
     for kind in args.kinds:
         result["loops"][kind] = []
