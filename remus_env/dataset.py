@@ -119,6 +119,39 @@ class Dataset:
         """The six body velocities [u v w p q r] (n, 6)."""
         return self.states[:, VELOCITIES]
 
+    def _roles(self, group: str) -> "list[str] | None":
+        roles = self.meta.get("channels", {}).get(group, {}).get("roles")
+        return None if roles is None else list(roles)
+
+    @property
+    def output_columns(self) -> list[int]:
+        """Indices into ``states`` of the channels a NARX model predicts (role ``"output"``);
+        without roles (schema 1, the simulator's records) the six body velocities."""
+        roles = self._roles("states")
+        if roles is None:
+            return list(range(VELOCITIES.start, VELOCITIES.stop))
+        return [j for j, r in enumerate(roles) if r == "output"]
+
+    @property
+    def outputs(self) -> np.ndarray:
+        """The predicted channels (n, n_outputs): ``states[:, output_columns]``."""
+        return self.states[:, self.output_columns]
+
+    @property
+    def inputs(self) -> np.ndarray:
+        """The exogenous inputs (n, n_inputs): the ``commands`` array (REMUS: [rpm, delta_r, delta_s])."""
+        return self.commands
+
+    @property
+    def output_names(self) -> list[str]:
+        names = self.meta.get("channels", {}).get("states", {}).get("names", list(OBSERVATION_NAMES))
+        return [str(names[j]) for j in self.output_columns]
+
+    @property
+    def input_names(self) -> list[str]:
+        names = self.meta.get("channels", {}).get("commands", {}).get("names", list(COMMAND_NAMES))
+        return [str(n) for n in names]
+
     def __len__(self) -> int:
         return int(self.t.shape[0])
 
