@@ -13,7 +13,7 @@ STAMP := $(VENV)/.installed-stamp
 DEMO_OUT ?= demo-out
 
 # the packages that ruff and mypy check
-PACKAGES := remus_env surrogates remus_control remus_app
+PACKAGES := remus_env surrogates remus_io remus_control remus_app
 # lint and type-check tools, pinned so that a new release cannot turn CI red by itself
 LINT_TOOLS := ruff==0.17.7 mypy==2.4.1
 

@@ -14,9 +14,9 @@ import gymnasium as gym
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("remus_env", "surrogates", "remus_control", "remus_app")
+PACKAGES = ("remus_env", "surrogates", "remus_io", "remus_control", "remus_app")
 #: a package may import only the ones before it
-LAYERS = {"remus_env": 0, "surrogates": 1, "remus_control": 2, "remus_app": 3}
+LAYERS = {"remus_env": 0, "surrogates": 1, "remus_io": 1, "remus_control": 2, "remus_app": 3}
 
 
 def module_name(path: Path) -> str:
@@ -126,7 +126,7 @@ def test_every_document_reference_is_inside_the_repository() -> None:
 
 def test_release_files_exist() -> None:
     for name in ("LICENSE", "CITATION.cff", "CHANGELOG.md", "remus_env/py.typed", "surrogates/py.typed",
-                 "remus_control/py.typed", "remus_app/py.typed"):
+                 "remus_io/py.typed", "remus_control/py.typed", "remus_app/py.typed"):
         assert (ROOT / name).is_file(), name
     assert "MIT" in (ROOT / "LICENSE").read_text()
 

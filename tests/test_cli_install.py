@@ -158,7 +158,7 @@ def test_packaging_declares_four_typed_packages_and_one_version() -> None:
     tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())
     packages = project["tool"]["setuptools"]["packages"]
-    assert packages == ["remus_env", "surrogates", "remus_control", "remus_app"]
+    assert packages == ["remus_env", "surrogates", "remus_io", "remus_control", "remus_app"]
     for name in packages:
         assert (ROOT / name / "py.typed").is_file()
         assert project["tool"]["setuptools"]["package-data"][name] == ["py.typed"]
