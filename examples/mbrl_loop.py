@@ -12,8 +12,9 @@ flown with a model fitted only on the vehicle minutes before it.
 
 SAC (stable-baselines3, ``--sac-steps`` > 0) learns the same depth-heading tracking on the real
 env (task ``"depth_heading"``, 0.5 s, 200-step episodes from random starts at 10-40 m and
-any heading, observation = state + task errors, as ``examples/sb3_depth_heading.py``) and is
-flown through the same schedule every ``--sac-eval-every`` steps; its vehicle minutes are its
+any heading) through the interface of :func:`remus_control.wrappers.make_tracking_env`: its
+action on top of the MPC's rate-damping inner loop, a body-frame observation (velocities,
+roll, pitch, the task errors, depth). It is flown through the same schedule every ``--sac-eval-every`` steps; its vehicle minutes are its
 env steps x 0.5 s (the evaluation flights not counted).
 
 Writes ``OUT/mbrl_loop.json`` and ``OUT/mbrl_loop.png`` (mean |depth error| and |heading error|
@@ -30,20 +31,17 @@ import time
 from pathlib import Path
 from typing import Any, Mapping
 
-import gymnasium as gym
 import numpy as np
 
 import remus_env  # noqa: F401  registers Remus100-v0
 from remus_app.jsonio import write_json
+from remus_control.feedback import RateDamping
 from remus_control.learning import KINDS, learn_to_control, pid_reference
 from remus_control.metrics import tracking_metrics
 from remus_control.schedules import quick_schedule, standard_schedules
+from remus_control.wrappers import make_tracking_env, tracking_observation
 from remus_env.files import save_figure
-from remus_env.params import resolve_params
-from remus_env.simulator import default_state
-from remus_env.state import PSI
 from remus_env.tasks import DepthHeadingTask
-from remus_env.wrappers import TaskObservation
 
 SAMPLE_TIME = 0.5
 
@@ -57,37 +55,25 @@ def log(msg: str) -> None:
     print(f"[mbrl_loop {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
-class RandomStart(gym.Wrapper):
-    """Reset at steady cruise at a random depth (10-40 m) and heading (SAC's training starts)."""
-
-    def __init__(self, env: gym.Env, seed: int = 0) -> None:
-        super().__init__(env)
-        self.rng = np.random.default_rng(seed)
-
-    def reset(self, *, seed: "int | None" = None, options: "dict[str, Any] | None" = None):
-        if seed is not None:
-            self.rng = np.random.default_rng(seed)
-        state = default_state(resolve_params(None), depth=float(self.rng.uniform(10.0, 40.0)))
-        state[PSI] = self.rng.uniform(-np.pi, np.pi)
-        return self.env.reset(seed=seed, options={"state": state, **(options or {})})
-
-
 class PolicyController:
-    """An SB3 policy on (state, task errors) as a :class:`remus_control.controller.Controller`."""
+    """An SB3 policy trained on :func:`remus_control.wrappers.make_tracking_env` as a
+    :class:`remus_control.controller.Controller`: its observation from the state and the
+    set-point, its action on top of the same rate-damping inner loop."""
 
     def __init__(self, model: Any, name: str = "sac") -> None:
         self.model, self.name, self.plan_seconds = model, name, []
-        self.task = DepthHeadingTask()
+        self.task, self.damping = DepthHeadingTask(), RateDamping()
 
     def reset(self, obs: np.ndarray, info: Mapping[str, Any]) -> None:
         self.plan_seconds = []
 
     def act(self, obs: np.ndarray, info: Mapping[str, Any], setpoint: np.ndarray) -> np.ndarray:
         t0 = time.perf_counter()
-        features = self.task.features(np.asarray(obs, float)[None], np.asarray(setpoint, float)[None, :2])[0]
-        action = self.model.predict(np.concatenate([obs, features]).astype(np.float32), deterministic=True)[0]
+        state = np.asarray(obs, float)[None]
+        features = self.task.features(state, np.asarray(setpoint, float)[None, :2])[0]
+        action = self.model.predict(tracking_observation(state[0], features), deterministic=True)[0]
         self.plan_seconds.append(time.perf_counter() - t0)
-        return np.asarray(action, dtype=np.float32)
+        return np.clip(np.asarray(action, dtype=np.float64) + self.damping(state)[0], -1.0, 1.0).astype(np.float32)
 
 
 def sac_curve(schedule: Any, steps: int, every: int, seed: int,
@@ -98,8 +84,7 @@ def sac_curve(schedule: Any, steps: int, every: int, seed: int,
 
     from remus_control.episode import run_episode
 
-    env = TaskObservation(RandomStart(gym.make("Remus100-v0", task="depth_heading", dt=SAMPLE_TIME,
-                                               max_episode_steps=200), seed))
+    env = make_tracking_env("Remus100-v0", random_start=seed, dt=SAMPLE_TIME, max_episode_steps=200)
     model = SAC("MlpPolicy", env, seed=seed, verbose=0, learning_starts=1000)
     curve, done = [], 0
     while done < steps:

@@ -1,175 +1,199 @@
-"""SB3 trained on the learned surrogate, evaluated on the real Remus100-v0, against SB3 trained on
-Remus100-v0 with the same budget.
+"""SAC trained on the planning-grade surrogate from 5 min of vehicle data, evaluated on the real
+Remus100-v0, against SAC trained on Remus100-v0 for the same (CPU) time and for the same number
+of real-env steps.
 
-    python examples/sb3_surrogate.py --out sb3-surrogate-out                 # trains a small MOGP first
-    python examples/sb3_surrogate.py --model models/mogp --timesteps 20000 --algo sac
+    python examples/sb3_surrogate.py --out sb3-surrogate-out                     # 10 min per agent
+    python examples/sb3_surrogate.py --out sb3-surrogate-out --budget 120 --episodes 3   # a smoke run
 
-Both agents learn the depth-heading task (random depth set-point within +/-10 m and heading
-within +/-90 deg of the start, the observation extended with the task errors by
-``remus_env.wrappers.TaskObservation``) with the same algorithm, seed and number of env steps:
+The task is ``"depth_heading"`` at 0.5 s (240-step episodes = 120 s; starts at steady cruise at
+10-40 m and any heading, :class:`remus_control.wrappers.RandomStart`; the task draws a depth
+set-point within +/-10 m and a heading within +/-90 deg of the start; reward per step in
+[-0.05, 1], so 240 is perfect tracking from the first step). Every agent sees the same
+interface (:func:`remus_control.wrappers.make_tracking_env`): the rate-damping inner loop of
+the MPC under its action (the vehicle pitches out of the envelope within 4 s at cruise without
+it) and a body-frame observation (velocities, roll, pitch, the task's errors, depth).
 
-- **surrogate**: on ``Remus100Surrogate-v0`` (naive propagation; ``--uncertainty-penalty``
-  lambda and ``--max-std`` keep the agent where the model knows, MOPO-style);
-- **real**: on ``Remus100-v0`` with ``dt`` = the model's sample time (1.5 s), so that an action
-  means the same thing on both.
+Agents (stable-baselines3 SAC, default hyperparameters, one seed):
 
-Both are evaluated on the real ``Remus100-v0`` over ``--episodes`` seeded episodes (the same
-set-points for both), with the cruise policy (1500 rpm, fins at zero) as a baseline. Writes
-``OUT/sb3_surrogate.json`` and ``OUT/sb3_surrogate.png`` (evaluation returns, and one episode's
-depth and heading error for each policy). The default model is an exact MOGP on a closed-loop
-manoeuvring record at 1.5 s (:func:`collect_manoeuvres`, trained once into ``OUT/model``; pass
-``--model DIR`` to reuse one).
+- ``sac_surrogate``: ``--initial-seconds`` (300) of closed-loop identification data from the
+  vehicle (:func:`remus_env.control_data.collect_control`, the autopilot with fin and
+  propeller perturbations) -> a ``--kind`` model (default the grey-box,
+  :func:`remus_control.learning.fit_model`) -> SAC on ``Remus100Surrogate-v0`` with that model,
+  the uncertainty penalty (``--uncertainty-penalty`` lambda: reward - lambda mean(std_scaled))
+  and the ``max_std`` end (``--max-std``), for what is left of ``--budget`` seconds after the
+  collection and the fit. Real-env steps: the identification samples only.
+- ``sac_real``: SAC on ``Remus100-v0`` for ``--budget`` seconds (same time).
+- ``sac_real_same_steps``: SAC on ``Remus100-v0`` for as many env steps as the surrogate agent's
+  identification data.
+- ``inner_loop_only``: cruise (1500 rpm) with zero fin offsets: the inner loop alone.
 
-Result of the defaults (SAC, 5000 env steps each, 80-step episodes, penalty 0.5; evaluated on
-10 seeded episodes of ``Remus100-v0``; 2-core machine: 103 s of training on the surrogate,
-75 s on the real env): return 21.5 +/- 15.3 (SAC on the surrogate) vs 52.3 +/- 4.0 (SAC on
-the real env) vs 1.8 (cruise: the unstable vehicle pitches out of the envelope within
-seconds). Both agents learn to keep the vehicle inside the envelope, the real-env one for the
-whole episode, the surrogate-trained one in some episodes only; neither tracks the set-points
-yet at this budget (median final depth error 8.6 m and 5.4 m). The budget is a smoke-sized
-default; the RL-Zoo budget for tasks of this size is 2e4-1e5 steps (``--timesteps``).
+The grey-box's nominal physics is made wrong on purpose (``--nominal structural``, default):
+every hydrodynamic coefficient off by +/-30 % and the propeller force law of another form
+(``prestero_constant``), so that the identification cannot recover the simulator exactly and
+the GP residual and its variance carry the rest. (``--nominal perturbed`` keeps the true
+structure: the identification then recovers the simulator to rounding, and the surrogate is
+the true model at 17x the cost per step.)
+
+Time is this process's CPU time (``time.process_time``; torch on ``--threads`` 1): on an idle
+core it is the wall time, and it does not depend on what else runs on the machine, so the
+agents trained one after the other get the same compute whatever the load.
+
+Evaluation: ``--episodes`` seeded episodes of the real ``Remus100-v0`` (the same starts and
+set-points for every agent): return, mean |depth error| and |heading error| over each
+episode's second half, terminations. The bar of issue 16: ``sac_surrogate`` >= 90 % of
+``sac_real``'s return with <= 10 % of its real-env steps.
+
+Writes ``OUT/sb3_surrogate.json`` (everything, with the bar) and ``OUT/sb3_surrogate.png``
+(return per agent; the first evaluation episode's depth and heading error). Results:
+``docs/results.md``.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
+from typing import Any, Callable
 
-import gymnasium as gym
 import numpy as np
 
 import remus_env  # noqa: F401  registers Remus100-v0
 import surrogates  # noqa: F401  registers Remus100Surrogate-v0
-from remus_env.files import atomic_write
-from remus_env.simulator import default_state
-from remus_env.wrappers import TaskObservation
+from remus_app.jsonio import write_json
+from remus_control.wrappers import make_tracking_env
+
+SAMPLE_TIME = 0.5
+NOMINALS = ("structural", "perturbed")
 
 
 def log(msg: str) -> None:
     print(f"[sb3_surrogate {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
-def collect_manoeuvres(seconds: float, seed: int, sample_time: float = 1.5, fin_noise_deg: float = 3.0):
-    """A closed-loop identification record for control: the depth-heading autopilot of
-    ``remus_env.collect`` tracks random depth (+/-6 m) and heading (+/-40 deg) set-points changed
-    every 60 s, with random fin perturbations (uniform +/-``fin_noise_deg``, new every sample:
-    the fast fin changes a planner makes) and propeller levels (1300-1800 rpm) on top; every
-    command is held over one sample interval (as the planner will hold it)."""
-    from remus_env.collect import DepthHeadingAutopilot
-    from remus_env.dataset import Dataset
+def nominal_params(which: str) -> dict[str, Any]:
+    """The grey-box's given physics: ``"perturbed"`` (every coefficient +/-30 %) or
+    ``"structural"`` (that and the propeller law of another form)."""
+    from surrogates.greybox import perturbed_params
 
-    rng = np.random.default_rng(seed)
-    env = gym.make("Remus100-v0", dt=sample_time, max_episode_steps=-1)
-    env.reset(options={"state": default_state(env.unwrapped.params, depth=30.0)})
-    pilot, integral = DepthHeadingAutopilot(), np.zeros(1)
-    ref, rpm = np.array([[30.0, 0.0]]), 1500.0
-    t, states, commands = [], [], []
-    for k in range(int(round(seconds / sample_time))):
-        if k % int(round(60.0 / sample_time)) == 0:
-            ref = np.array([[30.0 + rng.uniform(-6, 6), rng.uniform(-0.7, 0.7)]])
-        if k % int(round(30.0 / sample_time)) == 0:
-            rpm = rng.uniform(1300, 1800)
-        s = env.unwrapped.state
-        fins = pilot.command(s[None], ref, integral, sample_time)[0] + rng.uniform(-1, 1, 2) * np.radians(fin_noise_deg)
-        action = env.unwrapped.physical_to_action([rpm, fins[0], fins[1]])
-        t.append(k * sample_time)
-        states.append(s)
-        commands.append(env.unwrapped.action_to_physical(action))
-        env.step(action)
-    meta = {"name": "closed_loop_manoeuvres", "sample_time": sample_time, "seed": seed, "mode": "closed",
-            "controller": pilot.to_dict()}
-    return Dataset(np.array(t), np.array(commands), np.array(states), meta)
+    nominal = perturbed_params(0.3, seed=1)
+    return {**nominal, "thruster_law": "prestero_constant"} if which == "structural" else nominal
 
 
-def default_model(out: Path, record_seconds: float, seed: int) -> Path:
-    """Train (once) an exact MOGP on :func:`collect_manoeuvres`; returns its directory."""
-    path = out / "model"
-    if (path / "model.json").exists():
-        return path
-    from surrogates.mogp import MOGP, MOGPConfig
+def identify(kind: str, seconds: float, nominal: str, seed: int) -> tuple[Any, int, float]:
+    """``seconds`` of closed-loop vehicle data and a ``kind`` model fitted on them: (model,
+    real-env samples, :func:`clock` seconds)."""
+    from remus_control.learning import fit_model
+    from remus_env.control_data import collect_control
 
-    ds = collect_manoeuvres(record_seconds, seed)
-    t0 = time.perf_counter()
-    MOGP(MOGPConfig(restarts=1)).fit([ds]).save(path)
-    log(f"trained an exact MOGP on {len(ds)} closed-loop samples in {time.perf_counter() - t0:.0f} s -> {path}")
-    return path
+    t0 = clock()
+    data = list(collect_control(1, sample_time=SAMPLE_TIME, record_seconds=seconds, seed=seed))
+    model = fit_model(kind, data, nominal=nominal_params(nominal), seed=seed)
+    return model, sum(len(d) for d in data), clock() - t0
 
 
-def make_real(dt: float, steps: int) -> gym.Env:
-    return TaskObservation(gym.make("Remus100-v0", dt=dt, task="depth_heading", max_episode_steps=steps))
+def clock() -> float:
+    """The budget's clock: this process's CPU time (one torch thread: wall time on an idle core,
+    whatever else the machine runs meanwhile)."""
+    return time.process_time()
 
 
-def make_surrogate(model: str, steps: int, penalty: float, max_std: "float | None") -> gym.Env:
-    return TaskObservation(gym.make("Remus100Surrogate-v0", model=model, task="depth_heading", max_episode_steps=steps,
-                                    uncertainty_penalty=penalty, max_std=max_std))
+def train_sac(env: Any, seed: int, *, seconds: "float | None" = None, steps: "int | None" = None,
+              label: str = "") -> tuple[Any, int, float]:
+    """SAC on ``env`` until ``seconds`` of :func:`clock` time or ``steps`` env steps: (agent,
+    steps, clock seconds)."""
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Budget(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.t0 = clock()
+            self.next_log = 60.0
+
+        def _on_step(self) -> bool:
+            elapsed = clock() - self.t0
+            if elapsed >= self.next_log:
+                log(f"{label}: {self.num_timesteps} steps after {elapsed:.0f} s")
+                self.next_log += 60.0
+            return seconds is None or elapsed < seconds
+
+    total = steps if steps is not None else 10 ** 9
+    agent = SAC("MlpPolicy", env, seed=seed, verbose=0, learning_starts=min(1000, total // 4))
+    t0 = clock()
+    agent.learn(total_timesteps=total, callback=Budget())
+    return agent, int(agent.num_timesteps), clock() - t0
 
 
-def evaluate(policy, env: gym.Env, episodes: int, seed: int) -> dict:
-    """Returns and final errors of ``policy`` over seeded episodes, and the first episode's errors."""
-    returns, depth, heading, trace = [], [], [], None
+def evaluate(policy: Callable[[np.ndarray], np.ndarray], episodes: int, steps: int) -> dict[str, Any]:
+    """Seeded episodes of the real env: returns, second-half tracking errors, terminations, and
+    the first episode's error trace."""
+    env = make_tracking_env("Remus100-v0", random_start=0, dt=SAMPLE_TIME, max_episode_steps=steps)
+    returns, depth, heading, ends, trace = [], [], [], [], None
     for i in range(episodes):
-        obs, info = env.reset(seed=seed + i)
-        done, total, errs = False, 0.0, [(info["depth_error"], info["heading_error"])]
+        obs, info = env.reset(seed=10_000 + i)
+        done, total, errors = False, 0.0, [(info["depth_error"], info["heading_error"])]
         while not done:
             obs, reward, terminated, truncated, info = env.step(policy(obs))
-            total += reward
-            errs.append((info["depth_error"], info["heading_error"]))
+            total += float(reward)
+            errors.append((info["depth_error"], info["heading_error"]))
             done = terminated or truncated
+        e = np.abs(np.array(errors))
+        half = e[len(e) // 2:]
         returns.append(total)
-        depth.append(abs(info["depth_error"]))
-        heading.append(float(np.degrees(abs(info["heading_error"]))))
+        depth.append(float(half[:, 0].mean()))
+        heading.append(float(np.degrees(half[:, 1]).mean()))
+        ends.append(info["termination"])
         if trace is None:
-            trace = np.array(errs)
+            trace = np.array(errors)
     return {"return_mean": float(np.mean(returns)), "return_std": float(np.std(returns)), "returns": returns,
-            "final_abs_depth_error_m": depth, "final_abs_heading_error_deg": heading,
-            "median_final_abs_depth_error_m": float(np.median(depth)), "trace": trace}
+            "depth_abs_error_m": depth, "heading_abs_error_deg": heading,
+            "median_depth_abs_error_m": float(np.median(depth)),
+            "median_heading_abs_error_deg": float(np.median(heading)), "terminations": ends, "trace": trace}
 
 
-def plot(results: dict, dt: float, path: Path) -> None:
+def plot(results: dict[str, Any], path: Path) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     from remus_env.files import save_figure
 
-    fig = Figure(figsize=(11, 7))
+    fig = Figure(figsize=(12, 7))
     FigureCanvasAgg(fig)
     ax = fig.subplots(2, 2)
     names = list(results)
     ax[0, 0].boxplot([results[n]["returns"] for n in names])
-    ax[0, 0].set_xticks(range(1, len(names) + 1), names)
-    ax[0, 0].set(ylabel="return on Remus100-v0", title="evaluation on the real env")
-    ax[0, 1].boxplot([results[n]["final_abs_depth_error_m"] for n in names])
-    ax[0, 1].set_xticks(range(1, len(names) + 1), names)
-    ax[0, 1].set(ylabel="final |depth error| [m]")
+    ax[0, 0].set_xticks(range(1, len(names) + 1), names, rotation=15, fontsize=8)
+    ax[0, 0].set(ylabel="return on Remus100-v0 (240 = perfect)", title="evaluation on the real env")
+    ax[0, 1].boxplot([results[n]["depth_abs_error_m"] for n in names])
+    ax[0, 1].set_xticks(range(1, len(names) + 1), names, rotation=15, fontsize=8)
+    ax[0, 1].set(ylabel="mean |depth error|, 2nd half [m]")
     for n in names:
         tr = results[n]["trace"]
-        t = np.arange(len(tr)) * dt
+        t = np.arange(len(tr)) * SAMPLE_TIME
         ax[1, 0].plot(t, tr[:, 0], label=n)
         ax[1, 1].plot(t, np.degrees(tr[:, 1]), label=n)
     ax[1, 0].set(xlabel="t [s]", ylabel="depth error [m]", title="first evaluation episode")
     ax[1, 1].set(xlabel="t [s]", ylabel="heading error [deg]")
     for a in ax[1]:
         a.axhline(0.0, color="k", lw=0.8, ls=":")
-        a.legend(fontsize=8)
+        a.legend(fontsize=7)
         a.grid(alpha=0.3)
     fig.tight_layout()
     save_figure(fig, path)
 
 
-def main(argv: "list[str] | None" = None) -> dict:
+def main(argv: "list[str] | None" = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--model", default=None, help="saved model directory (default: train one under OUT/model)")
     parser.add_argument("--out", default="sb3-surrogate-out")
-    parser.add_argument("--algo", choices=("sac", "ppo"), default="sac")
-    parser.add_argument("--timesteps", type=int, default=5000, help="env steps per agent (same budget for both)")
-    parser.add_argument("--episode-steps", type=int, default=80, help="steps per episode (120 s at dt = 1.5 s)")
-    parser.add_argument("--uncertainty-penalty", type=float, default=0.5)
-    parser.add_argument("--max-std", type=float, default=None)
+    parser.add_argument("--budget", type=float, default=600.0, help="CPU seconds per agent (default 600)")
+    parser.add_argument("--initial-seconds", type=float, default=300.0, help="vehicle data of the surrogate [s]")
+    parser.add_argument("--kind", default="greybox", choices=("greybox", "rnn1", "mogp_fitc"))
+    parser.add_argument("--nominal", default="structural", choices=NOMINALS, help="the grey-box's given physics")
+    parser.add_argument("--uncertainty-penalty", type=float, default=0.2)
+    parser.add_argument("--max-std", type=float, default=0.6)
+    parser.add_argument("--episode-steps", type=int, default=240)
     parser.add_argument("--episodes", type=int, default=10, help="evaluation episodes")
-    parser.add_argument("--record-seconds", type=float, default=800.0, help="training record of the default model [s]")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args(argv)
@@ -178,47 +202,69 @@ def main(argv: "list[str] | None" = None) -> dict:
 
     torch = require_or_exit("torch", "examples/sb3_surrogate.py")
     require_or_exit("stable_baselines3", "examples/sb3_surrogate.py")
-    from stable_baselines3 import PPO, SAC
-
     torch.set_num_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    if args.model is None:
-        args.model = default_model(out, args.record_seconds, args.seed)
-    model_dir = str(args.model)
-    probe = gym.make("Remus100Surrogate-v0", model=model_dir)
-    dt = probe.unwrapped.dt
-    Algo = SAC if args.algo == "sac" else PPO
-    kwargs = {"learning_starts": min(500, args.timesteps // 4)} if args.algo == "sac" else {"n_steps": 512}
-    envs = {"surrogate": make_surrogate(model_dir, args.episode_steps, args.uncertainty_penalty, args.max_std),
-            "real": make_real(dt, args.episode_steps)}
-    agents, train_seconds = {}, {}
-    for name, env in envs.items():
-        t0 = time.perf_counter()
-        agent = Algo("MlpPolicy", env, seed=args.seed, verbose=0, **kwargs)
-        agent.learn(total_timesteps=args.timesteps)
-        agent.save(out / f"{args.algo}_{name}")
-        agents[name], train_seconds[name] = agent, time.perf_counter() - t0
-        log(f"trained {args.algo} on {name} env: {args.timesteps} steps in {train_seconds[name]:.0f} s")
-    evaluation_env = make_real(dt, args.episode_steps)
+    if args.kind == "rnn1" and args.uncertainty_penalty:
+        log("rnn1 has no predictive variance: the uncertainty penalty and max_std do nothing")
+
+    model, samples, fit_seconds = identify(args.kind, args.initial_seconds, args.nominal, args.seed)
+    log(f"{args.kind} fitted on {samples} vehicle samples ({samples * SAMPLE_TIME / 60:.1f} min) in {fit_seconds:.0f} s")
+    surrogate_env = make_tracking_env("Remus100Surrogate-v0", random_start=args.seed, model=model,
+                                      max_episode_steps=args.episode_steps,
+                                      uncertainty_penalty=args.uncertainty_penalty, max_std=args.max_std)
+    agents: dict[str, Any] = {}
+    runs: dict[str, dict[str, Any]] = {}
+    agents["sac_surrogate"], steps, seconds = train_sac(surrogate_env, args.seed,
+                                                        seconds=max(args.budget - fit_seconds, 1.0),
+                                                        label="sac_surrogate")
+    runs["sac_surrogate"] = {"env": "Remus100Surrogate-v0", "train_steps": steps, "real_env_steps": samples,
+                             "cpu_seconds": fit_seconds + seconds, "fit_cpu_seconds": fit_seconds}
+    real_env = make_tracking_env("Remus100-v0", random_start=args.seed, dt=SAMPLE_TIME,
+                                 max_episode_steps=args.episode_steps)
+    agents["sac_real"], steps, seconds = train_sac(real_env, args.seed, seconds=args.budget, label="sac_real")
+    runs["sac_real"] = {"env": "Remus100-v0", "train_steps": steps, "real_env_steps": steps, "cpu_seconds": seconds}
+    agents["sac_real_same_steps"], steps, seconds = train_sac(real_env, args.seed, steps=samples,
+                                                              label="sac_real_same_steps")
+    runs["sac_real_same_steps"] = {"env": "Remus100-v0", "train_steps": steps, "real_env_steps": steps,
+                                   "cpu_seconds": seconds}
+    for name, r in runs.items():
+        log(f"{name}: {r['train_steps']} training steps, {r['real_env_steps']} real-env steps, "
+            f"{r['cpu_seconds']:.0f} CPU s")
+
     cruise = np.array([0.5, 0.0, 0.0], dtype=np.float32)
-    policies = {f"{args.algo}_surrogate": lambda o: agents["surrogate"].predict(o, deterministic=True)[0],
-                f"{args.algo}_real": lambda o: agents["real"].predict(o, deterministic=True)[0],
-                "cruise": lambda o: cruise}
-    results = {name: evaluate(policy, evaluation_env, args.episodes, 1000) for name, policy in policies.items()}
-    plot(results, dt, out / "sb3_surrogate.png")
-    summary = {"algo": args.algo, "timesteps": args.timesteps, "episode_steps": args.episode_steps, "dt": dt,
-               "model": model_dir, "uncertainty_penalty": args.uncertainty_penalty, "max_std": args.max_std,
-               "train_seconds": train_seconds, "evaluated_on": "Remus100-v0", "episodes": args.episodes,
-               "results": {n: {k: v for k, v in r.items() if k != "trace"} for n, r in results.items()}}
-    s, r = results[f"{args.algo}_surrogate"]["return_mean"], results[f"{args.algo}_real"]["return_mean"]
-    summary["gap_surrogate_minus_real_return"] = s - r
-    text = json.dumps(summary, indent=2)
-    atomic_write(out / "sb3_surrogate.json", lambda f: f.write((text + "\n").encode()))
-    print(json.dumps({n: {k: v for k, v in res.items() if k in ("return_mean", "return_std",
-                                                                 "median_final_abs_depth_error_m")}
-                      for n, res in summary["results"].items()} | {"gap": summary["gap_surrogate_minus_real_return"],
-                                                                   "train_seconds": train_seconds}, indent=2))
+    policies: dict[str, Callable[[np.ndarray], np.ndarray]] = {
+        name: (lambda o, a=agent: a.predict(o, deterministic=True)[0]) for name, agent in agents.items()}
+    policies["inner_loop_only"] = lambda o: cruise
+    results = {name: evaluate(policy, args.episodes, args.episode_steps) for name, policy in policies.items()}
+    plot(results, out / "sb3_surrogate.png")
+
+    ratio = results["sac_surrogate"]["return_mean"] / results["sac_real"]["return_mean"]
+    # the reward has a large floor (the heading term pays 0.5 (1 - |error| / pi) per step whatever
+    # the error): the share of the real-env agent's gain over the inner loop alone, beside the ratio
+    floor = results["inner_loop_only"]["return_mean"]
+    gain_ratio = (results["sac_surrogate"]["return_mean"] - floor) / (results["sac_real"]["return_mean"] - floor)
+    steps_ratio = runs["sac_surrogate"]["real_env_steps"] / runs["sac_real"]["real_env_steps"]
+    summary = {
+        "task": "depth_heading", "sample_time": SAMPLE_TIME, "episode_steps": args.episode_steps,
+        "budget_seconds": args.budget, "kind": args.kind, "nominal": args.nominal,
+        "initial_seconds": args.initial_seconds, "uncertainty_penalty": args.uncertainty_penalty,
+        "max_std": args.max_std, "seed": args.seed, "episodes": args.episodes, "evaluated_on": "Remus100-v0",
+        "training": runs,
+        "results": {n: {k: v for k, v in r.items() if k != "trace"} for n, r in results.items()},
+        "bar": {"return_ratio_surrogate_to_real": ratio, "real_steps_ratio": steps_ratio,
+                "gain_over_inner_loop_ratio": gain_ratio,
+                "met": bool(ratio >= 0.9 and steps_ratio <= 0.1),
+                "rule": "sac_surrogate return >= 90 % of sac_real's with <= 10 % of its real-env steps"},
+    }
+    write_json(out / "sb3_surrogate.json", summary)
+    for name, r in results.items():
+        log(f"{name}: return {r['return_mean']:.1f} +/- {r['return_std']:.1f}, median depth error "
+            f"{r['median_depth_abs_error_m']:.2f} m, heading {r['median_heading_abs_error_deg']:.1f} deg, "
+            f"ends {sorted(set(r['terminations']))}")
+    log(f"bar: return ratio {ratio:.3f} (>= 0.9; gain over the inner loop alone: {gain_ratio:.3f}), "
+        f"real-step ratio {steps_ratio:.3f} (<= 0.1): "
+        f"{'met' if summary['bar']['met'] else 'not met'}")
     return summary
 
 
