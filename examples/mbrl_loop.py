@@ -14,8 +14,9 @@ SAC (stable-baselines3, ``--sac-steps`` > 0) learns the same depth-heading track
 env (task ``"depth_heading"``, 0.5 s, 200-step episodes from random starts at 10-40 m and
 any heading) through the interface of :func:`remus_control.wrappers.make_tracking_env`: its
 action on top of the MPC's rate-damping inner loop, a body-frame observation (velocities,
-roll, pitch, the task errors, depth). It is flown through the same schedule every ``--sac-eval-every`` steps; its vehicle minutes are its
-env steps x 0.5 s (the evaluation flights not counted).
+roll, pitch, the task errors, depth). It is flown through the same schedule every
+``--sac-eval-every`` steps; its vehicle minutes are its env steps x 0.5 s (the evaluation
+flights not counted).
 
 Writes ``OUT/mbrl_loop.json`` and ``OUT/mbrl_loop.png`` (mean |depth error| and |heading error|
 over the second half of each set-point segment against vehicle minutes, log x, the PID's as
