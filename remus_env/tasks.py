@@ -22,20 +22,64 @@ it. Every function works on batches: states (n, 12), normalised actions (n, 3).
     never pays. Terminated when the vehicle leaves the operating envelope: surfaced (z < 0),
     too deep (z > 100 m, the REMUS 100 rating), pitch abort (|theta| > 30 deg, Prestero
     Sec. 9.5), or a blown-up state.
+
+``"path_following"``
+    Follow a 3-D waypoint path (:mod:`remus_env.paths`). The path comes from
+    ``reset(options={"path": ...})`` (one path for every vehicle being reset: (m, 3) NED
+    waypoints, ``{"waypoints": ..., "radius": r}`` for rounded corners, or a
+    :class:`~remus_env.paths.Path3D`; or one per vehicle, a list of them) or is drawn with the
+    env's generator (:func:`~remus_env.paths.random_path`: 4 legs of 40-80 m from the vehicle's
+    start position along its start heading, turns up to 60 deg, depth changes up to 5 m per leg,
+    waypoints within 5-95 m). The vehicle starts where the backend puts it (the default cruise
+    start or ``options["state"]``), so a given path should start near it. Per step, with the
+    cross-track error y_e and the vertical-track error z_e (m), the along-track progress
+    ds = s_k+1 - s_k over the step and the nominal speed U = 1.5 m/s::
+
+        progress        = clip(ds / (U dt), -1, 2)
+        closeness       = 1 - min(sqrt(y_e^2 + z_e^2) / 10 m, 1)
+        reward_path     = progress * closeness   if progress > 0 else progress
+        reward_effort   = -0.05 * (a_rudder^2 + a_stern^2) / 2
+        reward          = reward_path + reward_effort
+
+    so a vehicle on the path at 1.5 m/s earns 1 per step, the return over a path is about its
+    length / (U dt) times the mean closeness whatever the speed (dawdling does not pay), and
+    going backwards costs. ``info``: ``cross_track_error``, ``vertical_track_error``,
+    ``along_track`` (s, m), ``path_length`` (m), ``path_azimuth`` and ``path_elevation`` (rad),
+    ``path_depth`` (m), ``reward_path``, ``reward_effort``. Terminated on ``"path complete"``
+    (s >= the path's length), ``"left corridor"`` (|y_e| > 10 m or |z_e| > 5 m) and the
+    envelope of ``"depth_heading"`` (surfaced, too deep, pitch abort). Which path element a
+    vehicle is on is per-vehicle state (:class:`PathFollowingState`, progress along the
+    path), restarted with the vehicle. Features for ``TaskObservation`` (7):
+    ``[y_e / 10 m, z_e / 5 m, sin(pi_h - psi), cos(pi_h - psi), pi_v, 10 m * curvature, 1 - s / length]``
+    (the errors over the corridor's half-widths, the path azimuth pi_h relative to the heading,
+    the path elevation pi_v, the curvature at the projection and the share of the path left).
+    ``PathFollowingTask(speed=, corridor=, closeness_scale=, effort_weight=, legs=, radius=)``
+    changes the defaults (``radius`` rounds the corners of random paths).
+
+Stateful tasks. ``"free"`` and ``"depth_heading"`` are stateless: set-points (n, k) drawn at
+reset are all they keep. A task that keeps more per vehicle (the path task: its paths and
+progress) returns a :class:`TaskState` from :meth:`Task.new_state`; the
+:class:`~remus_env.vehicle_env.TaskBatch` holds it, starts it for the rows it (re)starts,
+updates it after every step (before the reward) and passes it to ``reward``,
+``termination`` and ``features`` as the keyword ``task_state`` (only to a stateful task, so
+that stateless tasks keep their signatures).
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any, Mapping
 
+import numba
 import numpy as np
 
-from .state import PSI, THETA, Z
+from .paths import Path3D, PathErrors, PathTracker, parse_paths, random_path
+from .state import POSITION, PSI, THETA, Z
 
 MAX_DEPTH = 100.0
 MAX_PITCH = np.radians(30.0)
 
-TASKS = ("free", "depth_heading")
+TASKS = ("free", "depth_heading", "path_following")
 
 
 _BLANK: dict[int, np.ndarray] = {}
@@ -82,6 +126,28 @@ class Task:
     def features(self, states: np.ndarray, setpoints: np.ndarray) -> np.ndarray:
         """Task-error features (n, k) an agent needs beside the state (see ``TaskObservation``)."""
         return np.zeros((states.shape[0], 0), dtype=np.float32)
+
+    @property
+    def option_axes(self) -> dict[str, Any]:
+        """The reset options the task reads, as {name: axes of one vehicle's value} (the set-points)."""
+        return dict.fromkeys(self.setpoint_names, 0)
+
+    def new_state(self, n: int, dt: float) -> "TaskState | None":
+        """The per-vehicle state of n vehicles stepped every ``dt`` s doing this task, or None for
+        a stateless task (the module docstring, "Stateful tasks")."""
+        return None
+
+
+class TaskState:
+    """Per-vehicle task state of a batch of n vehicles (see "Stateful tasks" in the module docstring)."""
+
+    def start(self, rows: np.ndarray, rng: np.random.Generator, states: np.ndarray,
+              options: "Mapping[str, Any] | None") -> None:
+        """(Re)start vehicles ``rows`` (k indices) at their start states (k, 12), from ``options``
+        (cut to those rows where per-vehicle) or drawn from ``rng``."""
+
+    def update(self, states: np.ndarray) -> None:
+        """Advance every vehicle's state to its new state (n, 12) after a step."""
 
 
 class FreeTask(Task):
@@ -147,6 +213,195 @@ class DepthHeadingTask(Task):
         return np.stack([e_z, np.sin(e_psi), np.cos(e_psi)], axis=1).astype(np.float32)
 
 
+class PathFollowingState(TaskState):
+    """The path task's state: every vehicle's path, the element it is on and its last projection.
+
+    :param task: the task (its random-path settings)
+    :param n: number of vehicles
+    :param dt: their control period [s] (the progress term's time)
+    """
+
+    def __init__(self, task: "PathFollowingTask", n: int, dt: float) -> None:
+        self.task = task
+        self.n = int(n)
+        self.dt = float(dt)
+        self.tracker = PathTracker(self.n)
+        zeros = np.zeros(self.n)
+        self.errors = PathErrors(zeros.copy(), zeros.copy(), zeros.copy(), zeros.copy(), zeros.copy(), zeros.copy(),
+                                 zeros.copy(), zeros.copy(), np.zeros(self.n, dtype=np.int64))
+        #: (n,) along-track progress over the last step [m]
+        self.progress = zeros.copy()
+
+    @property
+    def paths(self) -> "list[Path3D | None]":
+        """Every vehicle's path (None before its first start)."""
+        return self.tracker.paths
+
+    def start(self, rows: np.ndarray, rng: np.random.Generator, states: np.ndarray,
+              options: "Mapping[str, Any] | None") -> None:
+        """Paths for vehicles ``rows`` (from ``options["path"]`` or drawn, :meth:`PathFollowingTask.draw_path`),
+        each put on its first element and projected from its start state (progress 0)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        if options and options.get("path") is not None:
+            paths = parse_paths(options["path"], rows, self.n)
+        else:
+            paths = [self.task.draw_path(rng, s) for s in states]
+        self.tracker.set_paths(rows, paths)
+        e = self.tracker.update(states[:, POSITION], rows)
+        fresh = {}
+        for name, value in vars(e).items():  # new arrays: the info of earlier steps may hold the old ones
+            fresh[name] = getattr(self.errors, name).copy()
+            fresh[name][rows] = value
+        self.errors = PathErrors(**fresh)
+        self.progress = self.progress.copy()
+        self.progress[rows] = 0.0
+
+    def update(self, states: np.ndarray) -> None:
+        """Project every vehicle's new position, recording the along-track progress since the last one."""
+        e = self.tracker.update(states[:, POSITION])
+        self.progress = e.s - self.errors.s
+        self.errors = e
+
+
+class PathFollowingTask(Task):
+    """``"path_following"``: follow a 3-D waypoint path (see the module docstring).
+
+    :param speed: the nominal speed U of the progress term [m/s]
+    :param corridor: (horizontal, vertical) half-widths of the corridor [m]: beyond either the
+        vehicle is terminated (``"left corridor"``)
+    :param closeness_scale: the distance at which the closeness reaches 0 [m]
+    :param effort_weight: weight of the fin-effort term
+    :param legs: legs of a random path; :param radius: fillet radius of random paths [m]
+    """
+
+    name = "path_following"
+    info_keys = ("cross_track_error", "vertical_track_error", "along_track", "path_length", "path_azimuth",
+                 "path_elevation", "path_depth", "reward_path", "reward_effort")
+
+    def __init__(self, speed: float = 1.5, corridor: tuple[float, float] = (10.0, 5.0),
+                 closeness_scale: float = 10.0, effort_weight: float = 0.05, legs: int = 4,
+                 radius: float = 0.0) -> None:
+        if not (math.isfinite(speed) and speed > 0):
+            raise ValueError(f"speed must be a finite number > 0 (m/s), got {speed!r}")
+        if len(corridor) != 2 or not all(math.isfinite(c) and c > 0 for c in corridor):
+            raise ValueError(f"corridor must be two finite numbers > 0 (horizontal, vertical) [m], got {corridor!r}")
+        if not (math.isfinite(closeness_scale) and closeness_scale > 0):
+            raise ValueError(f"closeness_scale must be a finite number > 0 (m), got {closeness_scale!r}")
+        if not (math.isfinite(effort_weight) and effort_weight >= 0):
+            raise ValueError(f"effort_weight must be a finite number >= 0, got {effort_weight!r}")
+        if int(legs) < 1:
+            raise ValueError(f"legs must be >= 1, got {legs!r}")
+        self.speed = float(speed)
+        self.corridor = (float(corridor[0]), float(corridor[1]))
+        self.closeness_scale = float(closeness_scale)
+        self.effort_weight = float(effort_weight)
+        self.legs = int(legs)
+        self.radius = float(radius)
+
+    @property
+    def option_axes(self) -> dict[str, Any]:
+        return {"path": 2}
+
+    def new_state(self, n: int, dt: float) -> PathFollowingState:
+        return PathFollowingState(self, n, dt)
+
+    def draw_path(self, rng: np.random.Generator, state: np.ndarray) -> Path3D:
+        """A random path (:func:`~remus_env.paths.random_path`) from a vehicle's start state (12,)."""
+        return random_path(rng, state[POSITION], float(state[PSI]), legs=self.legs, radius=self.radius)
+
+    @staticmethod
+    def _state(task_state: "TaskState | None") -> PathFollowingState:
+        if not isinstance(task_state, PathFollowingState):
+            raise TypeError("the path-following task needs its task_state (a PathFollowingState): "
+                            "step it through remus_env.vehicle_env.TaskBatch")
+        return task_state
+
+    def reward(self, states: np.ndarray, actions: np.ndarray, setpoints: np.ndarray,
+               task_state: "TaskState | None" = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """The rewards (n,) and ``info`` terms of the vehicles' last step (module docstring).
+
+        :param task_state: the batch's :class:`PathFollowingState` (required)
+        """
+        st = self._state(task_state)
+        e = st.errors
+        r_path = np.empty(states.shape[0])
+        r_effort = np.empty(states.shape[0])
+        _path_reward(st.progress, e.cross_track, e.vertical_track, actions,
+                     self.speed * st.dt, self.closeness_scale, self.effort_weight, r_path, r_effort)
+        # the task state's arrays are replaced, never written, after this step: no copies needed
+        terms = {
+            "cross_track_error": e.cross_track,
+            "vertical_track_error": e.vertical_track,
+            "along_track": e.s,
+            "path_length": e.length,
+            "path_azimuth": e.azimuth,
+            "path_elevation": e.elevation,
+            "path_depth": e.depth,
+            "reward_path": r_path,
+            "reward_effort": r_effort,
+        }
+        return r_path + r_effort, terms
+
+    def termination(self, states: np.ndarray, task_state: "TaskState | None" = None) -> np.ndarray:
+        """(n,) reasons: ``"left corridor"``, ``"path complete"``, then the envelope's (later ones win)."""
+        st = self._state(task_state)
+        e = st.errors
+        code = np.empty(states.shape[0], dtype=np.int64)
+        ended = _path_termination(e.cross_track, e.vertical_track, e.s, e.length, states, self.corridor[0],
+                                  self.corridor[1], MAX_PITCH, MAX_DEPTH, code)
+        return _PATH_REASONS[code] if ended else no_reasons(states.shape[0])
+
+    def features(self, states: np.ndarray, setpoints: np.ndarray,
+                 task_state: "TaskState | None" = None) -> np.ndarray:
+        """The 7 task features (n, 7) float32 (module docstring)."""
+        st = self._state(task_state)
+        e = st.errors
+        d_psi = e.azimuth - states[:, PSI]
+        left = 1.0 - e.s / np.maximum(e.length, 1e-9)
+        return np.stack([e.cross_track / self.corridor[0], e.vertical_track / self.corridor[1], np.sin(d_psi),
+                         np.cos(d_psi), e.elevation, 10.0 * e.curvature, left], axis=1).astype(np.float32)
+
+
+#: the path task's reasons by code (``_path_termination``), later ones winning as in "depth_heading"
+_PATH_REASONS = np.array(["", "left corridor", "path complete", "pitch abort", "too deep", "surfaced"], dtype=object)
+
+
+@numba.njit(cache=True)
+def _path_reward(progress: np.ndarray, cross: np.ndarray, vertical: np.ndarray, actions: np.ndarray,
+                 step_length: float, scale: float, effort: float, r_path: np.ndarray,
+                 r_effort: np.ndarray) -> None:  # pragma: no cover  (compiled; tested through the envs)
+    """The path task's reward terms (module docstring) into ``r_path`` and ``r_effort``."""
+    for i in range(progress.shape[0]):
+        p = min(max(progress[i] / step_length, -1.0), 2.0)
+        closeness = 1.0 - min(math.hypot(cross[i], vertical[i]) / scale, 1.0)
+        r_path[i] = p * closeness if p > 0.0 else p
+        r_effort[i] = -effort * 0.5 * (actions[i, 1] ** 2 + actions[i, 2] ** 2)
+
+
+@numba.njit(cache=True)
+def _path_termination(cross: np.ndarray, vertical: np.ndarray, s: np.ndarray, length: np.ndarray,
+                      states: np.ndarray, corridor_h: float, corridor_v: float, max_pitch: float,
+                      max_depth: float, code: np.ndarray) -> int:  # pragma: no cover  (compiled)
+    """Codes into :data:`_PATH_REASONS` (0: running) of the path task's terminations of the
+    vehicles at ``states`` (n, 12); returns how many ended."""
+    ended = 0
+    for i in range(cross.shape[0]):
+        c = 0
+        if abs(cross[i]) > corridor_h or abs(vertical[i]) > corridor_v:
+            c = 1
+        if s[i] >= length[i]:
+            c = 2
+        if abs(states[i, THETA]) > max_pitch:
+            c = 3
+        if states[i, Z] > max_depth:
+            c = 4
+        if states[i, Z] < 0.0:
+            c = 5
+        code[i] = c
+        ended += c > 0
+    return ended
+
+
 def _setpoint_option(options: Mapping[str, Any], name: str, k: int) -> np.ndarray:
     """``options[name]``: one number or k of them (one per vehicle being reset), as (k,) floats.
 
@@ -164,11 +419,17 @@ def _setpoint_option(options: Mapping[str, Any], name: str, k: int) -> np.ndarra
 
 
 def make_task(task: "str | Task") -> Task:
-    """Task by name (``"free"``, ``"depth_heading"``) or an instance passed through."""
+    """Task by name (``"free"``, ``"depth_heading"``, ``"path_following"``) or an instance passed through.
+
+    :param task: the name or a :class:`Task`
+    :raises ValueError: naming the unknown task and the known ones
+    """
     if isinstance(task, Task):
         return task
     if task == "free":
         return FreeTask()
     if task == "depth_heading":
         return DepthHeadingTask()
+    if task == "path_following":
+        return PathFollowingTask()
     raise ValueError(f"unknown task {task!r}; known tasks: {TASKS}")

@@ -7,7 +7,9 @@ Three layers, each a batch of n vehicles:
   batched RK4 of :class:`~remus_env.simulator.Remus100Simulator`), the learned one
   :class:`surrogates.surrogate_vehicles.SurrogateBatch`.
 - :class:`TaskBatch`: a backend doing a task of :mod:`remus_env.tasks`: set-points drawn at
-  every start, rewards, terminations (the task's envelope, then the backend's own reasons such
+  every start (and, for a stateful task such as ``"path_following"``, its per-vehicle
+  :class:`~remus_env.tasks.TaskState`, started by rows with the vehicles and updated after
+  every step), rewards, terminations (the task's envelope, then the backend's own reasons such
   as ``"blown up"``) and the per-vehicle ``info``. Both envs and the planners'
   :func:`surrogates.rollout.rollout` step it.
 - the envs: :class:`VehicleVectorEnv` (``gymnasium.vector.VectorEnv``), a TaskBatch of N with
@@ -285,16 +287,19 @@ class TaskBatch:
         self.vehicles = vehicles
         self.task = make_task(task)
         self.setpoints = np.zeros((vehicles.num, len(self.task.setpoint_names)))
-        self._option_axes = {**vehicles.option_axes, **dict.fromkeys(self.task.setpoint_names, 0)}
+        #: the task's per-vehicle state (None for a stateless task; see :mod:`remus_env.tasks`)
+        self.task_state = self.task.new_state(vehicles.num, float(vehicles.dt))
+        self._state_kw: dict[str, Any] = {} if self.task_state is None else {"task_state": self.task_state}
+        self._option_axes = {**vehicles.option_axes, **self.task.option_axes}
 
     @property
     def option_names(self) -> tuple[str, ...]:
-        """The reset options this batch reads: the backend's and the task's set-points."""
+        """The reset options this batch reads: the backend's and the task's (set-points, path)."""
         return tuple(self._option_axes)
 
     def task_features(self) -> np.ndarray:
         """Task error features (n, k) for the current states (see ``remus_env.wrappers.TaskObservation``)."""
-        return self.task.features(self.vehicles.state, self.setpoints)
+        return self.task.features(self.vehicles.state, self.setpoints, **self._state_kw)
 
     def action_to_physical(self, action: np.ndarray) -> np.ndarray:
         """Normalised action(s) (..., 3) -> [rpm, delta_r, delta_s] (rpm, rad), clipped."""
@@ -306,18 +311,21 @@ class TaskBatch:
 
     def start(self, rows: np.ndarray, rng: np.random.Generator, options: "Mapping[str, Any] | None" = None) -> None:
         """(Re)start vehicles ``rows`` (indices) from ``options`` (per-vehicle arrays of all n
-        vehicles are cut to ``rows``) and draw their set-points."""
+        vehicles are cut to ``rows``), draw their set-points and start their task state."""
         rows = np.asarray(rows)
         if rows.size == 0:
             return
         options = select_rows(options, rows, self.vehicles.num, self._option_axes)
         states = self.vehicles.reset(rows, rng, options)
         self.setpoints[rows] = self.task.sample_setpoints(rng, states, options)
+        if self.task_state is not None:
+            self.task_state.start(rows, rng, states, options)
 
     def advance(self, actions: Any, restart: "np.ndarray | None" = None,
                 rng: "np.random.Generator | None" = None) -> Outcome:
         """Step all vehicles; then restart ``restart`` (NEXT_STEP autoreset: their step is
-        ignored, reward 0, reason '') and score everyone on the task."""
+        ignored, reward 0, reason '') and score everyone on the task (a stateful task's state is
+        updated first, at the new states)."""
         v = self.vehicles
         out = v.step(actions)
         if restart is not None and restart.size:
@@ -325,8 +333,10 @@ class TaskBatch:
             self.start(restart, rng)
         else:
             restart = None
-        raw, terms = self.task.reward(v.state, out.actions, self.setpoints)
-        reasons = self.task.termination(v.state)
+        if self.task_state is not None:
+            self.task_state.update(v.state)
+        raw, terms = self.task.reward(v.state, out.actions, self.setpoints, **self._state_kw)
+        reasons = self.task.termination(v.state, **self._state_kw)
         for reason, mask in out.failures.items():
             reasons[mask] = reason
         rewards = raw if out.penalty is None else raw - out.penalty
@@ -341,7 +351,7 @@ class TaskBatch:
         v = self.vehicles
         if outcome is None:
             n = v.num
-            terms = self.task.reward(v.state, np.zeros((n, 3)), self.setpoints)[1]
+            terms = self.task.reward(v.state, np.zeros((n, 3)), self.setpoints, **self._state_kw)[1]
             return {"command": v.command.copy(), "time": v.time.copy(), "termination": no_reasons(n),
                     **terms, **v.start_info(slice(None))}
         info = {"command": v.command.copy(), "time": v.time.copy(), "termination": outcome.reasons,
