@@ -210,7 +210,7 @@ def tracks_for(model: Any, tests: list, horizon: int, every: int = 24) -> dict[s
             tt = (hp.starts[b] + np.arange(horizon)) * dt
             runs["depth"].append((tt, hp.pose[b, :, 2], None))
             runs["heading"].append((tt, np.degrees(hp.pose[b, :, 5]), None))
-            r = sc.unscale_velocities(hp.mean[b])[:, 5]
+            r = sc.unscale_outputs(hp.mean[b])[:, 5]
             sd = np.sqrt(sc.unscale_variance(hp.var[b]))[:, 5] if hp.has_variance else None
             runs["r"].append((tt, np.degrees(r), None if sd is None else np.degrees(sd)))
         out[ds.name] = {"t": ds.t, "depth_true": ds.states[:, 8], "heading_true": np.degrees(ds.states[:, 11]),
@@ -282,8 +282,8 @@ def main(argv: "list[str] | None" = None) -> int:
         runs = []
         for ds in tests:
             ph = physics_ahead(params, ds, H)
-            runs.append({"vel": scaler.scale_velocities(ph["states"][..., :6]),
-                         "vel_true": scaler.scale_velocities(ph["truth"][..., :6]),
+            runs.append({"vel": scaler.scale_outputs(ph["states"][..., :6]),
+                         "vel_true": scaler.scale_outputs(ph["truth"][..., :6]),
                          "pose": ph["states"][..., 6:], "pose_true": ph["truth"][..., 6:]})
         evaluate(label, runs, {"learned": False})
 
@@ -295,8 +295,8 @@ def main(argv: "list[str] | None" = None) -> int:
         for ds in tests:
             hp = predict_ahead(model, ds, H)
             raw = predict_ahead(model, ds, H, calibrated=False) if hp.calibrated else hp
-            mean = scaler.scale_velocities(model.scaler.unscale_velocities(hp.mean))
-            truth = scaler.scale_velocities(model.scaler.unscale_velocities(hp.truth))
+            mean = scaler.scale_outputs(model.scaler.unscale_outputs(hp.mean))
+            truth = scaler.scale_outputs(model.scaler.unscale_outputs(hp.truth))
             r = {"vel": mean, "vel_true": truth, "pose": hp.pose, "pose_true": hp.pose_truth}
             if hp.has_variance:
                 ratio = (scaler.a[:6] / model.scaler.a[:6]) ** 2

@@ -43,7 +43,7 @@ def one_step_calibration(model, data, holdout: float = 0.25) -> dict:
     """One-step z^2 and coverage on the validation half and on a temporal hold-out inside the
     training half (see the module docstring); the validation commands' range."""
     from surrogates.mogp import MOGP
-    from surrogates.narx import N_OUT, regressors
+    from surrogates.narx import regressors
 
     X, Y = regressors(data, model.narx, model.scaler)
     half = model.data.N  # the NARX rows of the validation half follow the training rows
@@ -60,7 +60,8 @@ def one_step_calibration(model, data, holdout: float = 0.25) -> dict:
     inner.scaler, inner.hyper = model.scaler, model.hyper
     inner._set_data(Xt[:k], Yt[:k])
     inner._precompute()
-    cmd = X[half:, N_OUT * model.narx.output_lags:][:, :3]  # the newest command of each regressor
+    narx = model.narx
+    cmd = X[half:, narx.n_outputs * narx.output_lags:][:, :narx.n_inputs]  # the newest command of each regressor
     return {"validation": scores(model, X[half:], Y[half:]),
             "training_holdout": {"conditioned_rows": k, **scores(inner, Xt[k:], Yt[k:])},
             "validation_commands_outside_training_range": (np.abs(cmd) > 1.0).mean(0).tolist()}

@@ -31,11 +31,13 @@ BENCHMARKS = {
     "surrogate": "bench_surrogate.py",
     "horizon": "bench_horizon.py",
     "planning": "bench_planning.py",
+    "path_following": "bench_path_following.py",
+    "import": "bench_import.py",
 }
 
 
 #: benchmarks that run on the base install (the others import torch)
-WITHOUT_TORCH = frozenset({"env"})
+WITHOUT_TORCH = frozenset({"env", "path_following"})
 
 
 def benchmarks_dir() -> Path:

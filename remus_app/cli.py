@@ -57,6 +57,7 @@ from remus_env import __version__
 from . import argtypes
 from .argtypes import RemusArgumentParser
 from .collect_cli import add_collect_parser
+from .io_cli import add_io_parsers
 from .requires import UsageError, check_out_dir, reported, require_torch
 
 
@@ -102,6 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"remus100-gym {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     add_collect_parser(sub)
+    add_io_parsers(sub)
     add_train_parser(sub)
     add_evaluate_parser(sub)
     add_reproduce_parser(sub)
@@ -412,7 +414,7 @@ def run_train(args: argparse.Namespace) -> int:
     from remus_env.dataset import split_dataset
     from surrogates import registry
     from surrogates.horizon import calibrate, split_for_calibration
-    from surrogates.narx import VELOCITY_NAMES, NARXConfig, check_dataset, common_sample_time
+    from surrogates.narx import NARXConfig, check_training
 
     kind = registry.get(args.model)
     narx_args = narx_options(kind, args)
@@ -424,10 +426,8 @@ def run_train(args: argparse.Namespace) -> int:
         train = list(datasets) if args.split == 1.0 else [split_dataset(d, args.split)[0] for d in datasets]
         narx = NARXConfig(**narx_args)
         model = registry.make(kind.name, narx, args.seed, settings)
-    with reported(who, ValueError):  # records of other sample times, without the attitude, too short, not finite
-        common_sample_time(train)
-        for d in train:
-            check_dataset(d, model.narx)
+    with reported(who, ValueError):  # records of other sample times or channels, without the attitude, too short
+        check_training(train, model.narx)  # sized for the records' numbers of outputs and inputs
     held: list[Any] = []
     if calibration is not None:
         horizon, fraction = calibration
@@ -477,8 +477,8 @@ def run_train(args: argparse.Namespace) -> int:
     print(f"{out}: {kind.name} trained on {sum(len(d) for d in train)} samples of {len(train)} record(s) "
           f"in {train_seconds:.1f} s, {score}")
     if cal is not None:
-        coverage = ", ".join(f"{n} {c:.0%}" for n, c in zip(VELOCITY_NAMES, cal.coverage_raw))
-        factors = ", ".join(f"{n} {s:.3g}" for n, s in zip(VELOCITY_NAMES, cal.table[-1]))
+        coverage = ", ".join(f"{n} {c:.0%}" for n, c in zip(cal.outputs, cal.coverage_raw))
+        factors = ", ".join(f"{n} {s:.3g}" for n, s in zip(cal.outputs, cal.table[-1]))
         print(f"{out}: naive calibration over {cal.horizon} steps on {cal.runs} run(s) of {len(cal.records)} held-out "
               f"record(s) ({sum(len(d) for d in held)} samples): raw 2-sigma coverage {coverage}; "
               f"calibrated std factor at step {cal.horizon}: {factors}")
@@ -508,8 +508,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
     (ds,) = _load_datasets([args.data], who)
     with reported(who, ValueError):  # a propagation the kind does not offer (the registry says which)
         kind.check_propagation(args.propagation)
-    with reported(who, ValueError):  # a record too short for the model's lags, or not finite
-        check_dataset(ds, model.narx)
+    with reported(who, ValueError):  # a record of other channels, too short for the model's lags, or not finite
+        check_dataset(ds, model.narx, model.scaler)
     out = check_out_dir(args.out, who)
     with reported(who, ValueError):  # what simulate and evaluate refuse about this record
         run = simulate(model, ds, args.propagation, particles=args.particles, seed=args.seed)
@@ -518,7 +518,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     doc = {"model": kind.name, "propagation": args.propagation, "dataset": ds.name, **result,
            "whole_record": {k: result_all[k] for k in ("metrics", "physical", "range")}}
     if kind.leave_one_out:
-        doc["press_loo"] = {"per_output": dict(zip(("u", "v", "w", "p", "q", "r"), map(float, model.press_loo()))),
+        doc["press_loo"] = {"per_output": dict(zip(model.scaler.outputs, map(float, model.press_loo()))),
                             "note": "leave-one-time-step-out on the training rows, normalised units"}
     write_json(out / "metrics.json", doc)
     title = f"{kind.name} on {ds.name}: free run, {args.propagation} propagation"

@@ -30,7 +30,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .narx import N_OUT, VELOCITY_NAMES
+from .narx import MAX_CHANNELS, VELOCITY_NAMES
 
 __all__ = ["COVERAGE", "MAX_HORIZON", "HorizonCalibration", "coverage", "nlpd", "tables_from_dict"]
 
@@ -45,10 +45,11 @@ class HorizonCalibration:
     """Per-step, per-output standard-deviation factors of one propagation.
 
     :param propagation: the propagation they were measured for
-    :param table: (H, 6) factors s_{h,d}, row h - 1 for step h
+    :param table: (H, D) factors s_{h,d}, row h - 1 for step h (D outputs; REMUS: 6)
     :param records: names of the held-out records they were measured on
-    :param coverage_raw: (6,) 2-sigma coverage of the raw std over steps 1..H on those records
+    :param coverage_raw: (D,) 2-sigma coverage of the raw std over steps 1..H on those records
     :param runs: number of H-step runs measured
+    :param outputs: the names of the D outputs (the model's)
     """
 
     propagation: str
@@ -56,13 +57,14 @@ class HorizonCalibration:
     records: tuple[str, ...] = ()
     coverage_raw: tuple[float, ...] = ()
     runs: int = 0
+    outputs: tuple[str, ...] = VELOCITY_NAMES
 
     @property
     def horizon(self) -> int:
         return int(self.table.shape[0])
 
     def factors(self, age: np.ndarray) -> np.ndarray:
-        """(B, 6) factors for runs ``age`` (B,) steps after their start (>= 1)."""
+        """(B, D) factors for runs ``age`` (B,) steps after their start (>= 1)."""
         age = np.maximum(np.asarray(age, dtype=np.int64), 1)
         H = self.horizon
         s = self.table[np.minimum(age, H) - 1]
@@ -72,7 +74,7 @@ class HorizonCalibration:
     def to_dict(self) -> dict[str, Any]:
         return {"propagation": self.propagation, "table": self.table.tolist(), "records": list(self.records),
                 "coverage_raw": list(self.coverage_raw), "runs": int(self.runs), "target": COVERAGE,
-                "outputs": list(VELOCITY_NAMES)}
+                "outputs": list(self.outputs)}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "HorizonCalibration":
@@ -85,9 +87,15 @@ class HorizonCalibration:
         try:
             table = np.asarray(d.get("table"), dtype=np.float64)
         except (TypeError, ValueError, OverflowError):
-            raise ValueError("calibration table must be an (H, 6) array of numbers") from None
-        if table.ndim != 2 or table.shape[1] != N_OUT or not 1 <= table.shape[0] <= MAX_HORIZON:
-            raise ValueError(f"calibration table must have shape (H, 6) with 1 <= H <= {MAX_HORIZON}, got {table.shape}")
+            raise ValueError("calibration table must be an (H, D) array of numbers") from None
+        outputs = d.get("outputs", list(VELOCITY_NAMES))
+        if not (isinstance(outputs, list) and all(isinstance(o, str) for o in outputs)
+                and 1 <= len(outputs) <= MAX_CHANNELS):
+            raise ValueError("calibration outputs must be a list of output names")
+        D = len(outputs)
+        if table.ndim != 2 or table.shape[1] != D or not 1 <= table.shape[0] <= MAX_HORIZON:
+            raise ValueError(f"calibration table must have shape (H, {D}) (one column per output {outputs}) with "
+                             f"1 <= H <= {MAX_HORIZON}, got {table.shape}")
         if not (np.isfinite(table).all() and (table > 0).all()):
             raise ValueError("calibration factors must be finite and > 0")
         records = d.get("records", [])
@@ -99,11 +107,16 @@ class HorizonCalibration:
             raise ValueError("calibration coverage_raw must be a list of numbers")
         if isinstance(runs, bool) or not isinstance(runs, int) or runs < 0:
             raise ValueError("calibration runs must be an integer >= 0")
-        return cls(str(prop), table, tuple(records), tuple(float(c) for c in cov), runs)
+        return cls(str(prop), table, tuple(records), tuple(float(c) for c in cov), runs, tuple(outputs))
 
 
-def tables_from_dict(d: Any, where: str) -> "dict[str, HorizonCalibration]":
-    """The ``{"naive": {...}, ...}`` calibrations of a model file (``ValueError`` naming ``where``)."""
+def tables_from_dict(d: Any, where: str, outputs: "tuple[str, ...] | None" = None) -> "dict[str, HorizonCalibration]":
+    """The ``{"naive": {...}, ...}`` calibrations of a model file (``ValueError`` naming ``where``).
+
+    :param d: the model file's ``calibration`` section
+    :param where: for the message
+    :param outputs: the model's output names, which every table's must be (None: not checked)
+    """
     if d is None:
         return {}
     if not isinstance(d, Mapping):
@@ -113,12 +126,15 @@ def tables_from_dict(d: Any, where: str) -> "dict[str, HorizonCalibration]":
         cal = HorizonCalibration.from_dict(value)
         if cal.propagation != key:
             raise ValueError(f"{where}: calibration {key!r} holds a table for {cal.propagation!r}")
+        if outputs is not None and cal.outputs != tuple(outputs):
+            raise ValueError(f"{where}: calibration {key!r} is for outputs {list(cal.outputs)}, the model's are "
+                             f"{list(outputs)}")
         out[key] = cal
     return out
 
 
 def coverage(err: np.ndarray, std: np.ndarray) -> np.ndarray:
-    """Share of |err| <= 2 std over the leading axes: (..., 6) -> (6,)."""
+    """Share of |err| <= 2 std over the leading axes: (..., D) -> (D,)."""
     e = np.abs(err).reshape(-1, err.shape[-1])
     s = std.reshape(-1, std.shape[-1])
     return (e <= 2.0 * s).mean(axis=0)

@@ -6,7 +6,7 @@ one it implements in its registry entry (:mod:`surrogates.registry`, field ``ste
 nothing probes a model's attributes to find out what it can do:
 
 - :class:`GaussianStepModel` (``stepping="gaussian"``): a NARX regressor row in, a Gaussian
-  predictive distribution of the six next velocities (or their increments) out: the MOGP, the
+  predictive distribution of the D next outputs (or their increments) out: the MOGP, the
   independent GPs, PITC and FITC. ``mean_jacobian`` (Taylor propagation) exists only where the
   registry entry says ``taylor=True``.
 - :class:`DeterministicStepModel` (``stepping="deterministic"``): a NARX regressor row in, the
@@ -24,6 +24,10 @@ sample time of their training records, train with ``fit`` and save to a model di
 
 Units: every array in and out of these methods is in the model's scaled units
 (:class:`surrogates.narx.Scaler`, each variable's training range mapped to [-1, 1]).
+
+Sizes: D outputs and n_in inputs, the model's ``narx.n_outputs`` and ``narx.n_inputs`` (set by
+``fit`` from the training records; REMUS: 6 velocities, 3 commands); the channel names are its
+``scaler.outputs`` / ``scaler.inputs``. Callers read the sizes there, never by probing a model.
 """
 
 from __future__ import annotations
@@ -98,20 +102,20 @@ class GaussianStepModel(Surrogate, Protocol):
     calibration: "dict[str, HorizonCalibration]"
 
     def predict(self, X: "np.ndarray | torch.Tensor", full_cov: bool = True) -> dict[str, torch.Tensor]:
-        """``{"mean": (B, 6), "cov_f": (B, 6, 6) latent, "cov_y": (B, 6, 6) with noise, ...}``."""
+        """``{"mean": (B, D), "cov_f": (B, D, D) latent, "cov_y": (B, D, D) with noise, ...}``."""
         ...
 
     def predict_mean(self, X: "np.ndarray | torch.Tensor") -> torch.Tensor:
-        """(B, 6) predictive mean only."""
+        """(B, D) predictive mean only."""
         ...
 
     def mean_jacobian(self, X: "np.ndarray | torch.Tensor") -> torch.Tensor:
-        """(B, 6, p) d mean / d regressors (only where the registry entry has ``taylor=True``)."""
+        """(B, D, p) d mean / d regressors (only where the registry entry has ``taylor=True``)."""
         ...
 
     @property
     def noise_variance(self) -> np.ndarray:
-        """(6,) observation-noise variances (scaled units)."""
+        """(D,) observation-noise variances (scaled units)."""
         ...
 
     def nll(self) -> float:
@@ -132,7 +136,7 @@ class DeterministicStepModel(Surrogate, Protocol):
     """A NARX model without variance (RNN1)."""
 
     def one_step(self, X: np.ndarray) -> np.ndarray:
-        """(B, 6) next velocities (absolute, also for increment targets) at regressors (B, p)."""
+        """(B, D) next outputs (absolute, also for increment targets) at regressors (B, p)."""
         ...
 
 
@@ -144,11 +148,11 @@ class RecurrentStepModel(Surrogate, Protocol):
     def init_window(self) -> int: ...
 
     def initial_hidden(self, velocities: np.ndarray) -> np.ndarray:
-        """Hidden states (B, H) from true velocity windows (B, L, 6), oldest row first."""
+        """Hidden states (B, H) from true output windows (B, L, D), oldest row first."""
         ...
 
     def step_hidden(self, hidden: np.ndarray, command: np.ndarray,
                     previous: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """One step: (velocities (B, 6), new hidden (B, H)) from the hidden state (B, H), the
-        command acting on the predicted sample (B, 3) and the previous velocities (B, 6)."""
+        """One step: (outputs (B, D), new hidden (B, H)) from the hidden state (B, H), the
+        input acting on the predicted sample (B, n_in) and the previous outputs (B, D)."""
         ...

@@ -31,7 +31,6 @@ from .inference import IndependentStage, Inference, TrainingData, not_trained, p
 from .kernels import Hyper, assemble, assemble_symmetric, components, cross_blocks, pair_blocks, upper_pairs
 from .kernels import mean_jacobian as kernel_mean_jacobian
 from .linalg import LOG_2PI, robust_cholesky
-from .narx import N_OUT
 
 Tensor = torch.Tensor
 
@@ -46,15 +45,15 @@ def exact_nll(data: TrainingData, h: Hyper, coupled: bool, need_grad: bool = Fal
     :param need_grad: accumulate dNLL/dh in ``h``'s leaves
     """
     comps = components(h, coupled)
-    X, N = data.X, data.N
+    X, N, D = data.X, data.N, data.D
     if coupled:
         # only the D(D+1)/2 distinct blocks carry gradients; sum(W * K_y) counts the
         # off-diagonal ones twice (W and K_y are symmetric)
-        d, e = upper_pairs(N_OUT)
+        d, e = upper_pairs(D)
         Kb = pair_blocks(X, comps, d, e)
         noise = h.noise.repeat_interleave(N)
         with torch.no_grad():
-            Ky = assemble_symmetric(Kb.detach(), d, e, N_OUT)
+            Ky = assemble_symmetric(Kb.detach(), d, e, D)
             Ky.diagonal().add_(noise.detach())
             L, _ = robust_cholesky(Ky)
             del Ky
@@ -63,7 +62,7 @@ def exact_nll(data: TrainingData, h: Hyper, coupled: bool, need_grad: bool = Fal
             if need_grad:
                 W = torch.cholesky_inverse(L)
                 W.sub_(torch.outer(alpha, alpha))
-                Wd = W.reshape(N_OUT, N, N_OUT, N)
+                Wd = W.reshape(D, N, D, N)
                 weight = torch.where(d == e, 1.0, 2.0)[:, None, None]
                 Wb = torch.stack([Wd[int(i), :, int(j), :] for i, j in zip(d, e)]) * weight
                 Wdiag = W.diagonal().clone()
@@ -77,7 +76,7 @@ def exact_nll(data: TrainingData, h: Hyper, coupled: bool, need_grad: bool = Fal
     total = 0.0
     Ws = []
     with torch.no_grad():
-        for k in range(N_OUT):
+        for k in range(D):
             L, _ = robust_cholesky(Kd[k].detach().clone(), name=f"K_y[{k}]")
             alpha = torch.cholesky_solve(Yd[k][:, None], L)[:, 0]
             total += float(0.5 * Yd[k] @ alpha + torch.log(L.diagonal()).sum() + 0.5 * N * LOG_2PI)
@@ -146,9 +145,9 @@ class ExactInference(Inference):
                 alpha = torch.cholesky_solve(self.data.y[:, None], L)[:, 0]
             else:
                 Kd = cross_blocks(X, X, comps, diagonal_only=True) + h.noise[:, None, None] * torch.eye(N)
-                Ls = [robust_cholesky(Kd[d], name=f"K_y[{d}]")[0] for d in range(N_OUT)]
+                Ls = [robust_cholesky(Kd[d], name=f"K_y[{d}]")[0] for d in range(self.data.D)]
                 L = torch.stack(Ls)
-                alpha = torch.cat([torch.cholesky_solve(Y[:, d:d + 1], Ls[d])[:, 0] for d in range(N_OUT)])
+                alpha = torch.cat([torch.cholesky_solve(Y[:, d:d + 1], Ls[d])[:, 0] for d in range(self.data.D)])
         self.factors = ExactFactors(comps, kss, L, alpha)
         self.engine = None
 
@@ -176,7 +175,7 @@ class ExactInference(Inference):
         engine = self.prediction_engine()
         if engine is not None:
             return engine.predict_mean(Xs[0])
-        alpha = self._ready().alpha.reshape(N_OUT, self.data.N)
+        alpha = self._ready().alpha.reshape(self.data.D, self.data.N)
         if self.coupled:
             return torch.einsum("debi,ei->bd", self._kstar(Xs), alpha)
         return torch.einsum("dbi,di->bd", self._kstar(Xs), alpha)
@@ -208,15 +207,16 @@ class ExactInference(Inference):
 
     def mean_jacobian(self, Xs: Tensor) -> Tensor:
         """Analytic d mu_d / dx = - sum_e sum_i alpha_ei k_de(x, x_i) C_de^-1 (x - x_i) (section 7.1),
-        scattered into the full regressor (B, D, 6 ny + 3 nu)."""
+        scattered into the full regressor (B, D, n_out ny + n_in nu)."""
         engine = self.prediction_engine()
         if engine is not None:
             return engine.mean_jacobian(Xs[0])  # "all" layout: the regressor is the input
         f, X, N, cols = self._ready(), self.data.X, self.data.N, self.data.cols
         xs = Xs.permute(1, 0, 2)  # (B, D, p)
-        Jd = kernel_mean_jacobian(xs, X, f.alpha.reshape(N_OUT, N), f.comps, self.coupled)
-        J = torch.zeros(xs.shape[0], N_OUT, self.data.X_full.shape[1], dtype=torch.float64)
-        for d in range(N_OUT):
+        D = self.data.D
+        Jd = kernel_mean_jacobian(xs, X, f.alpha.reshape(D, N), f.comps, self.coupled)
+        J = torch.zeros(xs.shape[0], D, self.data.X_full.shape[1], dtype=torch.float64)
+        for d in range(D):
             J[:, d, cols[d]] = Jd[:, d]
         return J
 
@@ -224,7 +224,7 @@ class ExactInference(Inference):
     def loo(self) -> dict[str, Tensor]:
         """Closed-form leave-one-time-step-out residuals (N, D) and covariances (N, D, D)
         (``docs/mogp-math.md`` section 7.2, block version)."""
-        L, D, N, Y = self._ready().L, N_OUT, self.data.N, self.data.Y
+        L, D, N, Y = self._ready().L, self.data.D, self.data.N, self.data.Y
         if self.coupled:
             P = torch.cholesky_inverse(L)
             Py = (P @ self.data.y).reshape(D, N).T  # (N, D)

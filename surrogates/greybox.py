@@ -17,6 +17,10 @@ The model of the next velocities (scaled units, :mod:`surrogates.narx`) is::
   reverts to its zero prior mean: the prediction degrades to the nominal physics, not to a
   constant, and its variance grows to the GP's prior variance there.
 
+The grey-box is REMUS-only: ``fit`` refuses records whose outputs are not the six body velocities
+and whose inputs are not the three commands, naming the channels it needs
+(:func:`surrogates.narx.require_remus_record`).
+
 Training has two steps (``identify=True``, the default):
 
 1. **Identification of the nominal coefficients.** Every hydrodynamic and fin coefficient of
@@ -61,7 +65,7 @@ from remus_env.state import PHI, PSI, THETA
 
 from .calibration import HorizonCalibration, tables_from_dict
 from .mogp import MOGP, MOGPConfig
-from .narx import N_OUT, NARXConfig, Scaler, common_sample_time, training_data
+from .narx import N_OUT, NARXConfig, Scaler, common_sample_time, require_remus_record, training_data
 from .persistence import ModelFileError, save_model_files
 
 __all__ = ["ADDED_MASS_COEFFICIENTS", "GreyBox", "GreyBoxConfig", "NominalStep", "perturbed_params",
@@ -337,6 +341,8 @@ class GreyBox:
         """
         t0 = time.perf_counter()
         datasets = list(datasets)
+        for d in datasets:  # the nominal step is the REMUS physics
+            require_remus_record(d, "the grey-box model")
         X, Y, scaler = training_data(datasets, self.narx)
         dt = common_sample_time(datasets)
         if dt is None:

@@ -26,7 +26,7 @@ from remus_env.dataset import Dataset, split_dataset
 from remus_env.state import POSE
 
 from .calibration import COVERAGE, MAX_HORIZON, HorizonCalibration, coverage
-from .narx import N_OUT, check_dataset, check_sample_time, record_sample_time
+from .narx import check_dataset, check_sample_time, record_sample_time
 from .propagation import Propagator, known_pose
 
 __all__ = ["HorizonPrediction", "calibrate", "predict_ahead", "split_for_calibration"]
@@ -37,11 +37,11 @@ class HorizonPrediction:
     """B runs of H steps (velocities in the model's scaled units, poses physical).
 
     :param starts: (B,) first predicted sample k1 of each run
-    :param mean: (B, H, 6) predicted velocities
-    :param cov: (B, H, 6, 6) reported predictive covariances (zeros for models without variance)
-    :param truth: (B, H, 6) recorded velocities
-    :param pose: (B, H, 6) predicted [x y z phi theta psi]
-    :param pose_truth: (B, H, 6) recorded poses
+    :param mean: (B, H, D) predicted outputs (REMUS: the six velocities)
+    :param cov: (B, H, D, D) reported predictive covariances (zeros for models without variance)
+    :param truth: (B, H, D) recorded outputs
+    :param pose: (B, H, 6) predicted [x y z phi theta psi] (NaN for a model of other outputs)
+    :param pose_truth: (B, H, 6) recorded poses (NaN likewise)
     :param diverged: (B,) runs whose prediction diverged (their values after it are frozen)
     :param has_variance: the model has a predictive variance
     :param calibrated: the covariances are calibrated ones
@@ -59,7 +59,7 @@ class HorizonPrediction:
 
     @property
     def var(self) -> np.ndarray:
-        """(B, H, 6) predictive variances."""
+        """(B, H, D) predictive variances."""
         return np.clip(np.diagonal(self.cov, axis1=2, axis2=3), 0.0, None)
 
 
@@ -84,7 +84,7 @@ def predict_ahead(model: object, dataset: Dataset, horizon: int, propagation: st
     horizon, stride = int(horizon), int(stride)
     if horizon < 1 or stride < 1:
         raise ValueError(f"horizon and stride must be >= 1, got {horizon} and {stride}")
-    check_dataset(dataset, narx)
+    check_dataset(dataset, narx, model.scaler)  # type: ignore[attr-defined]
     check_sample_time(model.sample_time, record_sample_time(dataset),  # type: ignore[attr-defined]
                       f"model {model.kind}", f"the sample time of record {dataset.name!r}")  # type: ignore[attr-defined]
     n, L = len(dataset), narx.max_lag
@@ -104,16 +104,19 @@ def predict_ahead(model: object, dataset: Dataset, horizon: int, propagation: st
     gen = torch.Generator().manual_seed(int(seed))
     prop = Propagator(model, B, propagation, particles, gen, dt=record_sample_time(dataset), calibrated=calibrated)
     scaler = model.scaler  # type: ignore[attr-defined]
-    truth_all = scaler.scale_velocities(dataset.velocities)
-    cmds = scaler.scale_commands(dataset.commands)
+    truth_all = scaler.scale_outputs(dataset.outputs)
+    cmds = scaler.scale_inputs(dataset.inputs)
+    D, n_in = narx.n_outputs, narx.n_inputs
     first = narx.command_offsets()[0] if not prop.recurrent else 1
     vel = np.stack([truth_all[ks - j] for j in range(1, ny + 1)], axis=1)
-    old = np.stack([cmds[ks - first - j] for j in range(1, nu)], axis=1) if nu > 1 else np.zeros((B, 0, 3))
-    start_pose, unknown = known_pose(dataset.states[ks - 1][:, POSE])
-    prop.start(vel, old.reshape(B, nu - 1, 3), pose=start_pose)
-    mean = np.zeros((B, horizon, N_OUT))
-    cov = np.zeros((B, horizon, N_OUT, N_OUT))
-    pose = np.zeros((B, horizon, 6))
+    old = np.stack([cmds[ks - first - j] for j in range(1, nu)], axis=1) if nu > 1 else np.zeros((B, 0, n_in))
+    start_pose, unknown = None, np.ones(6, dtype=bool)
+    if prop.kinematics:
+        start_pose, unknown = known_pose(dataset.states[ks - 1][:, POSE])
+    prop.start(vel, old.reshape(B, nu - 1, n_in), pose=start_pose)
+    mean = np.zeros((B, horizon, D))
+    cov = np.zeros((B, horizon, D, D))
+    pose = np.full((B, horizon, 6), np.nan)
     diverged = np.zeros(B, dtype=bool)
     for h in range(horizon):
         step = prop.step(cmds[ks + h - first])
@@ -121,12 +124,13 @@ def predict_ahead(model: object, dataset: Dataset, horizon: int, propagation: st
         mean[:, h] = np.where(ok[:, None], step.mean, mean[:, h - 1] if h else step.mean)
         if step.cov is not None:
             cov[:, h] = np.where(ok[:, None, None], step.cov, cov[:, h - 1] if h else step.cov)
-        assert step.pose is not None
-        pose[:, h] = np.where(ok[:, None], step.pose, pose[:, h - 1] if h else step.pose)
+        if step.pose is not None:
+            pose[:, h] = np.where(ok[:, None], step.pose, pose[:, h - 1] if h else step.pose)
         diverged |= step.diverged
     idx = ks[:, None] + np.arange(horizon)[None, :]
     pose[..., unknown] = np.nan  # columns the record does not know
-    return HorizonPrediction(ks, mean, cov, truth_all[idx], pose, dataset.states[idx][..., POSE], diverged,
+    pose_truth = dataset.states[idx][..., POSE] if prop.kinematics else np.full((B, horizon, 6), np.nan)
+    return HorizonPrediction(ks, mean, cov, truth_all[idx], pose, pose_truth, diverged,
                              prop.variance, prop.calibration is not None)
 
 
@@ -195,4 +199,5 @@ def calibrate(model: Any, records: Sequence[Dataset], horizon: int = 24, propaga
     err = np.concatenate([r[0] for r in raw])
     std = np.concatenate([r[1] for r in raw])
     cov_raw = coverage(err, std)
-    return HorizonCalibration(propagation, table, tuple(used), tuple(float(c) for c in cov_raw), int(len(z)))
+    return HorizonCalibration(propagation, table, tuple(used), tuple(float(c) for c in cov_raw), int(len(z)),
+                              tuple(model.scaler.outputs))

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from .kernels import Hyper, components, prior_cov
-from .narx import N_OUT, NARXConfig
+from .narx import NARXConfig
 
 Tensor = torch.Tensor
 
@@ -39,7 +39,7 @@ Tensor = torch.Tensor
 class TrainingData:
     """The training set of a MOGP, in the kernel's layout (float64).
 
-    :param X_full: the regressors as given (N, 6 ny + 3 nu)
+    :param X_full: the regressors as given (N, n_out ny + n_in nu)
     :param X: per-output inputs (D, N, p): output d sees ``X_full[:, cols[d]]``
     :param Y: targets (N, D)
     :param y: targets stacked output-major (D N,): y = [Y_:1; ...; Y_:D]
@@ -56,14 +56,15 @@ class TrainingData:
 
     @classmethod
     def from_arrays(cls, narx: NARXConfig, X: np.ndarray, Y: np.ndarray) -> "TrainingData":
-        """Checked and laid out: ``X`` (N, 6 ny + 3 nu) regressors and ``Y`` (N, 6) targets, scaled.
+        """Checked and laid out: ``X`` (N, n_out ny + n_in nu) regressors and ``Y`` (N, n_out) targets, scaled.
 
         :raises ValueError: wrong shapes, NaN or inf
         """
         if X.ndim != 2 or X.shape[1] != narx.n_regressors:
             raise ValueError(f"regressors must have {narx.n_regressors} columns, got shape {X.shape}")
-        if Y.shape != (X.shape[0], N_OUT):
-            raise ValueError(f"targets must have shape ({X.shape[0]}, {N_OUT}), got {Y.shape}")
+        D = narx.n_outputs
+        if Y.shape != (X.shape[0], D):
+            raise ValueError(f"targets must have shape ({X.shape[0]}, {D}), got {Y.shape}")
         if not (np.isfinite(X).all() and np.isfinite(Y).all()):
             raise ValueError("NaN or inf in the training regressors or targets")
         cols = torch.as_tensor(narx.columns())
@@ -71,6 +72,11 @@ class TrainingData:
         Yt = torch.as_tensor(Y, dtype=torch.float64)
         return cls(X_full=X_full, X=X_full[:, cols].permute(1, 0, 2).contiguous(), Y=Yt, y=Yt.T.reshape(-1),
                    cols=cols, shared=narx.layout == "all")
+
+    @property
+    def D(self) -> int:
+        """Outputs."""
+        return int(self.Y.shape[1])
 
     @property
     def N(self) -> int:
@@ -83,7 +89,7 @@ class TrainingData:
         return int(self.X.shape[2])
 
     def inputs(self, X: "np.ndarray | Tensor") -> Tensor:
-        """Full regressors (B, 6 ny + 3 nu) -> per-output inputs (D, B, p).
+        """Full regressors (B, n_out ny + n_in nu) -> per-output inputs (D, B, p).
 
         :raises ValueError: wrong shape
         """

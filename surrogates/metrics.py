@@ -9,7 +9,11 @@ Per output i over the evaluated samples t = 1..N, with e = y - mu:
 - ``coverage_2sigma`` = fraction with |e| <= 2 s (nominal 95.45 %);
 - ``fit_percent`` = 100 (1 - ||e|| / ||y - mean(y)||) (MATLAB ``compare``; NRMSE by the std).
 
-Averages over the six outputs are plain means of the per-output values (the paper's way).
+A free run of a record with gaps counts only its ``evaluated`` rows (each segment's own
+initialisation window left out).
+
+Averages over the outputs (REMUS: the six velocities; any model's D outputs, named by its
+scaler) are plain means of the per-output values (the paper's way).
 Everything is computed in normalised units (the training scaler's [-1, 1]) and in physical
 units. ``press_loo`` (true leave-one-out PRESS) is a property of a GP, not of a free run: see
 :meth:`surrogates.mogp.MOGP.press_loo`.
@@ -21,7 +25,6 @@ from typing import Any
 
 import numpy as np
 
-from .narx import VELOCITY_NAMES
 from .simulate import FreeRun
 
 METRICS = ("rmse", "mae", "sse", "nlpd", "coverage_2sigma", "fit_percent")
@@ -50,26 +53,31 @@ def evaluate(run: FreeRun, split: str = "all", train_fraction: float = 0.5) -> d
         ``"validation"`` (the second part) or ``"train"``
     :param train_fraction: where the validation part starts
     :returns: ``{"metrics": {...}, "per_output": {"u": {...}, ...}, "physical": {"metrics": ...,
-        "per_output": ...}, "range": ..., "diverged": bool, "diverged_step": ...}``
+        "per_output": ...}, "range": ..., "diverged": bool, "diverged_step": ...}``, ``per_output``
+        keyed by the model's output names (REMUS: u..r)
     """
     n = len(run.t)
     k = int(round(train_fraction * n))
     lo, hi = {"all": (run.start, n), "validation": (max(k, run.start), n), "train": (run.start, k)}[split]
     stop = hi if run.diverged_step is None else min(hi, run.diverged_step)
+    counted = max(0, stop - lo) if run.evaluated is None else int(run.evaluated[lo:max(lo, stop)].sum())
     result: dict[str, Any] = {"range": {"split": split, "start": lo, "stop": hi, "samples": hi - lo,
-                                        "evaluated": max(0, stop - lo)},
+                                        "evaluated": counted},
                               "diverged": bool(run.diverged), "diverged_step": run.diverged_step,
                               "propagation": run.propagation}
+    names = list(run.scaler.outputs)
     for units, (y, mu, var) in {"normalised": (run.truth, run.mean, run.var),
                                 "physical": (run.truth_phys, run.mean_phys, run.var_phys)}.items():
         if run.diverged and stop < hi:  # errors past the divergence are unbounded
             keys = METRICS if run.has_variance else ("rmse", "mae", "sse", "fit_percent")
-            per = {key: np.full(6, np.inf if key in ("rmse", "mae", "sse", "nlpd") else np.nan) for key in keys}
+            per = {key: np.full(len(names), np.inf if key in ("rmse", "mae", "sse", "nlpd") else np.nan) for key in keys}
         else:
-            sl = slice(lo, stop)
-            per = _per_output(y[sl], mu[sl], var[sl] if run.has_variance else None)
+            rows = np.arange(lo, max(lo, stop))
+            if run.evaluated is not None:  # a record with gaps: each segment's own window left out
+                rows = rows[run.evaluated[rows]]
+            per = _per_output(y[rows], mu[rows], var[rows] if run.has_variance else None)
         avg = {key: float(np.mean(v)) for key, v in per.items()}
-        per_out = {name: {key: float(v[i]) for key, v in per.items()} for i, name in enumerate(VELOCITY_NAMES)}
+        per_out = {name: {key: float(v[i]) for key, v in per.items()} for i, name in enumerate(names)}
         if units == "normalised":
             result["metrics"], result["per_output"] = avg, per_out
         else:

@@ -25,6 +25,7 @@ inference, the observation covariance S_y* = S_f* + diag(sigma_d^2) added by
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 import warnings
@@ -41,7 +42,7 @@ from .exact_gp import ExactInference
 from .inference import Inference, TrainingData, package
 from .kernels import Hyper
 from .linalg import LOG_2PI, CholeskyError, _one_blas_thread, robust_cholesky
-from .narx import N_OUT, VELOCITY_NAMES, VELOCITY_UNITS, NARXConfig, Scaler, common_sample_time, training_data
+from .narx import NARXConfig, Scaler, check_model_channels, common_sample_time, training_data
 from .persistence import ModelFileError, checked_tensor, read_training, save_model_files
 from .sparse_gp import FITCInference, PITCInference
 
@@ -144,13 +145,15 @@ def make_inference(config: MOGPConfig, data: TrainingData) -> Inference:
 
 
 class MOGP:
-    """Convolved multi-output GP of the six body velocities (see the module docstring).
+    """Convolved multi-output GP of the NARX outputs (REMUS: the six body velocities; see the
+    module docstring). Its outputs and inputs are those of its training records: ``fit`` sizes
+    the NARX configuration from them (:meth:`surrogates.narx.NARXConfig.sized_for`).
 
     Typical use::
 
         model = MOGP(MOGPConfig()).fit([train_dataset])
-        pred = model.predict(X)          # X: (B, 27) scaled regressors
-        pred["mean"], pred["cov_y"]      # (B, 6), (B, 6, 6)
+        pred = model.predict(X)          # X: (B, 27) scaled regressors (REMUS, 3 + 3 lags)
+        pred["mean"], pred["cov_y"]      # (B, 6), (B, 6, 6): (B, D), (B, D, D) for D outputs
 
     :param config: structure and training settings (default ``MOGPConfig()``)
     """
@@ -189,16 +192,22 @@ class MOGP:
 
     @property
     def noise_variance(self) -> np.ndarray:
-        """(6,) observation-noise variances sigma_d^2 (scaled units)."""
+        """(D,) observation-noise variances sigma_d^2 (scaled units)."""
         if self.hyper is None:
             raise RuntimeError("the model is not trained")
         return self.hyper.noise.detach().numpy().copy()
 
     # ------------------------------------------------------------------ data
     def _set_data(self, X: np.ndarray, Y: np.ndarray) -> None:
-        """Set the training set (scaled regressors X (N, p), targets Y (N, 6)) and a fresh inference on it."""
+        """Set the training set (scaled regressors X (N, p), targets Y (N, D)) and a fresh inference on it."""
         self.data = TrainingData.from_arrays(self.narx, X, Y)
         self.inference = make_inference(self.config, self.data)
+
+    def _resize(self, narx: NARXConfig) -> None:
+        """Take the NARX configuration sized for the training data (into ``config`` too, so it is saved)."""
+        if narx is not self.narx:
+            self.config = dataclasses.replace(self.config, narx=narx)
+            self.narx = narx
 
     def _data(self) -> TrainingData:
         if self.data is None:
@@ -220,7 +229,7 @@ class MOGP:
         """The blocks of the flat parameter vector for hyperparameters shaped like ``init``, with
         bounds: widths within x100 of their start, S in [-10, 10], noise in [noise_floor, 10]."""
         c = self.config
-        D, Q, p = N_OUT, c.Q, init.ell.shape[-1]
+        D, Q, p = self._data().D, c.Q, init.ell.shape[-1]
         w = p if c.ard else 1
         ell0 = np.log(init.ell.detach().numpy())
         specs = [ParamSpec("ell", (Q, D, w), True, ell0[..., :w] - math.log(100.0), ell0[..., :w] + math.log(100.0)),
@@ -315,16 +324,20 @@ class MOGP:
             callback: "Callable[[int, float], None] | None" = None) -> "MOGP":
         """Train on datasets (their NARX regressors) or on ``(X, Y)`` already scaled.
 
-        :param data: training datasets (e.g. first halves) or a tuple (X (N, p), Y (N, 6))
-        :param scaler: for ``(X, Y)`` input, the scaler that produced them (stored with the model)
+        :param data: training datasets (e.g. first halves) or a tuple (X (N, p), Y (N, D))
+        :param scaler: for ``(X, Y)`` input, the scaler that produced them (stored with the model;
+            its channel counts size the model, else the configuration's counts are kept)
         :param callback: called as ``callback(evaluation, nll)`` after every objective evaluation
         """
         t0 = time.perf_counter()
         if isinstance(data, tuple):
             X, Y = data
             self.scaler = scaler
+            if scaler is not None:
+                self._resize(self.narx.sized(scaler.n_outputs, scaler.n_inputs))
         else:
             data = list(data)
+            self._resize(self.narx.sized_for(data))
             X, Y, self.scaler = training_data(data, self.narx, scaler)
             self.trained_on = [d.name for d in data]
             self.sample_time = common_sample_time(data)  # training_data checked they agree
@@ -436,7 +449,7 @@ class MOGP:
 
     @torch.no_grad()
     def mean_jacobian(self, X: "np.ndarray | torch.Tensor") -> torch.Tensor:
-        """d mean / d (full regressor) (B, D, 6 ny + 3 nu), analytic (exact inference only)."""
+        """d mean / d (full regressor) (B, D, n_out ny + n_in nu), analytic (exact inference only)."""
         inference, _ = self._trained()
         return inference.mean_jacobian(self._data().inputs(X))
 
@@ -470,7 +483,7 @@ class MOGP:
         tensors.update(inference.tensors())
         meta = {"kind": self.name, "config": self.config.to_dict(),
                 "scaler": None if self.scaler is None else self.scaler.to_dict(),
-                "outputs": list(VELOCITY_NAMES), "units": list(VELOCITY_UNITS),
+                **({} if self.scaler is None else self.scaler.channels()),
                 "training": {"rows": data.N, "train_seconds": self.train_seconds,
                              "nll": self.nll(), "datasets": self.trained_on,
                              "sample_time": self.sample_time},
@@ -504,8 +517,9 @@ class MOGP:
             if meta.get("scaler") is None:
                 raise ValueError("model.json has no scaler: the model could not scale a record")
             model.scaler = Scaler.from_dict(meta["scaler"])
+            check_model_channels(config.narx, model.scaler)
             training = read_training(meta)
-            model.calibration = tables_from_dict(meta.get("calibration"), "calibration")
+            model.calibration = tables_from_dict(meta.get("calibration"), "calibration", model.scaler.outputs)
         except (TypeError, ValueError) as e:
             raise ModelFileError(f"{where}: {e}") from None
         try:
@@ -531,7 +545,7 @@ class MOGP:
         X, Y = checked_tensor(tensors, "X"), checked_tensor(tensors, "Y")
         assert X is not None and Y is not None
         self._set_data(X.to(torch.float64).numpy(), Y.to(torch.float64).numpy())
-        Q, D, p = c.Q, N_OUT, self._data().p
+        Q, D, p = c.Q, self._data().D, self._data().p
         inference = self._inference()
         ell = checked_tensor(tensors, "ell", (Q, D, p), positive=True)
         S = checked_tensor(tensors, "S", (Q, D))
@@ -547,7 +561,8 @@ class MOGP:
         assert ell is not None and S is not None and noise is not None
         # the kernel's amplitude of output d is sum_q S_qd^2: zero, or so small that it
         # underflows (|S| ~ 1e-300), leaves the output without a kernel term
-        silent = [VELOCITY_NAMES[d] for d in range(D) if not float((S[:, d].double() ** 2).sum()) > 0.0]
+        names = self.scaler.outputs if self.scaler is not None else tuple(f"output {d}" for d in range(D))
+        silent = [names[d] for d in range(D) if not float((S[:, d].double() ** 2).sum()) > 0.0]
         if silent:
             raise ValueError(f"tensor 'S': the sensitivities of outputs {silent} are all 0 or vanishing "
                              f"(their squares underflow): no signal")

@@ -1,5 +1,13 @@
 """Model directories: ``model.json`` (metadata) + ``tensors.pt`` (a flat dict of tensors).
 
+Channels: ``model.json`` records ``n_outputs``, ``n_inputs``, the channel names (``outputs``,
+``inputs``) and units (``units`` of the outputs, ``input_units``), copied from the model's scaler,
+which is what a model is rebuilt from (``scaler`` holds the names, units and ``n_outputs``). A
+file written before these keys existed has none of them, nor ``n_outputs`` in its scaler, nor
+``n_outputs``/``n_inputs`` in its NARX configuration: it loads as a REMUS model (six velocities,
+three commands). A model given a record of other channels refuses it, naming both
+(:func:`surrogates.narx.check_channels`).
+
 Nothing is pickled: tensors are saved as a plain ``dict[str, Tensor]`` and read back with
 ``torch.load(..., weights_only=True)``; everything else (kind, configuration, scaler,
 training record, package version, tensor shapes and a SHA-256 of the tensors) is JSON.
@@ -123,9 +131,12 @@ def _read_meta(path: Path, where: str) -> dict[str, Any]:
     for key, (allowed, described) in types.items():
         if key in meta and not isinstance(meta[key], allowed):
             raise ModelFileError(f"{where}: model.json {key!r} must be {described}, got {type(meta[key]).__name__}")
-    for key in ("outputs", "inputs", "units"):
+    for key in ("outputs", "inputs", "units", "input_units"):
         if key in meta and not (isinstance(meta[key], list) and all(isinstance(v, str) for v in meta[key])):
             raise ModelFileError(f"{where}: model.json {key!r} must be a list of names")
+    for key in ("n_outputs", "n_inputs"):
+        if key in meta and not (type(meta[key]) is int and meta[key] >= 1):
+            raise ModelFileError(f"{where}: model.json {key!r} must be a positive integer, got {str(meta[key])[:40]!r}")
     if not all(isinstance(v, dict) for v in meta["tensors"].values()):
         raise ModelFileError(f"{where}: model.json 'tensors' must map each tensor name to its shape and dtype")
     return meta

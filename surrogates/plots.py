@@ -14,7 +14,7 @@ from .narx import VELOCITY_NAMES, VELOCITY_UNITS
 from .simulate import FreeRun
 
 
-def _figure(rows: int = 6, cols: int = 1, size=(11, 12)):
+def _figure(rows: int = 6, cols: int = 1, size=(11, 12.0)):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -25,14 +25,22 @@ def _figure(rows: int = 6, cols: int = 1, size=(11, 12)):
 
 def plot_bands(t: np.ndarray, truth: np.ndarray, mean: np.ndarray, var: "np.ndarray | None",
                path: "str | os.PathLike[str]", title: str, marks: Sequence[tuple[float, str]] = (),
-               labels: Sequence[str] = ("model",)) -> Path:
-    """Six panels (u..r, physical units): data (thin), mean, +/-2 sigma band; RMSE in titles.
+               labels: Sequence[str] = ("model",), names: Sequence[str] = VELOCITY_NAMES,
+               units: Sequence[str] = VELOCITY_UNITS) -> Path:
+    """One panel per output (physical units; REMUS: the six velocities u..r): data (thin),
+    mean, +/-2 sigma band; RMSE in titles.
 
-    ``mean``/``var`` may carry a leading model axis (k, n, 6) to overlay several models.
+    ``mean``/``var`` may carry a leading model axis (k, n, D) to overlay several models.
+
+    :param names: the outputs' names (the panels' labels; the model's ``scaler.outputs``)
+    :param units: their units
     """
     means = mean[None] if mean.ndim == 2 else mean
     vars_ = None if var is None else (var[None] if var.ndim == 2 else var)
-    fig, axes = _figure()
+    D = truth.shape[1]
+    if len(names) != D or len(units) != D:
+        raise ValueError(f"plot_bands: {D} outputs but {len(names)} names and {len(units)} units")
+    fig, axes = _figure(D, 1, (11, 2.0 * max(D, 2)))
     for i, ax in enumerate(axes):
         ax.plot(t, truth[:, i], color="k", lw=0.8, label="simulator")
         titles = []
@@ -48,7 +56,7 @@ def plot_bands(t: np.ndarray, truth: np.ndarray, mean: np.ndarray, var: "np.ndar
             titles.append(f"{labels[m] if m < len(labels) else m} RMSE {rmse:.3g}")
         for x, _label in marks:
             ax.axvline(x, color="grey", ls="--", lw=0.8)
-        ax.set_ylabel(f"{VELOCITY_NAMES[i]} [{VELOCITY_UNITS[i]}]", fontsize=8)
+        ax.set_ylabel(f"{names[i]} [{units[i]}]", fontsize=8)
         ax.set_title(", ".join(titles), fontsize=8, loc="left")
         ax.tick_params(labelsize=7)
     axes[0].legend(loc="upper right", fontsize=7, ncol=3)
@@ -63,7 +71,8 @@ def plot_freerun(run: FreeRun, path: "str | os.PathLike[str]", title: str, train
     t = run.t
     marks = [(t[run.start], "init window"), (t[int(round(train_fraction * len(t)))], "end of training half")]
     return plot_bands(t, run.truth_phys, run.mean_phys, run.var_phys if run.has_variance else None, path,
-                      title, marks, labels=(f"free run ({run.propagation})",))
+                      title, marks, labels=(f"free run ({run.propagation})",), names=run.scaler.outputs,
+                      units=run.scaler.output_units)
 
 
 def plot_one_step(model: Any, dataset, path: "str | os.PathLike[str]", title: str, train_fraction: float = 0.5) -> Path:
@@ -76,10 +85,10 @@ def plot_one_step(model: Any, dataset, path: "str | os.PathLike[str]", title: st
     pred = model.predict(X, full_cov=False)
     mean = pred["mean"].numpy()
     if model.narx.target == "delta":
-        mean = mean + model.scaler.scale_velocities(dataset.velocities[L - 1:-1])
-    mean = model.scaler.unscale_velocities(mean)
+        mean = mean + model.scaler.scale_outputs(dataset.outputs[L - 1:-1])
+    mean = model.scaler.unscale_outputs(mean)
     var = model.scaler.unscale_variance(pred["var_y"].numpy())
     t = dataset.t[L:]
-    return plot_bands(t, dataset.velocities[L:], mean, var, path, title,
+    return plot_bands(t, dataset.outputs[L:], mean, var, path, title,
                       [(dataset.t[int(round(train_fraction * len(dataset)))], "end of training half")],
-                      labels=("one-step",))
+                      labels=("one-step",), names=model.scaler.outputs, units=model.scaler.output_units)

@@ -56,6 +56,9 @@ regressors [sin phi, sin theta] from it. Per propagation:
   uncertainty is neither propagated nor reported (``Step.pose_cov`` is None), and the attitude
   columns of the mean Jacobian are not used.
 
+A model whose outputs are not the six REMUS velocities (any other system) has no pose: the
+propagator carries none (``Step.pose`` is None) and ignores a ``pose`` given to ``start``.
+
 Sampled velocities do not fix the motion within an interval: linear interpolation over 0.5 s
 misses up to 0.02 rad of roll over 12 s of a zigzag (the roll rate oscillates within a few
 samples), and the attitude error feeds back through the restoring moments. A model with a
@@ -79,7 +82,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .narx import N_CMD, N_OUT, NARXConfig, attitude_regressors
+from .narx import VELOCITY_NAMES, NARXConfig, attitude_regressors
 from .registry import PROPAGATIONS, ModelKind, kind_of
 
 __all__ = ["PROPAGATIONS", "FEEDBACKS", "DIVERGENCE_BOUND", "Propagator", "Step", "diverged_rows", "known_pose"]
@@ -91,11 +94,12 @@ DIVERGENCE_BOUND = 1e3
 class Step:
     """One step of :meth:`Propagator.step` for B runs (scaled units).
 
-    :param mean: (B, 6) predicted (particle-mean) velocities
-    :param cov: (B, 6, 6) reported predictive covariance (with noise), or None when not computed
+    :param mean: (B, D) predicted (particle-mean) outputs (REMUS: the six velocities)
+    :param cov: (B, D, D) reported predictive covariance (with noise), or None when not computed
     :param diverged: (B,) bool, runs whose prediction left the bound at this step
     :param inputs: (B, p) the regressors used (naive/Taylor: at the mean window; MC: None)
-    :param pose: (B, 6) [x y z phi theta psi] at the predicted sample (physical; MC: particle mean)
+    :param pose: (B, 6) [x y z phi theta psi] at the predicted sample (physical; MC: particle mean;
+        None for a model without kinematics, i.e. not of the REMUS velocities)
     :param pose_cov: (B, 6, 6) the particles' pose covariance (MC only, else None)
     """
 
@@ -172,25 +176,29 @@ class Propagator:
         self.ny, self.nu = (model.init_window, 1) if self.recurrent else (narx.output_lags, narx.input_lags)
         self.delta = narx.target == "delta" and self.variance  # RNN1 adds its increments itself
         self.key = "cov_f" if feedback == "latent" else "cov_y"
+        #: outputs and inputs of the model (REMUS: 6 velocities, 3 commands)
+        self.D, self.n_in = narx.n_outputs, narx.n_inputs
         self.noise = np.diag(model.noise_variance) if self.variance and feedback == "latent" \
-            else np.zeros((N_OUT, N_OUT))
+            else np.zeros((self.D, self.D))
         self.hidden: "np.ndarray | None" = None
-        ns = self.ny * N_OUT
+        ns = self.ny * self.D
         self.mean_window = np.zeros((self.B, ns))  # [v_{k-1}, ..., v_{k-ny}] (means)
-        self.cmd_window = np.zeros((self.B, (self.nu - 1) * N_CMD))  # [c_{k-o-1}, ..., c_{k-o-nu+1}]
+        self.cmd_window = np.zeros((self.B, (self.nu - 1) * self.n_in))  # [c_{k-o-1}, ..., c_{k-o-nu+1}]
         if propagation == "mc":
             self.particle_windows = np.zeros((self.B, self.particles, ns))
         if propagation == "taylor":
             self.window_cov = np.zeros((self.B, ns, ns))
-        step = model.sample_time if dt is None else dt
-        if step is None or not (np.isfinite(step) and step > 0):
-            raise ValueError(f"{self.spec.name}: the model records no sample time; pass dt=<seconds> for the pose")
-        self.dt = float(step)
-        self.pose_step = float(pose_step)
         scaler = model.scaler
         if scaler is None:
             raise ValueError(f"{self.spec.name}: the model has no scaler: the pose needs physical velocities")
-        self._va, self._vb = scaler.a[:N_OUT], scaler.b[:N_OUT]
+        self._va, self._vb = scaler.a[:self.D], scaler.b[:self.D]
+        #: the outputs are the REMUS body velocities: the pose is integrated from them (else no pose)
+        self.kinematics = tuple(scaler.outputs) == VELOCITY_NAMES
+        step = model.sample_time if dt is None else dt
+        if self.kinematics and (step is None or not (np.isfinite(step) and step > 0)):
+            raise ValueError(f"{self.spec.name}: the model records no sample time; pass dt=<seconds> for the pose")
+        self.dt = float(step) if step is not None else float("nan")
+        self.pose_step = float(pose_step)
         self.attitude = narx.n_attitude > 0 and not self.recurrent
         self.physics = self.spec.physics
         self.pose = np.zeros((self.B, 6))  # [x y z phi theta psi], physical
@@ -214,8 +222,8 @@ class Propagator:
               pose: "np.ndarray | None" = None) -> None:
         """Set the lag windows of ``rows`` (default all) from known values (zero uncertainty).
 
-        :param velocities: (k, ny, 6) scaled, newest first: [v_{k-1}, ..., v_{k-ny}]
-        :param commands: (k, nu - 1, 3) scaled, newest first: [c_{k-o-1}, ..., c_{k-o-nu+1}]
+        :param velocities: (k, ny, D) scaled, newest first: [v_{k-1}, ..., v_{k-ny}]
+        :param commands: (k, nu - 1, n_in) scaled, newest first: [c_{k-o-1}, ..., c_{k-o-nu+1}]
         :param rows: which runs to (re)start
         :param pose: (k, 6) physical [x y z phi theta psi] at the newest velocity sample (default
             zeros: level, at the origin)
@@ -224,10 +232,10 @@ class Propagator:
         v = np.asarray(velocities, dtype=float)
         c = np.asarray(commands, dtype=float)
         k = self.mean_window[rows].shape[0]
-        if v.shape != (k, self.ny, N_OUT):
-            raise ValueError(f"velocity window must have shape ({k}, {self.ny}, {N_OUT}), got {v.shape}")
-        if c.shape != (k, self.nu - 1, N_CMD):
-            raise ValueError(f"command history must have shape ({k}, {self.nu - 1}, {N_CMD}), got {c.shape}")
+        if v.shape != (k, self.ny, self.D):
+            raise ValueError(f"velocity window must have shape ({k}, {self.ny}, {self.D}), got {v.shape}")
+        if c.shape != (k, self.nu - 1, self.n_in):
+            raise ValueError(f"command history must have shape ({k}, {self.nu - 1}, {self.n_in}), got {c.shape}")
         self.mean_window[rows] = v.reshape(k, -1)
         self.cmd_window[rows] = c.reshape(k, -1)
         eta = np.zeros((k, 6)) if pose is None else np.asarray(pose, dtype=float)
@@ -235,7 +243,8 @@ class Propagator:
             raise ValueError(f"pose must have shape ({k}, 6) [x y z phi theta psi], got {eta.shape}")
         if not np.isfinite(eta).all():
             raise ValueError("pose contains NaN or inf")
-        self.pose[rows] = eta
+        if self.kinematics:
+            self.pose[rows] = eta
         self.age[rows] = 0
         if self.propagation == "mc":
             self.particle_pose[rows] = eta[:, None, :]
@@ -253,16 +262,16 @@ class Propagator:
     def step(self, command: np.ndarray, need_cov: bool = True) -> Step:
         """Predict the next velocities of all runs from their windows and the newest command.
 
-        :param command: (B, 3) scaled command c_{k-o} (the one held up to the predicted sample)
+        :param command: (B, n_in) scaled input c_{k-o} (the one held up to the predicted sample)
         :param need_cov: naive only: False skips the covariance (it does not feed back)
         """
         c = np.asarray(command, dtype=float)
-        if c.shape != (self.B, N_CMD):
-            raise ValueError(f"command must have shape ({self.B}, {N_CMD}), got {c.shape}")
+        if c.shape != (self.B, self.n_in):
+            raise ValueError(f"command must have shape ({self.B}, {self.n_in}), got {c.shape}")
         cmd_part = np.concatenate([c, self.cmd_window], axis=1)  # [c_{k-o}, ..., c_{k-o-nu+1}]
         if self.attitude and self.propagation != "mc":
             cmd_part = np.concatenate([cmd_part, attitude_regressors(self.pose[:, 3], self.pose[:, 4])], axis=1)
-        previous = self.mean_window[:, :N_OUT].copy()
+        previous = self.mean_window[:, :self.D].copy()
         if self.recurrent:
             out = self._step_recurrent(c, need_cov)
         elif self.propagation == "mc":
@@ -271,10 +280,10 @@ class Propagator:
             out = self._step_taylor(cmd_part)
         else:
             out = self._step_naive(cmd_part, need_cov)
-        keep = N_CMD * (self.nu - 2) if self.nu > 1 else 0
+        keep = self.n_in * (self.nu - 2) if self.nu > 1 else 0
         if self.nu > 1:
             self.cmd_window = np.concatenate([c, self.cmd_window[:, :keep]], axis=1)
-        if self.propagation != "mc":  # MC integrated each particle's pose in _step_mc
+        if self.propagation != "mc" and self.kinematics:  # MC integrated each particle's pose in _step_mc
             self.pose = self._advance_pose(self.pose, previous, out.mean, out.inputs, out.diverged)
             out.pose = self.pose.copy()
         self.age += 1
@@ -316,20 +325,20 @@ class Propagator:
         if self.hidden is None:
             raise RuntimeError("Propagator.start() must set the windows before the first step")
         W = self.mean_window
-        mu, h = self.model.step_hidden(self.hidden, c, W[:, :N_OUT])
+        mu, h = self.model.step_hidden(self.hidden, c, W[:, :self.D])
         bad = diverged_rows(mu)
         self.mean_window = np.where(bad[:, None], W, self._shift(W, mu))
         self.hidden = np.where(bad[:, None], self.hidden, h)
-        return Step(mu, np.zeros((self.B, N_OUT, N_OUT)) if need_cov else None, bad, None)
+        return Step(mu, np.zeros((self.B, self.D, self.D)) if need_cov else None, bad, None)
 
     def _absolute_mean(self, x: np.ndarray, window: np.ndarray) -> np.ndarray:
         """Predicted mean velocities (B, 6) at regressors ``x`` (deltas added back)."""
         if not self.variance:
             return self.model.one_step(x)  # RNN1 adds the delta itself
-        return self.model.predict_mean(x).numpy() + (window[:, :N_OUT] if self.delta else 0.0)
+        return self.model.predict_mean(x).numpy() + (window[:, :self.D] if self.delta else 0.0)
 
     def _shift(self, window: np.ndarray, new: np.ndarray) -> np.ndarray:
-        return np.concatenate([new, window[..., :-N_OUT]], axis=-1)
+        return np.concatenate([new, window[..., :-self.D]], axis=-1)
 
     def _step_naive(self, cmd_part: np.ndarray, need_cov: bool) -> Step:
         W = self.mean_window
@@ -337,12 +346,12 @@ class Propagator:
         cov = None
         if self.variance and need_cov:
             pred = self.model.predict(x)
-            mu = pred["mean"].numpy() + (W[:, :N_OUT] if self.delta else 0.0)
+            mu = pred["mean"].numpy() + (W[:, :self.D] if self.delta else 0.0)
             cov = pred["cov_y"].numpy()
         else:
             mu = self._absolute_mean(x, W)
             if need_cov:  # a deterministic network: no predictive variance
-                cov = np.zeros((self.B, N_OUT, N_OUT))
+                cov = np.zeros((self.B, self.D, self.D))
         bad = diverged_rows(mu)
         self.mean_window = np.where(bad[:, None], W, self._shift(W, mu))
         return Step(mu, cov, bad, x)
@@ -356,21 +365,23 @@ class Propagator:
         x = np.concatenate(parts, axis=2)
         pred = self.model.predict(x.reshape(B * P, -1))
         Sig = pred[self.key]
-        Sig = 0.5 * (Sig + Sig.transpose(1, 2)) + 1e-12 * torch.eye(N_OUT, dtype=torch.float64)
+        Sig = 0.5 * (Sig + Sig.transpose(1, 2)) + 1e-12 * torch.eye(self.D, dtype=torch.float64)
         chol, info = torch.linalg.cholesky_ex(Sig)
         if bool((info != 0).any()):  # fall back to the diagonal where a covariance is singular
             diag = torch.diag_embed(Sig.diagonal(dim1=1, dim2=2).clamp_min(0).sqrt())
             chol = torch.where((info != 0)[:, None, None], diag, chol)
-        xi = torch.randn(B * P, N_OUT, 1, generator=self.generator, dtype=torch.float64)
-        v = (pred["mean"] + (chol @ xi)[:, :, 0]).numpy().reshape(B, P, N_OUT)
+        xi = torch.randn(B * P, self.D, 1, generator=self.generator, dtype=torch.float64)
+        v = (pred["mean"] + (chol @ xi)[:, :, 0]).numpy().reshape(B, P, self.D)
         if self.delta:
-            v = v + W[:, :, :N_OUT]
+            v = v + W[:, :, :self.D]
         mean = v.mean(axis=1)
         dev = v - mean[:, None, :]
         cov = np.einsum("bpi,bpj->bij", dev, dev) / (P - 1) + self.noise
         bad = diverged_rows(v)
-        self.particle_pose = self._advance_pose(self.particle_pose, W[:, :, :N_OUT], v, x, bad)
         self.particle_windows = np.where(bad[:, None, None], W, self._shift(W, v))
+        if not self.kinematics:
+            return Step(mean, cov, bad, None)
+        self.particle_pose = self._advance_pose(self.particle_pose, W[:, :, :self.D], v, x, bad)
         pose = self.particle_pose.mean(axis=1)
         dev_pose = self.particle_pose - pose[:, None, :]
         pose_cov = np.einsum("bpi,bpj->bij", dev_pose, dev_pose) / (P - 1)
@@ -379,23 +390,23 @@ class Propagator:
 
     def _step_taylor(self, cmd_part: np.ndarray) -> Step:
         ms, Ss = self.mean_window, self.window_cov
-        ns = self.ny * N_OUT
+        ns = self.ny * self.D
         x = np.concatenate([ms, cmd_part], axis=1)
         pred = self.model.predict(x)
         J = self.model.mean_jacobian(x).numpy()[:, :, :ns]  # (B, 6, ns)
         if self.delta:
-            J[:, :, :N_OUT] += np.eye(N_OUT)
-        mu = pred["mean"].numpy() + (ms[:, :N_OUT] if self.delta else 0.0)
+            J[:, :, :self.D] += np.eye(self.D)
+        mu = pred["mean"].numpy() + (ms[:, :self.D] if self.delta else 0.0)
         JT = J.transpose(0, 2, 1)
         S_v = pred[self.key].numpy() + J @ Ss @ JT
         C_sv = Ss @ JT  # cov(lags, v_k) (B, ns, 6)
         bad = diverged_rows(mu)
-        keep = (self.ny - 1) * N_OUT
+        keep = (self.ny - 1) * self.D
         S_new = np.empty_like(Ss)
-        S_new[:, :N_OUT, :N_OUT] = S_v
-        S_new[:, :N_OUT, N_OUT:] = C_sv[:, :keep].transpose(0, 2, 1)
-        S_new[:, N_OUT:, :N_OUT] = C_sv[:, :keep]
-        S_new[:, N_OUT:, N_OUT:] = Ss[:, :keep, :keep]
+        S_new[:, :self.D, :self.D] = S_v
+        S_new[:, :self.D, self.D:] = C_sv[:, :keep].transpose(0, 2, 1)
+        S_new[:, self.D:, :self.D] = C_sv[:, :keep]
+        S_new[:, self.D:, self.D:] = Ss[:, :keep, :keep]
         S_new = 0.5 * (S_new + S_new.transpose(0, 2, 1))
         self.mean_window = np.where(bad[:, None], ms, self._shift(ms, mu))
         self.window_cov = np.where(bad[:, None, None], Ss, S_new)

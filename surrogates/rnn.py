@@ -26,6 +26,11 @@ or huge) and ``simulate`` reports ``diverged``.
 - :class:`GRU` [ours]: ``torch.nn.GRU`` on [c, previous predicted velocity], 64 hidden units,
   linear head; Adam with truncated backpropagation through time on a multi-step free-run loss.
 
+Sizes: the input and output layers are the training records' numbers of outputs D and inputs
+n_in (``narx.n_outputs`` / ``narx.n_inputs``, set by ``fit``; REMUS: 6 velocities and 3 commands,
+the shapes above). A record with gaps (``meta["segments"]``) is trained on segment by segment,
+each as a record of its own (a segment too short for the lags and a validation block is skipped).
+
 Choices shared by the three [ours]:
 
 - Command indexing follows ``NARXConfig.command_lags``: step k sees c_{k-1} (``"previous"``,
@@ -46,6 +51,7 @@ Choices shared by the three [ours]:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from contextlib import contextmanager
@@ -60,16 +66,13 @@ from remus_env.dataset import Dataset
 from remus_env.state import PHI, THETA
 
 from .narx import (
-    COMMAND_NAMES,
-    N_CMD,
-    N_OUT,
-    VELOCITY_NAMES,
-    VELOCITY_UNITS,
     NARXConfig,
     Scaler,
     attitude_regressors,
     check_dataset,
+    check_model_channels,
     common_sample_time,
+    record_segments,
     regressors,
 )
 from .persistence import ModelFileError, read_training, save_model_files
@@ -375,20 +378,51 @@ class _Network:
         datasets = list(datasets)
         if not datasets:
             raise ValueError("no training data")
+        self._resize(self.narx.sized_for(datasets))
         L = self.init_window
         for d in datasets:
             check_dataset(d, self.narx)
         sample_time = common_sample_time(datasets)  # ValueError naming both records and times
-        splits = [_split_point(len(d), self.config.val_fraction, L, d.name) for d in datasets]
-        self.scaler = Scaler.fit(datasets)
+        self.scaler = Scaler.fit(datasets)  # ValueError naming two records of different channels
+        pieces = [piece for d in datasets for piece in self._pieces(d)]
+        splits = [_split_point(len(d), self.config.val_fraction, L, d.name) for d in pieces]
         out = []
-        for d, n_fit in zip(datasets, splits):
-            v = torch.as_tensor(self.scaler.scale_velocities(d.velocities), dtype=F64)
-            c = torch.as_tensor(self.scaler.scale_commands(d.commands), dtype=F64)
+        for d, n_fit in zip(pieces, splits):
+            v = torch.as_tensor(self.scaler.scale_outputs(d.outputs), dtype=F64)
+            c = torch.as_tensor(self.scaler.scale_inputs(d.inputs), dtype=F64)
             out.append(_Record(v, c, n_fit, d))
         self.trained_on = [d.name for d in datasets]
         self.sample_time = sample_time
         return out
+
+    def _pieces(self, ds: Dataset) -> list[Dataset]:
+        """A record's segments (``meta["segments"]``) long enough for the lags and a validation
+        block, each trained on as a record of its own (no window crosses a gap); the record
+        itself when it has no gaps.
+
+        :raises ValueError: a record with gaps none of whose segments is long enough
+        """
+        pieces = record_segments(ds)
+        if len(pieces) == 1:
+            return pieces
+        usable = []
+        for piece in pieces:
+            try:
+                _split_point(len(piece), self.config.val_fraction, self.init_window, ds.name)
+            except ValueError:
+                continue
+            usable.append(piece)
+        if not usable:
+            raise ValueError(f"dataset {ds.name!r}: none of its {len(pieces)} segments (longest "
+                             f"{max(len(p) for p in pieces)} samples) is long enough for {self.init_window} lags and "
+                             f"a validation block")
+        return usable
+
+    def _resize(self, narx: NARXConfig) -> None:
+        """Take the NARX configuration sized for the training data (into ``config`` too, so it is saved)."""
+        if narx is not self.narx:
+            self.config = dataclasses.replace(self.config, narx=narx)
+            self.narx = narx
 
     # ------------------------------------------------------------------ training
     def fit(self, datasets: Sequence[Dataset], callback: "Callback | None" = None) -> "_Network":
@@ -457,10 +491,10 @@ class _Network:
         c = np.asarray(commands_scaled, dtype=float)
         v0 = np.asarray(initial_velocities_scaled, dtype=float)
         L = self.init_window
-        if c.ndim != 2 or c.shape[1] != N_CMD:
-            raise ValueError(f"commands must have shape (n, {N_CMD}), got {c.shape}")
-        if v0.shape != (L, N_OUT):
-            raise ValueError(f"initial velocities must have shape ({L}, {N_OUT}), got {v0.shape}")
+        if c.ndim != 2 or c.shape[1] != self.narx.n_inputs:
+            raise ValueError(f"commands must have shape (n, {self.narx.n_inputs}), got {c.shape}")
+        if v0.shape != (L, self.narx.n_outputs):
+            raise ValueError(f"initial velocities must have shape ({L}, {self.narx.n_outputs}), got {v0.shape}")
         if c.shape[0] < L:
             raise ValueError(f"{c.shape[0]} command samples are fewer than the initialisation window {L}")
         with torch.no_grad(), one_thread():
@@ -482,7 +516,7 @@ class _Network:
         meta = {"kind": self.kind, "config": self.config.to_dict(), "protocol_key": f"model.{self.kind}",
                 "description": self.description,
                 "scaler": None if self.scaler is None else self.scaler.to_dict(),
-                "inputs": list(COMMAND_NAMES), "outputs": list(VELOCITY_NAMES), "units": list(VELOCITY_UNITS),
+                **({} if self.scaler is None else self.scaler.channels()),
                 "init_window": self.init_window, "training": training,
                 "predictive_variance": "none (deterministic network; naive free run only)"}
         return meta, self._tensors()
@@ -504,6 +538,10 @@ class _Network:
             model.scaler = Scaler.from_dict(meta["scaler"])
         except (KeyError, TypeError, ValueError) as e:
             raise ModelFileError(f"{where}: missing or bad scaler ({e})") from None
+        try:
+            check_model_channels(config.narx, model.scaler)
+        except ValueError as e:
+            raise ModelFileError(f"{where}: {e}") from None
         bad = sorted(k for k, v in tensors.items() if not v.is_floating_point() or not bool(torch.isfinite(v).all()))
         if bad:
             raise ModelFileError(f"{where}: weight tensors {bad} are not floating point or hold NaN or inf")
@@ -556,6 +594,10 @@ class _LMNetwork(_Network):
         super().__init__(config)
         self.layout = self._layout()
         self.theta: "torch.Tensor | None" = None
+
+    def _resize(self, narx: NARXConfig) -> None:
+        super()._resize(narx)
+        self.layout = self._layout()  # the parameter shapes follow the numbers of outputs and inputs
 
     @property
     def trained(self) -> bool:
@@ -618,7 +660,7 @@ class RNN1(_LMNetwork):
                    "Levenberg-Marquardt, series-parallel; free-run evaluation")
 
     def _layout(self) -> ParamLayout:
-        sizes = (self.narx.n_regressors, *self.config.hidden, N_OUT)
+        sizes = (self.narx.n_regressors, *self.config.hidden, self.narx.n_outputs)
         shapes = []
         for i in range(len(sizes) - 1):
             shapes += [(f"W{i}", (sizes[i + 1], sizes[i])), (f"b{i}", (sizes[i + 1],))]
@@ -642,7 +684,7 @@ class RNN1(_LMNetwork):
         with torch.no_grad():
             y = self.forward(self.theta, x)
         if self.narx.target == "delta":
-            y = y + x[:, :N_OUT]
+            y = y + x[:, :self.narx.n_outputs]
         return y.numpy().copy()
 
     def jacobian_fn(self, X: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
@@ -698,7 +740,7 @@ class RNN1(_LMNetwork):
         offsets = list(self.narx.command_offsets())
         delta = self.narx.target == "delta"
         params = self.layout.unflatten(theta)
-        out = torch.empty((c.shape[0], N_OUT), dtype=F64)
+        out = torch.empty((c.shape[0], self.narx.n_outputs), dtype=F64)
         out[:L] = v0
         window = [v0[L - j] for j in range(1, ny + 1)]  # [v_{k-1}, ..., v_{k-ny}]
         if self.narx.n_attitude and attitude is None:
@@ -738,15 +780,16 @@ class RNN2(_LMNetwork):
                    "linear output (6), h at step L-1 = sigmoid(A v_{L-1} + a); Levenberg-Marquardt through time")
 
     def _layout(self) -> ParamLayout:
-        H = self.config.hidden
-        return ParamLayout((("Wx", (H, N_CMD)), ("Wh", (H, H)), ("b", (H,)), ("Wo", (N_OUT, H)), ("bo", (N_OUT,)),
-                            ("A", (H, N_OUT)), ("a", (H,))))
+        H, n_out, n_in = self.config.hidden, self.narx.n_outputs, self.narx.n_inputs
+        return ParamLayout((("Wx", (H, n_in)), ("Wh", (H, H)), ("b", (H,)), ("Wo", (n_out, H)), ("bo", (n_out,)),
+                            ("A", (H, n_out)), ("a", (H,))))
 
     def init_params(self, gen: torch.Generator) -> torch.Tensor:
         """Initial theta: U(+-1/sqrt(fan_in)) with fan_in = 3 + H for the hidden layer, H for
         the output, 6 for the initial-state map [ours]."""
         H = self.config.hidden
-        bounds = {"Wx": 3 + H, "Wh": 3 + H, "b": 3 + H, "Wo": H, "bo": H, "A": N_OUT, "a": N_OUT}
+        n_in, n_out = self.narx.n_inputs, self.narx.n_outputs
+        bounds = {"Wx": n_in + H, "Wh": n_in + H, "b": n_in + H, "Wo": H, "bo": H, "A": n_out, "a": n_out}
         return torch.cat([_uniform(gen, shape, 1.0 / math.sqrt(bounds[name])).reshape(-1)
                           for name, shape in self.layout.shapes])
 
@@ -767,7 +810,7 @@ class RNN2(_LMNetwork):
             h = torch.sigmoid(u + p["Wh"] @ h)
             hs.append(h)
         if not hs:
-            return torch.empty((0, N_OUT), dtype=theta.dtype)
+            return torch.empty((0, self.narx.n_outputs), dtype=theta.dtype)
         return torch.stack(hs) @ p["Wo"].T + p["bo"]
 
     def sequence_jacobian(self, theta: torch.Tensor, c: torch.Tensor, v_last: torch.Tensor,
@@ -790,24 +833,24 @@ class RNN2(_LMNetwork):
         S = torch.zeros((H, P), dtype=F64)
         h = torch.sigmoid(p["A"] @ v_last + p["a"])
         d = h * (1 - h)
-        _block(S, o["A"], H, N_OUT).add_(d[None] * v_last[:, None])
+        _block(S, o["A"], H, self.narx.n_outputs).add_(d[None] * v_last[:, None])
         _block(S, o["a"], H, 1)[0].add_(d)
         ys, rows = [], []
         for x in C.unbind(0):
             h_prev = h
             h = torch.sigmoid(p["Wx"] @ x + p["Wh"] @ h_prev + p["b"])
             S = p["Wh"] @ S
-            _block(S, o["Wx"], H, N_CMD).add_(x[:, None])
+            _block(S, o["Wx"], H, self.narx.n_inputs).add_(x[:, None])
             _block(S, o["Wh"], H, H).add_(h_prev[:, None])
             _block(S, o["b"], H, 1)[0].add_(1.0)
             S.mul_((h * (1 - h))[:, None])
             Jk = p["Wo"] @ S
-            _block(Jk, o["Wo"], N_OUT, H).add_(h[:, None])
-            _block(Jk, o["bo"], N_OUT, 1)[0].add_(1.0)
+            _block(Jk, o["Wo"], self.narx.n_outputs, H).add_(h[:, None])
+            _block(Jk, o["bo"], self.narx.n_outputs, 1)[0].add_(1.0)
             ys.append(p["Wo"] @ h + p["bo"])
             rows.append(Jk)
         if not rows:
-            return torch.empty((0, N_OUT), dtype=F64), torch.empty((0, P), dtype=F64)
+            return torch.empty((0, self.narx.n_outputs), dtype=F64), torch.empty((0, P), dtype=F64)
         return torch.stack(ys), torch.cat(rows)
 
     def autograd_jacobian(self, theta: torch.Tensor, c: torch.Tensor, v_last: torch.Tensor, stop: int) -> torch.Tensor:
@@ -871,12 +914,13 @@ _Best = tuple[float, "dict[str, torch.Tensor] | None", int]
 class _GRUNet(nn.Module):
     """encoder (true window -> h), torch.nn.GRU, linear head; float32."""
 
-    def __init__(self, hidden: int, feedback: bool, window: int) -> None:
+    def __init__(self, hidden: int, feedback: bool, window: int, n_out: int, n_in: int) -> None:
         super().__init__()
         self.feedback = feedback
-        self.encoder = nn.Linear(window * N_OUT, hidden, dtype=F32)
-        self.gru = nn.GRU(N_CMD + (N_OUT if feedback else 0), hidden, dtype=F32)
-        self.head = nn.Linear(hidden, N_OUT, dtype=F32)
+        self.n_out = n_out
+        self.encoder = nn.Linear(window * n_out, hidden, dtype=F32)
+        self.gru = nn.GRU(n_in + (n_out if feedback else 0), hidden, dtype=F32)
+        self.head = nn.Linear(hidden, n_out, dtype=F32)
 
     def forward(self, c: torch.Tensor, v_window: torch.Tensor) -> torch.Tensor:
         """Free-run outputs (T, B, 6).
@@ -893,7 +937,7 @@ class _GRUNet(nn.Module):
             o, h = self.gru(torch.cat([c[t], v], dim=1)[None], h)
             v = self.head(o[0])
             outs.append(v)
-        return torch.stack(outs) if outs else torch.empty((0, c.shape[1], N_OUT), dtype=c.dtype)
+        return torch.stack(outs) if outs else torch.empty((0, c.shape[1], self.n_out), dtype=c.dtype)
 
 
 class GRU(_Network):
@@ -913,7 +957,8 @@ class GRU(_Network):
         return self.net is not None
 
     def _new_net(self, gen: "torch.Generator | None" = None) -> _GRUNet:
-        net = _GRUNet(self.config.hidden, self.config.feedback, self.init_window)
+        net = _GRUNet(self.config.hidden, self.config.feedback, self.init_window, self.narx.n_outputs,
+                      self.narx.n_inputs)
         if gen is not None:  # torch's default U(+-1/sqrt(fan_in)) init, drawn from our generator
             with torch.no_grad():
                 for name, p in net.named_parameters():

@@ -6,6 +6,10 @@ section 5, item 18) and are left out of the metrics.
 
 Propagation (``docs/mogp-math.md`` section 9):
 
+A record with gaps (``meta["segments"]``) is free-run segment by segment, each segment started
+from its own first ``max_lag`` true samples (a free run never crosses a gap); the stitched run
+marks the rows the metrics count in ``FreeRun.evaluated``.
+
 - ``"naive"`` (the paper): the predicted mean is fed back; the variance is the one-step
   predictive variance at the mean-fed input, so it stays one-step sized (over-confident).
 - ``"mc"``: ``particles`` lag windows, each step sampled jointly across outputs from the full
@@ -38,7 +42,7 @@ import torch
 from remus_env.dataset import Dataset
 from remus_env.state import POSE
 
-from .narx import N_OUT, check_dataset, check_sample_time, record_sample_time
+from .narx import check_dataset, check_sample_time, record_sample_time, record_segments
 from .propagation import DIVERGENCE_BOUND, PROPAGATIONS, Propagator, known_pose
 
 __all__ = ["FreeRun", "simulate", "PROPAGATIONS", "DIVERGENCE_BOUND"]
@@ -48,12 +52,13 @@ __all__ = ["FreeRun", "simulate", "PROPAGATIONS", "DIVERGENCE_BOUND"]
 class FreeRun:
     """Result of :func:`simulate`; arrays over all samples of the record.
 
-    Normalised (training-scaler) units: ``mean`` (n, 6), ``var`` (n, 6), ``cov`` (n, 6, 6),
-    ``truth`` (n, 6); physical units: ``mean_phys``, ``var_phys``, ``cov_phys``, ``truth_phys``.
+    Normalised (training-scaler) units: ``mean`` (n, D), ``var`` (n, D), ``cov`` (n, D, D),
+    ``truth`` (n, D) for the model's D outputs (REMUS: the six velocities); physical units:
+    ``mean_phys``, ``var_phys``, ``cov_phys``, ``truth_phys``.
     Rows before ``start`` are the initialisation window (true values, zero variance); rows
     from ``diverged_step`` on are NaN when the run diverged. ``pose`` (n, 6) is the
     [x y z phi theta psi] the recursion integrated from the predicted velocities (physical;
-    the record's own before ``start``).
+    the record's own before ``start``); None for a model whose outputs are not the REMUS velocities.
     """
 
     t: np.ndarray
@@ -69,10 +74,14 @@ class FreeRun:
     diverged_step: "int | None" = None
     info: dict = field(default_factory=dict)
     pose: "np.ndarray | None" = None
+    #: (n,) bool: the rows the metrics count, for a record with gaps (each segment's own
+    #: initialisation window and a segment too short to run are left out); None: every row
+    #: from ``start`` on
+    evaluated: "np.ndarray | None" = None
 
     @property
     def mean_phys(self) -> np.ndarray:
-        return self.scaler.unscale_velocities(self.mean)
+        return self.scaler.unscale_outputs(self.mean)
 
     @property
     def var_phys(self) -> np.ndarray:
@@ -84,7 +93,7 @@ class FreeRun:
 
     @property
     def truth_phys(self) -> np.ndarray:
-        return self.scaler.unscale_velocities(self.truth)
+        return self.scaler.unscale_outputs(self.truth)
 
 
 def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles: int = 100,
@@ -109,27 +118,35 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
     prop = Propagator(model, 1, propagation, particles, gen, feedback,  # checks model and propagation
                       dt=record_sample_time(dataset))
     narx = model.narx
-    check_dataset(dataset, narx)  # channels, lengths, NaN, enough samples for the lags
-    check_sample_time(model.sample_time, record_sample_time(dataset), f"model {model.kind}",
-                      f"the sample time of record {dataset.name!r}")
     scaler = model.scaler
     if scaler is None:
         raise ValueError(f"model {model.kind}: has no scaler (trained on arrays without one): it cannot "
                          f"scale a record")
-    truth = scaler.scale_velocities(dataset.velocities)
-    cmds = scaler.scale_commands(dataset.commands)
+    check_dataset(dataset, narx, scaler)  # channels, lengths, NaN, enough samples for the lags
+    check_sample_time(model.sample_time, record_sample_time(dataset), f"model {model.kind}",
+                      f"the sample time of record {dataset.name!r}")
+    pieces = record_segments(dataset)
+    if len(pieces) > 1:
+        return _simulate_segments(model, dataset, pieces, propagation, particles, seed, feedback)
+    truth = scaler.scale_outputs(dataset.outputs)
+    cmds = scaler.scale_inputs(dataset.inputs)
+    D = narx.n_outputs
     n, L = len(dataset), narx.max_lag
     ny, nu = prop.velocity_lags, prop.command_history + 1
     first = narx.command_offsets()[0]  # 1 ("previous") or 0 ("current")
-    mean = np.full((n, N_OUT), np.nan)
-    cov = np.full((n, N_OUT, N_OUT), np.nan)
+    mean = np.full((n, D), np.nan)
+    cov = np.full((n, D, D), np.nan)
     mean[:L] = truth[:L]
     cov[:L] = 0.0
-    pose = np.full((n, 6), np.nan)
-    pose[:L] = dataset.states[:L][:, POSE]
-    start_pose, unknown = known_pose(dataset.states[L - 1, POSE][None])
+    pose: "np.ndarray | None" = None
+    start_pose = None
+    unknown = np.zeros(6, dtype=bool)
+    if prop.kinematics:  # the REMUS velocities: the pose too
+        pose = np.full((n, 6), np.nan)
+        pose[:L] = dataset.states[:L][:, POSE]
+        start_pose, unknown = known_pose(dataset.states[L - 1, POSE][None])
     prop.start(np.stack([truth[L - j] for j in range(1, ny + 1)])[None],
-               np.array([cmds[L - first - j] for j in range(1, nu)]).reshape(1, nu - 1, 3),
+               np.array([cmds[L - first - j] for j in range(1, nu)]).reshape(1, nu - 1, narx.n_inputs),
                pose=start_pose)
     diverged_at = None
     # naive: the variance does not feed back, so run the means first and evaluate all
@@ -139,7 +156,7 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
     for k in range(L, n):
         step = prop.step(cmds[k - first][None], need_cov=not batched_cov)
         mean[k] = step.mean[0]
-        if step.pose is not None:
+        if step.pose is not None and pose is not None:
             pose[k] = step.pose[0]
         if step.cov is not None:
             cov[k] = step.cov[0]
@@ -157,7 +174,8 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
         if prop.calibration is not None:  # the same calibration the propagator applies step by step
             s = prop.calibration.factors(np.arange(1, len(X) + 1))
             cov[L: L + len(X)] *= s[:, :, None] * s[:, None, :]
-    pose[L:, unknown] = np.nan  # columns the record does not know
+    if pose is not None:
+        pose[L:, unknown] = np.nan  # columns the record does not know
     has_var = prop.variance
     run = FreeRun(dataset.t.copy(), mean, np.diagonal(cov, axis1=1, axis2=2).copy(), cov, truth, scaler, L,
                   propagation, has_var, diverged_at is not None, diverged_at,
@@ -165,5 +183,46 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
                    "calibrated": prop.calibration is not None}, pose)
     if diverged_at is not None:
         run.mean[diverged_at:], run.cov[diverged_at:], run.var[diverged_at:] = np.nan, np.nan, np.nan
-        pose[diverged_at:] = np.nan
+        if pose is not None:
+            pose[diverged_at:] = np.nan
     return run
+
+
+def _simulate_segments(model: Any, dataset: Dataset, pieces: list[Dataset], propagation: str, particles: int,
+                       seed: int, feedback: str) -> FreeRun:
+    """A record with gaps: one free run per segment (each started from its own first ``max_lag``
+    true samples), stitched into one :class:`FreeRun` over the whole record. ``evaluated``
+    leaves out each segment's initialisation window and the segments too short to run; a
+    divergence in a segment ends the stitched run there (the rows after it NaN)."""
+    scaler = model.scaler
+    L, D = model.narx.max_lag, model.narx.n_outputs
+    n = len(dataset)
+    truth = scaler.scale_outputs(dataset.outputs)
+    mean, cov = np.full((n, D), np.nan), np.full((n, D, D), np.nan)
+    evaluated = np.zeros(n, dtype=bool)
+    pose: "np.ndarray | None" = None
+    diverged_at: "int | None" = None
+    has_var, info = False, {}
+    offset = 0
+    for piece in pieces:
+        m = len(piece)
+        if m > L + 1 and diverged_at is None:
+            run = simulate(model, piece, propagation, particles, seed, feedback)
+            mean[offset:offset + m], cov[offset:offset + m] = run.mean, run.cov
+            evaluated[offset + L:offset + m] = True
+            has_var, info = run.has_variance, dict(run.info)
+            if run.pose is not None:
+                if pose is None:
+                    pose = np.full((n, 6), np.nan)
+                pose[offset:offset + m] = run.pose
+            if run.diverged_step is not None:
+                diverged_at = offset + run.diverged_step
+        offset += m
+    info["segments"] = [[int(a), int(b)] for a, b in dataset.segment_bounds]
+    out = FreeRun(dataset.t.copy(), mean, np.diagonal(cov, axis1=1, axis2=2).copy(), cov, truth, scaler, L,
+                  propagation, has_var, diverged_at is not None, diverged_at, info, pose, evaluated)
+    if diverged_at is not None:
+        out.mean[diverged_at:], out.cov[diverged_at:], out.var[diverged_at:] = np.nan, np.nan, np.nan
+        if pose is not None:
+            pose[diverged_at:] = np.nan
+    return out

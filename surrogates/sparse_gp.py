@@ -26,7 +26,6 @@ from .inference import IndependentStage, Inference, TrainingData, not_trained, p
 from .kernels import Hyper, components, cross_blocks, prior_cov
 from .kernels import _sqdist as _sq
 from .linalg import LOG_2PI, robust_cholesky
-from .narx import N_OUT
 
 Tensor = torch.Tensor
 
@@ -336,7 +335,7 @@ def sparse_factors(data: TrainingData, h: Hyper, Z: Tensor, pitc: bool) -> Spars
     :param Z: inducing inputs (Q, M, p)
     :param pitc: PITC (else FITC)
     """
-    D, N = N_OUT, data.N
+    D, N = data.D, data.N
     Kff_d, Kfu_, Kuu_ = sparse_blocks(data.X, h, Z, with_kff=pitc)
     Luu, _ = robust_cholesky(Kuu_.detach().clone(), name="K_uu")
     V = torch.linalg.solve_triangular(Luu, Kfu_.T, upper=False)  # (QM, DN): Q_ff = V^T V
@@ -620,7 +619,7 @@ class PITCInference(SparseInference):
         likelihood) is unchanged.
         """
         f, Pt, G = self._whitened(h)
-        D, N = N_OUT, self.data.N
+        D, N = self.data.D, self.data.N
         M = f.V.shape[0]
         assert f.lam_chol is not None
         with torch.no_grad():

@@ -16,7 +16,11 @@ every velocity's training range is [-1, 1], so the six outputs are comparable.
 
 Loading and checking a model (:func:`prepare_model`) happens here too, so that every bad input
 -- a missing directory, another schema, an object of no registered model kind, lags or
-channels the env cannot use -- raises when the env is made, not at its first step.
+channels the env cannot use -- raises when the env is made, not at its first step. A model of
+another system (outputs other than the six REMUS body velocities, inputs other than the three
+commands: :mod:`surrogates.narx`, any channels) is refused there with a ``ValueError`` naming the
+channels the env needs (:func:`surrogates.narx.require_remus`): the pose integration and the
+action mapping are the REMUS's.
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ from remus_env.state import POSE, VELOCITIES
 from remus_env.vehicle_env import STATE_OPTIONS, SimulatorActions, VehicleStep, start_command, state_option
 
 from .contract import Surrogate
-from .narx import N_CMD, N_OUT, VELOCITY_NAMES, check_sample_time
+from .narx import N_CMD, N_OUT, VELOCITY_NAMES, check_sample_time, require_remus
 from .persistence import ModelFileError
 from .propagation import PROPAGATIONS, Propagator
 from .registry import ModelKind, kind_of, load
@@ -135,6 +139,7 @@ def prepare_model(model: Any, propagation: str = "naive", lags: Any = None,
 def _check_channels(model: Surrogate, meta: Mapping[str, Any], where: str) -> None:
     """The model must map [rpm, delta_r, delta_s] commands to the six body velocities."""
     scaler = model.scaler
+    require_remus(scaler, where)  # a model of another system: ValueError naming the channels needed
     if scaler is None or len(scaler.lo) != N_OUT + N_CMD or len(scaler.hi) != N_OUT + N_CMD:
         raise ValueError(f"{where}: needs a scaler of the 6 velocities and 3 commands "
                          f"({N_OUT + N_CMD} ranges), got {None if scaler is None else len(scaler.lo)}")
@@ -342,7 +347,7 @@ class SurrogateBatch(SimulatorActions):
             self.state[rows] = sw.states
             self.command[rows] = sw.last_command
             self.time[rows] = 0.0
-            self.prop.start(self.scaler.scale_velocities(sw.velocities), self.scaler.scale_commands(sw.commands),
+            self.prop.start(self.scaler.scale_outputs(sw.velocities), self.scaler.scale_inputs(sw.commands),
                             rows, pose=sw.states[:, POSE])
         return sw.states
 

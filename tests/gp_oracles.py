@@ -28,7 +28,6 @@ from surrogates.exact_predictor import ExactPredictor
 from surrogates.kernels import Hyper
 from surrogates.linalg import robust_cholesky
 from surrogates.mogp import MOGP
-from surrogates.narx import N_OUT
 
 LOG_2PI = math.log(2.0 * math.pi)
 
@@ -47,7 +46,7 @@ def exact_nll_autograd(m: MOGP, h: Hyper, coupled: bool, live_jitter: bool = Fal
     if coupled:
         jit = (1e-8 * diag.mean()).expand(diag.shape[0])
     else:
-        jit = torch.cat([(1e-8 * diag[d * N:(d + 1) * N].mean()).expand(N) for d in range(N_OUT)])
+        jit = torch.cat([(1e-8 * diag[d * N:(d + 1) * N].mean()).expand(N) for d in range(m.data.D)])
     Ky = Ky + torch.diag(jit if live_jitter else jit.detach())
     L = torch.linalg.cholesky(Ky)
     alpha = torch.cholesky_solve(y[:, None], L)[:, 0]
@@ -74,7 +73,7 @@ def sparse_nll_autograd(m: MOGP, h: Hyper) -> torch.Tensor:
     inference = m.inference
     assert isinstance(inference, sparse_gp.SparseInference) and inference.Z is not None
     data, Z, pitc = inference.data, inference.Z, inference.pitc
-    D, N, y = N_OUT, data.N, data.y
+    D, N, y = data.D, data.N, data.y
     Kff_d, Kfu, Kuu = sparse_gp.sparse_blocks(data.X, h, Z, with_kff=pitc)
     Lj, jit = robust_cholesky(Kuu.detach().clone(), name="K_uu")
     Kuu = Kuu + jit * torch.eye(Kuu.shape[0], dtype=Kuu.dtype)  # the matrix factorised

@@ -189,11 +189,11 @@ def test_error_wrong_schema(saved: Path) -> None:
     expect_error(saved, r"schema is 'someone-else/dataset', expected 'remus100-gym/dataset'")
 
 
-def test_error_schema_version_2(saved: Path) -> None:
+def test_error_schema_version_3(saved: Path) -> None:
     meta = read_meta(saved)
-    meta["schema_version"] = 2
+    meta["schema_version"] = 3
     write_meta(saved, meta)
-    expect_error(saved, r"schema_version 2;.*reads version 1")
+    expect_error(saved, r"schema_version 3;.*reads versions 1 and 2")
 
 
 @pytest.mark.parametrize("key", [k for k in REQUIRED_META if k not in ("schema", "schema_version")])

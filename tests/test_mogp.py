@@ -540,7 +540,7 @@ def test_mc_first_step_samples_the_joint_predictive() -> None:
     m.scaler = scaler
     P = 4000
     mc = simulate(m, test, "mc", particles=P, seed=1)
-    x0 = np.concatenate([mc.truth[0], scaler.scale_commands(test.commands)[0]])[None]
+    x0 = np.concatenate([mc.truth[0], scaler.scale_inputs(test.commands)[0]])[None]
     pred = m.predict(x0)
     Cf, Cy = pred["cov_f"][0].numpy(), pred["cov_y"][0].numpy()
     corr = Cf / np.sqrt(np.outer(np.diag(Cf), np.diag(Cf)))
@@ -563,7 +563,7 @@ def test_naive_variance_below_taylor(linear_model) -> None:
     assert np.all(ty.var[s + 3:] > nv.var[s + 3:])
     np.testing.assert_allclose(nv.mean[:s], nv.truth[:s])
     # the first step of every method is the one-step prediction from the true window
-    x0 = np.concatenate([nv.truth[1], nv.truth[0], m.scaler.scale_commands(test.commands)[1]])[None]
+    x0 = np.concatenate([nv.truth[1], nv.truth[0], m.scaler.scale_inputs(test.commands)[1]])[None]
     pred = m.predict(x0)
     np.testing.assert_allclose(nv.mean[s], pred["mean"][0].numpy(), rtol=1e-12)
     # the covariances (~1e-4) are differences of prior terms ~1e3 (amplitudes 1e3): rounding of
@@ -580,8 +580,8 @@ def test_taylor_recursion_matches_reference(linear_model, feedback: str) -> None
 
     m, test = linear_model
     ty = simulate(m, test, "taylor", feedback=feedback)
-    cmds = m.scaler.scale_commands(test.commands)
-    truth = m.scaler.scale_velocities(test.velocities)
+    cmds = m.scaler.scale_inputs(test.commands)
+    truth = m.scaler.scale_outputs(test.velocities)
     noise = np.diag(m.hyper.noise.numpy())
     key = "cov_f" if feedback == "latent" else "cov_y"
     mean_fn = lambda x: block_code_mean(m, x)  # noqa: E731

@@ -367,7 +367,7 @@ def test_monte_carlo_integrates_one_pose_per_particle(attitude_models, records, 
     B, P = 2, 16
     prop = Propagator(spy, B, "mc", P, torch.Generator().manual_seed(0))
     sc = model.scaler
-    v, c = sc.scale_velocities(ds.velocities), sc.scale_commands(ds.commands)
+    v, c = sc.scale_outputs(ds.velocities), sc.scale_inputs(ds.commands)
     ks = np.array([10, 60])
     prop.start(v[ks - 1][:, None], np.zeros((B, 0, 3)), pose=ds.states[ks - 1][:, POSE])
     traces = []
@@ -382,8 +382,8 @@ def test_monte_carlo_integrates_one_pose_per_particle(attitude_models, records, 
         np.testing.assert_array_equal(x[..., -1], np.sin(pose0[..., 4]))
         # each particle's pose advanced from its own velocities (and its own physics step)
         vel1 = prop.particle_windows[:, :, :6]
-        want = expected_pose(model, pose0.reshape(-1, 6), sc.unscale_velocities(vel0).reshape(-1, 6),
-                             sc.unscale_velocities(vel1).reshape(-1, 6), np.repeat(ds.commands[ks - 1 + h], P, axis=0))
+        want = expected_pose(model, pose0.reshape(-1, 6), sc.unscale_outputs(vel0).reshape(-1, 6),
+                             sc.unscale_outputs(vel1).reshape(-1, 6), np.repeat(ds.commands[ks - 1 + h], P, axis=0))
         np.testing.assert_allclose(prop.particle_pose, want.reshape(B, P, 6), rtol=0, atol=1e-9)
         assert (prop.particle_pose[..., 0].std(axis=1) > 0).all()  # the particles' poses differ
         np.testing.assert_allclose(step.pose, prop.particle_pose.mean(axis=1), rtol=0, atol=1e-12)
@@ -464,7 +464,7 @@ def test_calibrate_reproduces_the_known_answer(records) -> None:
     # the answer: every run k1 predicts v_{k1-1} for all its steps, with std sigma
     z, err_all = [], []
     for ds in held:
-        v = model.scaler.scale_velocities(ds.velocities)
+        v = model.scaler.scale_outputs(ds.velocities)
         ks = np.arange(1, len(ds) - H + 1)
         err = np.abs(np.stack([v[ks + h] - v[ks - 1] for h in range(H)], axis=1))  # (B, H, 6)
         z.append(err / (sigma + 1e-12))

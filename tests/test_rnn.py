@@ -189,8 +189,8 @@ def test_rnn1_free_run_agrees_with_one_step_at_the_start(trained, record) -> Non
     m = trained["rnn1"]
     L = m.init_window
     X, Y = regressors(record, m.narx, m.scaler)
-    truth = m.scaler.scale_velocities(record.velocities)
-    out = m.free_run(m.scaler.scale_commands(record.commands), truth[:L])
+    truth = m.scaler.scale_outputs(record.velocities)
+    out = m.free_run(m.scaler.scale_inputs(record.commands), truth[:L])
     assert out.shape == truth.shape and np.array_equal(out[:L], truth[:L])
     assert np.array_equal(out[L], m.one_step(X[:1])[0]), "the first free-run step is the first one-step prediction"
     one = m.one_step(X)
@@ -224,8 +224,8 @@ def test_divergence_is_reported_not_hidden(trained, record, kind, tmp_path) -> N
         else:  # NaN weights are refused at load (issue 14): poison a loaded model in memory instead
             m = model_from_state(meta, tensors)
             m._load_tensors(broken, "test")
-        out = m.free_run(m.scaler.scale_commands(record.commands),
-                         m.scaler.scale_velocities(record.velocities)[:m.init_window])  # must not raise
+        out = m.free_run(m.scaler.scale_inputs(record.commands),
+                         m.scaler.scale_outputs(record.velocities)[:m.init_window])  # must not raise
         assert out.shape == (len(record), 6)
         run = simulate(m, record, "naive")
         res = evaluate(run)
@@ -276,8 +276,8 @@ def test_loading_an_unknown_kind_raises_model_file_error(trained, tmp_path) -> N
 def test_step_api_reproduces_free_run(trained, record, kind) -> None:
     """initial_hidden / step_hidden (what the surrogate env steps) = the training-time free run."""
     m = trained[kind]
-    c = m.scaler.scale_commands(record.commands)
-    v = m.scaler.scale_velocities(record.velocities)
+    c = m.scaler.scale_inputs(record.commands)
+    v = m.scaler.scale_outputs(record.velocities)
     L, off = m.init_window, m.narx.command_offsets()[0]
     ref = m.free_run(c, v[:L])
     h = m.initial_hidden(v[None, :L])

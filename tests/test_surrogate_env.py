@@ -206,7 +206,7 @@ def test_reset_options_state_and_history(models, record) -> None:
     obs, _, _, _, info = env.step(as_actions(env, record.commands[k]))
     m = models["mogp_obj"]
     X, _ = regressors(record, m.narx, m.scaler)  # row i predicts sample i + 3: the one-step prediction
-    expected = m.scaler.unscale_velocities(m.predict_mean(X[k + 1 - 3:k + 2 - 3]).numpy())[0]
+    expected = m.scaler.unscale_outputs(m.predict_mean(X[k + 1 - 3:k + 2 - 3]).numpy())[0]
     np.testing.assert_allclose(info["mean"], expected, rtol=1e-9, atol=1e-12)
     # velocities-only history: pose from "state"
     env.reset(options={"history": {"velocities": record.velocities[k - 2:k + 1], "commands": record.commands[k - 2:k]},
@@ -253,7 +253,7 @@ def test_env_episode_reproduces_free_run_metrics(models, record, kind, propagati
     # near-zero cross-covariances, hence the absolute tolerance on the covariance's scale
     np.testing.assert_allclose(cov, run.cov_phys, rtol=1e-7, atol=1e-9 * np.abs(run.cov_phys).max())
     sc = model.scaler
-    mine = FreeRun(run.t, sc.scale_velocities(mean), np.diagonal(cov, axis1=1, axis2=2) * sc.a[:6] ** 2,
+    mine = FreeRun(run.t, sc.scale_outputs(mean), np.diagonal(cov, axis1=1, axis2=2) * sc.a[:6] ** 2,
                    cov * np.multiply.outer(sc.a[:6], sc.a[:6]), run.truth, sc, L, propagation, run.has_variance)
     for split in ("all", "validation"):
         a, b = evaluate(mine, split), evaluate(run, split)

@@ -69,10 +69,10 @@ def test_own_layout_columns_and_scaler() -> None:
     np.testing.assert_array_equal(cols[2, 3:], np.arange(18, 27))
     ds = synthetic()
     sc = Scaler.fit([ds])
-    scaled = sc.scale_velocities(ds.velocities)
+    scaled = sc.scale_outputs(ds.velocities)
     np.testing.assert_allclose(scaled.min(0), -1.0)
     np.testing.assert_allclose(scaled.max(0), 1.0)
-    np.testing.assert_allclose(sc.unscale_velocities(scaled), ds.velocities)
+    np.testing.assert_allclose(sc.unscale_outputs(scaled), ds.velocities)
     assert Scaler.from_dict(json.loads(json.dumps(sc.to_dict()))) == sc
 
 

@@ -1,0 +1,197 @@
+"""Round trip through the log formats: does a model trained on an imported log equal the model
+trained on the native record?
+
+    python benchmarks/bench_import.py --out bench-out/import            # 1000 s record, ~5 min on 2 cores
+    python benchmarks/bench_import.py --quick --out bench-out/import    # 600 s record
+
+The native record is the paper's experiment 4 (chirp + ramp on all three inputs, 1.5 s) of
+``Remus100-v0``; its first half is the training record. That half is exported
+
+- to **CSV** with what real logs do to data: angles and rates in degrees, the propeller in rpm,
+  every time stamp jittered uniformly by +/-20 ms, 1 % of the rows dropped at random, and one
+  30 s block of rows removed (a gap: the import splits the record into two segments there);
+- to **MATLAB** ``.mat`` (v5 and v7.3) and to a **ROS 2 bag** (MCAP; ``nav_msgs/Odometry`` on
+  ``/odom``, the commands as ``std_msgs/Float64MultiArray``), as written,
+
+and imported back with the mapping each export writes (:mod:`remus_io`). An exact MOGP (the
+paper's model, :class:`surrogates.mogp.MOGP` with its defaults) is trained on the native
+training half and on each import (on its segments: no NARX window crosses the gap), and each is
+free-run over the native record's second half (validation) from the same start. A third row
+says what the CSV's gap alone costs: the native training half without the same 30 s block
+(two records, nothing else changed), the best any import of that log can do.
+
+Compared: the validation RMSE of every output in physical units, each divided by that output's
+standard deviation on the native record (so that the six outputs share one scale), averaged
+over the outputs. The bar of issue 17: every format within 10 % of the native model's.
+
+Prints JSON and writes ``OUT/import.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+JITTER = 0.020  # s
+DROP = 0.01
+GAP_SECONDS = 30.0
+FORMATS = ("csv_messy", "mat_v5", "mat_v73", "bag_mcap")
+#: the CSV's defects one at a time (``--formats``): what each costs
+CSV_VARIANTS = {"csv_messy": ("jitter", "drop", "gap"), "csv_jitter": ("jitter",), "csv_drop": ("drop",),
+                "csv_gap": ("gap",), "csv_clean": ()}
+
+
+def log(msg: str) -> None:
+    print(f"[bench_import {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def gap_rows(t: np.ndarray) -> tuple[int, int]:
+    """The rows [a, b) of the 30 s block cut out of the CSV (in the middle of the record)."""
+    start = t[len(t) // 2] - GAP_SECONDS / 2
+    inside = np.flatnonzero((t >= start) & (t < start + GAP_SECONDS))
+    return int(inside[0]), int(inside[-1]) + 1
+
+
+def messy_csv(path: Path, seed: int, defects: tuple[str, ...] = ("jitter", "drop", "gap")) -> dict[str, Any]:
+    """Jitter the time stamps, drop rows and cut a block out of the CSV at ``path`` (rewritten
+    in place; ``defects`` says which of the three); returns what was done."""
+    import pandas as pd
+
+    rng = np.random.default_rng(seed)
+    table = pd.read_csv(path)
+    t = table["t"].to_numpy()
+    n = len(t)
+    a, b = gap_rows(t)
+    keep = np.ones(n, dtype=bool)
+    if "gap" in defects:
+        keep[a:b] = False
+    dropped = rng.choice(np.flatnonzero(keep)[1:-1], size=int(round(DROP * n)), replace=False)
+    if "drop" in defects:
+        keep[dropped] = False
+    jitter = rng.uniform(-JITTER, JITTER, n)
+    if "jitter" in defects:
+        table["t"] = t + jitter
+    table = table[keep]
+    table.to_csv(path, index=False, float_format="%.17g")
+    return {"rows": n, "kept": int(keep.sum()), "defects": list(defects),
+            "dropped_rows": int(dropped.size) if "drop" in defects else 0,
+            "gap_s": GAP_SECONDS if "gap" in defects else 0.0, "jitter_s": JITTER if "jitter" in defects else 0.0}
+
+
+def export_and_import(train: Any, fmt: str, folder: Path, seed: int) -> tuple[Any, dict[str, Any]]:
+    """``train`` exported as ``fmt`` into ``folder`` and imported back."""
+    from remus_io import export_csv, export_mat, import_log
+    from remus_io.bag import write_bag
+
+    what: dict[str, Any] = {}
+    if fmt in CSV_VARIANTS:
+        path = folder / "record.csv"
+        export_csv(train, path, angle_unit="deg")
+        what = messy_csv(path, seed, CSV_VARIANTS[fmt])
+        mapping: Any = path.with_suffix(".toml")
+    elif fmt in ("mat_v5", "mat_v73"):
+        path = folder / f"record_{fmt}.mat"
+        export_mat(train, path, version="5" if fmt == "mat_v5" else "7.3")
+        mapping = path.with_suffix(".toml")
+    else:
+        path = folder / "record_bag"
+        mapping = write_bag(train, path, "mcap")
+    ds = import_log(path, mapping)
+    return ds, {"file": path.name, **what, "samples": len(ds), "segments": len(ds.segments()),
+                "report": ds.meta.get("import", {}).get("report")}
+
+
+def validation_nrmse(model: Any, record: Any, scale: np.ndarray) -> dict[str, Any]:
+    """The free run of ``model`` over ``record``: per-output validation RMSE (physical) / ``scale``."""
+    from surrogates.metrics import evaluate
+    from surrogates.simulate import simulate
+
+    m = evaluate(simulate(model, record, "naive"), "validation", 0.5)
+    rmse = np.array([m["physical"]["per_output"][name]["rmse"] for name in record.output_names])
+    nrmse = rmse / scale
+    return {"nrmse_mean": float(np.mean(nrmse)), "nrmse": nrmse.tolist(), "rmse_physical": rmse.tolist(),
+            "diverged": m["diverged"]}
+
+
+def main(argv: "list[str] | None" = None) -> dict[str, Any]:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", default="bench-out/import")
+    ap.add_argument("--quick", action="store_true", help="a 600 s record (default 1000 s)")
+    ap.add_argument("--seconds", type=float, default=None, help="the record's length [s] (overrides --quick)")
+    ap.add_argument("--formats", nargs="+", default=list(FORMATS), choices=sorted({*FORMATS, *CSV_VARIANTS}),
+                    help="the exports (default: the messy CSV, MAT v5 and v7.3, the bag); csv_jitter, csv_drop, "
+                         "csv_gap, csv_clean: one defect of the messy CSV at a time")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args(argv)
+
+    from remus_app.jsonio import dumps, write_json
+    from remus_app.requires import require_or_exit
+
+    torch = require_or_exit("torch", "benchmarks/bench_import.py")
+    for module in ("pandas", "h5py", "rosbags"):
+        require_or_exit(module, "benchmarks/bench_import.py")
+    torch.set_num_threads(args.threads)
+    from remus_env.collect import collect
+    from remus_env.dataset import split_dataset
+    from remus_env.experiments import paper_experiment
+    from surrogates.mogp import MOGP
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    seconds = args.seconds if args.seconds is not None else 600.0 if args.quick else 1000.0
+    record = collect(paper_experiment(4, seconds, 1.5))
+    train, _ = split_dataset(record, 0.5)
+    scale = record.outputs.std(axis=0)
+    rows: dict[str, Any] = {}
+    t0 = time.perf_counter()
+    native = MOGP().fit([train])
+    rows["native"] = {"samples": len(train), "segments": 1, "train_seconds": time.perf_counter() - t0,
+                      **validation_nrmse(native, record, scale)}
+    log(f"native: nRMSE {rows['native']['nrmse_mean']:.4f} ({rows['native']['train_seconds']:.0f} s)")
+    if any("gap" in CSV_VARIANTS.get(f, ()) for f in args.formats):
+        # what the CSV's gap alone costs: the native samples without the same 30 s block (two
+        # records), nothing else changed; the floor of any import of that log
+        a, b = gap_rows(train.t)
+        t0 = time.perf_counter()
+        model = MOGP().fit([train.subset(0, a, "before_gap"), train.subset(b, len(train), "after_gap")])
+        rows["native_without_the_gap"] = {"samples": len(train) - (b - a), "segments": 2,
+                                          "train_seconds": time.perf_counter() - t0,
+                                          **validation_nrmse(model, record, scale)}
+        rows["native_without_the_gap"]["relative_to_native"] = (rows["native_without_the_gap"]["nrmse_mean"]
+                                                                / rows["native"]["nrmse_mean"] - 1.0)
+        log(f"native without the gap: nRMSE {rows['native_without_the_gap']['nrmse_mean']:.4f}")
+    for fmt in args.formats:
+        folder = out / fmt
+        folder.mkdir(parents=True, exist_ok=True)
+        ds, what = export_and_import(train, fmt, folder, args.seed)
+        t0 = time.perf_counter()
+        model = MOGP().fit(ds.segments())
+        row = {**what, "train_seconds": time.perf_counter() - t0, **validation_nrmse(model, record, scale)}
+        row["relative_to_native"] = row["nrmse_mean"] / rows["native"]["nrmse_mean"] - 1.0
+        rows[fmt] = row
+        log(f"{fmt}: {row['samples']} samples in {row['segments']} segment(s), nRMSE {row['nrmse_mean']:.4f} "
+            f"({100 * row['relative_to_native']:+.1f} % against native)")
+    barred = [f for f in args.formats if f in FORMATS]
+    worst = max(abs(rows[f]["relative_to_native"]) for f in barred) if barred else None
+    doc = {"benchmark": "import", "record": record.name, "record_seconds": seconds, "sample_time": 1.5,
+           "train_samples": len(train), "model": "mogp (exact, defaults)", "metric":
+           "validation free-run RMSE per output / the output's std on the native record, mean over outputs",
+           "rows": rows, "bar": {"rule": "every format within 10 % of the native model", "worst_relative": worst,
+                                 "met": worst is not None and bool(worst <= 0.10)}}
+    write_json(out / "import.json", doc)
+    print(dumps(doc))
+    return doc
+
+
+if __name__ == "__main__":
+    main()

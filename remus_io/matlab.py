@@ -1,0 +1,165 @@
+"""MATLAB ``.mat`` logs: v4/v5/v7 through :func:`scipy.io.loadmat`, v7.3 (HDF5) through h5py.
+
+:func:`read_mat` returns one :class:`~remus_io.series.Series` per requested key, all stamped by
+the time variable. The version is detected from the file: an HDF5 signature at byte 512 (where
+MATLAB puts it after its 512-byte text header) or at byte 0 means v7.3, anything else is read
+by scipy. Decisions:
+
+- A key names a variable (``"u"``), a field of a struct (``"nav.u"``, nested ``"s.a.b"``), or a
+  column of a 2-D numeric array: ``"pose[:, 2]"`` (0-based, as in Python; spaces optional).
+  A vector (1-D, ``n x 1`` or ``1 x n``) is used as is; a 2-D array without a column index is
+  an error that tells the columns to use.
+- The time variable is a key like the others (a vector, or a column), in ``time_unit`` (s, ms,
+  us, ns); MATLAB ``datenum`` days are not converted (give seconds).
+- Every requested series must have as many samples as the time vector (a MAT file holds
+  synchronous arrays; channels at other rates go in other files or a bag).
+- v7.3 stores arrays transposed (MATLAB is column-major): they are transposed back, so keys
+  mean the same in both versions. Only numeric and logical data are read.
+- ``keys=None`` returns every numeric vector and every column of every 2-D array (and the
+  same inside structs) as long as the time vector; others (a table of settings) are left out.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import re
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+from .mapping import LogError
+from .series import Series
+from .units import FACTORS
+
+HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+_KEY = re.compile(r"^\s*([A-Za-z_][\w.]*)\s*(?:\[\s*:\s*,\s*(\d+)\s*\])?\s*$")
+
+
+def is_mat73(path: "str | os.PathLike[str]") -> bool:
+    """Whether ``path`` is a MATLAB v7.3 (HDF5) file."""
+    with open(path, "rb") as f:
+        head = f.read(520)
+    return head[:8] == HDF5_SIGNATURE or head[512:520] == HDF5_SIGNATURE
+
+
+def read_mat(path: "str | os.PathLike[str]", time: str = "t", time_unit: str = "s",
+             keys: "list[str] | None" = None) -> dict[str, Series]:
+    """The requested variables of a MAT file as series stamped by its ``time`` variable.
+
+    :param path: the ``.mat`` file
+    :param time: the key of the time stamps
+    :param time_unit: their unit (s, ms, us, ns)
+    :param keys: the keys to read (module docstring); ``None``: every numeric vector and column
+    :raises LogError: for a missing or unreadable file, a missing variable or field, a column out
+        of range, a non-numeric variable, lengths that differ from the time vector
+    """
+    p = Path(path)
+    where = f"log {p}"
+    if not p.is_file():
+        raise LogError(f"{where}: file not found" if not p.exists() else f"{where}: not a regular file")
+    if time_unit not in FACTORS["time"]:
+        raise LogError(f"{where}: time unit {time_unit!r} is not one of {list(FACTORS['time'])}")
+    tree = _load73(p, where) if is_mat73(p) else _load5(p, where)
+    stamps = _resolve(tree, time, where) * FACTORS["time"][time_unit]
+    listing = keys is None
+    if keys is None:
+        keys = [k for k in _all_keys(tree) if k != time]
+    out: dict[str, Series] = {}
+    for key in keys:
+        if key == time:
+            continue
+        values = _resolve(tree, key, where)
+        if listing and values.size != stamps.size:
+            continue  # not a series of this time vector (a table, a setting)
+        if values.size != stamps.size:
+            raise LogError(f"{where}: {key!r} has {values.size} samples but the time variable {time!r} has "
+                           f"{stamps.size}")
+        out[key] = Series(key, stamps, values)
+    return out
+
+
+def _load5(p: Path, where: str) -> dict[str, Any]:
+    from scipy.io import loadmat
+
+    try:
+        data = loadmat(p, simplify_cells=True)
+    except Exception as e:  # noqa: BLE001 - scipy raises many kinds on a damaged file
+        raise LogError(f"{where}: cannot be read as a MAT file ({type(e).__name__}: {str(e)[:200]})") from None
+    return {k: v for k, v in data.items() if not k.startswith("__")}
+
+
+def _load73(p: Path, where: str) -> dict[str, Any]:
+    try:
+        h5py: Any = importlib.import_module("h5py")  # untyped: no stubs
+    except ImportError:
+        raise LogError(f"{where}: is a MATLAB v7.3 (HDF5) file; reading it needs h5py: "
+                       f'pip install "remus100-gym[import]"') from None
+
+    def walk(node: Any) -> Any:
+        if isinstance(node, h5py.Group):
+            return {k: walk(node[k]) for k in node if not k.startswith("#")}
+        a = node[()]
+        if isinstance(a, np.ndarray) and a.ndim == 2:
+            a = a.T  # MATLAB is column-major
+        return a
+
+    try:
+        with h5py.File(p, "r") as f:
+            return {k: walk(f[k]) for k in f if not k.startswith("#")}
+    except OSError as e:
+        raise LogError(f"{where}: cannot be read as a MATLAB v7.3 file ({e})") from None
+
+
+def _resolve(tree: dict[str, Any], key: str, where: str) -> np.ndarray:
+    """The 1-D float64 values that ``key`` addresses in ``tree``."""
+    m = _KEY.match(key)
+    if not m:
+        raise LogError(f"{where}: {key!r} is not a variable, struct field (s.f) or column (v[:, j]) key")
+    path, col = m.group(1).split("."), m.group(2)
+    node: Any = tree
+    for depth, part in enumerate(path):
+        if not isinstance(node, dict) or part not in node:
+            here = ".".join(path[:depth]) or "the file"
+            have = sorted(node) if isinstance(node, dict) else []
+            raise LogError(f"{where}: no variable {'.'.join(path[:depth + 1])!r} ({here} holds: "
+                           f"{', '.join(have[:60]) or 'nothing addressable'})")
+        node = node[part]
+    if isinstance(node, dict):
+        raise LogError(f"{where}: {m.group(1)!r} is a struct; address a field: "
+                       f"{', '.join(m.group(1) + '.' + k for k in list(node)[:20])}")
+    a = np.asarray(node)
+    if a.dtype.kind not in "fiub":
+        raise LogError(f"{where}: {m.group(1)!r} is not numeric ({a.dtype})")
+    a = a.astype(np.float64)
+    if a.ndim == 2 and 1 in a.shape and col is None:
+        a = a.reshape(-1)
+    if col is not None:
+        if a.ndim != 2:
+            raise LogError(f"{where}: {key!r}: {m.group(1)!r} has shape {a.shape}, not a 2-D array")
+        j = int(col)
+        if j >= a.shape[1]:
+            raise LogError(f"{where}: {key!r}: {m.group(1)!r} has {a.shape[1]} columns (0-based index "
+                           f"0..{a.shape[1] - 1})")
+        return np.ascontiguousarray(a[:, j])
+    if a.ndim == 0:
+        raise LogError(f"{where}: {key!r} is a scalar, not a series")
+    if a.ndim != 1:
+        raise LogError(f"{where}: {key!r} has shape {a.shape}; address a column: {key}[:, 0] .. "
+                       f"{key}[:, {a.shape[1] - 1}]" if a.ndim == 2 else f"{where}: {key!r} has shape {a.shape}")
+    return a
+
+
+def _all_keys(tree: dict[str, Any], prefix: str = "") -> Iterator[str]:
+    for k, v in tree.items():
+        if isinstance(v, dict):
+            yield from _all_keys(v, f"{prefix}{k}.")
+            continue
+        a = np.asarray(v)
+        if a.dtype.kind not in "fiub" or a.ndim == 0:
+            continue
+        if a.ndim == 1 or (a.ndim == 2 and 1 in a.shape):
+            yield prefix + k
+        elif a.ndim == 2:
+            yield from (f"{prefix}{k}[:, {j}]" for j in range(a.shape[1]))
