@@ -22,7 +22,11 @@ says what the CSV's gap alone costs: the native training half without the same 3
 
 Compared: the validation RMSE of every output in physical units, each divided by that output's
 standard deviation on the native record (so that the six outputs share one scale), averaged
-over the outputs. The bar of issue 17: every format within 10 % of the native model's.
+over the outputs. The bar of issue 17: every format within 10 % of the native model's. Beside
+it the same measure of 8-step (12 s) predictions from every validation start: a free run of
+500 s of this vehicle amplifies small differences between two models many-fold (removing 6 %
+of the training rows moved it by +59 %, see ``native_without_the_gap``), the 12 s predictions
+much less.
 
 Prints JSON and writes ``OUT/import.json``.
 """
@@ -42,6 +46,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 JITTER = 0.020  # s
+HORIZON = 8  # steps (12 s) of the second, steadier comparison
 DROP = 0.01
 GAP_SECONDS = 30.0
 FORMATS = ("csv_messy", "mat_v5", "mat_v73", "bag_mcap")
@@ -111,15 +116,22 @@ def export_and_import(train: Any, fmt: str, folder: Path, seed: int) -> tuple[An
 
 
 def validation_nrmse(model: Any, record: Any, scale: np.ndarray) -> dict[str, Any]:
-    """The free run of ``model`` over ``record``: per-output validation RMSE (physical) / ``scale``."""
+    """The free run of ``model`` over ``record``: per-output validation RMSE (physical) / ``scale``;
+    and the same for :data:`HORIZON`-step-ahead predictions from every validation start."""
+    from surrogates.horizon import predict_ahead
     from surrogates.metrics import evaluate
     from surrogates.simulate import simulate
 
     m = evaluate(simulate(model, record, "naive"), "validation", 0.5)
     rmse = np.array([m["physical"]["per_output"][name]["rmse"] for name in record.output_names])
     nrmse = rmse / scale
+    n = len(record)
+    starts = np.arange(n // 2, n - HORIZON + 1)
+    ahead = predict_ahead(model, record, HORIZON, starts=starts)
+    err = model.scaler.unscale_outputs(ahead.mean) - model.scaler.unscale_outputs(ahead.truth)
+    h_nrmse = np.sqrt(np.mean(err ** 2, axis=(0, 1))) / scale
     return {"nrmse_mean": float(np.mean(nrmse)), "nrmse": nrmse.tolist(), "rmse_physical": rmse.tolist(),
-            "diverged": m["diverged"]}
+            "diverged": m["diverged"], "horizon_nrmse_mean": float(np.mean(h_nrmse)), "horizon_nrmse": h_nrmse.tolist()}
 
 
 def main(argv: "list[str] | None" = None) -> dict[str, Any]:
@@ -157,7 +169,8 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
     native = MOGP().fit([train])
     rows["native"] = {"samples": len(train), "segments": 1, "train_seconds": time.perf_counter() - t0,
                       **validation_nrmse(native, record, scale)}
-    log(f"native: nRMSE {rows['native']['nrmse_mean']:.4f} ({rows['native']['train_seconds']:.0f} s)")
+    log(f"native: nRMSE {rows['native']['nrmse_mean']:.4f}, {HORIZON}-step {rows['native']['horizon_nrmse_mean']:.4f} "
+        f"({rows['native']['train_seconds']:.0f} s)")
     if any("gap" in CSV_VARIANTS.get(f, ()) for f in args.formats):
         # what the CSV's gap alone costs: the native samples without the same 30 s block (two
         # records), nothing else changed; the floor of any import of that log
@@ -167,9 +180,10 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
         rows["native_without_the_gap"] = {"samples": len(train) - (b - a), "segments": 2,
                                           "train_seconds": time.perf_counter() - t0,
                                           **validation_nrmse(model, record, scale)}
-        rows["native_without_the_gap"]["relative_to_native"] = (rows["native_without_the_gap"]["nrmse_mean"]
-                                                                / rows["native"]["nrmse_mean"] - 1.0)
-        log(f"native without the gap: nRMSE {rows['native_without_the_gap']['nrmse_mean']:.4f}")
+        row = rows["native_without_the_gap"]
+        row["relative_to_native"] = row["nrmse_mean"] / rows["native"]["nrmse_mean"] - 1.0
+        row["horizon_relative_to_native"] = row["horizon_nrmse_mean"] / rows["native"]["horizon_nrmse_mean"] - 1.0
+        log(f"native without the gap: nRMSE {row['nrmse_mean']:.4f}, {HORIZON}-step {row['horizon_nrmse_mean']:.4f}")
     for fmt in args.formats:
         folder = out / fmt
         folder.mkdir(parents=True, exist_ok=True)
@@ -178,9 +192,11 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
         model = MOGP().fit(ds.segments())
         row = {**what, "train_seconds": time.perf_counter() - t0, **validation_nrmse(model, record, scale)}
         row["relative_to_native"] = row["nrmse_mean"] / rows["native"]["nrmse_mean"] - 1.0
+        row["horizon_relative_to_native"] = row["horizon_nrmse_mean"] / rows["native"]["horizon_nrmse_mean"] - 1.0
         rows[fmt] = row
         log(f"{fmt}: {row['samples']} samples in {row['segments']} segment(s), nRMSE {row['nrmse_mean']:.4f} "
-            f"({100 * row['relative_to_native']:+.1f} % against native)")
+            f"({100 * row['relative_to_native']:+.1f} % against native), {HORIZON}-step nRMSE "
+            f"{row['horizon_nrmse_mean']:.4f} ({100 * row['horizon_relative_to_native']:+.1f} %)")
     barred = [f for f in args.formats if f in FORMATS]
     worst = max(abs(rows[f]["relative_to_native"]) for f in barred) if barred else None
     doc = {"benchmark": "import", "record": record.name, "record_seconds": seconds, "sample_time": 1.5,

@@ -18,6 +18,9 @@ same content as a dict (Python API, :meth:`Mapping.from_dict`) or command-line f
     outliers = "flag"            # flag | drop | none (default "flag")
     outlier_threshold = 8.0      # robust z-score (default 8)
     min_segment = 10             # samples; shorter segments are dropped (default 10)
+    fill = "split"               # split | interpolate: a missing sample of a channel logged at
+                                 # the grid's rate (a dropped row) splits the record (default)
+                                 # or is interpolated from its neighbours
 
 Decisions:
 
@@ -57,6 +60,8 @@ ROLES = ("output", "state", "auxiliary", "input")
 REMUS_ROLES = {**{n: ("output" if j < 6 else "state") for j, n in enumerate(OBSERVATION_NAMES)},
                **{n: "input" for n in COMMAND_NAMES}}
 OUTLIER_MODES = ("flag", "drop", "none")
+#: what a missing sample of a channel at the grid's rate becomes (remus_io.timeline, step 6)
+FILL_MODES = ("split", "interpolate")
 #: defaults of ``[cleaning]``: ``max_gap`` in sample times, the outlier threshold (robust z-score
 #: of the differences, see :mod:`remus_io.timeline`), the shortest segment kept [samples]
 MAX_GAP_SAMPLES = 5.0
@@ -108,12 +113,14 @@ class Cleaning:
     :param outliers: one of :data:`OUTLIER_MODES`
     :param outlier_threshold: robust z-score above which a spike is an outlier
     :param min_segment: shortest segment kept [samples]
+    :param fill: one of :data:`FILL_MODES`
     """
 
     max_gap: "float | None" = None
     outliers: str = "flag"
     outlier_threshold: float = OUTLIER_THRESHOLD
     min_segment: int = MIN_SEGMENT
+    fill: str = "split"
 
 
 @dataclass(frozen=True)
@@ -150,7 +157,7 @@ class Mapping:
         """The mapping as the JSON/TOML structure of the module docstring (stored in ``meta["import"]``)."""
         clean: dict[str, Any] = {"outliers": self.cleaning.outliers,
                                  "outlier_threshold": self.cleaning.outlier_threshold,
-                                 "min_segment": self.cleaning.min_segment}
+                                 "min_segment": self.cleaning.min_segment, "fill": self.cleaning.fill}
         if self.cleaning.max_gap is not None:
             clean["max_gap"] = self.cleaning.max_gap
         out: dict[str, Any] = {"sample_time": self.sample_time}
@@ -262,7 +269,7 @@ def _channel(name: Any, spec: Any, where: str) -> ChannelSpec:
 def _cleaning(table: Any, where: str) -> Cleaning:
     if not isinstance(table, dict):
         raise MappingError(f"{where} must be a table, got {table!r}")
-    _unknown(table, ("max_gap", "outliers", "outlier_threshold", "min_segment"), where)
+    _unknown(table, ("max_gap", "outliers", "outlier_threshold", "min_segment", "fill"), where)
     max_gap = _positive(table["max_gap"], f"{where} max_gap") if "max_gap" in table else None
     outliers = table.get("outliers", "flag")
     if outliers not in OUTLIER_MODES:
@@ -271,7 +278,10 @@ def _cleaning(table: Any, where: str) -> Cleaning:
     min_segment = table.get("min_segment", MIN_SEGMENT)
     if isinstance(min_segment, bool) or not isinstance(min_segment, int) or min_segment < 2:
         raise MappingError(f"{where} min_segment must be an integer >= 2, got {min_segment!r}")
-    return Cleaning(max_gap, str(outliers), threshold, int(min_segment))
+    fill = table.get("fill", "split")
+    if fill not in FILL_MODES:
+        raise MappingError(f"{where} fill {fill!r} is not one of {list(FILL_MODES)}")
+    return Cleaning(max_gap, str(outliers), threshold, int(min_segment), str(fill))
 
 
 def _toml_module(where: str) -> Any:

@@ -26,13 +26,36 @@ channel and what it did is written to ``meta["import"]["report"]`` (per channel 
    steps into its neighbours are below half the threshold (an isolated spike, not a fast
    oscillation sampled near its Nyquist rate, where every step is large).
    ``"flag"`` (default) reports them (count and first times) and keeps them, ``"drop"`` turns
-   them into holes (then interpolated like any short hole), ``"none"`` skips the test.
-5. **Holes.** NaN values and missing rows leave holes between finite samples. A hole up to
-   ``max_gap`` (default 5 sample times) is interpolated (linearly, by the resampling); a longer
-   one is a gap: no grid sample inside it is kept, so the record splits into segments there.
+   them into holes (then treated like any short hole), ``"none"`` skips the test.
+5. **Holes.** NaN values and missing rows leave holes between finite samples. In a channel
+   faster or slower than the grid, a hole up to ``max_gap`` (default 5 sample times) is
+   interpolated (linearly, by the resampling); in a channel at the grid's rate it follows
+   ``fill`` (step 6: split by default). A hole longer than ``max_gap`` is a gap: no grid sample
+   inside it is kept, so the record splits into segments there.
    A channel whose median step exceeds ``max_gap`` is an error (every step would be a gap).
-6. **Resampling.** One uniform grid at ``sample_time`` from the latest first sample to the
-   earliest last sample of all channels (their overlap). A channel at least twice as fast as
+6. **Resampling.** One uniform grid at ``sample_time`` over the overlap of all channels (from
+   the latest first sample to the earliest last sample). Its phase: where some channels are
+   logged at the grid's own rate (median step within 25 % of ``sample_time``), the grid points
+   are placed at their common sampling phase (the circular mean of their stamps modulo
+   ``sample_time``) and may start or end up to a quarter sample beyond the overlap; else the
+   grid starts at the overlap's start. A channel at the grid's rate is **snapped**, not
+   interpolated: each sample goes to the nearest grid point (averaged if two land there) when
+   it lies within a quarter sample of it. A grid point without a sample (a dropped row, a NaN)
+   is, with ``[cleaning] fill = "split"`` (default), left out: the record splits there, so no
+   sample of a model's training data is invented; with ``fill = "interpolate"`` it is
+   interpolated linearly from the snapped neighbours (holes up to ``max_gap``). Decided so by
+   measurement: the paper's experiment 4 (1.5 s) exported with 1 % of its rows dropped and
+   imported with interpolation gave an exact MOGP whose 12 s-ahead validation error was 16 %
+   larger than the native model's (chirp inputs change too fast between samples for a linear
+   fill; the interpolated rudder of one row was 11 % of its range off). Decided so because a logger's time stamp
+   jitter is noise on the *stamp* (the value was sampled on schedule and stamped late or
+   early), and interpolating between jittered stamps then blends neighbouring samples: measured
+   on the paper's experiment 4 exported with +/-20 ms of jitter at 1.5 s, interpolation made
+   errors of up to 1.6 % of a channel's range and doubled the free-run RMSE of the MOGP trained
+   on it, snapping recovers the record. (Where the sensor itself sampled at the jittered
+   instants, snapping errs by the same jitter x slope as interpolation does.) A piece where more
+   than 10 % of the samples lie beyond a quarter sample of any grid point is interpolated
+   instead (``snapped`` says which). A channel at least twice as fast as
    the grid (``m = round(sample_time / its median step) >= 2``) is first interpolated linearly
    onto a grid ``m`` times finer that contains the target grid (which also evens out jittered
    stamps), then low-passed and taken at every ``m``-th point in one step by
@@ -41,7 +64,7 @@ channel and what it did is written to ``meta["import"]["report"]`` (per channel 
    extended over the filter's half length by odd reflection about a straight line fitted to its
    ends (over one grid step), which continues a trend without pinning the end sample's noise
    (``anti_aliased``). A slower channel is interpolated linearly. Pieces between gaps are
-   filtered separately.
+   filtered (or snapped) separately.
 7. **Segments.** A grid sample is kept where every channel has a value; the runs of kept
    samples are the segments. A segment shorter than ``min_segment`` samples (default 10) is
    dropped, with a note. Nothing left is an error. Dataset times are ``k * sample_time`` from
@@ -79,6 +102,11 @@ SPIKE_WINDOW = 31
 PAD_PERIODS = 10
 #: how many outlier and gap times the report lists per channel
 REPORT_TIMES = 20
+#: a channel is at the grid's rate when its median step is within this fraction of sample_time;
+#: a stamp within this fraction of a grid point snaps to it
+SNAP_FRACTION = 0.25
+#: a piece with more off-grid samples than this fraction is interpolated, not snapped
+MAX_OFF_GRID = 0.10
 
 
 def build_dataset(series: dict[str, Series], mapping: Mapping, name: "str | None" = None,
@@ -110,13 +138,21 @@ def build_dataset(series: dict[str, Series], mapping: Mapping, name: "str | None
     if end - start < dt:
         spans = ", ".join(f"{c.name} {t[0]:.6g}..{t[-1]:.6g} s" for c, t, _ in prepared)
         raise LogError(f"{where}: the channels do not overlap by one sample_time ({dt:g} s): {spans}")
+    phase = _grid_phase([t for _, t, _ in prepared], dt)
+    if phase is not None:  # grid points on the common sampling phase, up to a quarter sample beyond the overlap
+        first = float(phase + np.ceil((start - phase) / dt - SNAP_FRACTION) * dt)
+        last = float(phase + np.floor((end - phase) / dt + SNAP_FRACTION) * dt)
+        tol = 1e-9 * max(1.0, abs(start), abs(end))  # stamps on the phase already: keep them exactly
+        start = start if abs(first - start) <= tol else first
+        end = end if abs(last - end) <= tol else last
     n = int(np.floor((end - start) / dt + 1e-9)) + 1
     grid = start + np.arange(n) * dt
-    report["grid"] = {"t0": start, "n": n, "seconds": (n - 1) * dt}
+    report["grid"] = {"t0": start, "n": n, "seconds": (n - 1) * dt, "phase_from_stamps": phase is not None}
     columns = {}
     for c, t, v in prepared:
-        columns[c.name], anti = _resample(t, v, grid, dt, mapping.max_gap)
+        columns[c.name], anti, snapped = _resample(t, v, grid, dt, mapping.max_gap, mapping.cleaning.fill)
         report["channels"][c.name]["anti_aliased"] = anti
+        report["channels"][c.name]["snapped"] = snapped
     valid = np.all(np.isfinite(np.column_stack(list(columns.values()))), axis=1)
     runs = _runs(valid)
     kept: list[tuple[int, int]] = []
@@ -273,18 +309,68 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2])]
 
 
-def _resample(t: np.ndarray, v: np.ndarray, grid: np.ndarray, dt: float, max_gap: float
-              ) -> tuple[np.ndarray, bool]:
-    """Step 6 for one channel: its values on ``grid`` (NaN outside its pieces) and whether it was low-passed."""
+def _at_grid_rate(t: np.ndarray, dt: float) -> bool:
+    return t.size >= 2 and abs(float(np.median(np.diff(t))) / dt - 1.0) < SNAP_FRACTION
+
+
+def _grid_phase(stamps: list[np.ndarray], dt: float) -> "float | None":
+    """The common sampling phase in [0, dt) of the channels logged at the grid's rate (the
+    circular mean of their stamps modulo ``dt``), or None when there are none."""
+    at_rate = [t for t in stamps if _at_grid_rate(t, dt)]
+    if not at_rate:
+        return None
+    angle = 2.0 * np.pi * np.concatenate(at_rate) / dt
+    mean = float(np.arctan2(np.sin(angle).mean(), np.cos(angle).mean()))
+    return (mean / (2.0 * np.pi) * dt) % dt
+
+
+def _snap(tp: np.ndarray, xp: np.ndarray, grid: np.ndarray, fill: str) -> "np.ndarray | None":
+    """A piece at the grid's rate snapped onto ``grid`` (step 6; grid points without a sample
+    NaN with ``fill="split"``, else interpolated), or None when too many of its samples are off
+    the grid (then it is interpolated)."""
+    dt = float(grid[1] - grid[0]) if grid.size > 1 else 1.0
+    k = np.rint((tp - grid[0]) / dt).astype(np.int64)
+    inside = (k >= 0) & (k < grid.size)
+    near = inside & (np.abs(tp - grid[np.clip(k, 0, grid.size - 1)]) <= SNAP_FRACTION * dt)
+    if (~near).sum() > MAX_OFF_GRID * tp.size or near.sum() < 2:
+        return None
+    k, x = k[near], xp[near]
+    sums = np.bincount(k, weights=x, minlength=grid.size)
+    counts = np.bincount(k, minlength=grid.size)
+    have = np.flatnonzero(counts)
+    out = np.full(grid.size, np.nan)
+    if fill == "split":
+        out[have] = sums[have] / counts[have]
+        return out
+    a, b = int(have[0]), int(have[-1]) + 1
+    out[a:b] = np.interp(grid[a:b], grid[have], sums[have] / counts[have])
+    return out
+
+
+def _resample(t: np.ndarray, v: np.ndarray, grid: np.ndarray, dt: float, max_gap: float, fill: str = "split"
+              ) -> tuple[np.ndarray, bool, bool]:
+    """Step 6 for one channel: its values on ``grid`` (NaN outside its pieces), whether it was
+    low-passed and whether it was snapped (every piece)."""
     out = np.full(grid.size, np.nan)
     step = np.diff(t)
     m = int(round(dt / float(np.median(step))))
+    snap = _at_grid_rate(t, dt)
+    snapped = snap
     breaks = np.flatnonzero(step > max_gap)
     starts = np.concatenate([[0], breaks + 1])
     stops = np.concatenate([breaks + 1, [t.size]])
     eps = 1e-9 * max(1.0, abs(float(grid[0])))
     for a, b in zip(starts, stops):
         tp, xp = t[a:b], v[a:b]
+        if snap:
+            lo = int(np.searchsorted(grid, tp[0] - SNAP_FRACTION * dt - eps))
+            hi = int(np.searchsorted(grid, tp[-1] + SNAP_FRACTION * dt + eps, side="right"))
+            if hi - lo >= 2:
+                y = _snap(tp, xp, grid[lo:hi], fill)
+                if y is not None:
+                    out[lo:hi] = y
+                    continue
+            snapped = False
         k0 = int(np.searchsorted(grid, tp[0] - eps))
         k1 = int(np.searchsorted(grid, tp[-1] + eps, side="right"))
         if k1 <= k0:
@@ -297,7 +383,7 @@ def _resample(t: np.ndarray, v: np.ndarray, grid: np.ndarray, dt: float, max_gap
         fine = grid[k0] + np.arange(int(np.floor((tp[-1] - grid[k0]) / h + 1e-6)) + 1) * h
         y = signal.resample_poly(_odd_pad(np.interp(fine, tp, xp), PAD_PERIODS * m, 2 * m + 1), 1, m, padtype="line")
         out[k0:k1] = y[PAD_PERIODS:PAD_PERIODS + k1 - k0]
-    return out, m >= 2
+    return out, m >= 2, snapped
 
 
 def _odd_pad(y: np.ndarray, n: int, w: int) -> np.ndarray:

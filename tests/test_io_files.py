@@ -56,9 +56,10 @@ def test_csv_round_trip_exact(tmp_path: Path, record: Dataset) -> None:
 
 def test_csv_messy_log(tmp_path: Path, record: Dataset) -> None:
     """Jitter +/-20 ms, 1 % of rows dropped, 30 s removed, angles in degrees, the propeller in rps,
-    one glitch: the import gives two segments whose values agree with the native record within
-    the interpolation bound (interpolation_tolerance); the glitch is the one outlier found and
-    dropped."""
+    one glitch: with fill="interpolate" the import gives two segments whose values agree with the
+    native record within the interpolation bound (interpolation_tolerance); the glitch is the one
+    outlier found and dropped. With the default fill="split" every dropped row and the glitch split
+    the record instead, and every sample kept is the native one (the jitter snapped away)."""
     path = tmp_path / "messy.csv"
     export_csv(record, path)
     frame = pd.read_csv(path)
@@ -77,6 +78,12 @@ def test_csv_messy_log(tmp_path: Path, record: Dataset) -> None:
     mapping = load_mapping(path.with_suffix(".toml")).to_dict()
     mapping["channels"]["rpm"] = {"from": "prop_rps", "unit": "rps", "role": "input"}
     mapping["cleaning"]["outliers"] = "drop"
+    split = import_log(path, mapping)
+    rows = np.rint(split.t / DT).astype(int)
+    assert not np.isin(rows, drop).any() and 200 not in rows and len(split.meta["segments"]) >= 2 + 1
+    for got, native in ((split.states, record.states), (split.commands, record.commands)):
+        np.testing.assert_allclose(got, native[rows], rtol=1e-12, atol=1e-12)
+    mapping["cleaning"]["fill"] = "interpolate"
     ds = import_log(path, mapping)
     assert len(ds.meta["segments"]) == 2
     (a0, b0), (a1, b1) = ds.segment_bounds

@@ -64,10 +64,14 @@ def test_clock_jumping_back_is_an_error() -> None:
 def test_short_holes_interpolated_long_ones_split() -> None:
     t = np.arange(0, 100, 0.5)
     y = slow_sine(t)
-    y[20:22] = np.nan          # 1.5 s hole: interpolated (max_gap 2.5 s)
+    y[20:22] = np.nan          # 1.5 s hole: interpolated with fill="interpolate" (max_gap 2.5 s)
     keep = (t < 40) | (t >= 50)  # 10 s of missing rows: a gap
     series = {"y": Series("y", t[keep], y[keep]), "cmd": Series("cmd", t, np.cos(0.1 * t))}
-    ds = build_dataset(series, mapping())
+    # the default (fill="split"): the short hole splits too, nothing is invented
+    split = build_dataset(series, mapping())
+    assert split.meta["segments"] == [[0, 20], [20, 78], [78, 178]]
+    assert np.isin(t[20:22], split.t).sum() == 0 and split.t[19] == 9.5 and split.t[20] == 11.0
+    ds = build_dataset(series, mapping(cleaning={"fill": "interpolate"}))
     assert ds.meta["segments"] == [[0, 80], [80, 180]]
     assert ds.t[79] == 39.5 and ds.t[80] == 50.0
     # the hole is filled by linear interpolation: within the curvature bound (1.5 s)^2/8 |y''|
@@ -123,8 +127,10 @@ def test_outliers_flagged_and_dropped() -> None:
     info = ds.meta["import"]["report"]["channels"]["y"]
     assert info["outliers"] == 1 and info["outlier_times"] == [25.0]
     assert ds.states[50, 0] == pytest.approx(y[50])  # flagged, kept
-    ds = build_dataset(pair(t, y), mapping(cleaning={"outliers": "drop"}))
+    ds = build_dataset(pair(t, y), mapping(cleaning={"outliers": "drop", "fill": "interpolate"}))
     assert abs(ds.states[50, 0] - slow_sine(t[50:51])[0]) < 0.01  # dropped, interpolated
+    split = build_dataset(pair(t, y), mapping(cleaning={"outliers": "drop"}))
+    assert split.meta["segments"] == [[0, 50], [50, 119]] and 25.0 not in split.t  # dropped, split there
     assert ds.meta["import"]["report"]["channels"]["y"]["outliers_dropped"] == 1
     # a step is not a spike
     step = np.where(t < 30, 0.0, 1.0) + slow_sine(t) * 0.01
@@ -179,3 +185,37 @@ def test_units_converted_and_degrees_detected() -> None:
     m = Mapping.from_dict({"sample_time": 0.5, "channels": {"r": {"unit": "rad/s"}, "delta_r": {"unit": "deg"}}})
     with pytest.raises(LogError, match="looks like degrees per second"):
         build_dataset(series, m)
+
+
+def test_stamp_jitter_at_the_grid_rate_is_snapped_not_interpolated() -> None:
+    """Values sampled on schedule but stamped +/-20 ms off (a logger's jitter) come back exactly;
+    a dropped row is interpolated from its snapped neighbours (fill="interpolate") or splits the
+    record (the default)."""
+    rng = np.random.default_rng(4)
+    t = np.arange(0, 60, 0.5)
+    y, cmd = slow_sine(t) + 0.3 * np.sin(2.0 * t), np.cos(0.7 * t)
+    stamps = t + 5.0 + rng.uniform(-0.02, 0.02, t.size)  # the log's clock starts at 5 s
+    keep = np.ones(t.size, bool)
+    keep[50] = False
+    series = {"y": Series("y", stamps[keep], y[keep]), "cmd": Series("cmd", stamps, cmd)}
+    split = build_dataset(series, mapping())
+    assert split.meta["segments"] == [[0, 50], [50, 119]]
+    np.testing.assert_allclose(split.states[:, 0], y[keep], atol=1e-12)
+    ds = build_dataset(series, mapping(cleaning={"fill": "interpolate"}))
+    rep = ds.meta["import"]["report"]
+    assert len(ds) == 120 and rep["grid"]["phase_from_stamps"] is True
+    assert rep["channels"]["y"]["snapped"] is True and abs(rep["grid"]["t0"] - 5.0) < 0.01
+    others = np.arange(120) != 50
+    np.testing.assert_allclose(ds.states[others, 0], y[others], atol=1e-12)
+    np.testing.assert_allclose(ds.commands[:, 0], cmd, atol=1e-12)
+    np.testing.assert_allclose(ds.states[50, 0], (y[49] + y[51]) / 2, atol=1e-12)
+
+
+def test_irregular_sampling_at_the_grid_rate_is_interpolated() -> None:
+    """Stamps spread over +/-0.2 s at 0.5 s are not jitter on a schedule: the piece is interpolated."""
+    rng = np.random.default_rng(5)
+    t = np.sort(np.arange(0, 60, 0.5) + rng.uniform(-0.2, 0.2, 120))
+    ds = build_dataset(pair(t), mapping())
+    assert ds.meta["import"]["report"]["channels"]["y"]["snapped"] is False
+    grid = ds.meta["import"]["report"]["grid"]["t0"] + ds.t
+    np.testing.assert_allclose(ds.states[:, 0], np.interp(grid, t, slow_sine(t)), atol=1e-12)
