@@ -32,12 +32,13 @@ BENCHMARKS = {
     "horizon": "bench_horizon.py",
     "planning": "bench_planning.py",
     "path_following": "bench_path_following.py",
+    "manoeuvres": "bench_manoeuvres.py",
     "import": "bench_import.py",
 }
 
 
 #: benchmarks that run on the base install (the others import torch)
-WITHOUT_TORCH = frozenset({"env", "path_following"})
+WITHOUT_TORCH = frozenset({"env", "path_following", "manoeuvres"})
 
 
 def benchmarks_dir() -> Path:

@@ -21,6 +21,13 @@ on; with lags off these are the saturated commands. 2000 s at 1.5 s gives sample
 Batch mode with :class:`DomainRandomization` draws, per episode and from the seeded
 generator, relative perturbations of the hydrodynamic coefficients, a horizontal current and
 sensor noise, and records what was drawn in each dataset.
+
+A current that varies (``current={"model": "gauss_markov", ...}``, :mod:`remus_env.currents`)
+gives each vehicle its own realisation (seeded from ``seed``): the datasets then hold the
+optional ``current`` array (n, 3), the NED current at each sample time, and ``meta["current"]``
+is the configuration (a constant current stays 3 numbers in ``meta["current"]`` and no
+array). Domain randomisation of the current (``current_speed``) draws a constant current per
+episode, so it cannot be combined with a varying one (``ValueError``).
 """
 
 from __future__ import annotations
@@ -185,7 +192,7 @@ def collect_batch(
     mode: str = "open",
     seed: int = 0,
     params: Any = None,
-    current: "Sequence[float] | None" = None,
+    current: Any = None,
     sensor_noise: Any = None,
     actuator_lag: Any = None,
     control_period: float = 0.1,
@@ -200,7 +207,8 @@ def collect_batch(
     :param mode: ``"open"`` or ``"closed"`` (see the module docstring)
     :param seed: seeds sensor noise and randomisation (an integer >= 0); same seed, same arrays (byte for byte)
     :param params: parameter set name / overrides / :class:`Remus100Params`
-    :param current: constant NED current [m/s]
+    :param current: constant NED current [m/s] (3 values), or a Gauss-Markov current (a dict,
+        :mod:`remus_env.currents`; recorded as the ``current`` array)
     :param sensor_noise: 12 standard deviations or ``{name: std}`` (added to recorded states)
     :param actuator_lag: as for ``Remus100-v0``
     :param control_period: command update (ZOH) period [s]; ``sample_time`` must be a whole multiple
@@ -232,18 +240,21 @@ def collect_batch(
     rng = np.random.default_rng(seed)
     base = resolve_params(params)
     noise_std = _noise_std(sensor_noise)
-    # Remus100VectorEnv annotates current as list[float] but hands it to the simulator, which takes any sequence
     env = Remus100VectorEnv(num_envs=n, dt=control_period, integration_step=integration_step,
-                            params=base, task="free", current=current,  # type: ignore[arg-type]
+                            params=base, task="free", current=current,
                             actuator_lag=actuator_lag, max_episode_steps=None)
-    episode: list[_Episode] = [
-        {"params": base, "current": np.asarray(current if current is not None else [0.0, 0.0, 0.0], float), "noise": 1.0}
-        for _ in range(n)]
+    spec = env.sim.current_spec
+    if spec is not None and randomization is not None and randomization.current_speed[1] > 0:
+        raise ValueError("domain randomisation draws a constant current per episode (current_speed); it cannot be "
+                         "combined with a Gauss-Markov current: give current_speed=(0, 0) or a constant current")
+    constant = np.zeros(3) if current is None or spec is not None else np.asarray(current, float)
+    episode: list[_Episode] = [{"params": base, "current": constant, "noise": 1.0} for _ in range(n)]
     if randomization is not None:
         for ep in episode:
             ep["params"], ep["current"], ep["noise"] = randomization.draw(rng, base)
         env.set_params([ep["params"] for ep in episode])
-        env.set_current(np.stack([ep["current"] for ep in episode]))
+        if spec is None:
+            env.set_current(np.stack([ep["current"] for ep in episode]))
     pilot = autopilot or DepthHeadingAutopilot()
     initial = np.array([e.initial_state for e in experiments], dtype=float)
     env.reset(seed=seed, options={"state": initial, "command": np.stack([e.excitation(0.0) for e in experiments])})
@@ -257,6 +268,7 @@ def collect_batch(
     cmd_rows: list[list[np.ndarray]] = [[] for _ in range(n)]
     dem_rows: list[list[np.ndarray]] = [[] for _ in range(n)]
     state_rows: list[list[np.ndarray]] = [[] for _ in range(n)]
+    current_rows: list[list[np.ndarray]] = [[] for _ in range(n)]
     ended: list["dict | None"] = [None] * n
     active = np.ones(n, dtype=bool)
     noise_scale = np.array([ep["noise"] for ep in episode])
@@ -281,6 +293,7 @@ def collect_batch(
                 if k < n_samples[j]:
                     t_rows[j].append(k * sample_time)
                     state_rows[j].append(obs[j])
+                    current_rows[j].append(env.sim.current[j].copy())
                     dem_rows[j].append(applied[j])
                     # lags off: the command itself; on: the actuator state at t_k
                     cmd_rows[j].append(np.where(env.sim.lag > 0, env.sim.act[j], applied[j]))
@@ -313,7 +326,7 @@ def collect_batch(
             "seed": int(seed),
             "initial_state": list(e.initial_state),
             "params": {"set": p.name, "provenance": provenance(p), "values": p.to_dict()},
-            "current": episode[i]["current"].tolist(),
+            "current": episode[i]["current"].tolist() if spec is None else spec.to_dict(),
             "velocities": "through the water (relative to the current)",
             "sensor_noise": None if noise_std is None else (noise_std * noise_scale[i]).tolist(),
             "actuator_lag": _lag_constants(actuator_lag).tolist(),
@@ -325,7 +338,8 @@ def collect_batch(
         }
         datasets.append(Dataset(np.array(t_rows[i], dtype=float), np.array(cmd_rows[i], dtype=float).reshape(-1, 3),
                                 np.array(state_rows[i], dtype=float).reshape(-1, 12), meta,
-                                np.array(dem_rows[i], dtype=float).reshape(-1, 3)))
+                                np.array(dem_rows[i], dtype=float).reshape(-1, 3),
+                                None if spec is None else np.array(current_rows[i], dtype=float).reshape(-1, 3)))
     return datasets
 
 

@@ -53,7 +53,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -487,9 +487,11 @@ def collect_control(
     pilot = autopilot or ScheduledAutopilot()
     base = resolve_params(params)
     rng = np.random.default_rng(seed)
-    # Remus100VectorEnv annotates current as list[float] but hands it to the simulator, which takes any sequence
+    if isinstance(current, Mapping):
+        raise ValueError("collect_control takes a constant current (3 NED components [m/s]); a Gauss-Markov "
+                         "current is recorded by remus_env.collect.collect_batch")
     env = Remus100VectorEnv(num_envs=n, dt=sample_time, integration_step=INTEGRATION_STEP, params=base,
-                            task="free", current=current, max_episode_steps=None)  # type: ignore[arg-type]
+                            task="free", current=current, max_episode_steps=None)
     plist = [base] * n
     currents = np.tile(np.asarray(current if current is not None else [0.0, 0.0, 0.0], dtype=float), (n, 1))
     if randomization is not None:

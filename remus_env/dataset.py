@@ -4,7 +4,11 @@ Arrays (float64): ``t`` (n,), ``commands`` (n, n_inputs) = the exogenous inputs 
 ``t[k]`` (the simulator's: the applied actuator values ``[rpm, delta_r, delta_s]``), ``states``
 (n, n_states) = the recorded channels at ``t[k]`` (the simulator's: ``[u v w p q r x y z phi
 theta psi]``, with sensor noise if there was any), and optionally ``demanded`` (n, n_inputs),
-the inputs before the actuators (saturated, not lagged).
+the inputs before the actuators (saturated, not lagged), and ``current`` (n, 3), the NED ocean
+current [m/s] at ``t[k]`` (held over the next sample), written only for a current that varies
+(:mod:`remus_env.currents`; a constant one stays ``meta["current"]``, 3 numbers, and a varying
+one's configuration is ``meta["current"]`` too). The optional arrays need no schema change: a
+file without them reads as before.
 
 The sidecar (schema ``remus100-gym/dataset``, version :data:`SCHEMA_VERSION` = 2) records the
 sample time, the channels, where the data came from, the segments and a SHA-256 of the arrays;
@@ -82,7 +86,9 @@ SCHEMA_VERSION = 2
 #: the older versions :func:`load_dataset` still reads (upgraded in memory)
 READABLE_VERSIONS = (1, 2)
 REQUIRED_ARRAYS = ("t", "commands", "states")
-OPTIONAL_ARRAYS = ("demanded",)
+OPTIONAL_ARRAYS = ("demanded", "current")
+#: the columns of the optional ``current`` array (NED [m/s])
+CURRENT_NAMES = ("current_north", "current_east", "current_down")
 #: what every sidecar holds (version 1 files have no ``source``: it is filled in on loading)
 COMMON_META = ("schema", "schema_version", "name", "n_samples", "sample_time", "channels", "source",
                "package_version", "arrays_sha256")
@@ -147,6 +153,7 @@ class Dataset:
     :param states: recorded channels (n, n_states); the simulator's: the 12 states
     :param meta: the sidecar's content (``channels``, ``segments``, ``source``, ...)
     :param demanded: inputs before the actuators (n, n_inputs), optional
+    :param current: NED ocean current [m/s] at each sample (n, 3), optional (a varying current)
     """
 
     t: np.ndarray
@@ -154,6 +161,7 @@ class Dataset:
     states: np.ndarray
     meta: dict[str, Any] = field(default_factory=dict)
     demanded: "np.ndarray | None" = None
+    current: "np.ndarray | None" = None
 
     @property
     def name(self) -> str:
@@ -208,6 +216,8 @@ class Dataset:
         out = {"t": self.t, "commands": self.commands, "states": self.states}
         if self.demanded is not None:
             out["demanded"] = self.demanded
+        if self.current is not None:
+            out["current"] = self.current
         return out
 
     @property
@@ -259,7 +269,8 @@ class Dataset:
             meta["segments"] = [[max(a, start) - start, min(b, stop) - start] for a, b in self.segment_bounds
                                 if min(b, stop) > max(a, start)]
         return Dataset(self.t[sl].copy(), self.commands[sl].copy(), self.states[sl].copy(), meta,
-                       None if self.demanded is None else self.demanded[sl].copy())
+                       None if self.demanded is None else self.demanded[sl].copy(),
+                       None if self.current is None else self.current[sl].copy())
 
     @classmethod
     def from_channels(cls, t: np.ndarray, states: np.ndarray, commands: np.ndarray, *,
@@ -490,7 +501,8 @@ def save_dataset(ds: Dataset, directory: "str | os.PathLike[str]") -> Path:
         raise ValueError(f"dataset {name!r}: metadata lacks {missing}")
     if not set(REQUIRED_ARRAYS) <= set(arrays):
         _validate_arrays(arrays, f"dataset {name!r}")  # names what is missing
-    check_dataset(Dataset(arrays["t"], arrays["commands"], arrays["states"], meta, arrays.get("demanded")))
+    check_dataset(Dataset(arrays["t"], arrays["commands"], arrays["states"], meta, arrays.get("demanded"),
+                          arrays.get("current")))
     meta["segments"] = [[int(a), int(b)] for a, b in meta["segments"]]
     try:
         text = json.dumps(meta, indent=2, sort_keys=True, allow_nan=False) + "\n"
@@ -539,7 +551,7 @@ def _validate_arrays(arrays: dict[str, np.ndarray], where: str, channels: "dict[
     state_names = list(channels["states"]["names"])
     command_names = list(channels["commands"]["names"])
     for key, width in (("commands", len(command_names)), ("states", len(state_names)),
-                       ("demanded", len(command_names))):
+                       ("demanded", len(command_names)), ("current", len(CURRENT_NAMES))):
         if key not in arrays:
             continue
         a = arrays[key]
@@ -547,7 +559,8 @@ def _validate_arrays(arrays: dict[str, np.ndarray], where: str, channels: "dict[
             raise DatasetError(f"{where}: '{key}' must have shape (n, {width}), got {a.shape}")
         if a.shape[0] != n:
             raise DatasetError(f"{where}: '{key}' has {a.shape[0]} rows but 't' has {n} (truncated arrays?)")
-    names = {"t": ["t"], "commands": command_names, "states": state_names, "demanded": command_names}
+    names = {"t": ["t"], "commands": command_names, "states": state_names, "demanded": command_names,
+             "current": list(CURRENT_NAMES)}
     for key, a in arrays.items():
         _check_dtype(a.dtype, key, where)
         bad = ~np.isfinite(a)
@@ -733,7 +746,8 @@ def load_dataset(path: "str | os.PathLike[str]") -> Dataset:
             raise DatasetError(f"{where}: sample times are not spaced by the sidecar's sample_time {dt} s")
         meta["segments"] = [[0, n]] if n else []
     check_segments(meta["segments"], arrays["t"], dt, where, DatasetError)
-    return Dataset(arrays["t"], arrays["commands"], arrays["states"], meta, arrays.get("demanded"))
+    return Dataset(arrays["t"], arrays["commands"], arrays["states"], meta, arrays.get("demanded"),
+                   arrays.get("current"))
 
 
 def _previous_arrays(npz_path: Path, meta: dict[str, Any], where: str) -> dict[str, np.ndarray]:

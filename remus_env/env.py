@@ -50,7 +50,11 @@ dynamics are not affected).
 for tracking random depth and heading set-points; see :mod:`remus_env.tasks`. The terms are
 in ``info`` (``reward_depth``, ``reward_heading``, ``reward_effort``) with the set-points and
 errors. The set-points are not in the observation: wrap the env in
-:class:`remus_env.wrappers.TaskObservation` to append them.
+:class:`remus_env.wrappers.TaskObservation` to append them. ``task="path_following"``: follow
+a 3-D waypoint path (``reset(options={"path": waypoints})`` or a random one from the env's
+seed); reward = progress x closeness - effort, cross-track and vertical-track errors, progress
+(``along_track``) and the path's geometry in ``info``; ends on leaving the corridor, at the
+path's end or outside the envelope (:class:`remus_env.tasks.PathFollowingTask`).
 
 ## Starting State
 
@@ -80,8 +84,10 @@ positive definite (see :class:`remus_env.params.Remus100Params`).
 ## Info
 
 Always, at reset and every step: ``"command"`` (applied [rpm, delta_r, delta_s] at the end of
-the step, after saturation and lags), ``"time"`` (s), ``"termination"`` (str), plus the task's
-keys.
+the step, after saturation and lags), ``"time"`` (s), ``"termination"`` (str), ``"current"``
+(the NED current [m/s] at that time, held over the next step; zeros in still water), plus the
+task's keys. With a Gauss-Markov current, ``reset(options={"current_seed": s})`` seeds its
+realisation (else it is drawn from the env's generator).
 
 ## Arguments
 
@@ -90,12 +96,15 @@ keys.
 | ``dt`` | 0.1 | control period [s] |
 | ``integration_step`` | 0.02 | largest RK4 step [s] |
 | ``params`` | None | set name or dict of overrides (below) |
-| ``task`` | ``"free"`` | ``"free"`` or ``"depth_heading"`` |
-| ``current`` | None | constant NED current [m/s], 3 values, speed at most 10 m/s |
+| ``task`` | ``"free"`` | ``"free"``, ``"depth_heading"`` or ``"path_following"`` |
+| ``current`` | None | NED current [m/s], 3 values, speed at most 10 m/s; or Gauss-Markov (below) |
 | ``sensor_noise`` | None | 12 standard deviations or ``{name: std}`` (at most 10 m/s, 10 rad/s, 1000 m, pi rad) |
 | ``actuator_lag`` | None | off; ``True`` (rpm 1.0 s, fins 0.1 s) or ``{"rpm": T, "rudder": T, "stern": T}`` |
 | ``reset_noise_scale`` | 0.0 | scale of the seeded start-state perturbation, in [0, 10] |
 | ``render_mode`` | None | ``"rgb_array"``: track from above, depth over time, attitude |
+
+``current={"model": "gauss_markov", "mean_speed": 0.3, "mu": 0.01, "sigma": 0.05, ...}``: a
+current whose speed, direction and vertical angle vary (:mod:`remus_env.currents`).
 
 ``params``: a set name (``"prestero_appendixB"``, ``"prestero_symmetric"``, ``"prestero_table82"``,
 ``"neutral"``) or a dict of overrides, e.g. ``{"B": 299.0}`` or ``{"set": "neutral", "thruster_law": "ariza"}``.
@@ -114,10 +123,12 @@ vec = gym.make_vec("Remus100-v0", num_envs=64, vectorization_mode="vector_entry_
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
 
+from .currents import seeds_option
 from .numbers import finite_real
 from .simulator import Remus100Simulator, default_state
 from .vehicle_env import (
@@ -171,17 +182,35 @@ def start_states(sim: Remus100Simulator, rng: np.random.Generator, k: int,
     return s
 
 
+#: the reset option of a Gauss-Markov current: one seed per vehicle (:mod:`remus_env.currents`)
+CURRENT_SEED = "current_seed"
+
+
+@dataclass
+class PhysicsStep(VehicleStep):
+    """A step of the first-principles backend; ``current`` (n, 3) is the NED current [m/s] after it."""
+
+    current: "np.ndarray | None" = None
+
+    def info(self) -> dict:
+        """``{"current": (n, 3)}``: the NED current held from ``info["time"]`` on."""
+        return {"current": self.current}
+
+
 class PhysicsVehicles(SimulatorActions):
     """The first-principles backend (a :class:`~remus_env.vehicle_env.VehicleBatch`): ``num``
     vehicles of one :class:`~remus_env.simulator.Remus100Simulator` (``sim``), started at
     :func:`start_states` and ended on a blown-up state.
 
+    With a Gauss-Markov current it also reads the reset option ``"current_seed"`` (one integer
+    >= 0, or one per vehicle); without it each started vehicle's process is seeded with an
+    integer drawn from the env's generator (after the start states). ``info["current"]`` is
+    the NED current [m/s] at ``info["time"]`` (zeros in still water).
+
     :param reset_noise_scale: scale of the seeded start-state perturbation (:data:`RESET_NOISE`)
     :param kwargs: the simulator's (``dt``, ``integration_step``, ``params``, ``current``,
         ``sensor_noise``, ``actuator_lag``)
     """
-
-    option_axes = STATE_OPTIONS
 
     def __init__(self, num: int = 1, dt: float = 0.1, integration_step: float = 0.02, params: Any = None,
                  current: Any = None, sensor_noise: Any = None, actuator_lag: Any = None,
@@ -190,6 +219,8 @@ class PhysicsVehicles(SimulatorActions):
         self.sim = Remus100Simulator(num, dt, integration_step, params, current, sensor_noise, actuator_lag)
         self.num = self.sim.n
         self.dt = self.sim.dt
+        varying = self.sim.current_process is not None
+        self.option_axes: dict[str, Any] = {**STATE_OPTIONS, CURRENT_SEED: 0} if varying else STATE_OPTIONS
 
     @property
     def state(self) -> np.ndarray:
@@ -210,18 +241,22 @@ class PhysicsVehicles(SimulatorActions):
         k = len(rows)
         states = start_states(self.sim, rng, k, self.reset_noise_scale, options)
         self.sim.set_state(rows, states, start_command(k, options))
+        if self.sim.current_process is not None:
+            given = None if not options else options.get(CURRENT_SEED)
+            seeds = rng.integers(0, 2 ** 63, size=k) if given is None else seeds_option(given, k)
+            self.sim.start_current(rows, seeds)
         return states
 
-    def step(self, actions: Any) -> VehicleStep:
+    def step(self, actions: Any) -> PhysicsStep:
         a = self.sim.validate_action(actions, finite=False)
         blown = self.sim.step_actions(a)  # raises on NaN / inf, clips a in place
-        return VehicleStep(a, {"blown up": blown}, None)
+        return PhysicsStep(a, {"blown up": blown}, None, self.sim.current.copy())
 
     def observe(self, rng: np.random.Generator) -> np.ndarray:
         return self.sim.observe(rng)
 
     def start_info(self, rows: "np.ndarray | slice") -> dict:
-        return {}
+        return {"current": self.sim.current[rows].copy()}
 
 
 class Remus100Env(VehicleEnv):
@@ -233,7 +268,7 @@ class Remus100Env(VehicleEnv):
         integration_step: float = 0.02,
         params: Any = None,
         task: str = "free",
-        current: "list[float] | None" = None,
+        current: Any = None,
         sensor_noise: Any = None,
         actuator_lag: Any = None,
         reset_noise_scale: float = 0.0,

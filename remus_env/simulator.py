@@ -23,6 +23,7 @@ from typing import Any, Mapping, Sequence
 import numba
 import numpy as np
 
+from .currents import GaussMarkovCurrent, GaussMarkovSpec, gauss_markov_spec
 from .dynamics import N_ACT, N_STATE, integrate, pack_params
 from .numbers import finite_real
 from .params import Remus100Params, resolve_params
@@ -242,7 +243,10 @@ class Remus100Simulator:
     :param dt: control period [s]; commands are held (ZOH) over it
     :param integration_step: largest internal RK4 step [s] (default 0.02 s)
     :param params: parameter set name, dict of overrides, or :class:`Remus100Params`
-    :param current: constant NED ocean current [m/s] (3 values) or None
+    :param current: constant NED ocean current [m/s] (3 values, or (n, 3)), None, or a
+        Gauss-Markov current ``{"model": "gauss_markov", ...}`` (:mod:`remus_env.currents`:
+        each vehicle's process starts in :meth:`start_current` and is advanced after every
+        period; ``self.current`` is the (n, 3) NED current held over the next period)
     :param sensor_noise: None, 12 standard deviations, or a dict {observation name: std}
     :param actuator_lag: False/None (instantaneous, Prestero), True (:data:`DEFAULT_LAGS`),
         a dict with keys ``rpm``, ``rudder``, ``stern`` or 3 time constants [s]
@@ -254,7 +258,7 @@ class Remus100Simulator:
         dt: float = 0.1,
         integration_step: float = 0.02,
         params: Any = None,
-        current: "Sequence[float] | None" = None,
+        current: Any = None,
         sensor_noise: Any = None,
         actuator_lag: Any = None,
     ) -> None:
@@ -265,7 +269,13 @@ class Remus100Simulator:
         self.integration_step = positive_seconds("integration_step", integration_step)
         self.lag = _lag_constants(actuator_lag)
         self.noise_std = _noise_std(sensor_noise)
-        self.current = _current_vector(current, self.n)
+        #: the Gauss-Markov process (None: a constant current)
+        self.current_process: "GaussMarkovCurrent | None" = None
+        if isinstance(current, Mapping):
+            self.current_process = GaussMarkovCurrent(gauss_markov_spec(current), self.n, self.dt)
+            self.current = self.current_process.vel  # updated in place by the process
+        else:
+            self.current = _current_vector(current, self.n)
         self.set_params([resolve_params(params)])
         self.state = np.tile(default_state(self.params), (self.n, 1))
         self.act = np.tile([CRUISE_RPM, 0.0, 0.0], (self.n, 1))
@@ -295,8 +305,25 @@ class Remus100Simulator:
         self.max_rpm = np.array([p.max_rpm for p in plist])[self._pidx]
 
     def set_current(self, current: Any) -> None:
-        """Set the NED current [m/s]: 3 values for all vehicles or an (n, 3) array."""
+        """Set a constant NED current [m/s]: 3 values for all vehicles or an (n, 3) array.
+
+        :raises ValueError: with a Gauss-Markov current (give it as the ``current`` argument)
+        """
+        if self.current_process is not None or isinstance(current, Mapping):
+            raise ValueError("set_current sets a constant current; a Gauss-Markov current is given as the "
+                             "simulator's (the env's) current= argument")
         self.current = _current_vector(current, self.n)
+
+    @property
+    def current_spec(self) -> "GaussMarkovSpec | None":
+        """The Gauss-Markov configuration, or None for a constant current."""
+        return None if self.current_process is None else self.current_process.spec
+
+    def start_current(self, rows: np.ndarray, seeds: np.ndarray) -> None:
+        """Restart the Gauss-Markov current of vehicles ``rows`` from generators seeded by ``seeds``
+        (k,) (nothing to do for a constant current)."""
+        if self.current_process is not None:
+            self.current_process.start(rows, seeds)
 
     # ------------------------------------------------------------------ actions
     def _limits(self, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
@@ -376,6 +403,8 @@ class Remus100Simulator:
         integrate(self.state, self.act, self.command, self._coef, self._Minv, self._pidx,
                   self.current, self.lag, self.dt, self.integration_step, self._work)
         self.time += self.dt
+        if self.current_process is not None:
+            self.current_process.advance()
         blown = np.empty(self.n, dtype=np.bool_)
         blown_up(self.state, self._before, blown)
         return blown

@@ -16,7 +16,11 @@ env shares), over :class:`~remus_env.env.PhysicsVehicles`:
 - ``reset(options=...)``: ``"state"`` (12,) or (N, 12), ``"command"`` (3,) or (N, 3), the task's
   set-points (one value or (N,)), and ``"reset_mask"`` (N,) bool to reset only some sub-envs.
 - Domain randomisation: :meth:`set_params` (one parameter set per vehicle) and
-  :meth:`set_current`.
+  :meth:`set_current` (a constant current per vehicle).
+- A Gauss-Markov current (``current={"model": "gauss_markov", ...}``, :mod:`remus_env.currents`)
+  gives each vehicle its own realisation, seeded at each start by ``reset(options=
+  {"current_seed": (N,) integers})`` or drawn from the env's generator; ``info["current"]``
+  (N, 3) is the NED current of each vehicle.
 - Rendering is not implemented for the vector env (``render_mode`` must be None); render a
   single env instead.
 """
@@ -47,7 +51,7 @@ class Remus100VectorEnv(VehicleVectorEnv):
         integration_step: float = 0.02,
         params: Any = None,
         task: str = "free",
-        current: "list[float] | None" = None,
+        current: Any = None,
         sensor_noise: Any = None,
         actuator_lag: Any = None,
         reset_noise_scale: float = 0.0,
