@@ -13,7 +13,11 @@ class TaskObservation(gym.ObservationWrapper, RecordConstructorArgs):
 
     For ``task="depth_heading"`` the features are ``[(z - z_ref) / 10 m, sin(psi - psi_ref),
     cos(psi - psi_ref)]``, so the observation becomes 15 floats; the set-points are otherwise
-    only in ``info``. Works on any env exposing ``task_features()`` (the REMUS envs).
+    only in ``info``. For ``task="path_following"`` they are the 7 of
+    :meth:`remus_env.tasks.PathFollowingTask.features` (cross- and vertical-track errors over the
+    corridor, sin and cos of the path's azimuth minus the heading, its elevation, 10 x its
+    curvature, the fraction of the path left): 19 floats. Works on any env exposing
+    ``task_features()`` (the REMUS envs).
     """
 
     def __init__(self, env: gym.Env) -> None:

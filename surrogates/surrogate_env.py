@@ -40,8 +40,9 @@ clipped, mapped by ``env.unwrapped.action_to_physical`` to ``[rpm, delta_r, delt
 
 ## Rewards
 
-The tasks of ``Remus100-v0`` (:mod:`remus_env.tasks`, the same code): ``"free"`` (0) or
-``"depth_heading"`` (in [-0.05, 1], terms in ``info``). With ``uncertainty_penalty`` lambda > 0
+The tasks of ``Remus100-v0`` (:mod:`remus_env.tasks`, the same code): ``"free"`` (0),
+``"depth_heading"`` (in [-0.05, 1], terms in ``info``) or ``"path_following"`` (a 3-D path from
+``reset(options={"path": ...})`` or drawn at random). With ``uncertainty_penalty`` lambda > 0
 the reward is ``raw_reward - lambda * mean(std_scaled)``, std_scaled being the six predictive
 standard deviations in the model's scaled units (each velocity's training range is [-1, 1]);
 ``info["raw_reward"]`` and ``info["uncertainty_penalty"]`` hold both parts.
@@ -89,7 +90,7 @@ zero (co)variances.
 | ``model`` | required | saved model directory (or an already-loaded model object) |
 | ``propagation`` | ``"naive"`` | ``"naive"`` (mean feedback), ``"mc"`` (particles), ``"taylor"`` (first order) |
 | ``particles`` | 32 | Monte Carlo particles |
-| ``task`` | ``"free"`` | ``"free"`` or ``"depth_heading"`` |
+| ``task`` | ``"free"`` | ``"free"``, ``"depth_heading"`` or ``"path_following"`` |
 | ``uncertainty_penalty`` | 0.0 | lambda of the MOPO-style penalty |
 | ``max_std`` | None | terminate when max(std_scaled) exceeds it |
 | ``lags`` | None | expected lags (``3`` or ``[3, 3]``): a model trained with others is refused |
