@@ -12,11 +12,12 @@ interface on the vehicle.
   cruise with the fins at zero (measured: ``Remus100-v0``, dt = 0.5 s, 1500 rpm, pitch abort
   after 8 steps), so without it an agent's first thousands of episodes last a few steps each.
   It is a stability augmentation, the same for every agent and controller compared.
-- :class:`TrackingObservation`: ``[u v w p q r phi theta, (z - z_ref) / 10 m,
-  sin(psi - psi_ref), cos(psi - psi_ref), z / 100 m]`` (12 floats): no north/east position and no
-  absolute heading, which an agent would otherwise have to learn to ignore (they grow without
-  bound over an episode and are irrelevant to the task); the depth itself stays (the surface and
-  the 100 m floor end the episode).
+- :class:`TrackingObservation`: ``[u v w p q r phi theta, the task's features, z / 100 m]``
+  (``"depth_heading"``: ``(z - z_ref) / 10 m, sin(psi - psi_ref), cos(psi - psi_ref)``, 12 floats;
+  ``"path_following"``: its 7 path features, 16 floats): no north/east position and no absolute
+  heading, which an agent would otherwise have to learn to ignore (they grow without bound over
+  an episode and the task's features carry what matters of them); the depth itself stays (the
+  surface and the 100 m floor end the episode).
 - :class:`RandomStart`: every reset at steady cruise at a random depth (10-40 m) and heading, so
   that the set-points (drawn by the task around the start) cover the envelope.
 """
@@ -94,52 +95,52 @@ class RandomStart(gym.Wrapper, RecordConstructorArgs):
 
 
 class TrackingObservation(gym.ObservationWrapper, RecordConstructorArgs):
-    """The body-frame tracking observation of the module docstring (12 floats, float32).
+    """The body-frame tracking observation of the module docstring (8 + k + 1 floats, float32).
 
-    :param env: a REMUS env with ``task="depth_heading"`` (its ``task_features()`` give the errors)
+    :param env: a REMUS env with a task that has error features (``"depth_heading"``,
+        ``"path_following"``: its ``task_features()``)
     """
-
-    names = ("u", "v", "w", "p", "q", "r", "phi", "theta", "depth_error_10m", "sin_heading_error",
-             "cos_heading_error", "depth_100m")
 
     def __init__(self, env: gym.Env) -> None:
         RecordConstructorArgs.__init__(self)
         gym.ObservationWrapper.__init__(self, env)
         k = int(np.asarray(env.unwrapped.task_features()).shape[-1])  # type: ignore[attr-defined]
-        if k != 3:
-            raise ValueError(f"TrackingObservation needs task='depth_heading' (3 task features), got {k} features")
+        if k == 0:
+            raise ValueError("TrackingObservation needs a task with error features (task='depth_heading' or "
+                             "'path_following'); this env's task has none")
         bound = float(np.finfo(np.float32).max)
-        self.observation_space = spaces.Box(-bound, bound, (len(self.names),), np.float32)
+        self.observation_space = spaces.Box(-bound, bound, (8 + k + 1,), np.float32)
 
     def observation(self, observation: np.ndarray) -> np.ndarray:
         return tracking_observation(observation, self.env.unwrapped.task_features())  # type: ignore[attr-defined]
 
 
 def tracking_observation(state: np.ndarray, features: np.ndarray) -> np.ndarray:
-    """:class:`TrackingObservation`'s vector from a 12-state and the depth-heading task's features
-    ``[(z - z_ref) / 10 m, sin(psi - psi_ref), cos(psi - psi_ref)]``
-    (:meth:`remus_env.tasks.DepthHeadingTask.features`); for controllers that hold a policy.
+    """:class:`TrackingObservation`'s vector from a 12-state and the task's features (e.g. the
+    depth-heading task's ``[(z - z_ref) / 10 m, sin(psi - psi_ref), cos(psi - psi_ref)]``,
+    :meth:`remus_env.tasks.DepthHeadingTask.features`); for controllers that hold a policy.
 
     :param state: (12,) ``[u v w p q r x y z phi theta psi]``
-    :param features: (3,)
+    :param features: (k,)
     """
     s = np.asarray(state, dtype=np.float64)[:12]
     f = np.asarray(features, dtype=np.float64).reshape(-1)
     return np.concatenate([s[VELOCITIES], s[[PHI, THETA]], f, [s[Z] / 100.0]]).astype(np.float32)
 
 
-def make_tracking_env(env_id: str = "Remus100-v0", *, inner_loop: bool = True, random_start: "int | None" = None,
-                      **kwargs: Any) -> gym.Env:
-    """``gym.make(env_id, task="depth_heading", **kwargs)`` with random starts (optional), the
-    inner loop (optional) and the tracking observation: the env every agent of
-    ``examples/sb3_surrogate.py`` learns and is evaluated on.
+def make_tracking_env(env_id: str = "Remus100-v0", *, task: str = "depth_heading", inner_loop: bool = True,
+                      random_start: "int | None" = None, **kwargs: Any) -> gym.Env:
+    """``gym.make(env_id, task=task, **kwargs)`` with random starts (optional), the inner loop
+    (optional) and the tracking observation: the env every agent of ``examples/sb3_surrogate.py``
+    and ``examples/sb3_path_following.py`` learns and is evaluated on.
 
     :param env_id: ``"Remus100-v0"`` or ``"Remus100Surrogate-v0"``
+    :param task: ``"depth_heading"`` or ``"path_following"``
     :param inner_loop: wrap in :class:`InnerLoop`
     :param random_start: wrap in :class:`RandomStart` with this seed (None: the env's own start)
     :param kwargs: the env's arguments (``dt``, ``model``, ``max_episode_steps``, ...)
     """
-    env = gym.make(env_id, task="depth_heading", **kwargs)
+    env = gym.make(env_id, task=task, **kwargs)
     if random_start is not None:
         env = RandomStart(env, random_start)
     if inner_loop:

@@ -48,9 +48,13 @@ def test_tracking_observation_is_the_body_frame_state_and_the_task_errors():
     np.testing.assert_allclose(obs[11], state[Z] / 100.0, rtol=1e-6)
 
 
-def test_tracking_observation_refuses_the_free_task():
+def test_tracking_observation_refuses_the_free_task_and_takes_the_path_task():
     with pytest.raises(ValueError, match="depth_heading"):
         TrackingObservation(gym.make("Remus100-v0"))
+    env = TrackingObservation(gym.make("Remus100-v0", dt=0.5, task="path_following"))
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (16,) and env.observation_space.shape == (16,)
+    np.testing.assert_allclose(obs[8:15], env.unwrapped.task_features(), rtol=1e-6)
 
 
 def test_make_tracking_env_passes_the_env_checker_and_stays_in_the_envelope_at_cruise():
@@ -90,3 +94,24 @@ def test_sb3_surrogate_example_runs(tmp_path):
         assert len(r["returns"]) == 2 and all(-1.0 <= x <= 20.0 for x in r["returns"])
     assert doc["bar"]["real_steps_ratio"] == 120 / runs["sac_real"]["real_env_steps"]
     assert (tmp_path / "sb3_surrogate.png").stat().st_size > 0
+
+
+def test_sb3_path_following_example_runs(tmp_path):
+    """examples/sb3_path_following.py on a tiny budget: SAC for 2 CPU seconds, then the SAC, ALOS
+    and cruise policies on one seeded random path; the ALOS baseline completes it."""
+    import json
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+    try:
+        import sb3_path_following
+    finally:
+        sys.path.pop(0)
+    sb3_path_following.main(["--out", str(tmp_path), "--budget", "2", "--episodes", "1"])
+    doc = json.loads((tmp_path / "sb3_path_following.json").read_text())
+    assert set(doc["results"]) == {"sac", "alos", "cruise"} and doc["sac_env_steps"] > 0
+    alos = doc["results"]["alos"]
+    assert alos["terminations"] == ["path complete"] and alos["covered"][0] > 0.95
+    assert alos["cross_track_abs_mean_m"] < 1.0 and alos["return_mean"] > doc["results"]["cruise"]["return_mean"]
+    assert (tmp_path / "sb3_path_following.png").stat().st_size > 0
