@@ -1,4 +1,4 @@
-"""SAC trained on the planning-grade surrogate from 5 min of vehicle data, evaluated on the real
+"""SAC trained on the planning-grade surrogate from 10 min of vehicle data, evaluated on the real
 Remus100-v0, against SAC trained on Remus100-v0 for the same (CPU) time and for the same number
 of real-env steps.
 
@@ -15,7 +15,7 @@ it) and a body-frame observation (velocities, roll, pitch, the task's errors, de
 
 Agents (stable-baselines3 SAC, default hyperparameters, one seed):
 
-- ``sac_surrogate``: ``--initial-seconds`` (300) of closed-loop identification data from the
+- ``sac_surrogate``: ``--initial-seconds`` (600) of closed-loop identification data from the
   vehicle (:func:`remus_env.control_data.collect_control`, the autopilot with fin and
   propeller perturbations) -> a ``--kind`` model (default the grey-box,
   :func:`remus_control.learning.fit_model`) -> SAC on ``Remus100Surrogate-v0`` with that model,
@@ -187,7 +187,7 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", default="sb3-surrogate-out")
     parser.add_argument("--budget", type=float, default=600.0, help="CPU seconds per agent (default 600)")
-    parser.add_argument("--initial-seconds", type=float, default=300.0, help="vehicle data of the surrogate [s]")
+    parser.add_argument("--initial-seconds", type=float, default=600.0, help="vehicle data of the surrogate [s]")
     parser.add_argument("--kind", default="greybox", choices=("greybox", "rnn1", "mogp_fitc"))
     parser.add_argument("--nominal", default="structural", choices=NOMINALS, help="the grey-box's given physics")
     parser.add_argument("--uncertainty-penalty", type=float, default=0.2)
