@@ -39,6 +39,7 @@ import numpy as np
 import remus_env  # noqa: F401  registers Remus100-v0
 from remus_app.jsonio import write_json
 from remus_control.path_autopilot import PathAutopilot, path_start_state
+from remus_control.rl import train_sac
 from remus_control.wrappers import make_tracking_env
 from remus_env.paths import random_path
 
@@ -50,28 +51,12 @@ def log(msg: str) -> None:
     print(f"[sb3_path_following {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
-def train_sac(seconds: float, seed: int) -> tuple[Any, int]:
+def train(seconds: float, seed: int) -> tuple[Any, int]:
     """SAC for ``seconds`` of CPU time on random paths: (agent, env steps)."""
-    from stable_baselines3 import SAC
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    class Budget(BaseCallback):
-        def __init__(self) -> None:
-            super().__init__()
-            self.t0, self.next_log = time.process_time(), 60.0
-
-        def _on_step(self) -> bool:
-            elapsed = time.process_time() - self.t0
-            if elapsed >= self.next_log:
-                log(f"sac: {self.num_timesteps} steps after {elapsed:.0f} CPU s")
-                self.next_log += 60.0
-            return elapsed < seconds
-
     env = make_tracking_env("Remus100-v0", task="path_following", random_start=seed, dt=SAMPLE_TIME,
                             max_episode_steps=EPISODE_STEPS)
-    agent = SAC("MlpPolicy", env, seed=seed, verbose=0, learning_starts=1000)
-    agent.learn(total_timesteps=10 ** 9, callback=Budget())
-    return agent, int(agent.num_timesteps)
+    agent, steps, _ = train_sac(env, seed, seconds=seconds, label="sac", log=log)
+    return agent, steps
 
 
 def episodes(n: int) -> list[tuple[Any, np.ndarray]]:
@@ -184,7 +169,7 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
     torch.set_num_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    agent, steps = train_sac(args.budget, args.seed)
+    agent, steps = train(args.budget, args.seed)
     log(f"sac: {steps} env steps ({steps * SAMPLE_TIME / 60:.0f} vehicle minutes) in {args.budget:.0f} CPU s")
     cases = episodes(args.episodes)
     cruise = np.array([0.5, 0.0, 0.0], dtype=np.float32)

@@ -61,6 +61,7 @@ import numpy as np
 import remus_env  # noqa: F401  registers Remus100-v0
 import surrogates  # noqa: F401  registers Remus100Surrogate-v0
 from remus_app.jsonio import write_json
+from remus_control.rl import clock, train_sac
 from remus_control.wrappers import make_tracking_env
 
 SAMPLE_TIME = 0.5
@@ -82,7 +83,7 @@ def nominal_params(which: str) -> dict[str, Any]:
 
 def identify(kind: str, seconds: float, nominal: str, seed: int) -> tuple[Any, int, float]:
     """``seconds`` of closed-loop vehicle data and a ``kind`` model fitted on them: (model,
-    real-env samples, :func:`clock` seconds)."""
+    real-env samples, CPU seconds: :func:`remus_control.rl.clock`)."""
     from remus_control.learning import fit_model
     from remus_env.control_data import collect_control
 
@@ -90,39 +91,6 @@ def identify(kind: str, seconds: float, nominal: str, seed: int) -> tuple[Any, i
     data = list(collect_control(1, sample_time=SAMPLE_TIME, record_seconds=seconds, seed=seed))
     model = fit_model(kind, data, nominal=nominal_params(nominal), seed=seed)
     return model, sum(len(d) for d in data), clock() - t0
-
-
-def clock() -> float:
-    """The budget's clock: this process's CPU time (one torch thread: wall time on an idle core,
-    whatever else the machine runs meanwhile)."""
-    return time.process_time()
-
-
-def train_sac(env: Any, seed: int, *, seconds: "float | None" = None, steps: "int | None" = None,
-              label: str = "") -> tuple[Any, int, float]:
-    """SAC on ``env`` until ``seconds`` of :func:`clock` time or ``steps`` env steps: (agent,
-    steps, clock seconds)."""
-    from stable_baselines3 import SAC
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    class Budget(BaseCallback):
-        def __init__(self) -> None:
-            super().__init__()
-            self.t0 = clock()
-            self.next_log = 60.0
-
-        def _on_step(self) -> bool:
-            elapsed = clock() - self.t0
-            if elapsed >= self.next_log:
-                log(f"{label}: {self.num_timesteps} steps after {elapsed:.0f} s")
-                self.next_log += 60.0
-            return seconds is None or elapsed < seconds
-
-    total = steps if steps is not None else 10 ** 9
-    agent = SAC("MlpPolicy", env, seed=seed, verbose=0, learning_starts=min(1000, total // 4))
-    t0 = clock()
-    agent.learn(total_timesteps=total, callback=Budget())
-    return agent, int(agent.num_timesteps), clock() - t0
 
 
 def evaluate(policy: Callable[[np.ndarray], np.ndarray], episodes: int, steps: int) -> dict[str, Any]:
@@ -217,15 +185,15 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
     runs: dict[str, dict[str, Any]] = {}
     agents["sac_surrogate"], steps, seconds = train_sac(surrogate_env, args.seed,
                                                         seconds=max(args.budget - fit_seconds, 1.0),
-                                                        label="sac_surrogate")
+                                                        label="sac_surrogate", log=log)
     runs["sac_surrogate"] = {"env": "Remus100Surrogate-v0", "train_steps": steps, "real_env_steps": samples,
                              "cpu_seconds": fit_seconds + seconds, "fit_cpu_seconds": fit_seconds}
     real_env = make_tracking_env("Remus100-v0", random_start=args.seed, dt=SAMPLE_TIME,
                                  max_episode_steps=args.episode_steps)
-    agents["sac_real"], steps, seconds = train_sac(real_env, args.seed, seconds=args.budget, label="sac_real")
+    agents["sac_real"], steps, seconds = train_sac(real_env, args.seed, seconds=args.budget, label="sac_real", log=log)
     runs["sac_real"] = {"env": "Remus100-v0", "train_steps": steps, "real_env_steps": steps, "cpu_seconds": seconds}
     agents["sac_real_same_steps"], steps, seconds = train_sac(real_env, args.seed, steps=samples,
-                                                              label="sac_real_same_steps")
+                                                              label="sac_real_same_steps", log=log)
     runs["sac_real_same_steps"] = {"env": "Remus100-v0", "train_steps": steps, "real_env_steps": steps,
                                    "cpu_seconds": seconds}
     for name, r in runs.items():

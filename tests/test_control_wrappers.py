@@ -115,3 +115,13 @@ def test_sb3_path_following_example_runs(tmp_path):
     assert alos["terminations"] == ["path complete"] and alos["covered"][0] > 0.95
     assert alos["cross_track_abs_mean_m"] < 1.0 and alos["return_mean"] > doc["results"]["cruise"]["return_mean"]
     assert (tmp_path / "sb3_path_following.png").stat().st_size > 0
+
+
+def test_train_sac_needs_a_budget_and_stops_at_the_step_budget():
+    from remus_control.rl import train_sac
+
+    env = make_tracking_env("Remus100-v0", dt=0.5, max_episode_steps=20)
+    with pytest.raises(ValueError, match="budget"):
+        train_sac(env, 0)
+    agent, steps, seconds = train_sac(env, 0, steps=64, log=lambda msg: None)
+    assert steps == 64 and seconds > 0 and agent.learning_starts == 16
