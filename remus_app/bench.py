@@ -34,6 +34,7 @@ BENCHMARKS = {
     "path_following": "bench_path_following.py",
     "manoeuvres": "bench_manoeuvres.py",
     "import": "bench_import.py",
+    "sb3_vec_env": "bench_sb3_vec_env.py",
 }
 
 
