@@ -32,8 +32,9 @@ from remus_env.params import Remus100Params
 CRUISE_ACTION = np.array([0.5, 0.0, 0.0], dtype=np.float32)
 
 
-def single_env_steps_per_second(n_steps: int, repeats: int) -> dict:
-    env = gym.make("Remus100-v0")
+def single_env_rates(n_steps: int, repeats: int, task: str = "free") -> tuple[gym.Env, list[float]]:
+    """Steps/s of one ``Remus100-v0`` of ``task`` at cruise, ``repeats`` times (and the env)."""
+    env = gym.make("Remus100-v0", task=task)
     env.reset(seed=0)
     for _ in range(200):  # warm-up (JIT already cached after the first run)
         env.step(CRUISE_ACTION)
@@ -46,6 +47,11 @@ def single_env_steps_per_second(n_steps: int, repeats: int) -> dict:
             if terminated or truncated:
                 env.reset()
         rates.append(n_steps / (time.perf_counter() - t0))
+    return env, rates
+
+
+def single_env_steps_per_second(n_steps: int, repeats: int) -> dict:
+    env, rates = single_env_rates(n_steps, repeats)
     from gymnasium.utils.performance import benchmark_step
 
     env.reset(seed=0)
@@ -54,8 +60,8 @@ def single_env_steps_per_second(n_steps: int, repeats: int) -> dict:
             "benchmark_step_random_actions": sampled, "dt": 0.1, "bar": 25000}
 
 
-def vector_env_steps_per_second(num_envs: int, seconds: float, repeats: int) -> dict:
-    env = gym.make_vec("Remus100-v0", num_envs=num_envs, vectorization_mode="vector_entry_point")
+def vector_env_steps_per_second(num_envs: int, seconds: float, repeats: int, task: str = "free") -> dict:
+    env = gym.make_vec("Remus100-v0", num_envs=num_envs, vectorization_mode="vector_entry_point", task=task)
     env.reset(seed=0)
     actions = np.tile(CRUISE_ACTION, (num_envs, 1))
     env.step(actions)

@@ -46,7 +46,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 
 import remus_env  # noqa: F401  (registers Remus100-v0)
@@ -55,11 +54,13 @@ from remus_control.guidance import LOSGuidance
 from remus_control.path_autopilot import PathAutopilot, PathEpisode, run_path_episode
 from remus_env.paths import Path3D, lawnmower_path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_env import single_env_rates, vector_env_steps_per_second  # noqa: E402  (the env benchmark's timing)
+
 SPEED = 1.5
 CROSS_BAR_M = 1.0
 VERTICAL_BAR_M = 0.5
 SPEED_TOLERANCE = 0.05
-CRUISE = np.array([0.5, 0.0, 0.0], dtype=np.float32)
 
 
 def log(msg: str) -> None:
@@ -74,36 +75,6 @@ def paths(quick: bool) -> dict[str, tuple[Path3D, Any]]:
         out["lawnmower_smooth"] = (lawnmower_path(**base, radius=20.0), None)
         out["lawnmower_current"] = (lawnmower_path(**base), [0.0, 0.2, 0.0])
     return out
-
-
-def single_env_rate(task: str, steps: int, repeats: int = 3) -> float:
-    """Steps/s of one env of ``task`` (median of ``repeats``)."""
-    env = gym.make("Remus100-v0", task=task)
-    env.reset(seed=0)
-    for _ in range(200):
-        env.step(CRUISE)
-    rates = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            _, _, terminated, truncated, _ = env.step(CRUISE)
-            if terminated or truncated:
-                env.reset()
-        rates.append(steps / (time.perf_counter() - t0))
-    return statistics.median(rates)
-
-
-def vector_env_rate(task: str, n: int, steps: int) -> float:
-    """Vehicle-steps/s of the native vector env of ``n`` vehicles on ``task``."""
-    venv = gym.make_vec("Remus100-v0", num_envs=n, vectorization_mode="vector_entry_point", task=task)
-    venv.reset(seed=0)
-    actions = np.tile(CRUISE, (n, 1))
-    for _ in range(10):
-        venv.step(actions)
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        venv.step(actions)
-    return n * steps / (time.perf_counter() - t0)
 
 
 def figure(path: Path, runs: dict[str, dict[str, PathEpisode]]) -> None:
@@ -184,9 +155,11 @@ def main(argv: "list[str] | None" = None) -> int:
     steps = 2000 if args.quick else 20000
     log("speed ...")
     doc["speed"] = {
-        "single_env_steps_per_second": {task: single_env_rate(task, steps) for task in ("free", "path_following")},
-        "vector_env_1024_vehicle_steps_per_second": {task: vector_env_rate(task, 1024, 20 if args.quick else 200)
-                                                     for task in ("free", "path_following")},
+        "single_env_steps_per_second": {task: statistics.median(single_env_rates(steps, 3, task)[1])
+                                        for task in ("free", "path_following")},
+        "vector_env_1024_vehicle_steps_per_second": {
+            task: vector_env_steps_per_second(1024, 0.5 if args.quick else 3.0, 1, task)["vehicle_steps_per_second_median"]
+            for task in ("free", "path_following")},
     }
     fig_path = out / "path_following.png"
     figure(fig_path, recorded)
