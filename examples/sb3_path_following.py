@@ -77,12 +77,12 @@ def evaluate(name: str, act: "Callable[[Any, np.ndarray, dict], np.ndarray]", ca
     before each."""
     import gymnasium as gym
 
+    if inner_loop:
+        env = make_tracking_env("Remus100-v0", task="path_following", dt=SAMPLE_TIME, max_episode_steps=EPISODE_STEPS)
+    else:
+        env = gym.make("Remus100-v0", task="path_following", dt=SAMPLE_TIME, max_episode_steps=EPISODE_STEPS)
     returns, covered, cross, vertical, ends, trace = [], [], [], [], [], None
     for path, start in cases:
-        if inner_loop:
-            env = make_tracking_env("Remus100-v0", task="path_following", dt=SAMPLE_TIME, max_episode_steps=EPISODE_STEPS)
-        else:
-            env = gym.make("Remus100-v0", task="path_following", dt=SAMPLE_TIME, max_episode_steps=EPISODE_STEPS)
         obs, info = env.reset(seed=0, options={"state": start, "path": path.waypoints.tolist()})
         if reset is not None:
             reset(path, obs, info)
