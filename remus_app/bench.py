@@ -35,6 +35,7 @@ BENCHMARKS = {
     "manoeuvres": "bench_manoeuvres.py",
     "import": "bench_import.py",
     "sb3_vec_env": "bench_sb3_vec_env.py",
+    "device": "bench_device.py",
 }
 
 

@@ -16,7 +16,7 @@
                 [--nominal SET|FILE.json|perturbed:REL:SEED] [--inference exact|fitc|pitc]
                 [--coupled|--independent] [--identify|--no-identify] [--calibrate H]
     remus evaluate --model DIR --data FILE --propagation naive|mc|taylor --out DIR
-    remus reproduce --out DIR [--quick] [--jobs N] [--resume]
+    remus reproduce --out DIR [--quick] [--jobs N] [--resume] [--executor local|ray [--address ADDR]]
     remus bench --out DIR [--quick]
 
 ``remus train --split 1`` trains on whole records (the control episodes have no validation
@@ -59,6 +59,7 @@ from .argtypes import RemusArgumentParser
 from .collect_cli import add_collect_parser
 from .io_cli import add_io_parsers
 from .requires import UsageError, check_out_dir, reported, require_torch
+from .sweep_cli import add_sweep_parser
 
 
 class _LazyChoices:
@@ -108,6 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_evaluate_parser(sub)
     add_reproduce_parser(sub)
     add_bench_parser(sub)
+    add_sweep_parser(sub)
     return parser
 
 
@@ -199,6 +201,9 @@ def add_train_parser(sub: "argparse._SubParsersAction[RemusArgumentParser]") -> 
                    help=f"with --calibrate: the share held out, in (0, 1): every round(1/F)-th record with 5 or more "
                         f"records, else the last F of each (default {CALIBRATION_FRACTION:g})")
     p.add_argument("--seed", type=argtypes.seed, default=0, help="training seed (default 0)")
+    p.add_argument("--device", default="cpu", metavar="DEVICE",
+                   help="where the model trains: cpu, cuda or cuda:N (default cpu; the GPs stay float64 on every "
+                        "device; the saved model loads on any device)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=run_train)
 
@@ -223,6 +228,8 @@ def add_evaluate_parser(sub: "argparse._SubParsersAction[RemusArgumentParser]") 
                    help="the model's training part of the record, in (0, 1) (default 0.5)")
     p.add_argument("--out", required=True, help="output folder (created if missing)")
     p.add_argument("--seed", type=argtypes.seed, default=0, help="Monte Carlo seed (default 0)")
+    p.add_argument("--device", default="cpu", metavar="DEVICE",
+                   help="where the model predicts: cpu, cuda or cuda:N (default cpu), whatever it was trained on")
     p.set_defaults(func=run_evaluate)
 
 
@@ -413,9 +420,12 @@ def run_train(args: argparse.Namespace) -> int:
 
     from remus_env.dataset import split_dataset
     from surrogates import registry
+    from surrogates.device import DeviceError, resolve_device
     from surrogates.horizon import calibrate, split_for_calibration
     from surrogates.narx import NARXConfig, check_training
 
+    with reported(who, DeviceError):  # an unknown device, or cuda without one
+        device = resolve_device(args.device, "--device")
     kind = registry.get(args.model)
     narx_args = narx_options(kind, args)
     calibration = _calibration_options(kind, args)
@@ -425,7 +435,7 @@ def run_train(args: argparse.Namespace) -> int:
     with reported(who, ValueError):  # a split leaving too little data, a bad NARX or budget setting
         train = list(datasets) if args.split == 1.0 else [split_dataset(d, args.split)[0] for d in datasets]
         narx = NARXConfig(**narx_args)
-        model = registry.make(kind.name, narx, args.seed, settings)
+        model = registry.make(kind.name, narx, args.seed, settings, device)
     with reported(who, ValueError):  # records of other sample times or channels, without the attitude, too short
         check_training(train, model.narx)  # sized for the records' numbers of outputs and inputs
     held: list[Any] = []
@@ -475,7 +485,7 @@ def run_train(args: argparse.Namespace) -> int:
     else:
         score = f"final training loss {model.history[-1]:.4g}" if model.history else ""
     print(f"{out}: {kind.name} trained on {sum(len(d) for d in train)} samples of {len(train)} record(s) "
-          f"in {train_seconds:.1f} s, {score}")
+          f"in {train_seconds:.1f} s" + ("" if device.type == "cpu" else f" on {device}") + f", {score}")
     if cal is not None:
         coverage = ", ".join(f"{n} {c:.0%}" for n, c in zip(cal.outputs, cal.coverage_raw))
         factors = ", ".join(f"{n} {s:.3g}" for n, s in zip(cal.outputs, cal.table[-1]))
@@ -493,6 +503,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     """
     who = "remus evaluate"
     require_torch(who)
+    from surrogates.device import DeviceError, resolve_device
     from surrogates.metrics import evaluate
     from surrogates.narx import check_dataset
     from surrogates.persistence import ModelFileError
@@ -502,8 +513,10 @@ def run_evaluate(args: argparse.Namespace) -> int:
 
     from .jsonio import write_json
 
+    with reported(who, DeviceError):  # an unknown device, or cuda without one
+        device = resolve_device(args.device, "--device")
     with reported(who, ModelFileError):
-        model = load(args.model)
+        model = load(args.model, device)
     kind = kind_of(model)
     (ds,) = _load_datasets([args.data], who)
     with reported(who, ValueError):  # a propagation the kind does not offer (the registry says which)
@@ -538,6 +551,16 @@ def add_reproduce_parser(sub: "argparse._SubParsersAction[RemusArgumentParser]")
 
     :param sub: what ``add_subparsers`` returned
     """
+
+    def gib(text: str) -> float:  # --unit-memory
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number of GiB, got {text!r}") from None
+        if not 0.0 < value < float("inf"):
+            raise argparse.ArgumentTypeError(f"must be a positive number of GiB, got {text!r}")
+        return value
+
     p = sub.add_parser(
         "reproduce", help="re-run the seed paper's study end to end (tables, figures, sensitivity; needs torch)",
         description="Collect the paper's 8 experiments, train MOGP, independent GP, RNN1, RNN2 and GRU on the "
@@ -559,6 +582,15 @@ def add_reproduce_parser(sub: "argparse._SubParsersAction[RemusArgumentParser]")
                    help="training seeds of the networks (default 0); the GPs are fitted once")
     p.add_argument("--no-sensitivity", action="store_true", help="skip the training-size study")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--executor", choices=("local", "ray"), default="local",
+                   help="where the units run: local (default: this process, or --jobs processes) or ray (each unit "
+                        "a Ray task with --threads CPUs; a local Ray cluster unless --address; with ray, --jobs N "
+                        "sets the default threads to node CPUs / N; needs the scale extra)")
+    p.add_argument("--address", default=None, metavar="ADDR",
+                   help="with --executor ray: the Ray cluster to join (head host:port, auto or ray://host:port); "
+                        "every node must see --out at the same path")
+    p.add_argument("--unit-memory", type=gib, default=None, metavar="GIB",
+                   help="with --executor ray: the memory Ray reserves per unit, GiB (default: an estimate per unit)")
     p.set_defaults(func=run_reproduce)
 
 
@@ -586,9 +618,20 @@ def run_reproduce(args: argparse.Namespace) -> int:
         changes["sensitivity_seconds"] = ()
     with reported(who, ValueError):  # the study's own checks of its configuration
         config = dataclasses.replace(config, **changes)
+    for option, value in (("--address", args.address), ("--unit-memory", args.unit_memory)):
+        if value is not None and args.executor != "ray":
+            raise UsageError(f"{who}: {option} is only for --executor ray")
+    if args.executor == "ray":
+        from .executors import require_ray
+
+        require_ray(who)
     check_out_dir(args.out, who)
-    results = run_study(config, args.out, jobs=args.jobs, resume=args.resume, progress=not args.quiet,
-                        threads=args.threads)
+    from .executors import ExecutorError
+
+    memory = None if args.unit_memory is None else int(args.unit_memory * 2**30)
+    with reported(who, ExecutorError):  # no Ray cluster at --address, or resources no node has
+        results = run_study(config, args.out, jobs=args.jobs, resume=args.resume, progress=not args.quiet,
+                            threads=args.threads, executor=args.executor, address=args.address, unit_memory=memory)
     failed = sum(a["failed_or_diverged"] for a in results["average"].values())
     errors = [m for e in results["experiments"] + results["sensitivity"] for m, r in e["models"].items() if r.get("error")]
     if errors:

@@ -27,9 +27,9 @@ from typing import Iterator
 DISTRIBUTION = "remus100-gym"
 #: the extra that provides each optional top-level module
 EXTRAS = {"torch": "learn", "sklearn": "learn", "threadpoolctl": "learn", "stable_baselines3": "rl",
-          "minari": "minari"}
+          "minari": "minari", "ray": "scale", "yaml": "rl"}
 #: what pip calls the module's project, where that differs from the module name
-PROJECTS = {"sklearn": "scikit-learn", "stable_baselines3": "stable-baselines3"}
+PROJECTS = {"sklearn": "scikit-learn", "stable_baselines3": "stable-baselines3", "yaml": "pyyaml"}
 
 
 class UsageError(Exception):

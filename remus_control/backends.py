@@ -166,12 +166,17 @@ class SurrogateModel:
     :param variance: predict the std too (needed by the objective's uncertainty term; means
         only is faster)
     :param particles: Monte Carlo particles per candidate (``"mc"``)
+    :param device: where the model predicts (``"cpu"``, ``"cuda"``; :mod:`surrogates.device`):
+        a directory is loaded there, a model object moved there in place; None (the default):
+        a directory loads on the CPU, an object stays where it is. The C candidates of a call
+        are one batched prediction per step on that device; the rest of the rollout is NumPy
     """
 
-    def __init__(self, model: Any, propagation: str = "naive", variance: bool = False, particles: int = 16) -> None:
+    def __init__(self, model: Any, propagation: str = "naive", variance: bool = False, particles: int = 16,
+                 device: "str | None" = None) -> None:
         from surrogates.rollout import SurrogateBatch, prepare_model
 
-        self.prepared = prepare_model(model, propagation)
+        self.prepared = prepare_model(model, propagation, device=device)
         self.dt = float(self.prepared.dt)
         self.name = self.prepared.spec.name
         self.propagation = propagation

@@ -439,7 +439,7 @@ class VehicleEnv(TaskBatch, gym.Env):
         v = self.vehicles
         return np.concatenate([v.time[:1], v.state[0, POSE], self.setpoints[0]])
 
-    def render(self) -> "np.ndarray | None":
+    def render(self) -> Any:  # an RGB array (H, W, 3) or None; Any: gymnasium's annotation differs across 1.x
         if self.render_mode is None:
             gym.logger.warn("render() called without render_mode; use render_mode='rgb_array'")
             return None

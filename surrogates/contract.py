@@ -22,6 +22,13 @@ sample time of their training records, train with ``fit`` and save to a model di
 (``model.json`` + ``tensors.pt``, :mod:`surrogates.persistence`) that
 :func:`surrogates.registry.load` reads back.
 
+Devices (:mod:`surrogates.device`): every kind is built with ``device`` (``cls(config,
+device="cpu")``, the default; ``"cuda"`` where there is one), has ``model.device`` and
+``model.to(device)`` (in place, returning the model), and is rebuilt on any device by
+``from_state(..., device=)``; a saved model loads on the CPU whatever it was trained on.
+Tensors returned by ``predict``/``predict_mean``/``mean_jacobian`` are on the model's device;
+NumPy arrays are on the host.
+
 Units: every array in and out of these methods is in the model's scaled units
 (:class:`surrogates.narx.Scaler`, each variable's training range mapped to [-1, 1]).
 
@@ -42,6 +49,7 @@ import torch
 from remus_env.dataset import Dataset
 
 from .calibration import HorizonCalibration
+from .device import DeviceLike
 from .narx import NARXConfig, Scaler
 
 #: ``callback(iteration, loss)`` reported by ``fit``
@@ -60,6 +68,10 @@ class Surrogate(Protocol):
     #: sample time [s] of the training records (None before training if unknown)
     sample_time: "float | None"
     train_seconds: float
+    @property
+    def device(self) -> torch.device:
+        """Where the model computes (:func:`surrogates.device.resolve_device`)."""
+        ...
 
     @property
     def trained(self) -> bool: ...
@@ -77,17 +89,22 @@ class Surrogate(Protocol):
         """Write ``directory/model.json`` + ``directory/tensors.pt`` atomically."""
         ...
 
+    def to(self, device: DeviceLike) -> Any:
+        """Move the model to ``device`` in place (its tensors, its cached factors); returns the model."""
+        ...
+
 
 class SurrogateClass(Protocol):
     """A model kind's class as a class object (the registry's ``ModelKind.cls``): built from a
     configuration, rebuilt from a saved model's ``(meta, tensors)``."""
 
-    def __call__(self, config: Any = None) -> Surrogate:
-        """An untrained model (default configuration for None)."""
+    def __call__(self, config: Any = None, device: DeviceLike = "cpu") -> Surrogate:
+        """An untrained model (default configuration for None) on ``device``."""
         ...
 
-    def from_state(self, meta: dict[str, Any], tensors: dict[str, torch.Tensor], where: str = "model") -> Surrogate:
-        """The trained model described by :meth:`Surrogate.state`; ``where`` names it in errors."""
+    def from_state(self, meta: dict[str, Any], tensors: dict[str, torch.Tensor], where: str = "model",
+                   device: DeviceLike = "cpu") -> Surrogate:
+        """The trained model described by :meth:`Surrogate.state` on ``device``; ``where`` names it in errors."""
         ...
 
 

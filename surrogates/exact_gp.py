@@ -63,7 +63,7 @@ def exact_nll(data: TrainingData, h: Hyper, coupled: bool, need_grad: bool = Fal
                 W = torch.cholesky_inverse(L)
                 W.sub_(torch.outer(alpha, alpha))
                 Wd = W.reshape(D, N, D, N)
-                weight = torch.where(d == e, 1.0, 2.0)[:, None, None]
+                weight = torch.where(d == e, 1.0, 2.0).to(W.device)[:, None, None]
                 Wb = torch.stack([Wd[int(i), :, int(j), :] for i, j in zip(d, e)]) * weight
                 Wdiag = W.diagonal().clone()
                 del W, Wd
@@ -71,7 +71,7 @@ def exact_nll(data: TrainingData, h: Hyper, coupled: bool, need_grad: bool = Fal
             (0.5 * ((Wb * Kb).sum() + (Wdiag * noise).sum())).backward()
         return float(nll)
     # uncoupled: D independent N x N problems
-    Kd = cross_blocks(X, X, comps, diagonal_only=True) + h.noise[:, None, None] * torch.eye(N)
+    Kd = cross_blocks(X, X, comps, diagonal_only=True) + h.noise[:, None, None] * torch.eye(N, device=X.device)
     Yd = data.Y.T  # (D, N)
     total = 0.0
     Ws = []
@@ -144,7 +144,7 @@ class ExactInference(Inference):
                 L, _ = robust_cholesky(Ky)
                 alpha = torch.cholesky_solve(self.data.y[:, None], L)[:, 0]
             else:
-                Kd = cross_blocks(X, X, comps, diagonal_only=True) + h.noise[:, None, None] * torch.eye(N)
+                Kd = cross_blocks(X, X, comps, diagonal_only=True) + h.noise[:, None, None] * torch.eye(N, device=X.device)
                 Ls = [robust_cholesky(Kd[d], name=f"K_y[{d}]")[0] for d in range(self.data.D)]
                 L = torch.stack(Ls)
                 alpha = torch.cat([torch.cholesky_solve(Y[:, d:d + 1], Ls[d])[:, 0] for d in range(self.data.D)])
@@ -215,7 +215,7 @@ class ExactInference(Inference):
         xs = Xs.permute(1, 0, 2)  # (B, D, p)
         D = self.data.D
         Jd = kernel_mean_jacobian(xs, X, f.alpha.reshape(D, N), f.comps, self.coupled)
-        J = torch.zeros(xs.shape[0], D, self.data.X_full.shape[1], dtype=torch.float64)
+        J = torch.zeros(xs.shape[0], D, self.data.X_full.shape[1], dtype=torch.float64, device=xs.device)
         for d in range(D):
             J[:, d, cols[d]] = Jd[:, d]
         return J
@@ -228,7 +228,8 @@ class ExactInference(Inference):
         if self.coupled:
             P = torch.cholesky_inverse(L)
             Py = (P @ self.data.y).reshape(D, N).T  # (N, D)
-            idx = torch.arange(N)[:, None] + N * torch.arange(D)[None, :]  # (N, D) stacked indices
+            dev = L.device
+            idx = torch.arange(N, device=dev)[:, None] + N * torch.arange(D, device=dev)[None, :]  # (N, D) stacked
             PBB = P[idx[:, :, None], idx[:, None, :]]  # (N, D, D)
             cov = torch.linalg.inv(PBB)
             r = (cov @ Py[:, :, None])[:, :, 0]

@@ -60,28 +60,29 @@ class ExactPredictor:
                  coupled: bool) -> None:
         N, p = X.shape
         D = kss.shape[0]
+        dev = X.device
         self.D, self.N, self.p = D, N, p
         blocks = [(C[d, e], P[d, e], d, e) for C, P in comps for d in range(D) for e in range(d, D)
                   if float(P[d, e]) != 0.0]
         self.s = torch.stack([torch.rsqrt(b[0]) for b in blocks])  # (K, p)
         self.Cinv = torch.stack([1.0 / b[0] for b in blocks])  # (K, p)
         self.P = torch.stack([b[1] for b in blocks])  # (K,)
-        self.d = torch.tensor([b[2] for b in blocks])
-        self.e = torch.tensor([b[3] for b in blocks])
+        self.d = torch.tensor([b[2] for b in blocks], device=dev)
+        self.e = torch.tensor([b[3] for b in blocks], device=dev)
         self.off = self.d != self.e
         # Z[e, :, :, d] = k_de = k_ed, summed over the components: pair_sum (pairs, K) adds up the
         # blocks of each pair d <= e (None when every pair is exactly one block, the Q = 1 case),
         # pair_T[e, d] is the pair's row
-        pd, pe = torch.triu_indices(D, D)
+        pd, pe = torch.triu_indices(D, D, device=dev)
         pair_sum = ((self.d[None] == pd[:, None]) & (self.e[None] == pe[:, None])).to(torch.float64)
         one_each = bool((pair_sum.sum(1) == 1).all())  # every block has d <= e, so then K = pairs
         self.pair_sum = None if one_each else pair_sum
-        pair = torch.empty(D, D, dtype=torch.long)
-        pair[pd, pe] = pair[pe, pd] = pair_sum.argmax(1) if one_each else torch.arange(len(pd))
+        pair = torch.empty(D, D, dtype=torch.long, device=dev)
+        pair[pd, pe] = pair[pe, pd] = pair_sum.argmax(1) if one_each else torch.arange(len(pd), device=dev)
         self.pair_T = pair.T.contiguous()
         # mean: block k's two contributions (to outputs d and e) summed per output by one product
-        self.to_out = torch.zeros(len(blocks), 2, D, dtype=torch.float64)
-        self.to_out[torch.arange(len(blocks)), 0, self.d] = 1.0
+        self.to_out = torch.zeros(len(blocks), 2, D, dtype=torch.float64, device=dev)
+        self.to_out[torch.arange(len(blocks), device=dev), 0, self.d] = 1.0
         self.to_out[self.off.nonzero()[:, 0], 1, self.e[self.off]] = 1.0
         self.to_out = self.to_out.reshape(-1, D)
         Xs = X[None] * self.s[:, None, :]  # (K, N, p)
@@ -94,7 +95,7 @@ class ExactPredictor:
         self.X = X
         self.coupled = coupled
         self.kss = kss
-        eye = torch.eye(L.shape[-1], dtype=L.dtype).expand_as(L)
+        eye = torch.eye(L.shape[-1], dtype=L.dtype, device=dev).expand_as(L)
         Linv = torch.linalg.solve_triangular(L, eye, upper=False)
         self.L = L
         if coupled:
@@ -132,7 +133,7 @@ class ExactPredictor:
     def predict_mean(self, X: torch.Tensor) -> torch.Tensor:
         """Predictive mean (B, D) at regressors ``X`` (B, p)."""
         if not X.shape[0]:
-            return torch.zeros(0, self.D, dtype=torch.float64)
+            return torch.zeros(0, self.D, dtype=torch.float64, device=self.X.device)
         if X.shape[0] <= CHUNK:
             return self._mean_from(self._exp_blocks(X))
         return torch.cat([self._mean_from(self._exp_blocks(X[i:i + CHUNK])) for i in range(0, X.shape[0], CHUNK)])
@@ -146,7 +147,7 @@ class ExactPredictor:
         E.mul_(self.P[:, None, None])
         Et = E.transpose(1, 2)  # (K, N, B)
         if not self.coupled:  # one GP per output: D factors, variances only
-            Kd = torch.zeros(D, N, B, dtype=E.dtype)
+            Kd = torch.zeros(D, N, B, dtype=E.dtype, device=E.device)
             Kd.index_add_(0, self.d, Et)
             V = torch.bmm(self.Linv, Kd)  # (D, N, B)
             return mean, torch.diag_embed(self.kss.diagonal()[None] - (V * V).sum(1).T)
@@ -161,7 +162,7 @@ class ExactPredictor:
         """d mean / d regressor (B, D, p), analytic: -sum_e sum_i alpha_ei k_de(x, x_i) C_de^-1 (x - x_i)."""
         B = X.shape[0]
         E = self._exp_blocks(X)  # (K, B, N)
-        J = torch.zeros(B, self.D, self.p, dtype=E.dtype)
+        J = torch.zeros(B, self.D, self.p, dtype=E.dtype, device=E.device)
         for col, target, mask in ((0, self.d, None), (1, self.e, self.off)):
             w = E * self.A[:, :, col][:, None, :]  # (K, B, N): P alpha k
             if mask is not None:

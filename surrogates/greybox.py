@@ -64,6 +64,7 @@ from remus_env.simulator import Remus100Simulator
 from remus_env.state import PHI, PSI, THETA
 
 from .calibration import HorizonCalibration, tables_from_dict
+from .device import DeviceLike
 from .mogp import MOGP, MOGPConfig
 from .narx import N_OUT, NARXConfig, Scaler, common_sample_time, require_remus_record, training_data
 from .persistence import ModelFileError, save_model_files
@@ -305,15 +306,17 @@ class GreyBox:
     """Nominal physics + GP residual (see the module docstring).
 
     :param config: structure and training settings (default :class:`GreyBoxConfig`)
+    :param device: where the residual GP computes (:mod:`surrogates.device`; float64 on every
+        device); the nominal physics is the numba simulator, on the host
     """
 
     kind = "greybox"
 
-    def __init__(self, config: "GreyBoxConfig | None" = None) -> None:
+    def __init__(self, config: "GreyBoxConfig | None" = None, device: DeviceLike = "cpu") -> None:
         self.config = config or GreyBoxConfig()
         self.narx = self.config.narx
         self.params = resolve_params(self.config.nominal)
-        self.residual = MOGP(self.config.residual_config())
+        self.residual = MOGP(self.config.residual_config(), device)
         self.scaler: "Scaler | None" = None
         self.sample_time: "float | None" = None
         self.train_seconds = 0.0
@@ -330,6 +333,16 @@ class GreyBox:
     @property
     def noise_variance(self) -> np.ndarray:
         return self.residual.noise_variance
+
+    @property
+    def device(self) -> torch.device:
+        """Where the residual GP computes."""
+        return self.residual.device
+
+    def to(self, device: DeviceLike) -> "GreyBox":
+        """Move the residual GP to ``device`` (in place; returns the model)."""
+        self.residual.to(device)
+        return self
 
     def fit(self, datasets: Sequence[Dataset], /, *, callback: Any = None) -> "GreyBox":
         """Train the residual GP on records (all of them at one sample time).
@@ -368,14 +381,15 @@ class GreyBox:
 
     def predict(self, X: "np.ndarray | torch.Tensor", full_cov: bool = True) -> dict[str, torch.Tensor]:
         """The residual GP's prediction with the nominal step added to its mean."""
-        x = X.numpy() if isinstance(X, torch.Tensor) else np.asarray(X, dtype=np.float64)
+        x = X.cpu().numpy() if isinstance(X, torch.Tensor) else np.asarray(X, dtype=np.float64)
         out = dict(self.residual.predict(x, full_cov))
-        out["mean"] = out["mean"] + torch.from_numpy(self._nominal()(x))
+        out["mean"] = out["mean"] + torch.from_numpy(self._nominal()(x)).to(out["mean"].device)
         return out
 
     def predict_mean(self, X: "np.ndarray | torch.Tensor") -> torch.Tensor:
-        x = X.numpy() if isinstance(X, torch.Tensor) else np.asarray(X, dtype=np.float64)
-        return self.residual.predict_mean(x) + torch.from_numpy(self._nominal()(x))
+        x = X.cpu().numpy() if isinstance(X, torch.Tensor) else np.asarray(X, dtype=np.float64)
+        mean = self.residual.predict_mean(x)
+        return mean + torch.from_numpy(self._nominal()(x)).to(mean.device)
 
     def nominal_mean(self, X: np.ndarray) -> np.ndarray:
         """(B, 6) the nominal physics alone (scaled), for comparisons."""
@@ -413,15 +427,16 @@ class GreyBox:
         return save_model_files(directory, meta, tensors)
 
     @classmethod
-    def from_state(cls, meta: dict[str, Any], tensors: dict[str, torch.Tensor], where: str = "model") -> "GreyBox":
-        """Rebuild a saved grey-box model (``ModelFileError`` naming the problem)."""
+    def from_state(cls, meta: dict[str, Any], tensors: dict[str, torch.Tensor], where: str = "model",
+                   device: DeviceLike = "cpu") -> "GreyBox":
+        """Rebuild a saved grey-box model (``ModelFileError`` naming the problem) on ``device``."""
         try:
             config = GreyBoxConfig.from_dict(meta["config"])
             values = meta["nominal"]["values"]
             params = Remus100Params.from_dict(values)
         except (KeyError, TypeError, ValueError, OverflowError) as e:
             raise ModelFileError(f"{where}: incompatible grey-box configuration or nominal parameters ({e})") from None
-        model = cls(config)
+        model = cls(config, device)
         model.params = params
         corrections = meta["nominal"].get("corrections", {})
         if not (isinstance(corrections, dict) and all(isinstance(v, (int, float)) for v in corrections.values())):
@@ -430,7 +445,7 @@ class GreyBox:
         inner = dict(meta)
         inner["kind"] = meta.get("residual_kind")
         inner["config"] = meta.get("residual_config")
-        model.residual = MOGP.from_state(inner, tensors, where)
+        model.residual = MOGP.from_state(inner, tensors, where, device)
         if model.residual.kind != inner["kind"]:
             raise ModelFileError(f"{where}: the residual GP's configuration is not that of {inner['kind']!r}")
         try:

@@ -37,7 +37,7 @@ Tensor = torch.Tensor
 
 @dataclass(frozen=True)
 class TrainingData:
-    """The training set of a MOGP, in the kernel's layout (float64).
+    """The training set of a MOGP, in the kernel's layout (float64, on the model's device).
 
     :param X_full: the regressors as given (N, n_out ny + n_in nu)
     :param X: per-output inputs (D, N, p): output d sees ``X_full[:, cols[d]]``
@@ -55,9 +55,11 @@ class TrainingData:
     shared: bool
 
     @classmethod
-    def from_arrays(cls, narx: NARXConfig, X: np.ndarray, Y: np.ndarray) -> "TrainingData":
+    def from_arrays(cls, narx: NARXConfig, X: np.ndarray, Y: np.ndarray,
+                    device: "torch.device | str" = "cpu") -> "TrainingData":
         """Checked and laid out: ``X`` (N, n_out ny + n_in nu) regressors and ``Y`` (N, n_out) targets, scaled.
 
+        :param device: where the tensors live (:mod:`surrogates.device`); float64 on every device
         :raises ValueError: wrong shapes, NaN or inf
         """
         if X.ndim != 2 or X.shape[1] != narx.n_regressors:
@@ -67,11 +69,16 @@ class TrainingData:
             raise ValueError(f"targets must have shape ({X.shape[0]}, {D}), got {Y.shape}")
         if not (np.isfinite(X).all() and np.isfinite(Y).all()):
             raise ValueError("NaN or inf in the training regressors or targets")
-        cols = torch.as_tensor(narx.columns())
-        X_full = torch.as_tensor(X, dtype=torch.float64)
-        Yt = torch.as_tensor(Y, dtype=torch.float64)
+        cols = torch.as_tensor(narx.columns(), device=device)
+        X_full = torch.as_tensor(X, dtype=torch.float64, device=device)
+        Yt = torch.as_tensor(Y, dtype=torch.float64, device=device)
         return cls(X_full=X_full, X=X_full[:, cols].permute(1, 0, 2).contiguous(), Y=Yt, y=Yt.T.reshape(-1),
                    cols=cols, shared=narx.layout == "all")
+
+    @property
+    def device(self) -> torch.device:
+        """Where the tensors live."""
+        return self.X_full.device
 
     @property
     def D(self) -> int:
@@ -93,7 +100,7 @@ class TrainingData:
 
         :raises ValueError: wrong shape
         """
-        X = torch.as_tensor(X, dtype=torch.float64)
+        X = torch.as_tensor(X, dtype=torch.float64, device=self.X_full.device)
         n = self.X_full.shape[1]
         if X.ndim != 2 or X.shape[1] != n:
             raise ValueError(f"prediction inputs must have shape (B, {n}), got {tuple(X.shape)}")
@@ -238,7 +245,7 @@ def package(mean: Tensor, cov_f: Tensor, noise: Tensor, full_cov: bool) -> dict[
     :returns: ``mean``, ``var_f``, ``var_y`` (B, D) and with ``full_cov`` ``cov_f``, ``cov_y`` (B, D, D)
     """
     cov_f = 0.5 * (cov_f + cov_f.transpose(1, 2))
-    idx = torch.arange(cov_f.shape[-1])
+    idx = torch.arange(cov_f.shape[-1], device=cov_f.device)
     cov_f[:, idx, idx] = cov_f[:, idx, idx].clamp_min(1e-10)  # cancellation floor (section 7.1)
     cov_y = cov_f + torch.diag(noise)[None]
     out = {"mean": mean, "var_f": cov_f.diagonal(dim1=1, dim2=2).clone(),

@@ -1,5 +1,7 @@
 """Convolved squared-exponential multi-output kernel, standardised form (torch, float64).
 
+Devices: every function computes on the device of its inputs (:mod:`surrogates.device`).
+
 Model (Alvarez & Lawrence, JMLR 2011, eqs. 7-9): f_d(x) = sum_q int G_dq(x - z) u_q(z) dz with
 Gaussian smoothing kernels of widths l_{q,d,j} and SE latents u_q of widths lu_{q,j}. In the
 standardised ("gg") form of ``docs/mogp-math.md`` section 3, with the latent variance
@@ -64,7 +66,7 @@ def components(h: Hyper, coupled: bool = True) -> list[tuple[Tensor, Tensor]]:
     """The kernel as (C (D, D, p), P (D, D)) components (see the module docstring)."""
     comps = []
     D = h.D
-    eye = torch.eye(D, dtype=h.S.dtype)
+    eye = torch.eye(D, dtype=h.S.dtype, device=h.S.device)
     for q in range(h.Q):
         l2 = h.ell[q] ** 2  # (D, p)
         lu2 = torch.zeros_like(l2[0]) if h.ell_u is None else h.ell_u[q] ** 2  # (p,)
@@ -78,7 +80,7 @@ def components(h: Hyper, coupled: bool = True) -> list[tuple[Tensor, Tensor]]:
         comps.append((C, P))
     if h.ind_var is not None and h.ind_ell is not None:
         m2 = h.ind_ell ** 2  # (D, p)
-        C = torch.ones(D, D, m2.shape[1], dtype=m2.dtype)
+        C = torch.ones(D, D, m2.shape[1], dtype=m2.dtype, device=m2.device)
         C = C * m2[:, None, :]  # only the diagonal blocks matter (P is diagonal)
         comps.append((C, torch.diag(h.ind_var)))
     return comps
@@ -102,7 +104,7 @@ def cross_blocks(X1: Tensor, X2: Tensor, comps: list[tuple[Tensor, Tensor]], dia
     out = None
     for C, P in comps:
         if diagonal_only:
-            idx = torch.arange(C.shape[0])
+            idx = torch.arange(C.shape[0], device=C.device)
             Cd, Pd = C[idx, idx], P[idx, idx]  # (D, p), (D,)
             s = torch.rsqrt(Cd)[:, None, :]
             blk = Pd[:, None, None] * torch.exp(-0.5 * _sqdist(X1 * s, X2 * s))
@@ -117,14 +119,16 @@ def cross_blocks(X1: Tensor, X2: Tensor, comps: list[tuple[Tensor, Tensor]], dia
 
 
 def upper_pairs(D: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Indices (d, e) with d <= e: the D (D + 1) / 2 distinct blocks of a symmetric K."""
-    d, e = torch.triu_indices(D, D)
+    """Indices (d, e) with d <= e: the D (D + 1) / 2 distinct blocks of a symmetric K (on the
+    CPU: loops read them; :func:`pair_blocks` moves them to the inputs' device)."""
+    d, e = torch.triu_indices(D, D, device="cpu")
     return d, e
 
 
 def pair_blocks(X: torch.Tensor, comps: list[tuple[Tensor, Tensor]], d: Tensor, e: Tensor) -> Tensor:
     """Training blocks k_de(X_d, X_e) for the listed pairs only: (len(d), N, N)."""
     out = None
+    d, e = d.to(X.device), e.to(X.device)
     for C, P in comps:
         s = torch.rsqrt(C[d, e])[:, None, :]  # (Pn, 1, p)
         blk = P[d, e][:, None, None] * torch.exp(-0.5 * _sqdist(X[d] * s, X[e] * s))
@@ -136,7 +140,7 @@ def pair_blocks(X: torch.Tensor, comps: list[tuple[Tensor, Tensor]], d: Tensor, 
 def assemble_symmetric(blocks: Tensor, d: Tensor, e: Tensor, D: int) -> Tensor:
     """Stacked (D N, D N) matrix from the upper-triangle blocks (len(d), N, N)."""
     N = blocks.shape[-1]
-    K = torch.empty(D, N, D, N, dtype=blocks.dtype)
+    K = torch.empty(D, N, D, N, dtype=blocks.dtype, device=blocks.device)
     for k in range(len(d)):
         i, j = int(d[k]), int(e[k])
         K[i, :, j, :] = blocks[k]
@@ -172,7 +176,7 @@ def mean_jacobian(x: Tensor, X: Tensor, alpha: Tensor, comps: list[tuple[Tensor,
     """
     B = x.shape[0]
     D, N, p = X.shape
-    J = torch.zeros(B, D, p, dtype=x.dtype)
+    J = torch.zeros(B, D, p, dtype=x.dtype, device=x.device)
     for C, P in comps:
         for d in range(D):
             es = range(D) if coupled else (d,)

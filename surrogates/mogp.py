@@ -21,6 +21,14 @@ signs of the target covariance.
 Prediction (section 7.1): mean mu_* and latent covariance S_f* (D x D per point) from the
 inference, the observation covariance S_y* = S_f* + diag(sigma_d^2) added by
 :func:`~surrogates.inference.package`.
+
+Devices (:mod:`surrogates.device`): ``MOGP(config, device="cuda")`` keeps its training set,
+hyperparameters and factors on that device, in float64 (the GP numerics need it; a device never
+changes the dtype). The optimiser (scipy's L-BFGS-B) runs on the host: each evaluation copies
+the parameter vector (a few dozen numbers) to the device and the gradient back. The data-driven
+start (median heuristic, eigenvectors) and the inducing-point selection are NumPy on the host,
+so every device starts from the same numbers. ``model.to(device)`` moves a trained model
+(rebuilding its factors there); ``predict`` returns tensors on the model's device.
 """
 
 from __future__ import annotations
@@ -38,6 +46,7 @@ import torch
 from remus_env.dataset import Dataset
 
 from .calibration import HorizonCalibration, tables_from_dict
+from .device import DeviceLike, resolve_device
 from .exact_gp import ExactInference
 from .inference import Inference, TrainingData, package
 from .kernels import Hyper
@@ -156,10 +165,15 @@ class MOGP:
         pred["mean"], pred["cov_y"]      # (B, 6), (B, 6, 6): (B, D), (B, D, D) for D outputs
 
     :param config: structure and training settings (default ``MOGPConfig()``)
+    :param device: where the model computes (``"cpu"``, ``"cuda"``, ...; :mod:`surrogates.device`)
     """
 
-    def __init__(self, config: "MOGPConfig | None" = None) -> None:
+    def __init__(self, config: "MOGPConfig | None" = None, device: DeviceLike = "cpu") -> None:
         self.config = config or MOGPConfig()
+        #: where the tensors live and the model computes
+        self.device = resolve_device(device)
+        #: the device ``fit`` ran on (recorded in ``model.json``; None before training)
+        self.trained_device: "str | None" = None
         self.narx = self.config.narx
         self.scaler: "Scaler | None" = None
         self.hyper: "Hyper | None" = None
@@ -195,12 +209,12 @@ class MOGP:
         """(D,) observation-noise variances sigma_d^2 (scaled units)."""
         if self.hyper is None:
             raise RuntimeError("the model is not trained")
-        return self.hyper.noise.detach().numpy().copy()
+        return self.hyper.noise.detach().cpu().numpy().copy()
 
     # ------------------------------------------------------------------ data
     def _set_data(self, X: np.ndarray, Y: np.ndarray) -> None:
         """Set the training set (scaled regressors X (N, p), targets Y (N, D)) and a fresh inference on it."""
-        self.data = TrainingData.from_arrays(self.narx, X, Y)
+        self.data = TrainingData.from_arrays(self.narx, X, Y, self.device)
         self.inference = make_inference(self.config, self.data)
 
     def _resize(self, narx: NARXConfig) -> None:
@@ -231,15 +245,15 @@ class MOGP:
         c = self.config
         D, Q, p = self._data().D, c.Q, init.ell.shape[-1]
         w = p if c.ard else 1
-        ell0 = np.log(init.ell.detach().numpy())
+        ell0 = np.log(init.ell.detach().cpu().numpy())
         specs = [ParamSpec("ell", (Q, D, w), True, ell0[..., :w] - math.log(100.0), ell0[..., :w] + math.log(100.0)),
                  ParamSpec("S", (Q, D), False, np.full((Q, D), -10.0), np.full((Q, D), 10.0)),
                  ParamSpec("noise", (D,), True, np.full(D, math.log(c.noise_floor)), np.full(D, math.log(10.0)))]
         if init.ell_u is not None:
-            lu0 = np.log(init.ell_u.detach().numpy())
+            lu0 = np.log(init.ell_u.detach().cpu().numpy())
             specs.append(ParamSpec("ell_u", (Q, w), True, lu0[..., :w] - math.log(100.0), lu0[..., :w] + math.log(100.0)))
         if init.ind_var is not None and init.ind_ell is not None:
-            m0 = np.log(init.ind_ell.detach().numpy())
+            m0 = np.log(init.ind_ell.detach().cpu().numpy())
             specs.append(ParamSpec("ind_var", (D,), True, np.full(D, math.log(1e-6)), np.full(D, math.log(10.0))))
             specs.append(ParamSpec("ind_ell", (D, w), True, m0[..., :w] - math.log(100.0), m0[..., :w] + math.log(100.0)))
         return specs
@@ -247,7 +261,7 @@ class MOGP:
     def _pack(self, h: Hyper, specs: list[ParamSpec]) -> np.ndarray:
         parts = []
         for s in specs:
-            v = getattr(h, s.name).detach().numpy()
+            v = getattr(h, s.name).detach().cpu().numpy()
             v = np.log(v) if s.log else v
             parts.append(v[..., : s.shape[-1]].reshape(-1) if s.name in ("ell", "ell_u", "ind_ell") else v.reshape(-1))
         return np.concatenate(parts)
@@ -281,7 +295,7 @@ class MOGP:
         c = self.config
         data = self._data()
         D, N, p = data.X.shape
-        Xs = data.X[0].numpy()
+        Xs = data.X[0].cpu().numpy()
         idx = rng.choice(N, size=min(N, 400), replace=False)
         diffs = np.abs(Xs[idx][:, None, :] - Xs[idx][None, :, :])
         med = np.median(diffs.reshape(-1, p), axis=0)
@@ -297,7 +311,7 @@ class MOGP:
             ell[:] = np.exp(np.log(ell).mean(axis=-1, keepdims=True))
             if ell_u is not None:
                 ell_u[:] = np.exp(np.log(ell_u).mean(axis=-1, keepdims=True))
-        Y = data.Y.numpy()
+        Y = data.Y.cpu().numpy()
         var = Y.var(axis=0)
         lam, vec = np.linalg.eigh(np.cov(Y.T))
         v1 = vec[:, -1] * np.sign(vec[:, -1].sum() or 1.0)
@@ -311,13 +325,14 @@ class MOGP:
             noise = noise * np.exp(perturb * rng.normal(size=noise.shape))
 
         def t(a: "np.ndarray | None") -> "torch.Tensor | None":
-            return None if a is None else torch.as_tensor(a, dtype=torch.float64)
+            return None if a is None else torch.as_tensor(a, dtype=torch.float64, device=self.device)
 
         ind_var = ind_ell = None
         if c.independent_term:
             ind_var, ind_ell = 0.1 * var, ell_eff[None, :].repeat(D, 0)
-        return Hyper(torch.as_tensor(ell, dtype=torch.float64), torch.as_tensor(S, dtype=torch.float64),
-                     torch.as_tensor(noise, dtype=torch.float64), t(ell_u), t(ind_var), t(ind_ell))
+        ell_t, S_t, noise_t = t(ell), t(S), t(noise)
+        assert ell_t is not None and S_t is not None and noise_t is not None
+        return Hyper(ell_t, S_t, noise_t, t(ell_u), t(ind_var), t(ind_ell))
 
     # ------------------------------------------------------------------ training
     def fit(self, data: "Sequence[Dataset] | tuple[np.ndarray, np.ndarray]", scaler: "Scaler | None" = None,
@@ -368,15 +383,53 @@ class MOGP:
         self.hyper = h
         self._precompute()
         self.train_seconds = time.perf_counter() - t0
+        self.trained_device = str(self.device)
         return self
+
+    def to(self, device: DeviceLike) -> "MOGP":
+        """Move the model to ``device`` (in place, like ``torch.nn.Module.to``; returns the model):
+        its training set, hyperparameters and inducing inputs are copied there and the
+        prediction factors rebuilt there (one factorisation).
+
+        :param device: ``"cpu"``, ``"cuda"``, ... (:func:`surrogates.device.resolve_device`)
+        :raises surrogates.device.DeviceError: an unknown or unavailable device
+        """
+        dev = resolve_device(device)
+        if dev == self.device:
+            return self
+        self.device = dev
+        if self.data is None or self.inference is None:
+            return self
+        saved = self.inference.tensors() if self._has_tensors() else {}  # sparse: the inducing inputs
+        self._set_data(self.data.X_full.cpu().numpy(), self.data.Y.cpu().numpy())
+        if saved:
+            self._inference().load_tensors(saved)
+        if self.hyper is not None:
+            h = self.hyper
+
+            def move(t: "torch.Tensor | None") -> "torch.Tensor | None":
+                return None if t is None else t.detach().to(dev)
+
+            self.hyper = Hyper(h.ell.detach().to(dev), h.S.detach().to(dev), h.noise.detach().to(dev),
+                               move(h.ell_u), move(h.ind_var), move(h.ind_ell))
+            self._precompute()
+        return self
+
+    def _has_tensors(self) -> bool:
+        """Whether the inference has what :meth:`Inference.tensors` saves (sparse: inducing inputs chosen)."""
+        try:
+            self._inference().tensors()
+        except RuntimeError:
+            return False
+        return True
 
     def _with_coupling_signs(self, h: Hyper) -> Hyper:
         """Stage 2 start: stage-1 widths/noise, |S| from stage 1 with the signs of the leading
         eigenvector of the target covariance (so that K(0) ~ S S^T matches it)."""
-        lam, vec = np.linalg.eigh(np.cov(self._data().Y.numpy().T))
+        lam, vec = np.linalg.eigh(np.cov(self._data().Y.cpu().numpy().T))
         v1 = vec[:, -1] * np.sign(vec[:, -1].sum() or 1.0)
         S = h.S.detach().clone()
-        S[0] = S[0].abs() * torch.as_tensor(np.where(v1 >= 0, 1.0, -1.0))
+        S[0] = S[0].abs() * torch.as_tensor(np.where(v1 >= 0, 1.0, -1.0), device=S.device)
         return Hyper(h.ell.detach(), S, h.noise.detach(), None if h.ell_u is None else h.ell_u.detach(),
                      None if h.ind_var is None else h.ind_var.detach(), None if h.ind_ell is None else h.ind_ell.detach())
 
@@ -394,7 +447,7 @@ class MOGP:
         best = {"nll": np.inf, "theta": theta0}
 
         def fun(theta: np.ndarray):
-            t = torch.tensor(theta, dtype=torch.float64, requires_grad=True)
+            t = torch.tensor(theta, dtype=torch.float64, requires_grad=True, device=self.device)
             h = self._unpack(t, specs, p)
             try:
                 nll = objective(h)
@@ -403,7 +456,7 @@ class MOGP:
                               stacklevel=2)
                 return 1e25, np.zeros_like(theta)
             assert t.grad is not None
-            grad = t.grad.numpy().copy()
+            grad = t.grad.cpu().numpy().copy()
             if not np.all(np.isfinite(grad)) or not math.isfinite(nll):
                 return 1e25, np.zeros_like(theta)
             if nll < best["nll"]:
@@ -416,7 +469,7 @@ class MOGP:
         minimize(fun, theta0, jac=True, method="L-BFGS-B", bounds=bounds,
                  options={"maxiter": max_iter, "maxfun": int(max_iter * 1.5) + 10})
         with torch.no_grad():
-            h = self._unpack(torch.as_tensor(best["theta"]), specs, p)
+            h = self._unpack(torch.as_tensor(best["theta"], device=self.device), specs, p)
         def own(v: "torch.Tensor | None") -> "torch.Tensor | None":
             return None if v is None else v.detach().clone().contiguous()
 
@@ -468,7 +521,7 @@ class MOGP:
 
     def press_loo(self) -> np.ndarray:
         """True PRESS per output: sum over time steps of the squared LOO residuals (scaled units)."""
-        return (self.loo()["residual"] ** 2).sum(0).numpy()
+        return (self.loo()["residual"] ** 2).sum(0).cpu().numpy()
 
     # ------------------------------------------------------------------ persistence
     def state(self) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
@@ -486,7 +539,8 @@ class MOGP:
                 **({} if self.scaler is None else self.scaler.channels()),
                 "training": {"rows": data.N, "train_seconds": self.train_seconds,
                              "nll": self.nll(), "datasets": self.trained_on,
-                             "sample_time": self.sample_time},
+                             "sample_time": self.sample_time,
+                             **({} if self.trained_device is None else {"device": self.trained_device})},
                 "predictive_variance": "var_y/cov_y include the noise variance; var_f/cov_f are latent",
                 "calibration": {k: v.to_dict() for k, v in self.calibration.items()}}
         return meta, tensors
@@ -497,7 +551,8 @@ class MOGP:
         return save_model_files(directory, meta, tensors)
 
     @classmethod
-    def from_state(cls, meta: dict[str, Any], tensors: dict[str, torch.Tensor], where: str = "model") -> "MOGP":
+    def from_state(cls, meta: dict[str, Any], tensors: dict[str, torch.Tensor], where: str = "model",
+                   device: DeviceLike = "cpu") -> "MOGP":
         """Rebuild a saved model, checking everything that enters: the configuration, the scaler
         (required: the model scales records with it), the training set and the hyperparameters
         (finite; widths, noise and independent-term variances > 0; every output with a non-zero
@@ -506,13 +561,14 @@ class MOGP:
         :param meta: ``model.json``'s content
         :param tensors: ``tensors.pt``'s content
         :param where: the model, for messages (``"model DIR"``)
+        :param device: where the rebuilt model computes (whatever device it was trained on)
         :raises ModelFileError: naming the problem
         """
         try:
             config = MOGPConfig.from_dict(meta["config"])
         except (KeyError, TypeError, ValueError, OverflowError) as e:
             raise ModelFileError(f"{where}: incompatible MOGP configuration ({e})") from None
-        model = cls(config)
+        model = cls(config, device)
         try:
             if meta.get("scaler") is None:
                 raise ValueError("model.json has no scaler: the model could not scale a record")
@@ -529,6 +585,8 @@ class MOGP:
         model.train_seconds = training["train_seconds"]
         model.trained_on = training["datasets"]
         model.sample_time = training["sample_time"]
+        trained_device = training.get("device")
+        model.trained_device = trained_device if isinstance(trained_device, str) else None
         try:
             model._precompute()
         except CholeskyError as e:
@@ -544,7 +602,7 @@ class MOGP:
         c = self.config
         X, Y = checked_tensor(tensors, "X"), checked_tensor(tensors, "Y")
         assert X is not None and Y is not None
-        self._set_data(X.to(torch.float64).numpy(), Y.to(torch.float64).numpy())
+        self._set_data(X.to(torch.float64).cpu().numpy(), Y.to(torch.float64).cpu().numpy())
         Q, D, p = c.Q, self._data().D, self._data().p
         inference = self._inference()
         ell = checked_tensor(tensors, "ell", (Q, D, p), positive=True)
@@ -572,8 +630,9 @@ class MOGP:
             raise ValueError(f"tensors {unknown} are not part of a {self.kind} model")
 
         def f64(t: "torch.Tensor | None") -> "torch.Tensor | None":
-            return None if t is None else t.to(torch.float64)
+            return None if t is None else t.to(device=self.device, dtype=torch.float64)
 
-        self.hyper = Hyper(ell.to(torch.float64), S.to(torch.float64), noise.to(torch.float64), f64(ell_u),
-                           f64(ind_var), f64(ind_ell))
+        ell64, S64, noise64 = f64(ell), f64(S), f64(noise)
+        assert ell64 is not None and S64 is not None and noise64 is not None
+        self.hyper = Hyper(ell64, S64, noise64, f64(ell_u), f64(ind_var), f64(ind_ell))
         inference.load_tensors(tensors)

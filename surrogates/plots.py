@@ -83,11 +83,11 @@ def plot_one_step(model: Any, dataset, path: "str | os.PathLike[str]", title: st
     X, _ = regressors(dataset, model.narx, model.scaler)
     L = model.narx.max_lag
     pred = model.predict(X, full_cov=False)
-    mean = pred["mean"].numpy()
+    mean = pred["mean"].cpu().numpy()
     if model.narx.target == "delta":
         mean = mean + model.scaler.scale_outputs(dataset.outputs[L - 1:-1])
     mean = model.scaler.unscale_outputs(mean)
-    var = model.scaler.unscale_variance(pred["var_y"].numpy())
+    var = model.scaler.unscale_variance(pred["var_y"].cpu().numpy())
     t = dataset.t[L:]
     return plot_bands(t, dataset.outputs[L:], mean, var, path, title,
                       [(dataset.t[int(round(train_fraction * len(dataset)))], "end of training half")],

@@ -335,7 +335,7 @@ class Propagator:
         """Predicted mean velocities (B, 6) at regressors ``x`` (deltas added back)."""
         if not self.variance:
             return self.model.one_step(x)  # RNN1 adds the delta itself
-        return self.model.predict_mean(x).numpy() + (window[:, :self.D] if self.delta else 0.0)
+        return self.model.predict_mean(x).cpu().numpy() + (window[:, :self.D] if self.delta else 0.0)
 
     def _shift(self, window: np.ndarray, new: np.ndarray) -> np.ndarray:
         return np.concatenate([new, window[..., :-self.D]], axis=-1)
@@ -346,8 +346,8 @@ class Propagator:
         cov = None
         if self.variance and need_cov:
             pred = self.model.predict(x)
-            mu = pred["mean"].numpy() + (W[:, :self.D] if self.delta else 0.0)
-            cov = pred["cov_y"].numpy()
+            mu = pred["mean"].cpu().numpy() + (W[:, :self.D] if self.delta else 0.0)
+            cov = pred["cov_y"].cpu().numpy()
         else:
             mu = self._absolute_mean(x, W)
             if need_cov:  # a deterministic network: no predictive variance
@@ -365,13 +365,15 @@ class Propagator:
         x = np.concatenate(parts, axis=2)
         pred = self.model.predict(x.reshape(B * P, -1))
         Sig = pred[self.key]
-        Sig = 0.5 * (Sig + Sig.transpose(1, 2)) + 1e-12 * torch.eye(self.D, dtype=torch.float64)
+        Sig = 0.5 * (Sig + Sig.transpose(1, 2)) + 1e-12 * torch.eye(self.D, dtype=torch.float64, device=Sig.device)
         chol, info = torch.linalg.cholesky_ex(Sig)
         if bool((info != 0).any()):  # fall back to the diagonal where a covariance is singular
             diag = torch.diag_embed(Sig.diagonal(dim1=1, dim2=2).clamp_min(0).sqrt())
             chol = torch.where((info != 0)[:, None, None], diag, chol)
-        xi = torch.randn(B * P, self.D, 1, generator=self.generator, dtype=torch.float64)
-        v = (pred["mean"] + (chol @ xi)[:, :, 0]).numpy().reshape(B, P, self.D)
+        # drawn on the generator's device (the host) and moved: a seed gives the same particles on every device
+        xi = torch.randn(B * P, self.D, 1, generator=self.generator, dtype=torch.float64,
+                         device=self.generator.device).to(Sig.device)
+        v = (pred["mean"] + (chol @ xi)[:, :, 0]).cpu().numpy().reshape(B, P, self.D)
         if self.delta:
             v = v + W[:, :, :self.D]
         mean = v.mean(axis=1)
@@ -393,12 +395,12 @@ class Propagator:
         ns = self.ny * self.D
         x = np.concatenate([ms, cmd_part], axis=1)
         pred = self.model.predict(x)
-        J = self.model.mean_jacobian(x).numpy()[:, :, :ns]  # (B, 6, ns)
+        J = self.model.mean_jacobian(x).cpu().numpy()[:, :, :ns]  # (B, 6, ns)
         if self.delta:
             J[:, :, :self.D] += np.eye(self.D)
-        mu = pred["mean"].numpy() + (ms[:, :self.D] if self.delta else 0.0)
+        mu = pred["mean"].cpu().numpy() + (ms[:, :self.D] if self.delta else 0.0)
         JT = J.transpose(0, 2, 1)
-        S_v = pred[self.key].numpy() + J @ Ss @ JT
+        S_v = pred[self.key].cpu().numpy() + J @ Ss @ JT
         C_sv = Ss @ JT  # cov(lags, v_k) (B, ns, 6)
         bad = diverged_rows(mu)
         keep = (self.ny - 1) * self.D

@@ -8,6 +8,11 @@ Adding a model kind is one module implementing those protocols plus one line in
 :data:`KINDS` (see ``docs/design.md``, *Adding a model*).
 
 :func:`load` reads any saved model directory and rebuilds it through its kind's class.
+
+Devices: :func:`make` and :func:`load` take ``device`` (default ``"cpu"``; :mod:`surrogates.device`).
+A model always loads whatever device it was trained on (the files hold CPU tensors); the
+device is checked before the files are read, so an unavailable one is a
+:class:`~surrogates.device.DeviceError`, never a :class:`ModelFileError`.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
 from .contract import Surrogate, SurrogateClass
+from .device import DeviceLike, resolve_device
 from .greybox import GreyBox, GreyBoxConfig
 from .mogp import MOGP, MOGPConfig
 from .narx import NARXConfig
@@ -89,19 +95,22 @@ class ModelKind:
         raise ValueError(f"{where}{why}: propagation {propagation!r} is not available; {self.name} has only {have}")
 
     def make(self, narx: "NARXConfig | None" = None, seed: int = 0,
-             settings: "Mapping[str, Any] | None" = None) -> Any:
+             settings: "Mapping[str, Any] | None" = None, device: DeviceLike = "cpu") -> Any:
         """An untrained model of this kind.
 
         :param narx: lags, layout and target (default :class:`NARXConfig`)
         :param seed: training seed
         :param settings: budget keys among :attr:`settings` (e.g. ``restarts``, ``max_iter``,
             ``epochs``)
+        :param device: where it trains and computes (:mod:`surrogates.device`)
+        :raises surrogates.device.DeviceError: an unknown or unavailable device
         """
+        dev = resolve_device(device)
         settings = dict(settings or {})
         unknown = set(settings) - self.settings
         if unknown:
             raise ValueError(f"{self.name}: unknown settings {sorted(unknown)}; allowed {sorted(self.settings)}")
-        return self.build(narx or NARXConfig(), int(seed), settings)
+        return self.build(narx or NARXConfig(), int(seed), settings).to(dev)
 
 
 def _gp(coupled: bool, inference: str) -> Callable[[NARXConfig, int, Mapping[str, Any]], MOGP]:
@@ -180,25 +189,28 @@ def kind_of(model: Surrogate) -> ModelKind:
 
 
 def make(name: str, narx: "NARXConfig | None" = None, seed: int = 0,
-         settings: "Mapping[str, Any] | None" = None) -> Any:
+         settings: "Mapping[str, Any] | None" = None, device: DeviceLike = "cpu") -> Any:
     """An untrained model of kind ``name`` (see :meth:`ModelKind.make`)."""
-    return get(name).make(narx, seed, settings)
+    return get(name).make(narx, seed, settings, device)
 
 
-def load(directory: "str | os.PathLike[str]") -> Any:
+def load(directory: "str | os.PathLike[str]", device: DeviceLike = "cpu") -> Any:
     """Load any saved model from its directory (``model.json`` + ``tensors.pt``).
 
     :param directory: the model directory
+    :param device: where the loaded model computes, whatever device it was trained on
+    :raises surrogates.device.DeviceError: an unknown or unavailable device (checked first)
     :raises surrogates.persistence.ModelFileError: missing, corrupt, foreign, of an unknown kind
         or not fitting its configuration -- the only exception bad directory content raises
     """
+    dev = resolve_device(device)
     meta, tensors = load_model_files(directory)
     where = f"model {directory}"
     entry = KINDS.get(meta["kind"])
     if entry is None:
         raise ModelFileError(f"{where}: unknown model kind {meta['kind'][:80]!r}; known kinds: {', '.join(KINDS)}")
     try:
-        model = entry.cls.from_state(meta, tensors, where=where)
+        model = entry.cls.from_state(meta, tensors, where=where, device=dev)
     except ModelFileError:
         raise
     except (ValueError, TypeError, KeyError, IndexError, AttributeError, OverflowError, RuntimeError) as e:

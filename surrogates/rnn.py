@@ -47,6 +47,15 @@ Choices shared by the three [ours]:
 - Restarts: ``restarts`` trainings seeded ``seed, seed + 1, ...``; the one with the lowest
   free-run MSE on the validation blocks (the network simulated from the start of each
   record) is kept.
+
+Devices (:mod:`surrogates.device`): ``RNN1(config, device="cuda")`` and the others keep their
+weights and training records on that device; the dtypes do not change with it (RNN1 and RNN2
+float64: Levenberg-Marquardt's normal equations need it; the GRU float32). The initial weights
+and the GRU's batch indices are drawn from a CPU ``torch.Generator`` and moved, so a seed gives
+the same start on every device; ``free_run``, ``one_step`` and the step API return NumPy
+arrays (copied to the host). These networks are small (20-64 units) and their recurrences
+are chains of small operations: a GPU pays mainly for RNN1's batched Jacobians and large
+batches of free runs (the planners' candidates), not for one free run.
 """
 
 from __future__ import annotations
@@ -65,6 +74,7 @@ from torch import nn
 from remus_env.dataset import Dataset
 from remus_env.state import PHI, THETA
 
+from .device import DeviceLike, resolve_device
 from .narx import (
     NARXConfig,
     Scaler,
@@ -140,7 +150,7 @@ def one_thread() -> Iterator[None]:
 
 
 def _uniform(gen: torch.Generator, shape: tuple[int, ...], bound: float, dtype: torch.dtype = F64) -> torch.Tensor:
-    return (torch.rand(shape, generator=gen, dtype=dtype) * 2.0 - 1.0) * bound
+    return (torch.rand(shape, generator=gen, dtype=dtype, device=gen.device) * 2.0 - 1.0) * bound
 
 
 @dataclass
@@ -344,8 +354,12 @@ class _Network:
     config_cls: Any = None
     description = ""
 
-    def __init__(self, config: Any = None) -> None:
+    def __init__(self, config: Any = None, device: DeviceLike = "cpu") -> None:
         self.config = config or self.config_cls()
+        #: where the weights live and the network computes
+        self.device = resolve_device(device)
+        #: the device ``fit`` ran on (recorded in ``model.json``; None before training)
+        self.trained_device: "str | None" = None
         self.narx: NARXConfig = self.config.narx
         self.scaler: "Scaler | None" = None
         self.train_seconds = 0.0
@@ -388,8 +402,8 @@ class _Network:
         splits = [_split_point(len(d), self.config.val_fraction, L, d.name) for d in pieces]
         out = []
         for d, n_fit in zip(pieces, splits):
-            v = torch.as_tensor(self.scaler.scale_outputs(d.outputs), dtype=F64)
-            c = torch.as_tensor(self.scaler.scale_inputs(d.inputs), dtype=F64)
+            v = torch.as_tensor(self.scaler.scale_outputs(d.outputs), dtype=F64, device=self.device)
+            c = torch.as_tensor(self.scaler.scale_inputs(d.inputs), dtype=F64, device=self.device)
             out.append(_Record(v, c, n_fit, d))
         self.trained_on = [d.name for d in datasets]
         self.sample_time = sample_time
@@ -454,6 +468,20 @@ class _Network:
         self.history = list(runs[best[2]]["history"])
         self.training = {"restarts": runs, "selected": best[2], "val_score": best[1]}
         self.train_seconds = time.perf_counter() - t0
+        self.trained_device = str(self.device)
+        return self
+
+    def to(self, device: DeviceLike) -> "_Network":
+        """Move the weights to ``device`` (in place, like ``torch.nn.Module.to``; returns the model).
+
+        :param device: ``"cpu"``, ``"cuda"``, ... (:func:`surrogates.device.resolve_device`)
+        :raises surrogates.device.DeviceError: an unknown or unavailable device
+        """
+        dev = resolve_device(device)
+        if dev != self.device:
+            self.device = dev
+            if self.trained:
+                self._move(dev)
         return self
 
     def _validation_score(self, params: Any, records: Sequence[_Record]) -> float:
@@ -476,7 +504,7 @@ class _Network:
         if self.narx.n_attitude == 0 or self.kind != "rnn1":
             return None
         st = rec.dataset.states
-        return torch.as_tensor(attitude_regressors(st[:, PHI], st[:, THETA]), dtype=F64)
+        return torch.as_tensor(attitude_regressors(st[:, PHI], st[:, THETA]), dtype=F64, device=self.device)
 
     # ------------------------------------------------------------------ free run
     def free_run(self, commands_scaled: np.ndarray, initial_velocities_scaled: np.ndarray) -> np.ndarray:
@@ -498,8 +526,9 @@ class _Network:
         if c.shape[0] < L:
             raise ValueError(f"{c.shape[0]} command samples are fewer than the initialisation window {L}")
         with torch.no_grad(), one_thread():
-            out = self._run(self._params(), torch.as_tensor(c, dtype=F64), torch.as_tensor(v0, dtype=F64))
-        return out.to(F64).numpy().copy()
+            out = self._run(self._params(), torch.as_tensor(c, dtype=F64, device=self.device),
+                            torch.as_tensor(v0, dtype=F64, device=self.device))
+        return out.to(F64).cpu().numpy().copy()
 
     # ------------------------------------------------------------------ persistence
     def state(self) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
@@ -508,6 +537,7 @@ class _Network:
             raise RuntimeError(f"{self.kind}: the model is not trained")
         training = {"train_seconds": self.train_seconds, "history": _finite_list(self.history),
                     "datasets": self.trained_on, "sample_time": self.sample_time,
+                    **({} if self.trained_device is None else {"device": self.trained_device}),
                     "selected_restart": self.training.get("selected"),
                     "val_score": _finite_list([self.training.get("val_score", math.inf)])[0],
                     "restarts": [{k: (_finite_list(v) if k == "history" else
@@ -527,13 +557,14 @@ class _Network:
         return save_model_files(directory, meta, tensors)
 
     @classmethod
-    def from_state(cls, meta: dict[str, Any], tensors: dict[str, torch.Tensor], where: str = "model") -> "_Network":
-        """Rebuild a saved model; :class:`ModelFileError` when the files do not fit together."""
+    def from_state(cls, meta: dict[str, Any], tensors: dict[str, torch.Tensor], where: str = "model",
+                   device: DeviceLike = "cpu") -> "_Network":
+        """Rebuild a saved model on ``device``; :class:`ModelFileError` when the files do not fit together."""
         try:
             config = cls.config_cls.from_dict(meta["config"])
         except (KeyError, TypeError, ValueError, OverflowError) as e:
             raise ModelFileError(f"{where}: incompatible {cls.kind} configuration ({e})") from None
-        model = cls(config)
+        model = cls(config, device)
         try:
             model.scaler = Scaler.from_dict(meta["scaler"])
         except (KeyError, TypeError, ValueError) as e:
@@ -558,6 +589,8 @@ class _Network:
         model.train_seconds = training["train_seconds"]
         model.trained_on = training["datasets"]
         model.sample_time = training["sample_time"]
+        trained_device = training.get("device")
+        model.trained_device = trained_device if isinstance(trained_device, str) else None
         return model
 
     # ------------------------------------------------------------------ per network
@@ -586,12 +619,16 @@ class _Network:
     def _load_tensors(self, tensors: dict[str, torch.Tensor], where: str) -> None:
         raise NotImplementedError
 
+    def _move(self, device: torch.device) -> None:
+        """Move the trained weights to ``device``."""
+        raise NotImplementedError
+
 
 class _LMNetwork(_Network):
     """A network whose parameters are one flat float64 vector trained by Levenberg-Marquardt."""
 
-    def __init__(self, config: Any = None) -> None:
-        super().__init__(config)
+    def __init__(self, config: Any = None, device: DeviceLike = "cpu") -> None:
+        super().__init__(config, device)
         self.layout = self._layout()
         self.theta: "torch.Tensor | None" = None
 
@@ -628,7 +665,11 @@ class _LMNetwork(_Network):
 
     def _load_tensors(self, tensors: dict[str, torch.Tensor], where: str) -> None:
         self.layout.check(tensors, where)
-        self.theta = self.layout.flatten({k: v.to(F64) for k, v in tensors.items()}).clone()
+        self.theta = self.layout.flatten({k: v.to(device=self.device, dtype=F64) for k, v in tensors.items()}).clone()
+
+    def _move(self, device: torch.device) -> None:
+        assert self.theta is not None
+        self.theta = self.theta.to(device)
 
     def _run_lm(self, residual_fn: Callable, theta0: torch.Tensor, jacobian_fn: "Callable | None",
                 validation_fn: "Callable | None", callback: "Callback | None") -> tuple[torch.Tensor, dict[str, Any]]:
@@ -676,7 +717,7 @@ class RNN1(_LMNetwork):
 
     def one_step(self, X: np.ndarray) -> np.ndarray:
         """One-step-ahead predictions (B, 6) of the scaled velocities from regressors (B, 27)."""
-        x = torch.as_tensor(np.asarray(X, dtype=float), dtype=F64)
+        x = torch.as_tensor(np.asarray(X, dtype=float), dtype=F64, device=self.device)
         if x.ndim != 2 or x.shape[1] != self.narx.n_regressors:
             raise ValueError(f"regressors must have shape (B, {self.narx.n_regressors}), got {tuple(x.shape)}")
         if self.theta is None:
@@ -685,7 +726,7 @@ class RNN1(_LMNetwork):
             y = self.forward(self.theta, x)
         if self.narx.target == "delta":
             y = y + x[:, :self.narx.n_outputs]
-        return y.numpy().copy()
+        return y.cpu().numpy().copy()
 
     def jacobian_fn(self, X: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
         """theta -> d(residuals)/d theta ((B * 6) x P), per sample with vmap(jacrev)."""
@@ -706,7 +747,7 @@ class RNN1(_LMNetwork):
         for name, shape in self.layout.shapes:
             fan_in = shape[1] if len(shape) == 2 else dict(self.layout.shapes)[name.replace("b", "W")][1]
             parts.append(_uniform(gen, shape, 1.0 / math.sqrt(fan_in)).reshape(-1))
-        return torch.cat(parts)
+        return torch.cat(parts).to(self.device)
 
     def _rows(self, records: Sequence[_Record]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """(X_fit, Y_fit, X_val, Y_val) one-step rows, split at each record's validation block."""
@@ -714,7 +755,8 @@ class RNN1(_LMNetwork):
         assert self.scaler is not None  # set by _records
         parts: dict[str, list[torch.Tensor]] = {"Xf": [], "Yf": [], "Xv": [], "Yv": []}
         for rec in records:
-            X, Y = (torch.as_tensor(a, dtype=F64) for a in regressors(rec.dataset, self.narx, self.scaler))
+            X, Y = (torch.as_tensor(a, dtype=F64, device=self.device)
+                    for a in regressors(rec.dataset, self.narx, self.scaler))
             i = rec.n_fit - L  # row i predicts sample i + L
             for key, part in (("Xf", X[:i]), ("Yf", Y[:i]), ("Xv", X[i:]), ("Yv", Y[i:])):
                 parts[key].append(part)
@@ -740,7 +782,7 @@ class RNN1(_LMNetwork):
         offsets = list(self.narx.command_offsets())
         delta = self.narx.target == "delta"
         params = self.layout.unflatten(theta)
-        out = torch.empty((c.shape[0], self.narx.n_outputs), dtype=F64)
+        out = torch.empty((c.shape[0], self.narx.n_outputs), dtype=F64, device=c.device)
         out[:L] = v0
         window = [v0[L - j] for j in range(1, ny + 1)]  # [v_{k-1}, ..., v_{k-ny}]
         if self.narx.n_attitude and attitude is None:
@@ -791,7 +833,7 @@ class RNN2(_LMNetwork):
         n_in, n_out = self.narx.n_inputs, self.narx.n_outputs
         bounds = {"Wx": n_in + H, "Wh": n_in + H, "b": n_in + H, "Wo": H, "bo": H, "A": n_out, "a": n_out}
         return torch.cat([_uniform(gen, shape, 1.0 / math.sqrt(bounds[name])).reshape(-1)
-                          for name, shape in self.layout.shapes])
+                          for name, shape in self.layout.shapes]).to(self.device)
 
     def simulate_sequence(self, theta: torch.Tensor, c: torch.Tensor, v_last: torch.Tensor, stop: int) -> torch.Tensor:
         """Outputs y_L .. y_{stop-1} (stop - L, 6), differentiable in theta.
@@ -810,7 +852,7 @@ class RNN2(_LMNetwork):
             h = torch.sigmoid(u + p["Wh"] @ h)
             hs.append(h)
         if not hs:
-            return torch.empty((0, self.narx.n_outputs), dtype=theta.dtype)
+            return torch.empty((0, self.narx.n_outputs), dtype=theta.dtype, device=theta.device)
         return torch.stack(hs) @ p["Wo"].T + p["bo"]
 
     def sequence_jacobian(self, theta: torch.Tensor, c: torch.Tensor, v_last: torch.Tensor,
@@ -830,7 +872,7 @@ class RNN2(_LMNetwork):
         L, off = self.init_window, self.narx.command_offsets()[0]
         o = self._offsets()
         C = c[L - off: stop - off]
-        S = torch.zeros((H, P), dtype=F64)
+        S = torch.zeros((H, P), dtype=F64, device=theta.device)
         h = torch.sigmoid(p["A"] @ v_last + p["a"])
         d = h * (1 - h)
         _block(S, o["A"], H, self.narx.n_outputs).add_(d[None] * v_last[:, None])
@@ -850,7 +892,8 @@ class RNN2(_LMNetwork):
             ys.append(p["Wo"] @ h + p["bo"])
             rows.append(Jk)
         if not rows:
-            return torch.empty((0, self.narx.n_outputs), dtype=F64), torch.empty((0, P), dtype=F64)
+            return (torch.empty((0, self.narx.n_outputs), dtype=F64, device=theta.device),
+                    torch.empty((0, P), dtype=F64, device=theta.device))
         return torch.stack(ys), torch.cat(rows)
 
     def autograd_jacobian(self, theta: torch.Tensor, c: torch.Tensor, v_last: torch.Tensor, stop: int) -> torch.Tensor:
@@ -892,8 +935,8 @@ class RNN2(_LMNetwork):
     def initial_hidden(self, velocities: np.ndarray) -> np.ndarray:
         """h_{L-1} = sigmoid(A v_{L-1} + a) (B, H) from true windows (B, L, 6), oldest row first."""
         p = self.params
-        v = torch.as_tensor(np.asarray(velocities, dtype=float)[:, -1], dtype=F64)
-        return torch.sigmoid(v @ p["A"].T + p["a"]).numpy()
+        v = torch.as_tensor(np.asarray(velocities, dtype=float)[:, -1], dtype=F64, device=self.device)
+        return torch.sigmoid(v @ p["A"].T + p["a"]).cpu().numpy()
 
     @torch.no_grad()
     def step_hidden(self, hidden: np.ndarray, command: np.ndarray,
@@ -901,9 +944,9 @@ class RNN2(_LMNetwork):
         """h_k = sigmoid(W_x c + W_h h_{k-1} + b), y_k = W_o h_k + b_o for a batch (B, .);
         ``previous`` is unused (the Elman network feeds back only its hidden state)."""
         p = self.params
-        h = torch.sigmoid(torch.as_tensor(command, dtype=F64) @ p["Wx"].T + p["b"]
-                          + torch.as_tensor(hidden, dtype=F64) @ p["Wh"].T)
-        return (h @ p["Wo"].T + p["bo"]).numpy(), h.numpy()
+        h = torch.sigmoid(torch.as_tensor(command, dtype=F64, device=self.device) @ p["Wx"].T + p["b"]
+                          + torch.as_tensor(hidden, dtype=F64, device=self.device) @ p["Wh"].T)
+        return (h @ p["Wo"].T + p["bo"]).cpu().numpy(), h.cpu().numpy()
 
 
 # ----------------------------------------------------------------------------- GRU
@@ -914,13 +957,14 @@ _Best = tuple[float, "dict[str, torch.Tensor] | None", int]
 class _GRUNet(nn.Module):
     """encoder (true window -> h), torch.nn.GRU, linear head; float32."""
 
-    def __init__(self, hidden: int, feedback: bool, window: int, n_out: int, n_in: int) -> None:
+    def __init__(self, hidden: int, feedback: bool, window: int, n_out: int, n_in: int,
+                 device: "torch.device | None" = None) -> None:
         super().__init__()
         self.feedback = feedback
         self.n_out = n_out
-        self.encoder = nn.Linear(window * n_out, hidden, dtype=F32)
-        self.gru = nn.GRU(n_in + (n_out if feedback else 0), hidden, dtype=F32)
-        self.head = nn.Linear(hidden, n_out, dtype=F32)
+        self.encoder = nn.Linear(window * n_out, hidden, dtype=F32, device=device)
+        self.gru = nn.GRU(n_in + (n_out if feedback else 0), hidden, dtype=F32, device=device)
+        self.head = nn.Linear(hidden, n_out, dtype=F32, device=device)
 
     def forward(self, c: torch.Tensor, v_window: torch.Tensor) -> torch.Tensor:
         """Free-run outputs (T, B, 6).
@@ -937,7 +981,7 @@ class _GRUNet(nn.Module):
             o, h = self.gru(torch.cat([c[t], v], dim=1)[None], h)
             v = self.head(o[0])
             outs.append(v)
-        return torch.stack(outs) if outs else torch.empty((0, c.shape[1], self.n_out), dtype=c.dtype)
+        return torch.stack(outs) if outs else torch.empty((0, c.shape[1], self.n_out), dtype=c.dtype, device=c.device)
 
 
 class GRU(_Network):
@@ -948,17 +992,17 @@ class GRU(_Network):
     description = ("torch.nn.GRU on [command lag, previous predicted velocity], linear head, hidden state from a "
                    "learned map of the true initial window; Adam, truncated BPTT on free-run windows")
 
-    def __init__(self, config: "GRUConfig | None" = None) -> None:
-        super().__init__(config)
+    def __init__(self, config: "GRUConfig | None" = None, device: DeviceLike = "cpu") -> None:
+        super().__init__(config, device)
         self.net: "_GRUNet | None" = None
 
     @property
     def trained(self) -> bool:
         return self.net is not None
 
-    def _new_net(self, gen: "torch.Generator | None" = None) -> _GRUNet:
+    def _new_net(self, gen: "torch.Generator | None" = None, device: "torch.device | None" = None) -> _GRUNet:
         net = _GRUNet(self.config.hidden, self.config.feedback, self.init_window, self.narx.n_outputs,
-                      self.narx.n_inputs)
+                      self.narx.n_inputs, self.device if device is None else device)
         if gen is not None:  # torch's default U(+-1/sqrt(fan_in)) init, drawn from our generator
             with torch.no_grad():
                 for name, p in net.named_parameters():
@@ -981,13 +1025,17 @@ class GRU(_Network):
         return {k: v.detach().clone() for k, v in self.net.state_dict().items()}
 
     def _load_tensors(self, tensors: dict[str, torch.Tensor], where: str) -> None:
-        with torch.device("meta"):  # the expected shapes without allocating (the configuration may be wrong)
-            shapes = self._new_net().state_dict()
+        # the expected shapes without allocating (the configuration may be wrong)
+        shapes = self._new_net(device=torch.device("meta")).state_dict()
         expected = ParamLayout(tuple((k, tuple(v.shape)) for k, v in shapes.items()))
         expected.check(tensors, where)
         net = self._new_net()
         net.load_state_dict({k: v.to(F32) for k, v in tensors.items()})
         self.net = net
+
+    def _move(self, device: torch.device) -> None:
+        assert self.net is not None
+        self.net.to(device)
 
     def _run(self, net: _GRUNet, c: torch.Tensor, v0: torch.Tensor,
              attitude: "torch.Tensor | None" = None) -> torch.Tensor:
@@ -1003,8 +1051,8 @@ class GRU(_Network):
         """h = tanh(E [v_0 .. v_{L-1}] + e) (B, H) from true windows (B, L, 6), oldest row first."""
         if self.net is None:
             raise RuntimeError("gru: the model is not trained")
-        v = torch.as_tensor(np.asarray(velocities, dtype=float), dtype=F32)
-        return torch.tanh(self.net.encoder(v.reshape(v.shape[0], -1))).to(F64).numpy()
+        v = torch.as_tensor(np.asarray(velocities, dtype=float), dtype=F32, device=self.device)
+        return torch.tanh(self.net.encoder(v.reshape(v.shape[0], -1))).to(F64).cpu().numpy()
 
     @torch.no_grad()
     def step_hidden(self, hidden: np.ndarray, command: np.ndarray,
@@ -1012,11 +1060,11 @@ class GRU(_Network):
         """One GRU step on [c, previous velocity] (or c alone without feedback), then the head."""
         if self.net is None:
             raise RuntimeError("gru: the model is not trained")
-        x = torch.as_tensor(command, dtype=F32)
+        x = torch.as_tensor(command, dtype=F32, device=self.device)
         if self.net.feedback:
-            x = torch.cat([x, torch.as_tensor(previous, dtype=F32)], dim=1)
-        o, h = self.net.gru(x[None], torch.as_tensor(hidden, dtype=F32)[None])
-        return self.net.head(o[0]).to(F64).numpy(), h[0].to(F64).numpy()
+            x = torch.cat([x, torch.as_tensor(previous, dtype=F32, device=self.device)], dim=1)
+        o, h = self.net.gru(x[None], torch.as_tensor(hidden, dtype=F32, device=self.device)[None])
+        return self.net.head(o[0]).to(F64).cpu().numpy(), h[0].to(F64).cpu().numpy()
 
     def _windows(self, records: Sequence[_Record]) -> tuple[list[tuple[int, int]], int]:
         """All (record, s) window starts (s = last true sample) and the window length."""
@@ -1055,7 +1103,7 @@ class GRU(_Network):
         for epoch in range(1, cfg.epochs + 1):
             losses = []
             for _ in range(cfg.batches_per_epoch):
-                idx = torch.randint(len(starts), (cfg.batch_size,), generator=gen)
+                idx = torch.randint(len(starts), (cfg.batch_size,), generator=gen, device=gen.device)
                 c, w, y = self._batch(records, starts, T, idx)
                 loss = torch.mean((net(c, w) - y) ** 2)
                 opt.zero_grad()

@@ -42,6 +42,7 @@ import torch
 from remus_env.dataset import Dataset
 from remus_env.state import POSE
 
+from .device import DeviceLike, resolve_device
 from .narx import check_dataset, check_sample_time, record_sample_time, record_segments
 from .propagation import DIVERGENCE_BOUND, PROPAGATIONS, Propagator, known_pose
 
@@ -97,7 +98,7 @@ class FreeRun:
 
 
 def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles: int = 100,
-             seed: int = 0, feedback: str = "latent") -> FreeRun:
+             seed: int = 0, feedback: str = "latent", device: "DeviceLike | None" = None) -> FreeRun:
     """Free-run ``model`` over the whole of ``dataset`` with the given uncertainty propagation.
 
     :param model: a trained model of any registered kind (see the module docstring)
@@ -106,6 +107,11 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
     :param particles: Monte Carlo particles
     :param seed: Monte Carlo seed
     :param feedback: ``"latent"`` or ``"noisy"`` (see the module docstring)
+    :param device: where the model predicts (:mod:`surrogates.device`); None: where it is. Given,
+        the model is moved there first (``model.to(device)``, in place). The Monte Carlo draws
+        come from a CPU generator seeded by ``seed`` whatever the device; the run is NumPy
+        on the host between steps
+    :raises surrogates.device.DeviceError: an unknown or unavailable device
     :raises ValueError: a propagation the model's kind does not have (the message lists those it
         has), a record of other channels, too short for the lags or sampled at another sample time
         than the model's
@@ -114,6 +120,8 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
         raise ValueError(f"propagation must be one of {PROPAGATIONS}, got {propagation!r}")
     if feedback not in ("latent", "noisy"):
         raise ValueError(f"feedback must be 'latent' or 'noisy', got {feedback!r}")
+    if device is not None:
+        model.to(resolve_device(device))
     gen = torch.Generator().manual_seed(int(seed)) if propagation == "mc" else None
     prop = Propagator(model, 1, propagation, particles, gen, feedback,  # checks model and propagation
                       dt=record_sample_time(dataset))
@@ -170,7 +178,7 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
         X = np.array(inputs)
         for i in range(0, len(X), 256):
             j = min(i + 256, len(X))
-            cov[L + i: L + j] = model.predict(X[i:j])["cov_y"].numpy()
+            cov[L + i: L + j] = model.predict(X[i:j])["cov_y"].cpu().numpy()
         if prop.calibration is not None:  # the same calibration the propagator applies step by step
             s = prop.calibration.factors(np.arange(1, len(X) + 1))
             cov[L: L + len(X)] *= s[:, :, None] * s[:, None, :]

@@ -73,9 +73,11 @@ def sparse_blocks(X: Tensor, h: Hyper, Z: Tensor, with_kff: bool = True) -> tupl
     return Kff_d, Kfu(X, h, Z), Kuu(h, Z)
 
 
-def inducing_inputs(X: np.ndarray, M: int, Q: int, rng: np.random.Generator) -> Tensor:
+def inducing_inputs(X: np.ndarray, M: int, Q: int, rng: np.random.Generator,
+                    device: "torch.device | str" = "cpu") -> Tensor:
     """Inducing inputs on each latent (Q, M', p), M' = min(M, N): k-means++ seeded centres of
-    the training inputs ``X`` (N, p), refined by 10 Lloyd iterations; fixed during training."""
+    the training inputs ``X`` (N, p), refined by 10 Lloyd iterations (NumPy, on the host);
+    fixed during training; returned on ``device``."""
     M = min(M, X.shape[0])
     centres = [X[rng.integers(X.shape[0])]]
     d2 = ((X - centres[0]) ** 2).sum(1)
@@ -89,7 +91,7 @@ def inducing_inputs(X: np.ndarray, M: int, Q: int, rng: np.random.Generator) -> 
         for m in range(M):
             if (lab == m).any():
                 Z[m] = X[lab == m].mean(0)
-    return torch.as_tensor(np.tile(Z, (Q, 1, 1)))
+    return torch.as_tensor(np.tile(Z, (Q, 1, 1)), device=device)
 
 
 # ----------------------------------------------------------------------------- likelihood (section 8.2)
@@ -130,7 +132,7 @@ def sparse_nll(data: TrainingData, h: Hyper, Z: Tensor, pitc: bool, need_grad: b
     fu = kfu_params(h)  # [(prefactor (D,), C (D, p))] per latent, tracked
     comps = components(h, coupled=True)  # K_ff components, tracked
     Kuu_ = Kuu(h, Z)  # (QM, QM), tracked (small)
-    idx = torch.arange(D)
+    idx = torch.arange(D, device=X.device)
     with torch.no_grad():
         y = data.y
         Efu = []
@@ -153,7 +155,8 @@ def sparse_nll(data: TrainingData, h: Hyper, Z: Tensor, pitc: bool, need_grad: b
             del Lam
             logdet_lam = 2.0 * torch.log(Ls.diagonal(dim1=1, dim2=2)).sum()
             # Lam_d^-1 [I, V_d^T, y_d] in one batched solve (see chol_inverse for why no potri)
-            R = torch.cholesky_solve(torch.cat([torch.eye(N, dtype=y.dtype).expand(D, N, N), Vd.transpose(1, 2),
+            R = torch.cholesky_solve(torch.cat([torch.eye(N, dtype=y.dtype, device=y.device).expand(D, N, N),
+                                                Vd.transpose(1, 2),
                                                 y.reshape(D, N, 1)], 2), Ls)
             del Ls
             Li, LVd = R[:, :, :N], R[:, :, N:N + M]  # Lam_d^-1, Lam_d^-1 V_d^T (D, N, M)
@@ -223,7 +226,7 @@ def sparse_nll(data: TrainingData, h: Hyper, Z: Tensor, pitc: bool, need_grad: b
 def diag_blocks(X: Tensor, comps: list[tuple[Tensor, Tensor]]) -> tuple[list[Tensor], Tensor]:
     """SE factors E (D, N, N) of the diagonal blocks k_dd(X_d, X_d) per component, and the
     blocks sum_c P_dd E (D, N, N); no autograd."""
-    idx = torch.arange(X.shape[0])
+    idx = torch.arange(X.shape[0], device=X.device)
     Eff, K = [], None
     with torch.no_grad():
         for C, Pm in comps:
@@ -242,7 +245,7 @@ def diag_block_weights(X: Tensor, comps: list[tuple[Tensor, Tensor]], Eff: list[
     """For the weights 1/2 W (D, N, N, symmetric) on the diagonal blocks, per component
     (dNLL/dP_dd (D,), dNLL/dC_dd (D, p)): 1/2 sum(W * E) and P / (4 C^2) sum(W * E * tau^2).
     Overwrites the E in ``Eff``."""
-    idx = torch.arange(X.shape[0])
+    idx = torch.arange(X.shape[0], device=X.device)
     X2 = X * X
     out = []
     with torch.no_grad():
@@ -263,14 +266,14 @@ def independent_nll(h: Hyper, X: Tensor, Y: Tensor) -> float:
     ggwhite form (``ell_u`` None). Gradients accumulate in ``h``'s leaves; returns the NLL."""
     D, N, _ = X.shape
     comps = components(h, coupled=False)
-    idx = torch.arange(D)
+    idx = torch.arange(D, device=X.device)
     with torch.no_grad():
         Eff, K = diag_blocks(X, comps)
         K.diagonal(dim1=1, dim2=2).add_(h.noise.detach()[:, None])
         for d in range(D):
             K[d] = robust_cholesky(K[d], name=f"K_y[{d}]")[0]
         y = Y.T.reshape(D, N, 1)
-        R = torch.cholesky_solve(torch.cat([torch.eye(N, dtype=y.dtype).expand(D, N, N), y], 2), K)
+        R = torch.cholesky_solve(torch.cat([torch.eye(N, dtype=y.dtype, device=y.device).expand(D, N, N), y], 2), K)
         alpha = R[:, :, -1]
         nll = 0.5 * (y[:, :, 0] * alpha).sum() + torch.log(K.diagonal(dim1=1, dim2=2)).sum() + 0.5 * D * N * LOG_2PI
         del K
@@ -291,7 +294,7 @@ def chol_inverse(L: Tensor) -> Tensor:
     ``torch.cholesky_inverse`` (MKL potri) is faster on an idle machine (4.8 against 8.9 ms
     at N = 664) but was measured 100x slower (0.8 s at N = 664, 2 threads) whenever another
     process shares the 2 cores; the solves stay at about 25 ms."""
-    return torch.cholesky_solve(torch.eye(L.shape[-1], dtype=L.dtype), L)
+    return torch.cholesky_solve(torch.eye(L.shape[-1], dtype=L.dtype, device=L.device), L)
 
 
 # ----------------------------------------------------------------------------- prediction factors
@@ -345,10 +348,10 @@ def sparse_factors(data: TrainingData, h: Hyper, Z: Tensor, pitc: bool) -> Spars
         return SparseFactors(Luu, V, torch.log(lam).sum(), lam=lam)
     assert Kff_d is not None
     Vd = V.reshape(V.shape[0], D, N)
-    Ls, logdet = [], torch.zeros((), dtype=V.dtype)
+    Ls, logdet = [], torch.zeros((), dtype=V.dtype, device=V.device)
     for d in range(D):
         # dtype: a 0-d float64 tensor times a float32 eye is float32 (rounded the noise to 3e-8)
-        Sd = Kff_d[d] - Vd[:, d].T @ Vd[:, d] + h.noise[d] * torch.eye(N, dtype=Kff_d.dtype)
+        Sd = Kff_d[d] - Vd[:, d].T @ Vd[:, d] + h.noise[d] * torch.eye(N, dtype=Kff_d.dtype, device=Kff_d.device)
         Ld, _ = robust_cholesky(Sd, name=f"Sigma'[{d}]")
         Ls.append(Ld)
         logdet = logdet + 2.0 * torch.log(Ld.diagonal()).sum()
@@ -425,7 +428,7 @@ class SparseInference(Inference):
 
     def prepare(self, rng: np.random.Generator) -> None:
         """The inducing inputs: :func:`inducing_inputs` of the training inputs."""
-        self.Z = inducing_inputs(self.data.X[0].numpy(), self.num_inducing, self.Q, rng)
+        self.Z = inducing_inputs(self.data.X[0].cpu().numpy(), self.num_inducing, self.Q, rng, self.data.device)
 
     def _inducing(self) -> Tensor:
         if self.Z is None:
@@ -446,7 +449,8 @@ class SparseInference(Inference):
             Sy = f.solve(self.data.y)
             G = V @ Pt
             G = 0.5 * (G + G.T)
-            LB, _ = robust_cholesky(G + torch.eye(G.shape[0], dtype=G.dtype), name="I + V Sigma'^-1 V^T")
+            LB, _ = robust_cholesky(G + torch.eye(G.shape[0], dtype=G.dtype, device=G.device),
+                                    name="I + V Sigma'^-1 V^T")
             w = torch.cholesky_solve((V @ Sy)[:, None], LB)[:, 0]
         self.factors = WhitenedFactors(h, comps, kss, f.Luu, LB, w)
         self._inverses = None
@@ -460,7 +464,7 @@ class SparseInference(Inference):
         256 x 24 rollouts), the same numbers to rounding (the solves apply the same inverses)."""
         if self._inverses is None:
             f = self._ready()
-            eye = torch.eye(f.Luu.shape[0], dtype=f.Luu.dtype)
+            eye = torch.eye(f.Luu.shape[0], dtype=f.Luu.dtype, device=f.Luu.device)
             self._inverses = (torch.linalg.solve_triangular(f.Luu, eye, upper=False),
                               torch.linalg.solve_triangular(f.LB, eye, upper=False))
         return self._inverses
@@ -501,7 +505,7 @@ class SparseInference(Inference):
                              f"with 1 <= M <= {N}")
         if not bool(torch.isfinite(Z).all()):
             raise ValueError("tensor 'Z' (inducing inputs) holds NaN or inf")
-        self.Z = Z.to(torch.float64)
+        self.Z = Z.to(device=self.data.device, dtype=torch.float64)
 
 
 class FITCInference(SparseInference):

@@ -98,6 +98,7 @@ zero (co)variances.
 | ``params`` | None | parameter set of the action mapping and default start (as ``Remus100-v0``) |
 | ``feedback`` | ``"latent"`` | uncertainty fed back through the lags: ``"latent"`` or ``"noisy"`` |
 | ``render_mode`` | None | ``"rgb_array"``: the picture of ``Remus100-v0`` |
+| ``device`` | None | where the model predicts: ``"cpu"``, ``"cuda"`` (:mod:`surrogates.device`); None: CPU |
 
 Errors at ``gym.make``: a missing directory, another schema or version, corrupt files, content
 that does not fit together (NaN, infinite or zero hyperparameters or weights, a missing or
@@ -150,9 +151,10 @@ class SurrogateEnv(VehicleEnv):
         params: Any = None,
         feedback: str = "latent",
         render_mode: "str | None" = None,
+        device: "str | None" = None,
     ) -> None:
         batch = SurrogateBatch(model, 1, propagation, particles, params, uncertainty_penalty, max_std, True, lags, dt,
-                               feedback)
+                               feedback, device=device)
         super().__init__(batch, task, render_mode)
         self.batch = batch
         self.model = batch.model

@@ -36,7 +36,7 @@ class SurrogateVectorEnv(VehicleVectorEnv):
     :param max_episode_steps: truncation length in steps (None: never truncate)
     :param kwargs: as :class:`~surrogates.surrogate_env.SurrogateEnv` (``model``, ``propagation``,
         ``particles``, ``task``, ``uncertainty_penalty``, ``max_std``, ``lags``, ``dt``, ``params``,
-        ``feedback``)
+        ``feedback``, ``device``)
     """
 
     def __init__(
@@ -54,9 +54,10 @@ class SurrogateVectorEnv(VehicleVectorEnv):
         feedback: str = "latent",
         max_episode_steps: "int | None" = 200,
         render_mode: "str | None" = None,
+        device: "str | None" = None,
     ) -> None:
         batch = SurrogateBatch(model, int(num_envs), propagation, particles, params, uncertainty_penalty, max_std,
-                               True, lags, dt, feedback)
+                               True, lags, dt, feedback, device=device)
         super().__init__(batch, task, max_episode_steps, render_mode)
         self.batch = batch
         self.model = batch.model

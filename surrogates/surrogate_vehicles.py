@@ -21,6 +21,12 @@ another system (outputs other than the six REMUS body velocities, inputs other t
 commands: :mod:`surrogates.narx`, any channels) is refused there with a ``ValueError`` naming the
 channels the env needs (:func:`surrogates.narx.require_remus`): the pose integration and the
 action mapping are the REMUS's.
+
+Devices: ``device`` (:mod:`surrogates.device`) says where the model predicts; None (the
+default) leaves a model object where it is and loads a model directory on the CPU. The batch
+itself (states, poses, rewards, the propagator's windows) is NumPy on the host: one prediction
+per step crosses to the device and back (for B = 4096 candidates a few MB), which is what the
+planners' batched rollouts need from a GPU.
 """
 
 from __future__ import annotations
@@ -39,6 +45,7 @@ from remus_env.state import POSE, VELOCITIES
 from remus_env.vehicle_env import STATE_OPTIONS, SimulatorActions, VehicleStep, start_command, state_option
 
 from .contract import Surrogate
+from .device import DeviceLike, resolve_device
 from .narx import N_CMD, N_OUT, VELOCITY_NAMES, check_sample_time, require_remus
 from .persistence import ModelFileError
 from .propagation import PROPAGATIONS, Propagator
@@ -83,7 +90,7 @@ def _lags_tuple(lags: Any) -> "tuple[int, int] | None":
 
 
 def prepare_model(model: Any, propagation: str = "naive", lags: Any = None,
-                  dt: "float | None" = None) -> PreparedModel:
+                  dt: "float | None" = None, device: "DeviceLike | None" = None) -> PreparedModel:
     """Load (if a path) and check a model for stepping; raise a clear error if it cannot be used.
 
     :param model: a model directory (str / path) or an already-loaded model (or a
@@ -91,10 +98,17 @@ def prepare_model(model: Any, propagation: str = "naive", lags: Any = None,
     :param propagation: ``"naive"``, ``"mc"`` or ``"taylor"`` (checked against the model)
     :param lags: expected lags, ``ny`` or ``[ny, nu]``; None accepts the model's
     :param dt: sample time [s] for a model that does not record one (must agree if it does)
+    :param device: where the model predicts: a directory is loaded there, a model object (or
+        the model of a :class:`PreparedModel`) moved there in place; None: a directory loads on
+        the CPU, an object stays where it is
+    :raises surrogates.device.DeviceError: an unknown or unavailable device
     :raises surrogates.persistence.ModelFileError: missing directory, another schema or version, corrupt files
     :raises ValueError: a model the surrogate cannot step (see the message)
     """
+    dev = None if device is None else resolve_device(device)
     if isinstance(model, PreparedModel):
+        if dev is not None:
+            model.model.to(dev)
         return model
     if model is None:
         raise ValueError("Remus100Surrogate-v0 needs model=<saved model directory> (see `remus train`)")
@@ -104,7 +118,7 @@ def prepare_model(model: Any, propagation: str = "naive", lags: Any = None,
     meta: dict[str, Any] = {}
     if isinstance(model, (str, os.PathLike)):
         source = str(model)
-        model = load(source)  # ModelFileError: missing, schema, version, kind, checksum
+        model = load(source, "cpu" if dev is None else dev)  # ModelFileError: missing, schema, version, kind, checksum
         try:  # load() has read and checked it: this can only fail if the file changed since
             meta = json.loads((Path(source) / "model.json").read_text())
         except (OSError, ValueError, RecursionError) as e:
@@ -115,6 +129,8 @@ def prepare_model(model: Any, propagation: str = "naive", lags: Any = None,
     spec = kind_of(model)  # ValueError for an object of no registered kind
     if not model.trained:
         raise ValueError(f"{where}: the model is not trained")
+    if dev is not None and source is None:
+        model.to(dev)
     _check_channels(model, meta, where)
     narx = model.narx
     if narx.command_lags != "previous":
@@ -281,6 +297,7 @@ class SurrogateBatch(SimulatorActions):
     :param dt: sample time for models that record none
     :param feedback: ``"latent"`` or ``"noisy"`` (see :mod:`surrogates.propagation`)
     :param pose_step: largest RK4 sub-step of the pose integration [s]
+    :param device: where the model predicts (see the module docstring; None: where it is)
     """
 
     option_axes = {**STATE_OPTIONS, "history": {"states": 2, "velocities": 2, "commands": 2}}
@@ -288,8 +305,8 @@ class SurrogateBatch(SimulatorActions):
     def __init__(self, model: Any, num: int = 1, propagation: str = "naive", particles: int = 32,
                  params: Any = None, uncertainty_penalty: float = 0.0, max_std: "float | None" = None,
                  variance: bool = True, lags: Any = None, dt: "float | None" = None, feedback: str = "latent",
-                 pose_step: float = 0.1) -> None:
-        self.prepared = prepare_model(model, propagation, lags, dt)
+                 pose_step: float = 0.1, device: "DeviceLike | None" = None) -> None:
+        self.prepared = prepare_model(model, propagation, lags, dt, device)
         self.model = self.prepared.model
         scaler = self.model.scaler
         assert scaler is not None  # prepare_model checked it

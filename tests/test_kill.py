@@ -37,7 +37,7 @@ pytestmark = pytest.mark.slow
 
 torch = pytest.importorskip("torch")
 
-from remus_app.study import artefact_problem  # noqa: E402
+from remus_app.units import artefact_problem  # noqa: E402
 from surrogates import registry  # noqa: E402
 from surrogates.persistence import ModelFileError  # noqa: E402
 

@@ -12,9 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from remus_app import study
+from remus_app import study, units
 from remus_app.paper_results import PAPER, PAPER_AVERAGE, sample_std
-from remus_app.study import MODELS, StudyConfig, make_model, run_study
+from remus_app.study import MODELS, StudyConfig, run_study
+from remus_app.units import make_model
 
 TINY_BUDGET = {
     "mogp": {"restarts": 1, "max_iter": 3, "max_iter_independent": 8},
@@ -118,8 +119,8 @@ def test_resume_skips_finished_and_redoes_broken(tiny_study, monkeypatch):
     broken = out / results["config"]["units"][f"{results['experiments'][1]['dataset']}/rnn2/seed0"] / "result.json"
     broken.write_text(broken.read_text()[:50])  # truncated by a crash
     calls = []
-    real = study._train_and_evaluate
-    monkeypatch.setattr(study, "_train_and_evaluate", lambda unit, folder: calls.append(unit.folder) or real(unit, folder))
+    real = units._train_and_evaluate
+    monkeypatch.setattr(units, "_train_and_evaluate", lambda unit, folder: calls.append(unit.folder) or real(unit, folder))
     again = run_study(TINY, out, resume=True, progress=False, log=lambda s: None)
     assert calls == [str(broken.parent.relative_to(out))]
     for f in files:
@@ -151,8 +152,8 @@ def test_results_are_strict_json_and_units_record_artefact_checksums(tiny_study)
         assert {"model/model.json", "model/tensors.pt", "freerun.npz", "freerun_naive.png"} <= set(artefacts)
         assert ("one_step.png" in artefacts) == (r["model"] in ("mogp", "independent_gp"))
         for name, sha in artefacts.items():
-            assert study.sha256_file(f.parent / name) == sha
-        assert study.artefact_problem(f.parent, r) is None
+            assert units.sha256_file(f.parent / name) == sha
+        assert units.artefact_problem(f.parent, r) is None
         assert r["threads"] == (os.cpu_count() or 1)  # what the fingerprint holds: cores / 1 job
 
 
@@ -168,13 +169,13 @@ def test_resume_reruns_a_unit_whose_artefact_is_missing_or_changed(tiny_study, m
         (folder / "freerun.npz").write_bytes(b"PK\x03\x04 not a zip file")
         why = "freerun.npz has changed"
     calls, logs = [], []
-    real = study._train_and_evaluate
-    monkeypatch.setattr(study, "_train_and_evaluate", lambda unit, f: calls.append(unit.folder) or real(unit, f))
+    real = units._train_and_evaluate
+    monkeypatch.setattr(units, "_train_and_evaluate", lambda unit, f: calls.append(unit.folder) or real(unit, f))
     again = run_study(TINY, out, resume=True, progress=False, log=logs.append)
     assert calls == [rel]
     reruns = [line for line in logs if "rerunning" in line]
     assert len(reruns) == 1 and reruns[0].startswith(f"remus reproduce: rerunning {rel}: {why}"), logs
-    assert study.artefact_problem(folder, json.loads((folder / "result.json").read_text())) is None
+    assert units.artefact_problem(folder, json.loads((folder / "result.json").read_text())) is None
     entry = again["experiments"][1]["models"]["rnn1"]
     assert "error" not in entry and np.isfinite(entry["rmse"])
     assert _strict_json((out / "results.json").read_text()) == json.loads(json.dumps(again))
@@ -254,14 +255,14 @@ def test_fingerprint_follows_threads(tmp_path, monkeypatch):
 
 def test_failed_unit_is_recorded_and_others_kept(tmp_path, monkeypatch):
     cfg = dataclasses.replace(TINY, experiments=(4,), models=("mogp", "rnn1"), sensitivity_seconds=(), calibration=())
-    real = study._train_and_evaluate
+    real = units._train_and_evaluate
 
     def flaky(unit, folder):
         if unit.model == "rnn1":
             raise RuntimeError("simulated crash")
         return real(unit, folder)
 
-    monkeypatch.setattr(study, "_train_and_evaluate", flaky)
+    monkeypatch.setattr(units, "_train_and_evaluate", flaky)
     results = run_study(cfg, tmp_path, progress=False, log=lambda s: None)
     models = results["experiments"][0]["models"]
     assert models["rnn1"]["error"] == "RuntimeError: simulated crash"
@@ -269,7 +270,7 @@ def test_failed_unit_is_recorded_and_others_kept(tmp_path, monkeypatch):
     assert results["average"]["rnn1"]["failed_or_diverged"] == 1 and "rmse" not in results["average"]["rnn1"]
     assert "failed" in (tmp_path / "report.md").read_text()
     # a resumed run retries only the failed unit
-    monkeypatch.setattr(study, "_train_and_evaluate", real)
+    monkeypatch.setattr(units, "_train_and_evaluate", real)
     mogp_result = next(tmp_path.glob("runs/*/mogp_seed0/result.json"))
     before = mogp_result.stat().st_mtime_ns
     results = run_study(cfg, tmp_path, resume=True, progress=False, log=lambda s: None)
@@ -371,7 +372,7 @@ def test_network_seeds_are_averaged_and_gps_fitted_once(tmp_path):
 def test_rerun_swap_interrupted_at_any_rename_keeps_the_previous_unit(tmp_path: Path, monkeypatch) -> None:
     # guards the loss of a finished unit by a plain rerun killed mid-way: the new folder is built
     # aside and swapped in whole; a crash between the swap's renames is undone by the next start
-    from remus_app import study
+    from remus_app import units
 
     folder = tmp_path / "runs" / "ds" / "mogp_seed0"
     real = os.rename
@@ -380,7 +381,7 @@ def test_rerun_swap_interrupted_at_any_rename_keeps_the_previous_unit(tmp_path: 
             shutil.rmtree(folder)
         folder.mkdir(parents=True)
         (folder / "result.json").write_text('{"old": true}')
-        staging = study._staging(folder)
+        staging = units._staging(folder)
         staging.mkdir()
         (staging / "result.json").write_text('{"new": true}')
         calls = {"n": 0}
@@ -391,16 +392,16 @@ def test_rerun_swap_interrupted_at_any_rename_keeps_the_previous_unit(tmp_path: 
                 raise OSError("simulated crash")
             real(src, dst)
 
-        monkeypatch.setattr(study.os, "rename", rename)
+        monkeypatch.setattr(units.os, "rename", rename)
         with pytest.raises(OSError, match="simulated crash"):
-            study._swap_in(staging, folder)
-        monkeypatch.setattr(study.os, "rename", real)
-        study.recover_unit_folder(folder)
+            units._swap_in(staging, folder)
+        monkeypatch.setattr(units.os, "rename", real)
+        units.recover_unit_folder(folder)
         assert json.loads((folder / "result.json").read_text()) == {"old": True}, crash_at
         assert sorted(p.name for p in folder.parent.iterdir()) == ["mogp_seed0"], crash_at
-    staging = study._staging(folder)
+    staging = units._staging(folder)
     staging.mkdir()
     (staging / "result.json").write_text('{"new": true}')
-    study._swap_in(staging, folder)
+    units._swap_in(staging, folder)
     assert json.loads((folder / "result.json").read_text()) == {"new": True}
     assert sorted(p.name for p in folder.parent.iterdir()) == ["mogp_seed0"]
