@@ -9,14 +9,16 @@
     remus train --model KIND --data FILE.. --out DIR [--split F|1] [--lags N | --output-lags N
                 [--input-lags N]] [--layout all|own] [--target absolute|delta] [--attitude none|sin]
                 [--restarts N] [--max-iter N] [--max-iter-independent N] [--inducing M] [--epochs N]
-                [--calibrate H [--calibration-fraction F]] [--seed S]
+                [--calibrate H [--calibration-fraction F]] [--seed S] [--device cpu|cuda]
                 (KIND: a name of surrogates.registry.KINDS: mogp, independent_gp, mogp_pitc,
                  mogp_fitc, greybox, rnn1, rnn2, gru)
     remus train --model greybox --data DIR/control_s0_*.npz --split 1 --out DIR
                 [--nominal SET|FILE.json|perturbed:REL:SEED] [--inference exact|fitc|pitc]
                 [--coupled|--independent] [--identify|--no-identify] [--calibrate H]
-    remus evaluate --model DIR --data FILE --propagation naive|mc|taylor --out DIR
+    remus evaluate --model DIR --data FILE --propagation naive|mc|taylor --out DIR [--device cpu|cuda]
     remus reproduce --out DIR [--quick] [--jobs N] [--resume] [--executor local|ray [--address ADDR]]
+    remus sweep --kind KIND --data FILE.. --validation FILE.. --out DIR [--trials N] [--space FILE]
+                [--seed S] [--cpus-per-trial C] [--address ADDR]    (Ray Tune, remus_app.sweep)
     remus bench --out DIR [--quick]
 
 ``remus train --split 1`` trains on whole records (the control episodes have no validation
