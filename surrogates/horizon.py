@@ -72,13 +72,17 @@ def predict_ahead(model: object, dataset: Dataset, horizon: int, propagation: st
     :param dataset: the record: its commands drive the runs, its velocities and poses are the truth
     :param horizon: H, steps per run (>= 1)
     :param propagation: ``"naive"``, ``"mc"`` or ``"taylor"``
-    :param stride: keep every stride-th start
+    :param stride: keep every stride-th start (counted in each segment from its first start)
     :param particles: Monte Carlo particles per run
     :param seed: Monte Carlo seed
     :param calibrated: report calibrated covariances where the model has a calibration
     :param starts: explicit first predicted samples k1 (overrides ``stride``)
-    :raises ValueError: a record too short for the lags and the horizon, of other channels or
-        of another sample time than the model's
+    :raises ValueError: a record too short for the lags and the horizon, an explicit start whose
+        window crosses a gap between segments, a record of other channels or of another sample
+        time than the model's
+
+    A record with several segments (``Dataset.segment_bounds``: an imported log with gaps) is
+    predicted segment by segment: no run's lag window or horizon spans a gap.
     """
     narx = model.narx  # type: ignore[attr-defined]
     horizon, stride = int(horizon), int(stride)
@@ -91,15 +95,26 @@ def predict_ahead(model: object, dataset: Dataset, horizon: int, propagation: st
     probe = Propagator(model, 1, propagation, particles, dt=record_sample_time(dataset))
     ny, nu = probe.velocity_lags, probe.command_history + 1
     L = max(L, ny)
+    # a run's window (L lags before its start k, H steps from it) must lie in one segment: no run
+    # crosses a gap of a record with several (an imported log); every segment's starts, in order
+    bounds = dataset.segment_bounds or [(0, n)]
     if starts is None:
-        if n - horizon < L:
-            raise ValueError(f"record {dataset.name!r}: {n} samples are too few for {L} lags and a horizon of "
-                             f"{horizon}")
-        ks = np.arange(L, n - horizon + 1, stride)
+        if max(b - a for a, b in bounds) - horizon < L:
+            longest = "" if len(bounds) == 1 else f" (its longest segment has {max(b - a for a, b in bounds)})"
+            raise ValueError(f"record {dataset.name!r}: {n} samples{longest} are too few for {L} lags and a "
+                             f"horizon of {horizon}")
+        ks = np.concatenate([np.arange(a + L, b - horizon + 1, stride, dtype=np.int64) for a, b in bounds])
     else:
         ks = np.asarray(starts, dtype=np.int64)
         if ks.ndim != 1 or len(ks) == 0 or ks.min() < L or ks.max() > n - horizon:
             raise ValueError(f"starts must lie in [{L}, {n - horizon}] for record {dataset.name!r}")
+        inside = np.zeros(len(ks), dtype=bool)
+        for a, b in bounds:
+            inside |= (ks - L >= a) & (ks + horizon <= b)
+        if not inside.all():
+            k = int(ks[~inside][0])
+            raise ValueError(f"start {k} of record {dataset.name!r}: its window ({L} lags, horizon {horizon}) "
+                             f"crosses a gap between the segments {[list(x) for x in bounds]}")
     B = len(ks)
     gen = torch.Generator().manual_seed(int(seed))
     prop = Propagator(model, B, propagation, particles, gen, dt=record_sample_time(dataset), calibrated=calibrated)

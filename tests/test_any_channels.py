@@ -207,6 +207,23 @@ def test_gp_propagations_and_horizon_on_two_outputs(models, tanks) -> None:
     assert cal.table.shape == (5, 2) and cal.outputs == ("h1", "h2")
 
 
+def test_horizon_runs_never_cross_a_gap(models) -> None:
+    model = models["mogp"]
+    ds = two_tank(100, 4, "gappy")
+    ds.t[60:] += 50.0  # a 50 s gap after sample 59
+    ds.meta["segments"] = [[0, 60], [60, 100]]
+    hp = predict_ahead(model, ds, 5)
+    parts = [predict_ahead(model, piece, 5) for piece in ds.segments()]
+    assert hp.mean.shape[0] == (60 - 2 - 5 + 1) + (40 - 2 - 5 + 1)  # 54 + 34 runs, none across the gap
+    np.testing.assert_array_equal(hp.starts, np.concatenate([parts[0].starts, parts[1].starts + 60]))
+    np.testing.assert_allclose(hp.mean, np.concatenate([p.mean for p in parts]), atol=1e-9)
+    np.testing.assert_allclose(hp.truth, np.concatenate([p.truth for p in parts]), atol=0)
+    with pytest.raises(ValueError, match=r"start 57 of record 'gappy'.*crosses a gap"):
+        predict_ahead(model, ds, 5, starts=np.array([10, 57]))
+    with pytest.raises(ValueError, match=r"longest segment has 60\) are too few"):
+        predict_ahead(model, ds, 59)
+
+
 def test_plots_have_one_panel_per_output(models, tanks, tmp_path: Path) -> None:
     from surrogates.plots import plot_freerun, plot_one_step
 
