@@ -14,7 +14,8 @@ The native record is the paper's experiment 4 (chirp + ramp on all three inputs,
   ``/odom``, the commands as ``std_msgs/Float64MultiArray``), as written,
 
 and imported back with the mapping each export writes (:mod:`remus_io`). An exact MOGP (the
-paper's model, :class:`surrogates.mogp.MOGP` with its defaults) is trained on the native
+paper's model, :class:`surrogates.mogp.MOGP` with its defaults; ``--restarts N`` gives every
+model, the native one included, N starts of the uncoupled stage) is trained on the native
 training half and on each import (on its segments: no NARX window crosses the gap), and each is
 free-run over the native record's second half (validation) from the same start. A third row
 says what the CSV's gap alone costs: the native training half without the same 30 s block
@@ -143,8 +144,12 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
                     help="the exports (default: the messy CSV, MAT v5 and v7.3, the bag); csv_jitter, csv_drop, "
                          "csv_gap, csv_clean: one defect of the messy CSV at a time")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--restarts", type=int, default=1,
+                    help="MOGPConfig.restarts of every model, the native one included (default 1: the model's default)")
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args(argv)
+    if args.restarts < 1:
+        ap.error(f"--restarts must be >= 1, got {args.restarts}")
 
     from remus_app.jsonio import dumps, write_json
     from remus_app.requires import require_or_exit
@@ -156,7 +161,10 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
     from remus_env.collect import collect
     from remus_env.dataset import split_dataset
     from remus_env.experiments import paper_experiment
-    from surrogates.mogp import MOGP
+    from surrogates.mogp import MOGP, MOGPConfig
+
+    def mogp() -> MOGP:
+        return MOGP(MOGPConfig(restarts=args.restarts))
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -166,7 +174,7 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
     scale = record.outputs.std(axis=0)
     rows: dict[str, Any] = {}
     t0 = time.perf_counter()
-    native = MOGP().fit([train])
+    native = mogp().fit([train])
     rows["native"] = {"samples": len(train), "segments": 1, "train_seconds": time.perf_counter() - t0,
                       **validation_nrmse(native, record, scale)}
     log(f"native: nRMSE {rows['native']['nrmse_mean']:.4f}, {HORIZON}-step {rows['native']['horizon_nrmse_mean']:.4f} "
@@ -176,7 +184,7 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
         # records), nothing else changed; the floor of any import of that log
         a, b = gap_rows(train.t)
         t0 = time.perf_counter()
-        model = MOGP().fit([train.subset(0, a, "before_gap"), train.subset(b, len(train), "after_gap")])
+        model = mogp().fit([train.subset(0, a, "before_gap"), train.subset(b, len(train), "after_gap")])
         rows["native_without_the_gap"] = {"samples": len(train) - (b - a), "segments": 2,
                                           "train_seconds": time.perf_counter() - t0,
                                           **validation_nrmse(model, record, scale)}
@@ -189,7 +197,7 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
         folder.mkdir(parents=True, exist_ok=True)
         ds, what = export_and_import(train, fmt, folder, args.seed)
         t0 = time.perf_counter()
-        model = MOGP().fit(ds.segments())
+        model = mogp().fit(ds.segments())
         row = {**what, "train_seconds": time.perf_counter() - t0, **validation_nrmse(model, record, scale)}
         row["relative_to_native"] = row["nrmse_mean"] / rows["native"]["nrmse_mean"] - 1.0
         row["horizon_relative_to_native"] = row["horizon_nrmse_mean"] / rows["native"]["horizon_nrmse_mean"] - 1.0
@@ -200,7 +208,8 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
     barred = [f for f in args.formats if f in FORMATS]
     worst = max(abs(rows[f]["relative_to_native"]) for f in barred) if barred else None
     doc = {"benchmark": "import", "record": record.name, "record_seconds": seconds, "sample_time": 1.5,
-           "train_samples": len(train), "model": "mogp (exact, defaults)", "metric":
+           "train_samples": len(train), "model": "mogp (exact, defaults)" if args.restarts == 1
+           else f"mogp (exact, defaults except restarts {args.restarts})", "restarts": args.restarts, "metric":
            "validation free-run RMSE per output / the output's std on the native record, mean over outputs",
            "rows": rows, "bar": {"rule": "every format within 10 % of the native model", "worst_relative": worst,
                                  "met": worst is not None and bool(worst <= 0.10)}}

@@ -35,3 +35,29 @@ def test_bench_import_round_trips(tmp_path):
     assert csv["samples"] == 80 - 20 - 1 - short
     assert rows["native_without_the_gap"]["samples"] == 60
     assert doc["bar"]["worst_relative"] == max(abs(rows[f]["relative_to_native"]) for f in bench_import.FORMATS)
+
+
+def test_import_sensitivity_cuts_bench_imports_block_and_summarises_spreads():
+    """benchmarks/import_sensitivity.py (the +59 % diagnostic): its block at 0.5 is bench_import's
+    gap, a block reaching an end is refused, and the summary's spreads come from the rows."""
+    import numpy as np
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    try:
+        import bench_import
+        import import_sensitivity
+    finally:
+        sys.path.pop(0)
+    t = np.arange(334) * 1.5
+    assert import_sensitivity.block_rows(t, 0.5) == bench_import.gap_rows(t)
+    a, b = import_sensitivity.block_rows(t, 0.2)
+    assert b - a == 20 and abs(t[a] - (t[int(0.2 * 334)] - 15.0)) <= 1.5
+    with pytest.raises(ValueError, match="reaches its end"):
+        import_sensitivity.block_rows(t, 0.01)
+    rows = {"native_r1": {"restarts": 1, "max_iter": 40, "data": "native", "seed": 0,
+                          "nrmse_mean": 0.25, "horizon_nrmse_mean": 0.2},
+            "gap_0.5_r1": {"restarts": 1, "max_iter": 40, "data": "gapped", "seed": 0,
+                           "nrmse_mean": 0.4, "horizon_nrmse_mean": 0.25}}
+    s = import_sensitivity.summarise(rows)["restarts 1, max_iter 40"]
+    assert s["gapped"]["nrmse_mean"] == [0.4, 0.4]
+    assert s["gapped_vs_same_setting_native"]["gap_0.5_r1"]["free_run"] == pytest.approx(0.6)
