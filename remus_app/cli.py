@@ -60,7 +60,7 @@ from . import argtypes
 from .argtypes import RemusArgumentParser
 from .collect_cli import add_collect_parser
 from .io_cli import add_io_parsers
-from .requires import UsageError, check_out_dir, reported, require_torch
+from .requires import UsageError, check_out_dir, reported, require, require_torch
 from .sweep_cli import add_sweep_parser
 
 
@@ -624,9 +624,7 @@ def run_reproduce(args: argparse.Namespace) -> int:
         if value is not None and args.executor != "ray":
             raise UsageError(f"{who}: {option} is only for --executor ray")
     if args.executor == "ray":
-        from .executors import require_ray
-
-        require_ray(who)
+        require("ray", who)
     check_out_dir(args.out, who)
     from .executors import ExecutorError
 

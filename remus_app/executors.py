@@ -48,7 +48,7 @@ Decisions:
   node's memory) are an :class:`ExecutorError` before anything runs, never a task that waits
   forever; an *estimate* above the largest node's memory is lowered to it.
 - Ray is imported only when the Ray executor is opened (``remus --help`` stays fast; a base
-  install without Ray gets the one-line install hint of :func:`require_ray`).
+  install without Ray gets the one-line install hint of :func:`remus_app.requires.require`).
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ from typing import Any, Callable, Iterator, Protocol, Sequence
 from remus_env.dataset import load_dataset
 from surrogates import registry
 
-from .requires import MissingDependency
+from .requires import require
 from .units import Unit, _bar, run_unit, unit_cost
 
 #: the executors of ``remus reproduce --executor``
@@ -72,8 +72,6 @@ EXECUTORS = ("local", "ray")
 MAX_RETRIES = 3
 #: seconds to wait for a TCP connection to ``--address host:port``
 CONNECT_TIMEOUT = 10.0
-#: what installs Ray for the project
-RAY_INSTALL = 'pip install "remus100-gym[scale]"'
 #: the memory estimate of a unit: a worker with torch and a small model (measured peak RSS 0.45 to
 #: 0.65 GB on 240..2000 s records), plus, for the GPs, this many float64 (N x N) matrices of the
 #: kernel over the N = training samples x outputs (exact MOGP measured: about 10 to 15; e.g.
@@ -109,20 +107,6 @@ class Executor(Protocol):
         """Run every ``(unit, stage)`` (in the order given, the most expensive first) into ``out``
         with ``threads`` torch threads each, calling ``done`` as each finishes."""
         ...
-
-
-def require_ray(who: str) -> Any:
-    """Import Ray for ``who``, or :class:`~remus_app.requires.MissingDependency` naming the install.
-
-    :param who: the command, e.g. ``"remus reproduce"``
-    """
-    try:
-        import ray
-    except ImportError as e:
-        if (e.name or "ray").split(".")[0] != "ray":
-            raise  # Ray is there but something it imports is broken: show that
-        raise MissingDependency(f"{who}: --executor ray needs ray; install with {RAY_INSTALL}") from None
-    return ray
 
 
 # --------------------------------------------------------------------------- local
@@ -222,7 +206,7 @@ class RayExecutor:
         self._nodes: list[dict[str, float]] = []
 
     def __enter__(self) -> "RayExecutor":
-        ray = require_ray("remus reproduce")
+        ray = require("ray", "remus reproduce")
         if not ray.is_initialized():
             if self.address:
                 _check_reachable(self.address)

@@ -39,7 +39,7 @@ from pathlib import Path
 from typing import Any
 
 from . import argtypes
-from .requires import DISTRIBUTION, MissingDependency, UsageError, check_out_dir, reported, require_torch
+from .requires import UsageError, check_out_dir, reported, require, require_torch
 
 #: default ``--trials``
 TRIALS = 20
@@ -82,16 +82,6 @@ def add_sweep_parser(sub: "argparse._SubParsersAction[Any]") -> None:
     p.set_defaults(func=run_sweep)
 
 
-def require_tune(who: str) -> None:
-    """Import Ray Tune or raise :class:`~remus_app.requires.MissingDependency` with the ``scale`` extra's hint."""
-    try:
-        import ray.tune  # noqa: F401
-    except ImportError as e:
-        if (e.name or "ray").split(".")[0] != "ray":
-            raise
-        raise MissingDependency(f'{who}: needs Ray Tune; install with pip install "{DISTRIBUTION}[scale]"') from None
-
-
 def _check_data(args: argparse.Namespace, space: dict[str, Any], horizon: int) -> tuple[list[Any], list[Any]]:
     """The training and validation records, checked against the kind's default model."""
     from remus_env.dataset import DatasetError, load_dataset
@@ -130,7 +120,7 @@ def run_sweep(args: argparse.Namespace) -> int:
     :param args: the parsed options
     """
     require_torch(WHO)
-    require_tune(WHO)
+    require("ray", WHO)  # the scale extra: Ray with Tune
     from surrogates import registry
     from surrogates.persistence import ModelFileError
 

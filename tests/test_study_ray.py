@@ -134,7 +134,7 @@ def test_cli_without_ray_names_the_install(tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray raises ImportError
     out = tmp_path / "never"
     assert main(["reproduce", "--out", str(out), "--executor", "ray"]) == 2
-    assert capsys.readouterr().err == ('remus reproduce: --executor ray needs ray; install with '
+    assert capsys.readouterr().err == ('remus reproduce: needs ray; install with '
                                        'pip install "remus100-gym[scale]"\n')
     assert not out.exists()
 
