@@ -14,7 +14,11 @@ off by ±30 %, :func:`surrogates.greybox.perturbed_params`, its coefficients ide
 data, an FITC GP on the residual), ``greybox_fixed`` (the same without the identification: the
 GP learns the whole residual of the wrong physics), ``greybox_structural`` (identified, but the
 nominal propeller law is also wrong, ``prestero_constant``: 3.86 N whatever the rpm, an error no
-coefficient can fix: the GP must carry it), the
+coefficient can fix: the GP must carry it), ``greybox_added_mass`` (identified, but the ten added
+masses and inertias are off by ±30 % too, :func:`~surrogates.greybox.perturbed_params` with
+``added_mass=True``: the identification does not correct them, so a small error of the
+structure is left to the GP; noiseless records of an exactly right structure otherwise leave
+the GP nothing to learn and no band to calibrate), the
 pure-data sparse MOGP (FITC) and RNN1 / GRU, all with one velocity and one command lag and the
 attitude (Markov regressors at 0.5 s); beside them two references that are not learned: the
 nominal physics alone and the true physics (the simulator that made the data: zero error up to
@@ -26,7 +30,8 @@ horizon (median, 90th percentile), 2-sigma coverage per output over the H steps 
 and calibrated; pooled over all manoeuvres too. Timings: training, and a batched 256-candidate x
 24-step :func:`surrogates.rollout.rollout` with variance. A figure ``horizon.png`` in ``--out``
 shows predicted against true tracks with ±2 sigma for the model with the lowest pooled
-heading error, ``horizon_KIND.png`` those of every learned model.
+heading error (90th percentile), ``horizon_KIND.png`` those of every learned model (the
+tracks are computed once per model).
 
 Run: ``python benchmarks/bench_horizon.py [--quick] [--out DIR] [--kinds greybox mogp_fitc ...]``.
 Full size: 25 episodes of 600 s (30 000 samples, 24 000 of them training). ``--quick``: 5
@@ -49,6 +54,9 @@ import torch
 from timing import median_time
 
 H_DEFAULT = 24
+#: the nominal set of the grey-box kinds: every hydrodynamic and fin coefficient off by this, signs from NOMINAL_SEED
+NOMINAL_ERROR = 0.3
+NOMINAL_SEED = 1
 
 
 def log(msg: str) -> None:
@@ -123,8 +131,10 @@ def pooled(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if parts[0][k] is not None}
 
 
-def train_kind(kind: str, train: list, held: list, horizon: int, nominal: Any, quick: bool, seed: int) -> Any:
+def train_kind(kind: str, train: list, held: list, horizon: int, nominal: Any, quick: bool, seed: int,
+               propagation: str = "naive") -> Any:
     from surrogates import registry
+    from surrogates.greybox import perturbed_params
     from surrogates.horizon import calibrate
     from surrogates.narx import NARXConfig
 
@@ -134,6 +144,8 @@ def train_kind(kind: str, train: list, held: list, horizon: int, nominal: Any, q
     if kind.startswith("greybox"):
         if kind == "greybox_structural":
             nominal = {**nominal, "thruster_law": "prestero_constant"}
+        elif kind == "greybox_added_mass":
+            nominal = perturbed_params(NOMINAL_ERROR, seed=NOMINAL_SEED, added_mass=True)
         settings = {"nominal": nominal, "num_inducing": 96 if quick else 192, "max_iter": 25 if quick else 40,
                     "identify": kind != "greybox_fixed"}
         kind = "greybox"
@@ -148,7 +160,7 @@ def train_kind(kind: str, train: list, held: list, horizon: int, nominal: Any, q
     cal_s = 0.0
     if registry.get(kind).has_variance:
         t0 = time.perf_counter()
-        model.calibration["naive"] = calibrate(model, held, horizon)
+        model.calibration[propagation] = calibrate(model, held, horizon, propagation)
         cal_s = time.perf_counter() - t0
     return model, train_s, cal_s
 
@@ -196,13 +208,13 @@ def figure(path: Path, tracks: dict[str, Any], title: str) -> None:
     plt.close(fig)
 
 
-def tracks_for(model: Any, tests: list, horizon: int, every: int = 24) -> dict[str, Any]:
+def tracks_for(model: Any, tests: list, horizon: int, every: int = 24, propagation: str = "naive") -> dict[str, Any]:
     """Predicted and true depth, heading and yaw rate of runs started every ``every`` samples."""
     from surrogates.horizon import predict_ahead
 
     out = {}
     for ds in tests:
-        hp = predict_ahead(model, ds, horizon)
+        hp = predict_ahead(model, ds, horizon, propagation)
         sc = model.scaler
         dt = ds.sample_time
         runs: dict[str, list] = {"depth": [], "heading": [], "r": []}
@@ -224,9 +236,11 @@ def main(argv: "list[str] | None" = None) -> int:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", default="bench-out/horizon", help="folder for horizon.json and horizon.png "
                     "(default bench-out/horizon)")
-    ap.add_argument("--kinds", nargs="+", default=["greybox", "greybox_fixed", "greybox_structural", "mogp_fitc",
-                                                    "rnn1"])
+    ap.add_argument("--kinds", nargs="+", default=["greybox", "greybox_fixed", "greybox_structural",
+                                                    "greybox_added_mass", "mogp_fitc", "rnn1"])
     ap.add_argument("--horizon", type=int, default=H_DEFAULT)
+    ap.add_argument("--propagation", choices=("naive", "mc"), default="naive",
+                    help="how the variance is carried over the horizon (calibrated and reported); mc: 32 particles")
     ap.add_argument("--episodes", type=int, default=None)
     ap.add_argument("--record-seconds", type=float, default=None)
     ap.add_argument("--seed", type=int, default=0)
@@ -251,16 +265,17 @@ def main(argv: "list[str] | None" = None) -> int:
     log(f"data: {len(train)} training + {len(held)} calibration episodes, "
         f"{sum(len(d) for d in train)} training samples, {len(tests)} manoeuvres ({time.perf_counter() - t0:.1f} s)")
     scaler = Scaler.fit(train)  # the common units of the velocity RMSE (every model's own: the same data)
-    nominal = perturbed_params(0.3, seed=1)
+    nominal = perturbed_params(NOMINAL_ERROR, seed=NOMINAL_SEED)
     result: dict[str, Any] = {
         "benchmark": "horizon", "quick": args.quick, "horizon_steps": H, "sample_time": 0.5,
-        "horizon_seconds": H * 0.5, "training_samples": int(sum(len(d) for d in train)),
+        "horizon_seconds": H * 0.5, "propagation": args.propagation, "training_samples": int(sum(len(d) for d in train)),
         "calibration_samples": int(sum(len(d) for d in held)), "episodes": episodes, "record_seconds": seconds,
         "test_records": {ds.name: {"samples": len(ds), **outside_training(train, ds)} for ds in tests},
-        "nominal": {"relative_error": 0.3, "seed": 1,
+        "nominal": {"relative_error": NOMINAL_ERROR, "seed": NOMINAL_SEED,
                     "what": "every hydrodynamic and fin coefficient off by +/-30 % (greybox, greybox_fixed); "
                             "greybox_structural: the same and a propeller law that ignores the rpm (3.86 N at any "
-                            "rpm, prestero_constant)"},
+                            "rpm, prestero_constant); greybox_added_mass: the hydrodynamic and fin coefficients and "
+                            "the added masses and inertias off by +/-30 %, only the former identified"},
         "machine": {"python": platform.python_version(), "torch": torch.__version__, "threads": torch.get_num_threads(),
                     "cpus": os.cpu_count()},
         "models": {},
@@ -290,11 +305,11 @@ def main(argv: "list[str] | None" = None) -> int:
     best = None
     for kind in args.kinds:
         log(f"training {kind} ...")
-        model, train_s, cal_s = train_kind(kind, train, held, H, nominal, args.quick, args.seed)
+        model, train_s, cal_s = train_kind(kind, train, held, H, nominal, args.quick, args.seed, args.propagation)
         runs = []
         for ds in tests:
-            hp = predict_ahead(model, ds, H)
-            raw = predict_ahead(model, ds, H, calibrated=False) if hp.calibrated else hp
+            hp = predict_ahead(model, ds, H, args.propagation)
+            raw = predict_ahead(model, ds, H, args.propagation, calibrated=False) if hp.calibrated else hp
             mean = scaler.scale_outputs(model.scaler.unscale_outputs(hp.mean))
             truth = scaler.scale_outputs(model.scaler.unscale_outputs(hp.truth))
             r = {"vel": mean, "vel_true": truth, "pose": hp.pose, "pose_true": hp.pose_truth}
@@ -304,24 +319,25 @@ def main(argv: "list[str] | None" = None) -> int:
             runs.append(r)
         start = tests[0].states[10]
         roll_s = rollout_seconds(model, start, H)
-        cal = model.calibration.get("naive") if hp.has_variance else None
+        cal = model.calibration.get(args.propagation) if hp.has_variance else None
         evaluate(kind, runs, {"learned": True, "train_seconds": train_s, "calibration_seconds": cal_s,
                               "rollout_256x24_seconds": roll_s,
                               "calibration_factor_at_horizon": None if cal is None else cal.table[-1].tolist(),
                               "calibration_coverage_raw_held_out": None if cal is None else list(cal.coverage_raw)})
         p = result["models"][kind]["pooled"]
+        tracks = tracks_for(model, tests, H, propagation=args.propagation) if args.out else None
         if args.out:
             Path(args.out).mkdir(parents=True, exist_ok=True)
-            figure(Path(args.out) / f"horizon_{kind}.png", tracks_for(model, tests, H),
+            figure(Path(args.out) / f"horizon_{kind}.png", tracks,
                    f"{kind}: {H}-step ({H * 0.5:g} s) predictions from every 24th sample, ±2σ calibrated "
                    f"(held-out manoeuvres)")
         if best is None or p["heading_error_p90_deg"] < best[1]:
-            best = (kind, p["heading_error_p90_deg"], model)
+            best = (kind, p["heading_error_p90_deg"], tracks)
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         if best is not None:
-            figure(out / "horizon.png", tracks_for(best[2], tests, H),
+            figure(out / "horizon.png", best[2],
                    f"{best[0]}: {H}-step ({H * 0.5:g} s) predictions from every 24th sample, ±2σ calibrated "
                    f"(held-out manoeuvres)")
             result["figure"] = str(out / "horizon.png")

@@ -34,13 +34,14 @@ BENCHMARKS = {
     "path_following": "bench_path_following.py",
     "manoeuvres": "bench_manoeuvres.py",
     "import": "bench_import.py",
+    "bag_import": "bench_bag_import.py",
     "sb3_vec_env": "bench_sb3_vec_env.py",
     "device": "bench_device.py",
 }
 
 
 #: benchmarks that run on the base install (the others import torch)
-WITHOUT_TORCH = frozenset({"env", "path_following", "manoeuvres"})
+WITHOUT_TORCH = frozenset({"env", "path_following", "manoeuvres", "bag_import"})
 
 
 def benchmarks_dir() -> Path:

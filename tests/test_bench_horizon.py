@@ -44,3 +44,31 @@ def test_bench_horizon_tiny(tmp_path, capsys) -> None:
     assert models["greybox"]["train_seconds"] > 0 and models["greybox"]["rollout_256x24_seconds"] > 0
     assert len(models["greybox"]["calibration_factor_at_horizon"]) == 6
     assert (out / "horizon.png").stat().st_size > 10_000 and (out / "horizon_greybox.png").is_file()
+
+
+def test_horizon_sensitivity_measures_the_open_loop_amplification(tmp_path, capsys) -> None:
+    """benchmarks/horizon_sensitivity.py: the sway-yaw mode at cruise is unstable at about +1/s
+    (the issue's figure; the thesis' vehicle is directionally unstable), so a start state off by a
+    thousandth of the sensor noise already misses the 8 deg heading bar on the straight runs, and so
+    does a model with every coefficient off by 0.1 %; on the zigzags both stay far inside it."""
+    sys.path.insert(0, str(BENCH))
+    try:
+        import horizon_sensitivity
+    finally:
+        sys.path.remove(str(BENCH))
+    out = tmp_path / "hs"
+    assert horizon_sensitivity.main(["--noise-scales", "0.001", "--coefficient-errors", "0.001",
+                                     "--out", str(out)]) == 0
+    doc = json.loads((out / "horizon_sensitivity.json").read_text())
+    assert doc == json.loads(capsys.readouterr().out)
+    g = doc["growth"]
+    assert 0.9 < max(g["sway_yaw_eigenvalues"]) < 1.1 and min(g["sway_yaw_eigenvalues"]) < 0
+    assert g["amplification_over_horizon"] > 1e4
+    assert doc["sensor_sigma"]["r"] == 0.001 and doc["sensor_sigma"]["x"] == 0.0
+    truth = doc["true_physics"]["pooled"]
+    assert truth["heading_error_p90_deg"] < 1e-6 and all(truth["meets_bars"].values())
+    for case in (doc["start_noise"]["0.001"], doc["coefficient_error"]["0.001"]):
+        per = case["manoeuvres"]
+        assert per["depth_steps"]["heading_error_p90_deg"] > 8.0 and per["speed_steps"]["heading_error_p90_deg"] > 8.0
+        assert per["zigzag_10_10"]["heading_error_p90_deg"] < 1.0
+        assert not case["pooled"]["meets_bars"]["heading_error_p90_deg"]
