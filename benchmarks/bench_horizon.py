@@ -28,7 +28,8 @@ Per model and manoeuvre, from every start, H = ``--horizon`` steps ahead (24 = 1
 velocity RMSE over the H steps in training-scaled units, depth and heading error at the
 horizon (median, 90th percentile), 2-sigma coverage per output over the H steps and NLPD, raw
 and calibrated; pooled over all manoeuvres too. Timings: training, and a batched 256-candidate x
-24-step :func:`surrogates.rollout.rollout` with variance. A figure ``horizon.png`` in ``--out``
+24-step :func:`surrogates.rollout.rollout` with the naive variance (what the planner runs, whatever
+``--propagation`` says). A figure ``horizon.png`` in ``--out``
 shows predicted against true tracks with ±2 sigma for the model with the lowest pooled
 heading error (90th percentile), ``horizon_KIND.png`` those of every learned model (the
 tracks are computed once per model).

@@ -33,6 +33,7 @@ percentile of the depth error and the heading error at the horizon. Prints JSON 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -86,8 +87,6 @@ def errors_at_horizon(params: Any, records: list, horizon: int, start_noise: "np
                       seed: int) -> dict[str, Any]:
     """Depth and heading errors at the horizon of the physics under ``params`` from every start
     (states plus ``start_noise`` x N(0, 1) when given), per record and pooled."""
-    import dataclasses
-
     def summary(dz: np.ndarray, dpsi: np.ndarray) -> dict[str, float]:
         return {"runs": int(len(dz)), "depth_error_median": float(np.median(dz)),
                 "depth_error_p90": float(np.quantile(dz, 0.9)),
