@@ -116,6 +116,23 @@ def export_and_import(train: Any, fmt: str, folder: Path, seed: int) -> tuple[An
                 "report": ds.meta.get("import", {}).get("report")}
 
 
+def native_record(seconds: float) -> tuple[Any, Any, np.ndarray]:
+    """(record, training half, the metric's per-output scale): the paper's experiment 4 of
+    ``Remus100-v0`` at 1.5 s, ``seconds`` long, split in half (the round trip's data)."""
+    from remus_env.collect import collect
+    from remus_env.dataset import split_dataset
+    from remus_env.experiments import paper_experiment
+
+    record = collect(paper_experiment(4, seconds, 1.5))
+    train, _ = split_dataset(record, 0.5)
+    return record, train, record.outputs.std(axis=0)
+
+
+def without_rows(train: Any, a: int, b: int) -> list[Any]:
+    """The training half without rows [a, b): the two segments around them."""
+    return [train.subset(0, a, "before_gap"), train.subset(b, len(train), "after_gap")]
+
+
 def validation_nrmse(model: Any, record: Any, scale: np.ndarray) -> dict[str, Any]:
     """The free run of ``model`` over ``record``: per-output validation RMSE (physical) / ``scale``;
     and the same for :data:`HORIZON`-step-ahead predictions from every validation start."""
@@ -158,9 +175,6 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
     for module in ("pandas", "h5py", "rosbags"):
         require_or_exit(module, "benchmarks/bench_import.py")
     torch.set_num_threads(args.threads)
-    from remus_env.collect import collect
-    from remus_env.dataset import split_dataset
-    from remus_env.experiments import paper_experiment
     from surrogates.mogp import MOGP, MOGPConfig
 
     def mogp() -> MOGP:
@@ -169,9 +183,7 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     seconds = args.seconds if args.seconds is not None else 600.0 if args.quick else 1000.0
-    record = collect(paper_experiment(4, seconds, 1.5))
-    train, _ = split_dataset(record, 0.5)
-    scale = record.outputs.std(axis=0)
+    record, train, scale = native_record(seconds)
     rows: dict[str, Any] = {}
     t0 = time.perf_counter()
     native = mogp().fit([train])
@@ -184,7 +196,7 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
         # records), nothing else changed; the floor of any import of that log
         a, b = gap_rows(train.t)
         t0 = time.perf_counter()
-        model = mogp().fit([train.subset(0, a, "before_gap"), train.subset(b, len(train), "after_gap")])
+        model = mogp().fit(without_rows(train, a, b))
         rows["native_without_the_gap"] = {"samples": len(train) - (b - a), "segments": 2,
                                           "train_seconds": time.perf_counter() - t0,
                                           **validation_nrmse(model, record, scale)}

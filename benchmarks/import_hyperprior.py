@@ -120,22 +120,11 @@ def fit(records: list, prior: "dict[str, float]") -> MOGP:
     return (MOGP(cfg) if not prior else MAPMOGP(cfg, prior)).fit(records)
 
 
-def halves() -> tuple[Any, Any, np.ndarray]:
-    """bench_import's record (experiment 4, 1000 s at 1.5 s), its training half and the metric's scale."""
-    from remus_env.collect import collect
-    from remus_env.dataset import split_dataset
-    from remus_env.experiments import paper_experiment
-
-    record = collect(paper_experiment(4, 1000.0, 1.5))
-    train, _ = split_dataset(record, 0.5)
-    return record, train, record.outputs.std(axis=0)
-
-
 def gapped(train: Any, p: float) -> list:
     a, b = import_sensitivity.block_rows(train.t, p)
     if p == 0.5:
         assert (a, b) == bench_import.gap_rows(train.t)
-    return [train.subset(0, a, "before_gap"), train.subset(b, len(train), "after_gap")]
+    return bench_import.without_rows(train, a, b)
 
 
 def write_json(path: Path, doc: Any) -> None:
@@ -144,7 +133,7 @@ def write_json(path: Path, doc: Any) -> None:
 
 
 def run_priors(specs: list, positions: list, out: Path) -> None:
-    record, train, scale = halves()
+    record, train, scale = bench_import.native_record(1000.0)
     doc = json.loads(out.read_text()) if out.exists() else {}
     for spec in specs:
         prior = parse_prior(spec)
@@ -183,7 +172,7 @@ def run_priors(specs: list, positions: list, out: Path) -> None:
 
 
 def run_swap(specs: list, positions: list, out: Path) -> None:
-    record, train, scale = halves()
+    record, train, scale = bench_import.native_record(1000.0)
     doc: dict[str, Any] = {}
     for spec in specs:
         nat = fit([train], parse_prior(spec))

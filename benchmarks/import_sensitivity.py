@@ -226,16 +226,11 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
 
     torch = require_or_exit("torch", "benchmarks/import_sensitivity.py")
     torch.set_num_threads(args.threads)
-    from remus_env.collect import collect
-    from remus_env.dataset import split_dataset
-    from remus_env.experiments import paper_experiment
     from surrogates.mogp import MOGP, MOGPConfig
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    record = collect(paper_experiment(4, args.seconds, 1.5))
-    train, _ = split_dataset(record, 0.5)
-    scale = record.outputs.std(axis=0)
+    record, train, scale = bench_import.native_record(args.seconds)
     cuts = {p: block_rows(train.t, p) for p in args.positions}
     if 0.5 in cuts and cuts[0.5] != bench_import.gap_rows(train.t):
         raise AssertionError(f"the block at 0.5 {cuts[0.5]} is not bench_import's {bench_import.gap_rows(train.t)}")
@@ -288,8 +283,7 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
         record_row(name, model, what, time.perf_counter() - t0)
 
     def gapped(p: float) -> list[Any]:
-        a, b = cuts[p]
-        return [train.subset(0, a, "before_gap"), train.subset(b, len(train), "after_gap")]
+        return bench_import.without_rows(train, *cuts[p])
 
     # the reference first (and the rows that reproduce bench_import's two), then the rest
     restarts = sorted({1, *args.restarts})
