@@ -249,19 +249,29 @@ def rk4_vehicle(i, state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work):
 
 
 @numba.njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
+def rk4_row(i, state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work):
+    """:func:`rk4_vehicle` compiled once as its own fast-math function: every kernel that
+    integrates (these two and the simulator's fused step, whose own arithmetic is strict) calls
+    this one, so that all of them give the same bits."""
+    rk4_vehicle(i, state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work)
+
+
+@numba.njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
 def _integrate_serial(state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work):
     for i in range(state.shape[0]):
-        rk4_vehicle(i, state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work)
+        rk4_row(i, state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work)
 
 
 @numba.njit(cache=True, fastmath=_FASTMATH, error_model="numpy", parallel=True)
 def _integrate_parallel(state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work):
     for i in numba.prange(state.shape[0]):
-        rk4_vehicle(i, state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work)
+        rk4_row(i, state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work)
 
 
 #: batch size from which the multi-threaded kernel is used
 PARALLEL_THRESHOLD = 256
+#: rows of 15 of a vehicle's scratch buffer: the RK4 stages (6) and the state before the step (1)
+WORK_ROWS = 7
 
 
 def integrate(state, act, cmd, coef, Minv, pidx, Vc, T, dt: float, integration_step: float,
@@ -278,13 +288,18 @@ def integrate(state, act, cmd, coef, Minv, pidx, Vc, T, dt: float, integration_s
     :param T: (3,) actuator time constants [s], 0 = instantaneous
     :param dt: control period [s]
     :param integration_step: largest internal RK4 step [s]
-    :param work: optional scratch buffer (n, 6, 15) reused between calls
+    :param work: optional scratch buffer (n, :data:`WORK_ROWS`, 15) reused between calls
     """
     if work is None or work.shape[0] != state.shape[0]:
-        work = np.empty((state.shape[0], 6, 15))
-    n_sub = max(1, int(math.ceil(dt / integration_step - 1e-9)))
+        work = np.empty((state.shape[0], WORK_ROWS, 15))
+    n_sub = substeps(dt, integration_step)
     kernel = _integrate_parallel if state.shape[0] >= PARALLEL_THRESHOLD else _integrate_serial
     kernel(state, act, cmd, coef, Minv, pidx, Vc, T, dt / n_sub, n_sub, work)
+
+
+def substeps(dt: float, integration_step: float) -> int:
+    """The number of RK4 sub-steps of one period ``dt``: the fewest of at most ``integration_step``."""
+    return max(1, int(math.ceil(dt / integration_step - 1e-9)))
 
 
 # ---------------------------------------------------------------------- Python-level helpers

@@ -188,7 +188,8 @@ CURRENT_SEED = "current_seed"
 
 @dataclass
 class PhysicsStep(VehicleStep):
-    """A step of the first-principles backend; ``current`` (n, 3) is the NED current [m/s] after it."""
+    """A step of the first-principles backend; ``current`` (n, 3) is the NED current [m/s] after
+    it (the simulator's own array, as are ``actions``: valid until the next step)."""
 
     current: "np.ndarray | None" = None
 
@@ -221,6 +222,7 @@ class PhysicsVehicles(SimulatorActions):
         self.dt = self.sim.dt
         varying = self.sim.current_process is not None
         self.option_axes: dict[str, Any] = {**STATE_OPTIONS, CURRENT_SEED: 0} if varying else STATE_OPTIONS
+        self.observe = self.sim.observe  # type: ignore[method-assign]  # one call less per step
 
     @property
     def state(self) -> np.ndarray:
@@ -248,9 +250,9 @@ class PhysicsVehicles(SimulatorActions):
         return states
 
     def step(self, actions: Any) -> PhysicsStep:
-        a = self.sim.validate_action(actions, finite=False)
-        blown = self.sim.step_actions(a)  # raises on NaN / inf, clips a in place
-        return PhysicsStep(a, {"blown up": blown}, None, self.sim.current.copy())
+        a = self.sim.take_actions(actions)
+        blown = self.sim.advance_actions(a)  # raises on NaN / inf, clips a in place
+        return PhysicsStep(a, {"blown up": self.sim.blown.copy()} if blown else {}, None, self.sim.current)
 
     def observe(self, rng: np.random.Generator) -> np.ndarray:
         return self.sim.observe(rng)

@@ -24,7 +24,7 @@ import numba
 import numpy as np
 
 from .currents import GaussMarkovCurrent, GaussMarkovSpec, gauss_markov_spec
-from .dynamics import N_ACT, N_STATE, integrate, pack_params
+from .dynamics import N_ACT, N_STATE, PARALLEL_THRESHOLD, WORK_ROWS, integrate, pack_params, rk4_row, substeps
 from .numbers import finite_real
 from .params import Remus100Params, resolve_params
 from .state import STATE_NAMES, STATE_UNITS, THETA, P, U, Z
@@ -57,22 +57,61 @@ MAX_CURRENT = 10.0
 MAX_SENSOR_NOISE = np.array([10.0] * 3 + [10.0] * 3 + [1000.0] * 3 + [math.pi] * 3)
 DEFAULT_DEPTH = 10.0
 
+#: longest control period ``dt`` [s]
+MAX_DT = 60.0
+#: most RK4 sub-steps in one control period: ``integration_step`` >= ``dt`` / MAX_SUBSTEPS
+#: (one step of one vehicle then costs at most about 10 ms)
+MAX_SUBSTEPS = 10_000
+
+
+@numba.njit(cache=True)
+def _all_finite(a):
+    """Whether every entry of the 2-D array ``a`` is finite."""
+    for i in range(a.shape[0]):
+        for k in range(a.shape[1]):
+            if not math.isfinite(a[i, k]):
+                return False
+    return True
+
+
+@numba.njit(cache=True)
+def _clip_to_command(a, i, max_rpm, max_fin, out):
+    """Clip action row ``i`` of ``a`` to [-1, 1] in place and map it to [rpm, delta_r, delta_s] in ``out[i]``."""
+    for k in range(3):
+        a[i, k] = min(1.0, max(-1.0, a[i, k]))
+    out[i, 0] = 0.5 * (a[i, 0] + 1.0) * max_rpm[i]
+    out[i, 1] = a[i, 1] * max_fin[i]
+    out[i, 2] = a[i, 2] * max_fin[i]
+
 
 @numba.njit(cache=True)
 def _actions_to_commands(a, max_rpm, max_fin, out):
     """Clip (n, 3) actions to [-1, 1] in place and map them to [rpm, delta_r, delta_s] in ``out``;
     returns False, touching nothing, if any action is NaN or inf."""
+    if not _all_finite(a):
+        return False
     for i in range(a.shape[0]):
-        for k in range(3):
-            if not math.isfinite(a[i, k]):
-                return False
-    for i in range(a.shape[0]):
-        for k in range(3):
-            a[i, k] = min(1.0, max(-1.0, a[i, k]))
-        out[i, 0] = 0.5 * (a[i, 0] + 1.0) * max_rpm[i]
-        out[i, 1] = a[i, 1] * max_fin[i]
-        out[i, 2] = a[i, 2] * max_fin[i]
+        _clip_to_command(a, i, max_rpm, max_fin, out)
     return True
+
+
+@numba.njit(cache=True)
+def _blown_row(s, i, before):
+    """Whether row ``i`` of the states ``s`` (n, 12) blew up (:func:`blown_up`); if so it is put
+    back to ``before`` (12 or more values)."""
+    bad = False
+    for j in range(12):
+        if not math.isfinite(s[i, j]):
+            bad = True
+    for j in range(3):
+        if abs(s[i, U + j]) > BLOW_UP_SPEED or abs(s[i, P + j]) > BLOW_UP_RATE:
+            bad = True
+    if abs(s[i, THETA]) > BLOW_UP_PITCH:
+        bad = True
+    if bad:
+        for j in range(12):
+            s[i, j] = before[j]
+    return bad
 
 
 @numba.njit(cache=True)
@@ -81,26 +120,53 @@ def blown_up(s, before, out):
     (non-finite, or beyond the ``BLOW_UP_*`` bounds); such rows of ``s`` are put back to
     ``before`` (n, 12), so that no observation is ever NaN. Returns whether any vehicle did.
 
-    The simulator runs it after every integration, the surrogate vehicles after every predicted
-    step (:mod:`surrogates.surrogate_vehicles`).
+    The simulator runs it after every integration (fused into its step kernel), the surrogate
+    vehicles after every predicted step (:mod:`surrogates.surrogate_vehicles`).
     """
     any_bad = False
     for i in range(s.shape[0]):
-        bad = False
-        for j in range(12):
-            if not math.isfinite(s[i, j]):
-                bad = True
-        for j in range(3):
-            if abs(s[i, U + j]) > BLOW_UP_SPEED or abs(s[i, P + j]) > BLOW_UP_RATE:
-                bad = True
-        if abs(s[i, THETA]) > BLOW_UP_PITCH:
-            bad = True
-        out[i] = bad
-        if bad:
-            any_bad = True
-            for j in range(12):
-                s[i, j] = before[i, j]
+        out[i] = _blown_row(s, i, before[i])
+        any_bad |= out[i]
     return any_bad
+
+
+@numba.njit(cache=True)
+def _step_one(i, a, max_rpm, max_fin, cmd, state, act, coef, Minv, pidx, Vc, T, h, n_sub, work, time, dt, blown):
+    """One vehicle's whole period: action to command, RK4 (:func:`~remus_env.dynamics.rk4_row`),
+    time, blow-up test against the state before (kept in ``work[i, 6]``)."""
+    _clip_to_command(a, i, max_rpm, max_fin, cmd)
+    before = work[i, 6]
+    for j in range(12):
+        before[j] = state[i, j]
+    rk4_row(i, state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work)
+    time[i] += dt
+    blown[i] = _blown_row(state, i, before)
+
+
+@numba.njit(cache=True)
+def _step_serial(a, max_rpm, max_fin, cmd, state, act, coef, Minv, pidx, Vc, T, h, n_sub, work, time, dt, blown):
+    """The fused period of every vehicle (:func:`_step_one`): -1, touching nothing, if any action
+    is NaN or inf, else the number of vehicles that blew up (``blown`` (n,) their mask)."""
+    if not _all_finite(a):
+        return -1
+    count = 0
+    for i in range(state.shape[0]):
+        _step_one(i, a, max_rpm, max_fin, cmd, state, act, coef, Minv, pidx, Vc, T, h, n_sub, work, time, dt, blown)
+        count += blown[i]
+    return count
+
+
+@numba.njit(cache=True, parallel=True)
+def _step_parallel(a, max_rpm, max_fin, cmd, state, act, coef, Minv, pidx, Vc, T, h, n_sub, work, time, dt,
+                   blown):
+    """:func:`_step_serial` over threads (large batches)."""
+    if not _all_finite(a):
+        return -1
+    count = 0
+    for i in numba.prange(state.shape[0]):
+        _step_one(i, a, max_rpm, max_fin, cmd, state, act, coef, Minv, pidx, Vc, T, h, n_sub, work, time, dt, blown)
+        count += np.int64(blown[i])
+    return count
 
 
 def _non_finite(a: np.ndarray) -> ValueError:
@@ -266,7 +332,14 @@ class Remus100Simulator:
             raise ValueError(f"num_vehicles must be an integer >= 1, got {num_vehicles!r}")
         self.n = int(num_vehicles)
         self.dt = positive_seconds("dt", dt)
+        if self.dt > MAX_DT:
+            raise ValueError(f"dt must be at most {MAX_DT:g} s (one control period), got {dt!r}")
         self.integration_step = positive_seconds("integration_step", integration_step)
+        self._n_sub = substeps(self.dt, self.integration_step)
+        if self._n_sub > MAX_SUBSTEPS:
+            raise ValueError(f"integration_step must be at least dt / {MAX_SUBSTEPS} = {self.dt / MAX_SUBSTEPS:g} s "
+                             f"(at most {MAX_SUBSTEPS} RK4 sub-steps per step), got {integration_step!r}")
+        self._h = self.dt / self._n_sub
         self.lag = _lag_constants(actuator_lag)
         self.noise_std = _noise_std(sensor_noise)
         #: the Gauss-Markov process (None: a constant current)
@@ -281,8 +354,24 @@ class Remus100Simulator:
         self.act = np.tile([CRUISE_RPM, 0.0, 0.0], (self.n, 1))
         self.command = self.act.copy()
         self.time = np.zeros(self.n)
-        self._work = np.empty((self.n, 6, 15))
+        self._work = np.empty((self.n, WORK_ROWS, 15))
         self._before = np.empty((self.n, N_STATE))
+        # the fused step's buffers: the actions (valid until the next step) and the blow-up mask
+        self._actions = np.empty((self.n, N_ACT))
+        self._action_shape = (N_ACT,) if self.n == 1 else (self.n, N_ACT)
+        self.blown = np.zeros(self.n, dtype=np.bool_)
+        self._step_kernel = _step_parallel if self.n >= PARALLEL_THRESHOLD else _step_serial
+        self._bind()
+
+    def _bind(self) -> None:
+        """The fused step's arguments after the actions, gathered once (again whenever
+        :meth:`set_params` or :meth:`set_current` replaces an array): the state arrays are
+        updated in place, never replaced."""
+        if not hasattr(self, "blown"):  # set_params during __init__: bound at its end
+            return
+        self._step_args = (self.max_rpm, self.max_fin, self.command, self.state, self.act, self._coef, self._Minv,
+                           self._pidx, self.current, self.lag, self._h, self._n_sub, self._work, self.time,
+                           self.dt, self.blown)
 
     # ------------------------------------------------------------------ parameters
     def set_params(self, params_list: "Sequence[Any]", index: "np.ndarray | None" = None) -> None:
@@ -303,6 +392,7 @@ class Remus100Simulator:
         self._pidx = np.ascontiguousarray(idx, dtype=np.int64)
         self.max_fin = np.array([p.max_fin for p in plist])[self._pidx]
         self.max_rpm = np.array([p.max_rpm for p in plist])[self._pidx]
+        self._bind()
 
     def set_current(self, current: Any) -> None:
         """Set a constant NED current [m/s]: 3 values for all vehicles or an (n, 3) array.
@@ -313,6 +403,7 @@ class Remus100Simulator:
             raise ValueError("set_current sets a constant current; a Gauss-Markov current is given as the "
                              "simulator's (the env's) current= argument")
         self.current = _current_vector(current, self.n)
+        self._bind()
 
     @property
     def current_spec(self) -> "GaussMarkovSpec | None":
@@ -394,9 +485,33 @@ class Remus100Simulator:
     def step_actions(self, actions: np.ndarray) -> np.ndarray:
         """Like :meth:`step` for normalised float64 ``actions`` (n, 3), clipped in place to [-1, 1]
         (``ValueError``, nothing stepped, if any is NaN or inf)."""
-        if not _actions_to_commands(actions, self.max_rpm, self.max_fin, self.command):
+        self.advance_actions(actions)
+        return self.blown.copy()
+
+    def take_actions(self, action: Any) -> np.ndarray:
+        """``action`` (what :meth:`validate_action` accepts, without the finiteness check, which
+        the step does) in the simulator's float64 (n, 3) buffer: no new array for a float array
+        of the right shape. The buffer is overwritten by the next call."""
+        buf = self._actions
+        if type(action) is np.ndarray and action.shape == self._action_shape and action.dtype.kind == "f":
+            buf[...] = action
+        else:
+            buf[...] = self.validate_action(action, finite=False)
+        return buf
+
+    def advance_actions(self, actions: np.ndarray) -> int:
+        """One period of normalised float64 ``actions`` (n, 3), clipped in place to [-1, 1], in
+        one compiled pass (action check and mapping, RK4, time, blow-up test); returns how many
+        vehicles blew up (their mask is :attr:`blown`, valid until the next step).
+
+        :raises ValueError: if any action is NaN or inf (nothing is stepped)
+        """
+        count = self._step_kernel(actions, *self._step_args)
+        if count < 0:
             raise _non_finite(actions)
-        return self._advance()
+        if self.current_process is not None:
+            self.current_process.advance()
+        return count
 
     def _advance(self) -> np.ndarray:
         np.copyto(self._before, self.state)

@@ -25,10 +25,12 @@ reset by :func:`select_rows`.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Mapping, Protocol, Sequence
 
 import gymnasium as gym
+import numba
 import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
@@ -127,17 +129,28 @@ def start_command(k: int, options: "Mapping[str, Any] | None") -> "np.ndarray | 
     return np.broadcast_to(c, (k, 3)).copy()
 
 
-def finite_observations(obs: np.ndarray) -> np.ndarray:
+def finite_observations(obs: np.ndarray) -> "np.ndarray | None":
     """The last line of defence of the contract "never a non-finite observation without
-    ``terminated``": (n,) bool, the rows of ``obs`` (n, 12) that are entirely finite. The rows
-    that are not have their NaN replaced by 0 and their infinities by +/-:data:`OBS_BOUND` in
-    place, so that they stay inside the observation space; the envs terminate those vehicles
-    with reason :data:`NON_FINITE` whatever the cause (a backend that let a NaN through, sensor
-    noise beyond the float32 range)."""
+    ``terminated``": None when every row of ``obs`` (n, 12) is finite (one compiled pass, no
+    array made), else the (n,) bool mask of the rows that are. The rows that are not have their
+    NaN replaced by 0 and their infinities by +/-:data:`OBS_BOUND` in place, so that they stay
+    inside the observation space; the envs terminate those vehicles with reason
+    :data:`NON_FINITE` whatever the cause (a backend that let a NaN through, sensor noise beyond
+    the float32 range)."""
+    if _all_rows_finite(obs):
+        return None
     ok = np.isfinite(obs).all(axis=1)
-    if not ok.all():
-        np.nan_to_num(obs, copy=False, nan=0.0, posinf=OBS_BOUND, neginf=-OBS_BOUND)
+    np.nan_to_num(obs, copy=False, nan=0.0, posinf=OBS_BOUND, neginf=-OBS_BOUND)
     return ok
+
+
+@numba.njit(cache=True)
+def _all_rows_finite(obs: np.ndarray) -> bool:  # pragma: no cover  (compiled)
+    for i in range(obs.shape[0]):
+        for j in range(obs.shape[1]):
+            if not math.isfinite(obs[i, j]):
+                return False
+    return True
 
 
 def select_rows(options: "Mapping[str, Any] | None", rows: np.ndarray, n: int,
@@ -173,7 +186,8 @@ class VehicleStep:
     :param actions: (n, 3) float64 the validated actions, clipped to [-1, 1] (the task's effort
         term sees these)
     :param failures: ``{reason: (n,) bool mask}``, the vehicles the backend ended this step
-        (later entries win over earlier ones, all over the task's reasons)
+        (later entries win over earlier ones, all over the task's reasons); a reason that ended
+        no vehicle may be left out
     :param penalty: (n,) subtracted from the task's reward, or None (the envs then also report
         the task's reward as ``info["raw_reward"]``)
     """
@@ -183,7 +197,8 @@ class VehicleStep:
     penalty: "np.ndarray | None"
 
     def info(self) -> dict:
-        """The backend's own ``info`` arrays (n, ...) for this step (none by default)."""
+        """The backend's own ``info`` arrays (n, ...) for this step (none by default); they may
+        be the backend's live buffers (:meth:`TaskBatch.vehicle_info` copies what it reports)."""
         return {}
 
 
@@ -333,10 +348,11 @@ class TaskBatch:
             self.start(restart, rng)
         else:
             restart = None
+        state = v.state
         if self.task_state is not None:
-            self.task_state.update(v.state)
-        raw, terms = self.task.reward(v.state, out.actions, self.setpoints, **self._state_kw)
-        reasons = self.task.termination(v.state, **self._state_kw)
+            self.task_state.update(state)
+        raw, terms = self.task.reward(state, out.actions, self.setpoints, **self._state_kw)
+        reasons = self.task.termination(state, **self._state_kw)
         for reason, mask in out.failures.items():
             reasons[mask] = reason
         rewards = raw if out.penalty is None else raw - out.penalty
@@ -345,31 +361,41 @@ class TaskBatch:
             reasons[restart] = ""
         return Outcome(out, rewards, raw, terms, reasons, restart)
 
-    def vehicle_info(self, outcome: "Outcome | None" = None) -> dict:
+    def vehicle_info(self, outcome: "Outcome | None" = None, row: "int | None" = None) -> dict:
         """Per-vehicle ``info`` arrays (n, ...) after ``outcome``, or at the start (None): the
-        same keys either way, restarted vehicles reported at their start."""
+        same keys either way, restarted vehicles reported at their start. With ``row``, that
+        vehicle's entries alone: a Python float / str for a per-vehicle scalar, else a new array
+        (what the single env reports), made without the arrays of the others."""
         v = self.vehicles
         if outcome is None:
             n = v.num
             terms = self.task.reward(v.state, np.zeros((n, 3)), self.setpoints, **self._state_kw)[1]
-            return {"command": v.command.copy(), "time": v.time.copy(), "termination": no_reasons(n),
-                    **terms, **v.start_info(slice(None))}
-        info = {"command": v.command.copy(), "time": v.time.copy(), "termination": outcome.reasons,
-                **outcome.terms, **outcome.step.info()}
-        if outcome.step.penalty is not None:
-            info["raw_reward"] = outcome.raw_rewards
-        if outcome.restart is not None:
-            for key, value in v.start_info(outcome.restart).items():
-                info[key][outcome.restart] = value
+            own, reasons, restart = v.start_info(slice(None)), no_reasons(n), None
+        else:
+            terms, own, reasons, restart = outcome.terms, outcome.step.info(), outcome.reasons, outcome.restart
+            if outcome.step.penalty is not None:
+                own = {**own, "raw_reward": outcome.raw_rewards}
+        if row is not None and restart is None:
+            one = {"command": v.command[row].copy(), "time": v.time.item(row), "termination": reasons.item(row)}
+            for part in (terms, own):
+                for key, value in part.items():
+                    one[key] = value.item(row) if value.ndim == 1 else value[row].copy()
+            return one
+        info = {"command": v.command, "time": v.time, "termination": reasons, **terms, **own}
+        info["command"] = v.command.copy()
+        info["time"] = v.time.copy()
+        if outcome is not None:
+            for key, value in own.items():  # a backend may report its live buffers
+                info[key] = np.array(value)
+        if restart is not None:
+            for key, value in v.start_info(restart).items():
+                info[key][restart] = value
+        if row is not None:
+            return {key: value.item(row) if value.ndim == 1 else value[row] for key, value in info.items()}
         return info
 
 
 # ----------------------------------------------------------------------------- envs
-def _row(info: dict) -> dict:
-    """Row 0 of every info array: a Python float / str for per-vehicle scalars, else the array."""
-    return {key: value.item(0) if value.ndim == 1 else value[0] for key, value in info.items()}
-
-
 def _refuse_non_finite_start(obs: np.ndarray, rows: np.ndarray) -> None:
     """``reset`` cannot terminate: a non-finite start observation of vehicles ``rows`` is an error."""
     bad = np.flatnonzero(~np.isfinite(obs[rows]).all(axis=1))
@@ -425,15 +451,17 @@ class VehicleEnv(TaskBatch, gym.Env):
         self._history = [self._pose()] if self.render_mode else []
         obs = self.vehicles.observe(self.np_random)
         _refuse_non_finite_start(obs, self._rows)
-        return obs[0], _row(self.vehicle_info())
+        return obs[0], self.vehicle_info(None, 0)
 
     def step(self, action: Any):
         out = self.advance(action)
         if self.render_mode:
             self._history.append(self._pose())
         obs = self.vehicles.observe(self.np_random)
-        out.reasons[~finite_observations(obs)] = NON_FINITE
-        return obs[0], float(out.rewards[0]), bool(out.reasons[0]), False, _row(self.vehicle_info(out))
+        finite = finite_observations(obs)
+        if finite is not None:
+            out.reasons[~finite] = NON_FINITE
+        return obs[0], out.rewards.item(0), bool(out.reasons[0]), False, self.vehicle_info(out, 0)
 
     def _pose(self) -> np.ndarray:
         v = self.vehicles
@@ -519,7 +547,9 @@ class VehicleVectorEnv(TaskBatch, VectorEnv):
         self.steps += 1
         self.steps[restart] = 0
         obs = self.vehicles.observe(self.np_random)
-        out.reasons[~finite_observations(obs)] = NON_FINITE
+        finite = finite_observations(obs)
+        if finite is not None:
+            out.reasons[~finite] = NON_FINITE
         terminated = out.reasons != ""
         if self.max_episode_steps is None:
             truncated = np.zeros(self.num_envs, dtype=bool)
