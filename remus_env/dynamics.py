@@ -249,23 +249,15 @@ def rk4_vehicle(i, state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work):
 
 
 @numba.njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
-def rk4_row(i, state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work):
-    """:func:`rk4_vehicle` compiled once as its own fast-math function: every kernel that
-    integrates (these two and the simulator's fused step, whose own arithmetic is strict) calls
-    this one, so that all of them give the same bits."""
-    rk4_vehicle(i, state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work)
-
-
-@numba.njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
 def _integrate_serial(state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work):
     for i in range(state.shape[0]):
-        rk4_row(i, state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work)
+        rk4_vehicle(i, state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work)
 
 
 @numba.njit(cache=True, fastmath=_FASTMATH, error_model="numpy", parallel=True)
 def _integrate_parallel(state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work):
     for i in numba.prange(state.shape[0]):
-        rk4_row(i, state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work)
+        rk4_vehicle(i, state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work)
 
 
 #: batch size from which the multi-threaded kernel is used

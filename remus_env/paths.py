@@ -73,8 +73,8 @@ from typing import Any, Mapping, Sequence
 import numba
 import numpy as np
 
-__all__ = ["Path3D", "PathTracker", "PathErrors", "lawnmower_path", "random_path", "parse_paths",
-           "LINE", "ARC", "MIN_LEG"]
+__all__ = ["Path3D", "PathTracker", "PathErrors", "lawnmower_path", "random_path", "random_waypoints",
+           "line_elements", "parse_paths", "LINE", "ARC", "MIN_LEG"]
 
 LINE, ARC = 0, 1
 #: shortest horizontal leg between consecutive waypoints [m]
@@ -138,6 +138,14 @@ class Path3D:
     # ------------------------------------------------------------------ construction
     def _build(self) -> None:
         w = self.waypoints
+        if self.radius == 0.0:  # sharp corners: straight elements only, built as a batch of one
+            point, shape, length, start, depth, slope, knot_s = (a[0] for a in line_elements(w[None]))
+            for name, value in (("kind", np.full(len(length), LINE, dtype=np.int64)), ("point", point),
+                                ("shape", shape), ("length", length), ("start", start), ("depth", depth),
+                                ("slope", slope), ("knot_s", knot_s), ("knot_z", w[:, 2].copy())):
+                value.setflags(write=False)
+                object.__setattr__(self, name, value)
+            return
         xy = w[:, :2]
         legs = np.diff(xy, axis=0)
         leg_len = np.hypot(legs[:, 0], legs[:, 1])
@@ -307,6 +315,31 @@ def parse_paths(value: Any, rows: np.ndarray, n: int, where: str = "options['pat
     return [Path3D.from_option(p, f"{where}[{int(rows[i]) if len(items) == n else i}]") for i, p in enumerate(chosen)]
 
 
+def line_elements(waypoints: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The elements of k sharp-cornered paths at once (one straight element per leg): from
+    waypoints (k, m, 3) (checked finite and within :data:`MAX_COORDINATE` by the caller),
+    ``(point, shape, length, start, depth, slope, knot_s)`` shaped (k, m-1, 2), (k, m-1, 2),
+    (k, m-1) x 4 and (k, m) as the :class:`Path3D` fields of the same names.
+
+    :raises ValueError: naming the waypoint within :data:`MIN_LEG` of the previous one
+    """
+    xy = waypoints[:, :, :2]
+    legs = np.diff(xy, axis=1)
+    leg_len = np.hypot(legs[..., 0], legs[..., 1])
+    short = np.argwhere(leg_len < MIN_LEG)
+    if short.size:
+        k, i = int(short[0, 0]), int(short[0, 1]) + 1
+        raise ValueError(f"path waypoint {i} {waypoints[k, i].tolist()} is within {MIN_LEG} m (horizontally) of "
+                         f"waypoint {i - 1}: legs must have a horizontal length")
+    shape = legs / leg_len[..., None]
+    knot_s = np.zeros(waypoints.shape[:2])
+    np.cumsum(leg_len, axis=1, out=knot_s[:, 1:])
+    start = knot_s[:, :-1].copy()
+    depth = waypoints[:, :-1, 2].copy()  # the depth is linear in s between the waypoints
+    slope = (waypoints[:, 1:, 2] - depth) / leg_len
+    return xy[:, :-1].copy(), shape, leg_len, start, depth, slope, knot_s
+
+
 # ----------------------------------------------------------------------------- batch projection
 @dataclass
 class PathErrors:
@@ -342,28 +375,47 @@ class PathTracker:
         self.n = int(n)
         self._all = np.arange(self.n)
         self.switch_distance = float(switch_distance)
-        self.paths: list["Path3D | None"] = [None] * self.n
+        self._paths: list["Path3D | None"] = [None] * self.n
+        #: the waypoints of the paths given by :meth:`set_lines` (their Path3D made when asked for)
+        self._waypoints: list["np.ndarray | None"] = [None] * self.n
+        self.width = 0
+        #: (n, width) padded element arrays: the Path3D fields of the same names
+        self.kind: np.ndarray
+        self.point: np.ndarray
+        self.shape: np.ndarray
+        self.length: np.ndarray
+        self.start: np.ndarray
+        self.depth: np.ndarray
+        self.slope: np.ndarray
         self._alloc(1)
         self.element = np.zeros(self.n, dtype=np.int64)
         self.count = np.ones(self.n, dtype=np.int64)
         self.total = np.zeros(self.n)
         self.radius = np.ones(self.n)
 
+    @property
+    def paths(self) -> "list[Path3D | None]":
+        """Every vehicle's path (None before its first)."""
+        for i, w in enumerate(self._waypoints):
+            if w is not None:
+                self._paths[i] = Path3D(w)
+                self._waypoints[i] = None
+        return self._paths
+
     def _alloc(self, width: int) -> None:
-        old = getattr(self, "kind", None)
+        """Room for ``width`` elements per vehicle, the paths packed so far kept."""
+        fields = {"kind": ((), np.int64), "point": ((2,), np.float64), "shape": ((2,), np.float64),
+                  "length": ((), np.float64), "start": ((), np.float64), "depth": ((), np.float64),
+                  "slope": ((), np.float64)}
+        old = self.width
+        for name, (tail, dtype) in fields.items():
+            a = np.zeros((self.n, width, *tail), dtype=dtype)
+            if name == "shape":
+                a[:, :, 0] = 1.0
+            if old:
+                a[:, :old] = getattr(self, name)
+            setattr(self, name, a)
         self.width = width
-        self.kind = np.zeros((self.n, width), dtype=np.int64)
-        self.point = np.zeros((self.n, width, 2))
-        self.shape = np.zeros((self.n, width, 2))
-        self.shape[:, :, 0] = 1.0
-        self.length = np.zeros((self.n, width))
-        self.start = np.zeros((self.n, width))
-        self.depth = np.zeros((self.n, width))
-        self.slope = np.zeros((self.n, width))
-        if old is not None:
-            for i, path in enumerate(self.paths):
-                if path is not None:
-                    self._pack(i, path)
 
     def _pack(self, i: int, path: Path3D) -> None:
         e = path.elements
@@ -375,16 +427,43 @@ class PathTracker:
         rows = np.asarray(rows, dtype=np.int64)
         need = max((p.elements for p in paths), default=1)
         if need > self.width:
-            for i, p in zip(rows, paths):
-                self.paths[int(i)] = p
             self._alloc(need)
         for i, p in zip(rows, paths):
-            self.paths[int(i)] = p
+            self._paths[int(i)] = p
+            self._waypoints[int(i)] = None
             self._pack(int(i), p)
             self.count[i] = p.elements
             self.total[i] = p.total_length
             self.radius[i] = p.radius if p.radius > 0 else 1.0
         self.element[rows] = 0
+
+    def set_lines(self, rows: np.ndarray, waypoints: np.ndarray) -> None:
+        """Give vehicles ``rows`` the sharp-cornered paths through ``waypoints`` (k, m, 3) at once
+        (:func:`line_elements`; as ``set_paths(rows, [Path3D(w) for w in waypoints])``, whose
+        Path3D objects are made only when :attr:`paths` is read).
+
+        :raises ValueError: for waypoints that are not finite or beyond :data:`MAX_COORDINATE`,
+            or a leg shorter than :data:`MIN_LEG`
+        """
+        rows = np.asarray(rows, dtype=np.int64)
+        if not np.isfinite(waypoints).all() or np.abs(waypoints).max(initial=0.0) > MAX_COORDINATE:
+            raise ValueError(f"path waypoints must be finite and within {MAX_COORDINATE:g} m, got "
+                             f"{waypoints.tolist()}"[:300])
+        point, shape, length, start, depth, slope, _ = line_elements(waypoints)
+        e = length.shape[1]
+        if e > self.width:
+            self._alloc(e)
+        self.kind[rows, :e] = LINE
+        for name, value in (("point", point), ("shape", shape), ("length", length), ("start", start),
+                            ("depth", depth), ("slope", slope)):
+            getattr(self, name)[rows, :e] = value
+        self.count[rows] = e
+        self.total[rows] = start[:, -1] + length[:, -1]
+        self.radius[rows] = 1.0
+        self.element[rows] = 0
+        for i, w in zip(rows.tolist(), waypoints):
+            self._paths[i] = None
+            self._waypoints[i] = w
 
     def update(self, positions: np.ndarray, rows: "np.ndarray | None" = None) -> PathErrors:
         """Project ``positions`` (k, 3) of vehicles ``rows`` (default all) onto their paths, moving
@@ -394,12 +473,11 @@ class PathTracker:
             np.asarray(positions, dtype=np.float64)
         if pos.shape != (len(rows), 3):
             raise ValueError(f"positions must have shape ({len(rows)}, 3), got {pos.shape}")
-        out = np.empty((len(rows), 8))
+        out = np.empty((8, len(rows)))
         _project(pos, rows, self.kind, self.point, self.shape, self.length, self.start, self.depth, self.slope,
                  self.count, self.radius, self.total, self.element, self.switch_distance, out)
-        return PathErrors(s=out[:, 0], cross_track=out[:, 1], vertical_track=out[:, 2], azimuth=out[:, 3],
-                          elevation=out[:, 4], curvature=out[:, 5], depth=out[:, 6], length=out[:, 7],
-                          element=self.element[rows].copy())
+        element = self.element.copy() if rows is self._all else self.element[rows]
+        return PathErrors(out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], element)
 
 
 @numba.njit(cache=True, inline="always")
@@ -422,7 +500,7 @@ def _project(pos: np.ndarray, rows: np.ndarray, kind: np.ndarray, point: np.ndar
              length: np.ndarray, start: np.ndarray, depth: np.ndarray, slope: np.ndarray, count: np.ndarray,
              radius: np.ndarray, total: np.ndarray, element: np.ndarray, switch_distance: float,
              out: np.ndarray) -> None:  # pragma: no cover  (compiled; tested through PathTracker.update)
-    """The batch projection of :meth:`PathTracker.update`: out[j] = [s, y_e, z_e, pi_h, pi_v,
+    """The batch projection of :meth:`PathTracker.update`: out[:, j] = [s, y_e, z_e, pi_h, pi_v,
     kappa, z_p, length] of vehicle rows[j]; ``element`` advanced in place."""
     for j in range(rows.shape[0]):
         i = rows[j]
@@ -443,14 +521,14 @@ def _project(pos: np.ndarray, rows: np.ndarray, kind: np.ndarray, point: np.ndar
                 break
         element[i] = k
         zp = depth[i, k] + slope[i, k] * a
-        out[j, 0] = start[i, k] + a
-        out[j, 1] = ye
-        out[j, 2] = z - zp
-        out[j, 3] = az
-        out[j, 4] = -math.atan(slope[i, k])
-        out[j, 5] = kap
-        out[j, 6] = zp
-        out[j, 7] = total[i]
+        out[0, j] = start[i, k] + a
+        out[1, j] = ye
+        out[2, j] = z - zp
+        out[3, j] = az
+        out[4, j] = -math.atan(slope[i, k])
+        out[5, j] = kap
+        out[6, j] = zp
+        out[7, j] = total[i]
 
 
 # ----------------------------------------------------------------------------- path makers
@@ -506,13 +584,38 @@ def random_path(rng: np.random.Generator, start: "Sequence[float] | np.ndarray",
     :param depth_range: (min, max) depth of the waypoints [m] (the start's depth is kept)
     :param radius: fillet radius [m] (0: sharp corners)
     """
-    p = np.asarray(start, dtype=float)[:3]
-    pts = [p.copy()]
-    course = float(heading)
-    for j in range(int(legs)):
-        if j:
-            course += rng.uniform(-max_turn, max_turn)
-        length = rng.uniform(*leg_range)
-        z = float(np.clip(pts[-1][2] + rng.uniform(-max_depth_change, max_depth_change), *depth_range))
-        pts.append(np.array([pts[-1][0] + length * math.cos(course), pts[-1][1] + length * math.sin(course), z]))
-    return Path3D(np.array(pts), radius)
+    starts = np.asarray(start, dtype=float)[None, :3]
+    waypoints = random_waypoints(rng, starts, np.array([float(heading)]), legs, leg_range, max_turn,
+                                 max_depth_change, depth_range)
+    return Path3D(waypoints[0], radius)
+
+
+def random_waypoints(rng: np.random.Generator, starts: np.ndarray, headings: np.ndarray, legs: int = 4,
+                     leg_range: tuple[float, float] = (40.0, 80.0), max_turn: float = math.radians(60.0),
+                     max_depth_change: float = 5.0, depth_range: tuple[float, float] = (5.0, 95.0)) -> np.ndarray:
+    """The waypoints (k, legs + 1, 3) of k random paths (:func:`random_path`) from ``starts``
+    (k, 3) along ``headings`` (k,), drawn from ``rng`` in one call: the same numbers, in the same
+    order, as k calls of :func:`random_path` (per path: the first leg's length and depth change,
+    then the turn, length and depth change of each next leg)."""
+    legs = int(legs)
+    if legs < 1:
+        raise ValueError(f"legs must be >= 1, got {legs!r}")
+    k = len(starts)
+    u = rng.random((k, 3 * legs - 1))  # as rng.uniform(low, high) draws: low + (high - low) * u
+    low = np.tile([-max_turn, leg_range[0], -max_depth_change], legs)[1:]
+    width = np.tile([max_turn - -max_turn, leg_range[1] - leg_range[0],
+                     max_depth_change - -max_depth_change], legs)[1:]
+    draws = low + width * u
+    out = np.empty((k, legs + 1, 3))
+    for i in range(k):
+        x, y, z = float(starts[i, 0]), float(starts[i, 1]), float(starts[i, 2])
+        out[i, 0] = x, y, z
+        course = float(headings[i])
+        for j in range(legs):
+            if j:
+                course += float(draws[i, 3 * j - 1])
+            length = float(draws[i, 3 * j])
+            z = min(max(z + float(draws[i, 3 * j + 1]), depth_range[0]), depth_range[1])
+            x, y = x + length * math.cos(course), y + length * math.sin(course)
+            out[i, j + 1] = x, y, z
+    return out

@@ -24,7 +24,7 @@ import numba
 import numpy as np
 
 from .currents import GaussMarkovCurrent, GaussMarkovSpec, gauss_markov_spec
-from .dynamics import N_ACT, N_STATE, PARALLEL_THRESHOLD, WORK_ROWS, integrate, pack_params, rk4_row, substeps
+from .dynamics import _FASTMATH, N_ACT, N_STATE, PARALLEL_THRESHOLD, WORK_ROWS, integrate, pack_params, rk4_vehicle, substeps
 from .numbers import finite_real
 from .params import Remus100Params, resolve_params
 from .state import STATE_NAMES, STATE_UNITS, THETA, P, U, Z
@@ -130,20 +130,22 @@ def blown_up(s, before, out):
     return any_bad
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always", fastmath=_FASTMATH, error_model="numpy")
 def _step_one(i, a, max_rpm, max_fin, cmd, state, act, coef, Minv, pidx, Vc, T, h, n_sub, work, time, dt, blown):
-    """One vehicle's whole period: action to command, RK4 (:func:`~remus_env.dynamics.rk4_row`),
-    time, blow-up test against the state before (kept in ``work[i, 6]``)."""
+    """One vehicle's whole period: action to command, RK4 (:func:`~remus_env.dynamics.rk4_vehicle`,
+    inlined with the integrators' fast-math flags), time, blow-up test against the state before
+    (kept in ``work[i, 6]``). The action mapping and the blow-up test are called, not inlined,
+    so that they keep their strict arithmetic."""
     _clip_to_command(a, i, max_rpm, max_fin, cmd)
     before = work[i, 6]
     for j in range(12):
         before[j] = state[i, j]
-    rk4_row(i, state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work)
+    rk4_vehicle(i, state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work)
     time[i] += dt
     blown[i] = _blown_row(state, i, before)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
 def _step_serial(a, max_rpm, max_fin, cmd, state, act, coef, Minv, pidx, Vc, T, h, n_sub, work, time, dt, blown):
     """The fused period of every vehicle (:func:`_step_one`): -1, touching nothing, if any action
     is NaN or inf, else the number of vehicles that blew up (``blown`` (n,) their mask)."""
@@ -156,7 +158,7 @@ def _step_serial(a, max_rpm, max_fin, cmd, state, act, coef, Minv, pidx, Vc, T, 
     return count
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, fastmath=_FASTMATH, error_model="numpy", parallel=True)
 def _step_parallel(a, max_rpm, max_fin, cmd, state, act, coef, Minv, pidx, Vc, T, h, n_sub, work, time, dt,
                    blown):
     """:func:`_step_serial` over threads (large batches)."""

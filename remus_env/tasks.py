@@ -73,7 +73,7 @@ from typing import Any, Mapping
 import numba
 import numpy as np
 
-from .paths import Path3D, PathErrors, PathTracker, parse_paths, random_path
+from .paths import Path3D, PathErrors, PathTracker, parse_paths, random_path, random_waypoints
 from .state import POSITION, PSI, THETA, Z
 
 MAX_DEPTH = 100.0
@@ -243,10 +243,11 @@ class PathFollowingState(TaskState):
         each put on its first element and projected from its start state (progress 0)."""
         rows = np.asarray(rows, dtype=np.int64)
         if options and options.get("path") is not None:
-            paths = parse_paths(options["path"], rows, self.n)
+            self.tracker.set_paths(rows, parse_paths(options["path"], rows, self.n))
+        elif self.task.radius == 0.0:  # sharp corners: every path of the batch drawn and packed at once
+            self.tracker.set_lines(rows, self.task.draw_waypoints(rng, states))
         else:
-            paths = [self.task.draw_path(rng, s) for s in states]
-        self.tracker.set_paths(rows, paths)
+            self.tracker.set_paths(rows, [self.task.draw_path(rng, s) for s in states])
         e = self.tracker.update(states[:, POSITION], rows)
         fresh = {}
         for name, value in vars(e).items():  # new arrays: the info of earlier steps may hold the old ones
@@ -308,6 +309,11 @@ class PathFollowingTask(Task):
     def draw_path(self, rng: np.random.Generator, state: np.ndarray) -> Path3D:
         """A random path (:func:`~remus_env.paths.random_path`) from a vehicle's start state (12,)."""
         return random_path(rng, state[POSITION], float(state[PSI]), legs=self.legs, radius=self.radius)
+
+    def draw_waypoints(self, rng: np.random.Generator, states: np.ndarray) -> np.ndarray:
+        """The waypoints (k, legs + 1, 3) of k random paths from start states (k, 12), drawn at once
+        (:func:`~remus_env.paths.random_waypoints`: the numbers of k :meth:`draw_path` calls)."""
+        return random_waypoints(rng, states[:, POSITION], states[:, PSI], legs=self.legs)
 
     @staticmethod
     def _state(task_state: "TaskState | None") -> PathFollowingState:
