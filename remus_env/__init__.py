@@ -4,10 +4,17 @@ excite it and record identification datasets.
 Importing the package registers ``Remus100-v0`` (single env, with a native vector entry point).
 """
 
-from gymnasium.envs.registration import register, registry
+from pathlib import Path as _Path
 
-from .params import PARAMETER_SETS, Remus100Params, resolve_params
-from .simulator import COMMAND_NAMES, OBSERVATION_NAMES, Remus100Simulator
+from . import compile_cache as _compile_cache
+
+_compile_cache.configure(_Path(__file__).parent)  # before any kernel is defined
+_compile_cache.announce_compiles()
+
+from gymnasium.envs.registration import register, registry  # noqa: E402
+
+from .params import PARAMETER_SETS, Remus100Params, resolve_params  # noqa: E402
+from .simulator import COMMAND_NAMES, OBSERVATION_NAMES, Remus100Simulator  # noqa: E402
 
 try:  # the one version is pyproject.toml's
     from importlib.metadata import PackageNotFoundError as _NotFound

@@ -529,3 +529,18 @@ def test_bad_actions_are_value_errors(action: Any, problem: str) -> None:
     vec.reset(seed=0)
     with pytest.raises(ValueError, match="action"):
         vec.step(action)
+
+
+def test_dt_and_integration_step_are_bounded():
+    """A period of at most MAX_DT s and at most MAX_SUBSTEPS RK4 sub-steps per step, one ValueError line."""
+    import gymnasium as gym
+
+    from remus_env.simulator import MAX_DT, MAX_SUBSTEPS
+
+    with pytest.raises(ValueError, match=r"^dt must be at most 60 s") as err:
+        gym.make("Remus100-v0", dt=MAX_DT * 1.5)
+    assert "\n" not in str(err.value)
+    with pytest.raises(ValueError, match=r"^integration_step must be at least dt / 10000") as err:
+        gym.make("Remus100-v0", dt=1.0, integration_step=1.0 / (MAX_SUBSTEPS + 1))
+    assert "\n" not in str(err.value)
+    gym.make("Remus100-v0", dt=MAX_DT, integration_step=MAX_DT / MAX_SUBSTEPS)  # both limits are accepted
