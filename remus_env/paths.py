@@ -66,6 +66,7 @@ depth change on every cross leg) and :func:`random_path` (seeded random legs fro
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
@@ -326,8 +327,8 @@ def line_elements(waypoints: np.ndarray) -> tuple[np.ndarray, ...]:
     xy = waypoints[:, :, :2]
     legs = np.diff(xy, axis=1)
     leg_len = np.hypot(legs[..., 0], legs[..., 1])
-    short = np.argwhere(leg_len < MIN_LEG)
-    if short.size:
+    if leg_len.min(initial=MIN_LEG) < MIN_LEG:
+        short = np.argwhere(leg_len < MIN_LEG)
         k, i = int(short[0, 0]), int(short[0, 1]) + 1
         raise ValueError(f"path waypoint {i} {waypoints[k, i].tolist()} is within {MIN_LEG} m (horizontally) of "
                          f"waypoint {i - 1}: legs must have a horizontal length")
@@ -590,6 +591,17 @@ def random_path(rng: np.random.Generator, start: "Sequence[float] | np.ndarray",
     return Path3D(waypoints[0], radius)
 
 
+@functools.lru_cache(maxsize=16)
+def _draw_bounds(legs: int, shortest: float, longest: float, max_turn: float,
+                 max_depth_change: float) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high - low) of the 3 legs - 1 uniform draws of a random path (:func:`random_waypoints`)."""
+    low = np.tile([-max_turn, shortest, -max_depth_change], legs)[1:]
+    width = np.tile([max_turn - -max_turn, longest - shortest, max_depth_change - -max_depth_change], legs)[1:]
+    low.setflags(write=False)
+    width.setflags(write=False)
+    return low, width
+
+
 def random_waypoints(rng: np.random.Generator, starts: np.ndarray, headings: np.ndarray, legs: int = 4,
                      leg_range: tuple[float, float] = (40.0, 80.0), max_turn: float = math.radians(60.0),
                      max_depth_change: float = 5.0, depth_range: tuple[float, float] = (5.0, 95.0)) -> np.ndarray:
@@ -602,9 +614,8 @@ def random_waypoints(rng: np.random.Generator, starts: np.ndarray, headings: np.
         raise ValueError(f"legs must be >= 1, got {legs!r}")
     k = len(starts)
     u = rng.random((k, 3 * legs - 1))  # as rng.uniform(low, high) draws: low + (high - low) * u
-    low = np.tile([-max_turn, leg_range[0], -max_depth_change], legs)[1:]
-    width = np.tile([max_turn - -max_turn, leg_range[1] - leg_range[0],
-                     max_depth_change - -max_depth_change], legs)[1:]
+    low, width = _draw_bounds(legs, float(leg_range[0]), float(leg_range[1]), float(max_turn),
+                              float(max_depth_change))
     draws = low + width * u
     out = np.empty((k, legs + 1, 3))
     for i in range(k):
