@@ -8,7 +8,7 @@
 - ``accuracy``: a 60 s manoeuvre (rudder +/-10 deg steps, stern plane +/-5 deg steps, 1500 rpm)
   integrated with the default integration step and, per 0.1 s zero-order-hold interval, with
   ``scipy.integrate.solve_ivp`` (DOP853, rtol 1e-10, atol 1e-12). Error per velocity component
-  is max_t |x - x_ref| / max_t |x_ref|; the bar is 1e-4.
+  is max_t |x - x_ref| / max_t |x_ref|; the accepted error is at most 1e-4.
 
 Run: ``python benchmarks/bench_env.py [--quick]``.
 
@@ -39,6 +39,7 @@ import json
 import os
 import platform
 import shutil
+import signal
 import statistics
 import subprocess
 import sys
@@ -224,6 +225,7 @@ def run_in(tree: Path, workload: str, seconds: float) -> dict:
 def ab(baselines: "list[str]", rounds: int, seconds: float, workloads: "list[str]") -> dict:
     """The interleaved A/B of this tree against ``baselines`` (module docstring)."""
     root = Path(__file__).resolve().parents[1]
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(1))  # a terminated run still removes its worktrees
     base = Path(tempfile.mkdtemp(prefix="remus-ab-"))
     trees = {"current": root}
     commits = {"current": _git(root, "rev-parse", "HEAD") + (" (+ uncommitted changes)" if

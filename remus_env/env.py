@@ -93,8 +93,8 @@ realisation (else it is drawn from the env's generator).
 
 | kwarg | default | meaning |
 |---|---|---|
-| ``dt`` | 0.1 | control period [s] |
-| ``integration_step`` | 0.02 | largest RK4 step [s] |
+| ``dt`` | 0.1 | control period [s], at most 60 s |
+| ``integration_step`` | 0.02 | largest RK4 step [s], at least ``dt`` / 10 000 |
 | ``params`` | None | set name or dict of overrides (below) |
 | ``task`` | ``"free"`` | ``"free"``, ``"depth_heading"`` or ``"path_following"`` |
 | ``current`` | None | NED current [m/s], 3 values, speed at most 10 m/s; or Gauss-Markov (below) |

@@ -308,8 +308,9 @@ class Remus100Simulator:
     """``n`` REMUS 100 vehicles integrated together.
 
     :param num_vehicles: batch size n
-    :param dt: control period [s]; commands are held (ZOH) over it
-    :param integration_step: largest internal RK4 step [s] (default 0.02 s)
+    :param dt: control period [s], at most :data:`MAX_DT`; commands are held (ZOH) over it
+    :param integration_step: largest internal RK4 step [s] (default 0.02 s), at least
+        ``dt`` / :data:`MAX_SUBSTEPS`
     :param params: parameter set name, dict of overrides, or :class:`Remus100Params`
     :param current: constant NED ocean current [m/s] (3 values, or (n, 3)), None, or a
         Gauss-Markov current ``{"model": "gauss_markov", ...}`` (:mod:`remus_env.currents`:
