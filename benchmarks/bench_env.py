@@ -28,7 +28,9 @@ round), so that a machine's changing load hits all of them alike:
 
 Every run reports wall-clock and CPU-time (``time.process_time``) rates; the summary gives per
 workload and tree the medians over the rounds, and per baseline the median of the per-round
-ratios this tree / baseline. ``--out FILE`` also writes the JSON (atomically).
+ratios this tree / baseline, beside the best (largest) rate of every tree and their ratio (on a
+shared, loaded machine the best run is the one least disturbed). ``--out FILE`` also writes the
+JSON (atomically).
 ``python benchmarks/bench_env.py --baseline db337da --rounds 5 --out docs/results/env/ab.json``.
 """
 
@@ -267,14 +269,17 @@ def _summary(by_tree: dict, baselines: "list[str]") -> dict:
     for name, rs in by_tree.items():
         ok = [r for r in rs if "error" in r] == [] and rs
         out[name] = ({"wall_median": statistics.median(r["wall"] for r in rs),
-                      "cpu_median": statistics.median(r["cpu"] for r in rs)} if ok else
+                      "cpu_median": statistics.median(r["cpu"] for r in rs),
+                      "wall_best": max(r["wall"] for r in rs), "cpu_best": max(r["cpu"] for r in rs)} if ok else
                      {"error": next((r["error"] for r in rs if "error" in r), "no runs")})
     cur = by_tree.get("current", [])
     for rev in baselines:
         pairs = [(c, b) for c, b in zip(cur, by_tree.get(rev, [])) if "error" not in c and "error" not in b]
         if pairs:
             out[f"current_over_{rev}"] = {"wall": statistics.median(c["wall"] / b["wall"] for c, b in pairs),
-                                          "cpu": statistics.median(c["cpu"] / b["cpu"] for c, b in pairs)}
+                                          "cpu": statistics.median(c["cpu"] / b["cpu"] for c, b in pairs),
+                                          "wall_best": max(c["wall"] for c, _ in pairs) / max(b["wall"] for _, b in pairs),
+                                          "cpu_best": max(c["cpu"] for c, _ in pairs) / max(b["cpu"] for _, b in pairs)}
     return out
 
 

@@ -31,8 +31,9 @@ def test_summary_pairs_rounds_and_reports_failures(bench_env):
             "old": [{"wall": 2.0, "cpu": 2.0}, {"wall": 2.0, "cpu": 3.0}, {"wall": 3.0, "cpu": 3.0}],
             "older": [{"error": "ValueError: unknown task 'path_following'"}] * 3}
     out = bench_env._summary(runs, ["old", "older"])
-    assert out["current"] == {"wall_median": 6.0, "cpu_median": 8.0}
-    assert out["current_over_old"] == {"wall": 3.0, "cpu": 3.0}  # medians of the per-round ratios 2, 3, 3 / 4, 2, 3
+    assert out["current"] == {"wall_median": 6.0, "cpu_median": 8.0, "wall_best": 9.0, "cpu_best": 9.0}
+    # medians of the per-round ratios (2, 3, 3 and 4, 2, 3), and the ratios of the best runs
+    assert out["current_over_old"] == {"wall": 3.0, "cpu": 3.0, "wall_best": 3.0, "cpu_best": 3.0}
     assert out["older"] == {"error": "ValueError: unknown task 'path_following'"}
     assert "current_over_older" not in out
 
