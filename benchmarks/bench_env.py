@@ -152,10 +152,14 @@ WORKLOADS = {
 
 
 def timed_rates(step: Callable[[], object], per_call: int, seconds: float) -> dict:
-    """Wall-clock and CPU-time rates of ``step`` (``per_call`` units each) over about ``seconds``."""
+    """Wall-clock and CPU-time rates of ``step`` (``per_call`` units each) over about ``seconds``,
+    after three untimed calls (the first of a process loads the kernels and runs the env
+    checker) and an untimed fifth of ``seconds`` that sets the number of calls."""
+    for _ in range(3):
+        step()
     t0 = time.perf_counter()
     n = 0
-    while time.perf_counter() - t0 < 0.2 * seconds:  # warm-up, and the number of calls
+    while time.perf_counter() - t0 < 0.2 * seconds:
         step()
         n += 1
     calls = max(3, int(n / 0.2))

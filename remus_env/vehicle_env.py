@@ -381,9 +381,7 @@ class TaskBatch:
                 for key, value in part.items():
                     one[key] = value.item(row) if value.ndim == 1 else value[row].copy()
             return one
-        info = {"command": v.command, "time": v.time, "termination": reasons, **terms, **own}
-        info["command"] = v.command.copy()
-        info["time"] = v.time.copy()
+        info = {"command": v.command.copy(), "time": v.time.copy(), "termination": reasons, **terms, **own}
         if outcome is not None:
             for key, value in own.items():  # a backend may report its live buffers
                 info[key] = np.array(value)
