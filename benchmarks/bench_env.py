@@ -29,7 +29,7 @@ round), so that a machine's changing load hits all of them alike:
 Every run reports wall-clock and CPU-time (``time.process_time``) rates; the summary gives per
 workload and tree the medians over the rounds, and per baseline the median of the per-round
 ratios this tree / baseline, beside the best (largest) rate of every tree and their ratio (on a
-shared, loaded machine the best run is the one least disturbed). ``--out FILE`` also writes the
+machine busy with other work the best run is the one least disturbed). ``--out FILE`` also writes the
 JSON (atomically).
 ``python benchmarks/bench_env.py --baseline db337da --rounds 5 --out docs/results/env/ab.json``.
 """
