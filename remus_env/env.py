@@ -189,7 +189,8 @@ CURRENT_SEED = "current_seed"
 @dataclass
 class PhysicsStep(VehicleStep):
     """A step of the first-principles backend; ``current`` (n, 3) is the NED current [m/s] after
-    it (the simulator's own array, as are ``actions``: valid until the next step)."""
+    it (the simulator's own array, as are ``actions``; the backend refills one report every
+    step: valid until the next step)."""
 
     current: "np.ndarray | None" = None
 
@@ -223,6 +224,7 @@ class PhysicsVehicles(SimulatorActions):
         varying = self.sim.current_process is not None
         self.option_axes: dict[str, Any] = {**STATE_OPTIONS, CURRENT_SEED: 0} if varying else STATE_OPTIONS
         self.observe = self.sim.observe  # type: ignore[method-assign]  # one call less per step
+        self._report = PhysicsStep(self.sim._actions, {}, None, self.sim.current)
 
     @property
     def state(self) -> np.ndarray:
@@ -250,9 +252,12 @@ class PhysicsVehicles(SimulatorActions):
         return states
 
     def step(self, actions: Any) -> PhysicsStep:
-        a = self.sim.take_actions(actions)
-        blown = self.sim.advance_actions(a)  # raises on NaN / inf, clips a in place
-        return PhysicsStep(a, {"blown up": self.sim.blown.copy()} if blown else {}, None, self.sim.current)
+        sim = self.sim
+        blown = sim.advance_actions(sim.take_actions(actions))  # raises on NaN / inf, clips in place
+        report = self._report  # one report, refilled: it holds the simulator's buffers anyway
+        report.failures = {"blown up": sim.blown.copy()} if blown else {}
+        report.current = sim.current
+        return report
 
     def observe(self, rng: np.random.Generator) -> np.ndarray:
         return self.sim.observe(rng)

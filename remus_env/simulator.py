@@ -76,12 +76,13 @@ def _all_finite(a):
 
 @numba.njit(cache=True)
 def _clip_to_command(a, i, max_rpm, max_fin, out):
-    """Clip action row ``i`` of ``a`` to [-1, 1] in place and map it to [rpm, delta_r, delta_s] in ``out[i]``."""
+    """Clip action row ``i`` of ``a`` to [-1, 1] in place and map it to [rpm, delta_r, delta_s] in
+    ``out[i]`` (``max_rpm`` and ``max_fin`` that vehicle's)."""
     for k in range(3):
         a[i, k] = min(1.0, max(-1.0, a[i, k]))
-    out[i, 0] = 0.5 * (a[i, 0] + 1.0) * max_rpm[i]
-    out[i, 1] = a[i, 1] * max_fin[i]
-    out[i, 2] = a[i, 2] * max_fin[i]
+    out[i, 0] = 0.5 * (a[i, 0] + 1.0) * max_rpm
+    out[i, 1] = a[i, 1] * max_fin
+    out[i, 2] = a[i, 2] * max_fin
 
 
 @numba.njit(cache=True)
@@ -91,7 +92,7 @@ def _actions_to_commands(a, max_rpm, max_fin, out):
     if not _all_finite(a):
         return False
     for i in range(a.shape[0]):
-        _clip_to_command(a, i, max_rpm, max_fin, out)
+        _clip_to_command(a, i, max_rpm[i], max_fin[i], out)
     return True
 
 
@@ -131,42 +132,42 @@ def blown_up(s, before, out):
 
 
 @numba.njit(cache=True, inline="always", fastmath=_FASTMATH, error_model="numpy")
-def _step_one(i, a, max_rpm, max_fin, cmd, state, act, coef, Minv, pidx, Vc, T, h, n_sub, work, time, dt, blown):
+def _step_one(i, a, ranges, cmd, state, act, coef, Minv, pidx, Vc, consts, n_sub, work, time, blown):
     """One vehicle's whole period: action to command, RK4 (:func:`~remus_env.dynamics.rk4_vehicle`,
     inlined with the integrators' fast-math flags), time, blow-up test against the state before
     (kept in ``work[i, 6]``). The action mapping and the blow-up test are called, not inlined,
-    so that they keep their strict arithmetic."""
-    _clip_to_command(a, i, max_rpm, max_fin, cmd)
+    so that they keep their strict arithmetic. ``ranges`` (n, 2) is [max_rpm, max_fin] per
+    vehicle, ``consts`` [RK4 step, dt, the 3 actuator time constants]."""
+    _clip_to_command(a, i, ranges[i, 0], ranges[i, 1], cmd)
     before = work[i, 6]
     for j in range(12):
         before[j] = state[i, j]
-    rk4_vehicle(i, state, act, cmd, coef, Minv, pidx, Vc, T, h, n_sub, work)
-    time[i] += dt
+    rk4_vehicle(i, state, act, cmd, coef, Minv, pidx, Vc, consts[2:], consts[0], n_sub, work)
+    time[i] += consts[1]
     blown[i] = _blown_row(state, i, before)
 
 
 @numba.njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
-def _step_serial(a, max_rpm, max_fin, cmd, state, act, coef, Minv, pidx, Vc, T, h, n_sub, work, time, dt, blown):
+def _step_serial(a, ranges, cmd, state, act, coef, Minv, pidx, Vc, consts, n_sub, work, time, blown):
     """The fused period of every vehicle (:func:`_step_one`): -1, touching nothing, if any action
     is NaN or inf, else the number of vehicles that blew up (``blown`` (n,) their mask)."""
     if not _all_finite(a):
         return -1
     count = 0
     for i in range(state.shape[0]):
-        _step_one(i, a, max_rpm, max_fin, cmd, state, act, coef, Minv, pidx, Vc, T, h, n_sub, work, time, dt, blown)
+        _step_one(i, a, ranges, cmd, state, act, coef, Minv, pidx, Vc, consts, n_sub, work, time, blown)
         count += blown[i]
     return count
 
 
 @numba.njit(cache=True, fastmath=_FASTMATH, error_model="numpy", parallel=True)
-def _step_parallel(a, max_rpm, max_fin, cmd, state, act, coef, Minv, pidx, Vc, T, h, n_sub, work, time, dt,
-                   blown):
+def _step_parallel(a, ranges, cmd, state, act, coef, Minv, pidx, Vc, consts, n_sub, work, time, blown):
     """:func:`_step_serial` over threads (large batches)."""
     if not _all_finite(a):
         return -1
     count = 0
     for i in numba.prange(state.shape[0]):
-        _step_one(i, a, max_rpm, max_fin, cmd, state, act, coef, Minv, pidx, Vc, T, h, n_sub, work, time, dt, blown)
+        _step_one(i, a, ranges, cmd, state, act, coef, Minv, pidx, Vc, consts, n_sub, work, time, blown)
         count += np.int64(blown[i])
     return count
 
@@ -372,9 +373,10 @@ class Remus100Simulator:
         updated in place, never replaced."""
         if not hasattr(self, "blown"):  # set_params during __init__: bound at its end
             return
-        self._step_args = (self.max_rpm, self.max_fin, self.command, self.state, self.act, self._coef, self._Minv,
-                           self._pidx, self.current, self.lag, self._h, self._n_sub, self._work, self.time,
-                           self.dt, self.blown)
+        ranges = np.ascontiguousarray(np.stack([self.max_rpm, self.max_fin], axis=1))
+        consts = np.array([self._h, self.dt, *self.lag])
+        self._step_args = (ranges, self.command, self.state, self.act, self._coef, self._Minv, self._pidx,
+                           self.current, consts, self._n_sub, self._work, self.time, self.blown)
 
     # ------------------------------------------------------------------ parameters
     def set_params(self, params_list: "Sequence[Any]", index: "np.ndarray | None" = None) -> None:
