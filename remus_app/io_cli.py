@@ -25,7 +25,7 @@ from __future__ import annotations
 import argparse
 import importlib
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 from . import argtypes
 from .requires import DISTRIBUTION, MissingDependency, UsageError, check_out_dir, reported
@@ -100,6 +100,7 @@ def run_import(args: argparse.Namespace) -> int:
     :param args: the parsed options
     """
     who = "remus import"
+    from remus_env.dataset import dataset_files
     from remus_io.api import detect_format, import_log
     from remus_io.mapping import apply_flags, load_mapping
 
@@ -117,9 +118,24 @@ def run_import(args: argparse.Namespace) -> int:
     out = check_out_dir(args.out, who)
     with reported(who, ValueError):
         ds = import_log(path, mapping, fmt)
+    files = dataset_files(out / ds.name)
+    _refuse_clash(who, files, [path])
+    with reported(who, ValueError, OSError):  # a write error after the --out check: disk full, NAME.npz a folder
         npz = ds.save(out)
     print(summary(ds, npz))
     return 0
+
+
+def _refuse_clash(who: str, outputs: "Sequence[Path]", inputs: "Sequence[Path]") -> None:
+    """Refuse, before writing, an output that is an input or another output of the same command
+    (:func:`remus_env.files.clash`): nothing a command writes may destroy what it reads."""
+    from remus_env.files import clash
+
+    found = clash(outputs, inputs)
+    if found is not None:
+        out, other, is_input = found
+        what = "an input of this command" if is_input else "another file this command writes"
+        raise UsageError(f"{who}: would overwrite {other}, {what}, with {out}; choose another --out")
 
 
 def summary(ds: Any, npz: Path) -> str:
@@ -151,7 +167,7 @@ def run_export(args: argparse.Namespace) -> int:
     :param args: the parsed options
     """
     who = "remus export"
-    from remus_env.dataset import load_dataset
+    from remus_env.dataset import dataset_files, load_dataset
     from remus_io.api import export_dataset
 
     with reported(who, ValueError):
@@ -162,6 +178,8 @@ def run_export(args: argparse.Namespace) -> int:
     if module:
         require_import_extra(module, who)
     out = Path(args.out)
+    if args.format in ("csv", "mat"):
+        _refuse_clash(who, [out, out.with_suffix(".toml")], dataset_files(args.dataset))
     check_out_dir(out.parent, who, "--out's folder")
     with reported(who, ValueError, OSError):
         written = export_dataset(ds, out, args.format, angle_unit=args.angle_unit, mat_version=args.mat_version)

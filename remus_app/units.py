@@ -29,7 +29,7 @@ from remus_env.dataset import load_dataset, split_dataset
 from remus_env.files import atomic_write
 from surrogates import registry
 
-from .jsonio import write_json
+from .jsonio import dumps, write_json
 
 
 def make_model(kind: str, budget: "dict[str, Any] | None" = None, seed: int = 0) -> Any:
@@ -97,7 +97,24 @@ def unit_problem(out: Path, unit: Unit) -> "str | None":
         return "its settings changed (fingerprint)"
     if "error" in result:
         return f"it failed before ({result['error']})"
+    if result.get(CHECKSUM) != result_checksum(result):
+        return "result.json has been edited or damaged (its metrics checksum differs)"
     return artefact_problem(out / unit.folder, result)
+
+
+#: the key of :func:`result_checksum` in a unit's ``result.json``
+CHECKSUM = "result_sha256"
+
+
+def result_checksum(result: dict[str, Any]) -> str:
+    """SHA-256 over a unit's result document as written (every metric, setting and artefact
+    checksum; :data:`CHECKSUM` itself left out): canonical JSON with sorted keys, so an edit of
+    any number in ``result.json`` makes ``--resume`` rerun the unit instead of reusing it.
+
+    :param result: the document (as returned by :func:`run_unit` or read back)
+    """
+    doc = json.loads(dumps({k: v for k, v in result.items() if k != CHECKSUM}))  # as the file holds it
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
 def artefact_problem(folder: Path, result: dict[str, Any]) -> "str | None":
@@ -179,6 +196,7 @@ def run_unit(unit: Unit, out: str, threads: "int | None" = None) -> dict[str, An
         result["artefacts"] = {name: sha256_file(staging / name) for name in sorted(result.get("artefacts") or ())}
     except Exception as e:  # noqa: BLE001 - recorded, reported, never silent
         result = {**base, "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}
+    result[CHECKSUM] = result_checksum(result)
     _write_json(staging / "result.json", result)
     _swap_in(staging, folder)
     return result

@@ -76,7 +76,7 @@ from typing import Any
 
 import numpy as np
 
-from .files import atomic_write_pair, previous_version
+from .files import atomic_write_pair, pair_lock, previous_version
 from .numbers import finite_real
 from .simulator import COMMAND_NAMES, COMMAND_UNITS, OBSERVATION_NAMES, OBSERVATION_UNITS
 from .state import VELOCITIES
@@ -520,6 +520,14 @@ def save_dataset(ds: Dataset, directory: "str | os.PathLike[str]") -> Path:
     return npz_path
 
 
+def dataset_files(path: "str | os.PathLike[str]") -> tuple[Path, Path]:
+    """``(NAME.npz, NAME.json)`` of a dataset named by either file or the stem.
+
+    :param path: the ``.npz``, the ``.json`` or their common stem
+    """
+    return _paths(path)
+
+
 def _paths(path: "str | os.PathLike[str]") -> tuple[Path, Path]:
     p = Path(path)
     stem = p.with_suffix("") if p.suffix in (".npz", ".json") else p
@@ -732,12 +740,13 @@ def load_dataset(path: "str | os.PathLike[str]") -> Dataset:
         raise DatasetError(f"{where}: file not found")
     if not _is_file(json_path, where, "sidecar"):
         raise DatasetError(f"{where}: sidecar {json_path.name} is missing")
-    meta = _read_sidecar(json_path, where)
-    dt = _check_meta(meta, where)
-    arrays = _read_arrays(npz_path, where)
-    _validate_arrays(arrays, where, meta["channels"])
-    if arrays_sha256(arrays) != meta["arrays_sha256"]:
-        arrays = _previous_arrays(npz_path, meta, where)
+    with pair_lock(npz_path, exclusive=False):  # no writer replaces the pair between the two reads
+        meta = _read_sidecar(json_path, where)
+        dt = _check_meta(meta, where)
+        arrays = _read_arrays(npz_path, where)
+        _validate_arrays(arrays, where, meta["channels"])
+        if arrays_sha256(arrays) != meta["arrays_sha256"]:
+            arrays = _previous_arrays(npz_path, meta, where)
     n = arrays["t"].shape[0]
     if n != meta["n_samples"]:
         raise DatasetError(f"{where}: {n} samples but the sidecar says {meta['n_samples']}")

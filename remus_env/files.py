@@ -16,8 +16,14 @@ import platform
 import shutil
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
-from typing import IO, Any, Callable
+from typing import IO, Any, Callable, Iterator, Sequence
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not POSIX: pairs are written unlocked
+    fcntl = None  # type: ignore[assignment]
 
 
 def _umask() -> int:
@@ -89,6 +95,38 @@ def _write_temporary(path: Path, write: Callable[[IO[bytes]], Any]) -> str:
     return tmp
 
 
+@contextmanager
+def pair_lock(data: "str | os.PathLike[str]", exclusive: bool = True) -> Iterator[None]:
+    """Hold the advisory lock (:func:`fcntl.flock`) of the folder holding the pair whose data file
+    is ``data``: exclusive for a writer (:func:`atomic_write_pair` takes it around its backup
+    rotation and renames, so concurrent writers of one name take turns), shared for a reader (the
+    loaders take it around reading both files, so no writer replaces the pair between the two
+    reads). The lock is on the folder itself, so it adds no file and a loader changes nothing on
+    disk; where it cannot be taken (a platform without :mod:`fcntl`, a file system without
+    ``flock``) the block runs unlocked, as before locks existed.
+
+    :param data: the pair's data file
+    :param exclusive: a writer's lock (True) or a reader's (False)
+    """
+    fd = -1
+    if fcntl is not None:
+        try:
+            fd = os.open(Path(data).parent, os.O_RDONLY)
+        except OSError:
+            fd = -1
+    if fd >= 0:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
+        except OSError:  # pragma: no cover - a file system without flock
+            os.close(fd)
+            fd = -1
+    try:
+        yield
+    finally:
+        if fd >= 0:
+            os.close(fd)  # releases the lock
+
+
 def atomic_write_pair(data: "str | os.PathLike[str]", write_data: Callable[[IO[bytes]], Any],
                       sidecar: "str | os.PathLike[str]", write_sidecar: Callable[[IO[bytes]], Any]) -> None:
     """Write a data file and the JSON sidecar that describes it (its checksum) so that a crash
@@ -104,8 +142,29 @@ def atomic_write_pair(data: "str | os.PathLike[str]", write_data: Callable[[IO[b
     data under the previous-version name; the loaders find it there and say "interrupted write".
     Temporary files of an earlier killed write (``.NAME.*.tmp`` older than
     :data:`STALE_SECONDS`: a younger one may belong to another process writing the same pair
-    right now) are removed first."""
+    right now) are removed first. Steps 2-4 run under :func:`pair_lock` (the folder's lock), so
+    concurrent writers of one pair (threads or processes) take turns: each keeps the backup to
+    itself, every save succeeds (or raises its own ``OSError``) and the last one's pair stands."""
     data, sidecar = Path(data), Path(sidecar)
+    tmp_data = _write_temporary(data, write_data)
+    try:
+        tmp_sidecar = _write_temporary(sidecar, write_sidecar)
+    except BaseException:
+        os.unlink(tmp_data)
+        raise
+    try:
+        with pair_lock(data):
+            _replace_pair(data, sidecar, tmp_data, tmp_sidecar)
+    except BaseException:
+        for tmp in (tmp_data, tmp_sidecar):
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+        raise
+
+
+def _replace_pair(data: Path, sidecar: Path, tmp_data: str, tmp_sidecar: str) -> None:
+    """Steps 2-4 of :func:`atomic_write_pair` (the caller holds the pair's lock and removes the
+    temporary files if this raises)."""
     now = time.time()
     for stale in (*data.parent.glob(f".{data.name}.*.tmp"), *sidecar.parent.glob(f".{sidecar.name}.*.tmp")):
         try:
@@ -113,29 +172,47 @@ def atomic_write_pair(data: "str | os.PathLike[str]", write_data: Callable[[IO[b
                 stale.unlink()
         except OSError:  # removed meanwhile by its own writer
             pass
-    tmp_data = _write_temporary(data, write_data)
-    try:
-        tmp_sidecar = _write_temporary(sidecar, write_sidecar)
-    except BaseException:
-        os.unlink(tmp_data)
-        raise
     backup = _backup_path(data)
-    try:
-        backup.unlink(missing_ok=True)
-        if data.is_file() and sidecar.is_file():
-            try:
-                os.link(data, backup)
-            except OSError:  # a file system without hard links
-                shutil.copy2(data, backup)
-        os.replace(tmp_data, data)
-        os.replace(tmp_sidecar, sidecar)
-        _fsync_dir(data.parent)
-    except BaseException:
-        for tmp in (tmp_data, tmp_sidecar):
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-        raise
     backup.unlink(missing_ok=True)
+    if data.is_file() and sidecar.is_file():
+        try:
+            os.link(data, backup)
+        except OSError:  # a file system without hard links
+            shutil.copy2(data, backup)
+    os.replace(tmp_data, data)
+    os.replace(tmp_sidecar, sidecar)
+    _fsync_dir(data.parent)
+    backup.unlink(missing_ok=True)
+
+
+def same_file(a: "str | os.PathLike[str]", b: "str | os.PathLike[str]") -> bool:
+    """Whether ``a`` and ``b`` name the same file: :func:`os.path.samefile` where both exist (so a
+    hard link or a symbolic link counts), else their resolved absolute paths are equal."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # one of them does not exist (yet)
+        return os.path.realpath(a) == os.path.realpath(b)
+
+
+def clash(outputs: "Sequence[str | os.PathLike[str]]",
+          inputs: "Sequence[str | os.PathLike[str]]") -> "tuple[Path, Path, bool] | None":
+    """The first ``(output, other, other_is_input)`` where a file a command is about to write is one of its
+    ``inputs`` (or lies inside an input folder, such as a bag), or is another of its ``outputs``;
+    ``None`` when every output is distinct from everything else. A command calls this before it
+    writes, so that no output destroys an input or another output of the same run.
+
+    :param outputs: the files the command writes
+    :param inputs: the files (or folders) it reads
+    """
+    outs = [Path(p) for p in outputs]
+    for i, out in enumerate(outs):
+        for other in outs[:i]:
+            if same_file(out, other):
+                return out, other, False
+        for src in map(Path, inputs):
+            if same_file(out, src) or (src.is_dir() and Path(os.path.realpath(out)).is_relative_to(os.path.realpath(src))):
+                return out, src, True
+    return None
 
 
 def save_figure(fig: Any, path: "str | os.PathLike[str]", dpi: int = 100) -> Path:

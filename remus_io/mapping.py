@@ -41,8 +41,6 @@ Every problem raises :class:`MappingError` (a ``ValueError``) naming the file an
 
 from __future__ import annotations
 
-import importlib
-import json
 import math
 import os
 import re
@@ -50,6 +48,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from remus_env.limits import check_document, load_json, load_toml
 from remus_env.simulator import COMMAND_NAMES, OBSERVATION_NAMES
 
 from .units import FACTORS, REMUS_QUANTITIES, UnitError, quantity_of, si_unit
@@ -178,6 +177,7 @@ class Mapping:
         """
         if not isinstance(data, dict):
             raise MappingError(f"{where}: a mapping must be a table (dict), got {type(data).__name__}")
+        check_document(data, where, MappingError)
         _unknown(data, ("sample_time", "name", "time", "channels", "cleaning"), where)
         if "sample_time" not in data:
             raise MappingError(f"{where}: sample_time (the resampling target, seconds) is required")
@@ -284,16 +284,6 @@ def _cleaning(table: Any, where: str) -> Cleaning:
     return Cleaning(max_gap, str(outliers), threshold, int(min_segment), str(fill))
 
 
-def _toml_module(where: str) -> Any:
-    """:mod:`tomllib` (Python >= 3.11), else ``tomli``; imported by name (mypy checks for 3.10)."""
-    for name in ("tomllib", "tomli"):
-        try:
-            return importlib.import_module(name)
-        except ModuleNotFoundError:  # pragma: no cover - Python 3.10 without tomli
-            continue
-    raise MappingError(f"{where}: reading TOML on Python 3.10 needs tomli; install with pip install tomli")
-
-
 def load_mapping(path: "str | os.PathLike[str]") -> Mapping:
     """Read and check a mapping file (TOML; JSON when it ends in ``.json``).
 
@@ -310,22 +300,8 @@ def load_mapping(path: "str | os.PathLike[str]") -> Mapping:
         raise MappingError(f"{where}: cannot read ({e.strerror or e})") from None
     if len(raw) > MAX_MAPPING_BYTES:
         raise MappingError(f"{where}: larger than {MAX_MAPPING_BYTES} bytes")
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise MappingError(f"{where}: not UTF-8 text ({e})") from None
-    if p.suffix.lower() == ".json":
-        try:
-            data = json.loads(text)
-        except ValueError as e:
-            raise MappingError(f"{where}: not valid JSON ({e})") from None
-        return Mapping.from_dict(data, where)
-    tomllib = _toml_module(where)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise MappingError(f"{where}: not valid TOML ({e})") from None
-    return Mapping.from_dict(data, where)
+    load = load_json if p.suffix.lower() == ".json" else load_toml  # bounded: depth, finite numbers, int64
+    return Mapping.from_dict(load(raw, where, MappingError), where)
 
 
 def as_mapping(mapping: "Mapping | dict[str, Any] | str | os.PathLike[str]") -> Mapping:

@@ -29,6 +29,8 @@ from typing import Any, Iterator
 
 import numpy as np
 
+from remus_env.limits import check_allocation
+
 from .mapping import LogError
 from .series import Series
 from .units import FACTORS
@@ -61,7 +63,8 @@ def read_mat(path: "str | os.PathLike[str]", time: str = "t", time_unit: str = "
         raise LogError(f"{where}: file not found" if not p.exists() else f"{where}: not a regular file")
     if time_unit not in FACTORS["time"]:
         raise LogError(f"{where}: time unit {time_unit!r} is not one of {list(FACTORS['time'])}")
-    tree = _load73(p, where) if is_mat73(p) else _load5(p, where)
+    needed = None if keys is None else [time, *keys]
+    tree = _load73(p, where, needed) if is_mat73(p) else _load5(p, where, needed)
     stamps = _resolve(tree, time, where) * FACTORS["time"][time_unit]
     listing = keys is None
     if keys is None:
@@ -80,36 +83,99 @@ def read_mat(path: "str | os.PathLike[str]", time: str = "t", time_unit: str = "
     return out
 
 
-def _load5(p: Path, where: str) -> dict[str, Any]:
-    from scipy.io import loadmat
+def _variables(keys: "list[str] | None") -> "set[str] | None":
+    """The top-level variable names ``keys`` address (None: every variable)."""
+    if keys is None:
+        return None
+    return {m.group(1).split(".")[0] for m in map(_KEY.match, keys) if m}
 
+
+def _check_size(nbytes: float, what: str, where: str) -> None:
+    check_allocation(nbytes, f"{where}: reading {what}", "map fewer or smaller variables", LogError)
+
+
+def _load5(p: Path, where: str, keys: "list[str] | None" = None) -> dict[str, Any]:
+    """The variables of a v4-v7 file that ``keys`` address (all for None), their declared sizes
+    checked against the memory budget first (:func:`scipy.io.whosmat` reads only the headers)."""
+    from scipy.io import loadmat, whosmat
+
+    names = _variables(keys)
     try:
-        data = loadmat(p, simplify_cells=True)
+        listing = whosmat(p)
+        for name, shape, cls in listing:
+            if names is None or name in names:
+                _check_size(float(np.prod(shape, dtype=np.float64)) * 8.0, f"variable {name!r} ({cls}, "
+                            f"{'x'.join(map(str, shape))})", where)
+        present = {name for name, _, _ in listing}
+        wanted = None if names is None else sorted(names & present)
+        data = loadmat(p, simplify_cells=True, variable_names=wanted) if wanted != [] else {}
+    except LogError:
+        raise
     except Exception as e:  # noqa: BLE001 - scipy raises many kinds on a damaged file
         raise LogError(f"{where}: cannot be read as a MAT file ({type(e).__name__}: {str(e)[:200]})") from None
-    return {k: v for k, v in data.items() if not k.startswith("__")}
+    tree = {k: v for k, v in data.items() if not k.startswith("__")}
+    for name in present - set(tree):  # named in the error messages, never read
+        tree.setdefault(name, _UNREAD)
+    return tree
 
 
-def _load73(p: Path, where: str) -> dict[str, Any]:
+class _Unread:
+    """A variable of the file that no key addresses: listed (for the messages), never read."""
+
+    def __repr__(self) -> str:
+        return "<not read>"
+
+
+_UNREAD = _Unread()
+
+
+def _load73(p: Path, where: str, keys: "list[str] | None" = None) -> dict[str, Any]:
+    """The tree of a v7.3 (HDF5) file: every group and dataset name, but only the datasets that
+    ``keys`` address are read (all for None), each after its declared size is checked against the
+    memory budget. Soft and external links are never followed: a key that addresses one is an
+    error; others are listed only."""
     try:
         h5py: Any = importlib.import_module("h5py")  # untyped: no stubs
     except ImportError:
         raise LogError(f"{where}: is a MATLAB v7.3 (HDF5) file; reading it needs h5py: "
                        f'pip install "remus100-gym[import]"') from None
+    wanted = None if keys is None else [m.group(1).split(".") for m in map(_KEY.match, keys) if m]
 
-    def walk(node: Any) -> Any:
-        if isinstance(node, h5py.Group):
-            return {k: walk(node[k]) for k in node if not k.startswith("#")}
-        a = node[()]
-        if isinstance(a, np.ndarray) and a.ndim == 2:
-            a = a.T  # MATLAB is column-major
-        return a
+    def needed(path: "list[str]") -> bool:
+        return wanted is None or any(w[:len(path)] == path or path[:len(w)] == w for w in wanted)
+
+    def walk(group: Any, path: "list[str]") -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for k in group:
+            if k.startswith("#"):
+                continue
+            here = [*path, k]
+            link = group.get(k, getlink=True)
+            if isinstance(link, (h5py.SoftLink, h5py.ExternalLink)):
+                if needed(here) and wanted is not None:
+                    kind = "a soft" if isinstance(link, h5py.SoftLink) else "an external"
+                    raise LogError(f"{where}: {'.'.join(here)!r} is {kind} link; only data stored in the file "
+                                   f"itself is read")
+                continue
+            node = group[k]
+            if isinstance(node, h5py.Group):
+                out[k] = walk(node, here)
+            elif not needed(here):
+                out[k] = _UNREAD
+            else:
+                _check_size(float(np.prod(node.shape, dtype=np.float64)) * node.dtype.itemsize,
+                            f"variable {'.'.join(here)!r} ({node.dtype}, {'x'.join(map(str, node.shape))})", where)
+                a = node[()]
+                out[k] = a.T if isinstance(a, np.ndarray) and a.ndim == 2 else a  # MATLAB is column-major
+        return out
 
     try:
         with h5py.File(p, "r") as f:
-            return {k: walk(f[k]) for k in f if not k.startswith("#")}
-    except OSError as e:
-        raise LogError(f"{where}: cannot be read as a MATLAB v7.3 file ({e})") from None
+            return walk(f, [])
+    except LogError:
+        raise
+    except (OSError, KeyError, ValueError, RuntimeError) as e:
+        raise LogError(f"{where}: cannot be read as a MATLAB v7.3 file ({type(e).__name__}: {str(e)[:200]})") from None
 
 
 def _resolve(tree: dict[str, Any], key: str, where: str) -> np.ndarray:
@@ -130,8 +196,8 @@ def _resolve(tree: dict[str, Any], key: str, where: str) -> np.ndarray:
         raise LogError(f"{where}: {m.group(1)!r} is a struct; address a field: "
                        f"{', '.join(m.group(1) + '.' + k for k in list(node)[:20])}")
     a = np.asarray(node)
-    if a.dtype.kind not in "fiub":
-        raise LogError(f"{where}: {m.group(1)!r} is not numeric ({a.dtype})")
+    if isinstance(node, _Unread) or a.dtype.kind not in "fiub":
+        raise LogError(f"{where}: {m.group(1)!r} is not numeric ({'not read' if isinstance(node, _Unread) else a.dtype})")
     a = a.astype(np.float64)
     if a.ndim == 2 and 1 in a.shape and col is None:
         a = a.reshape(-1)

@@ -19,12 +19,16 @@ seconds. Decisions:
 
 from __future__ import annotations
 
+import csv
 import importlib
 import os
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from remus_env.limits import check_allocation
 
 from .mapping import LogError
 from .series import Series
@@ -34,18 +38,37 @@ from .units import FACTORS
 MAX_TABLE_BYTES = 4 * 2 ** 30
 
 
+#: what :func:`read_table` reckons a cell of the file costs in memory, as a multiple of its bytes
+#: on disk (pandas holds every cell read as a Python string of about 50-60 bytes; a cell is at
+#: least 2 bytes with its separator)
+MEMORY_PER_BYTE = 40
+#: the most columns :func:`read_table` converts when asked for every column (``columns=None``);
+#: with ``columns`` given, a file may have any number: only those are read
+MAX_ALL_COLUMNS = 1000
+#: the separators :func:`read_table` sniffs from the header row (in this order of preference)
+SEPARATORS = ",\t;| "
+
+
 def read_table(path: "str | os.PathLike[str]", time: str = "t", time_unit: str = "s", sep: "str | None" = None,
                columns: "list[str] | None" = None) -> dict[str, Series]:
     """The numeric columns of a CSV/TSV log as series stamped by its ``time`` column.
 
+    Only the time column and ``columns`` are read (the header names every column; the others
+    are skipped by the parser, whatever their number). Before reading, the memory the read will
+    take is estimated from the file's size and the share of the columns read
+    (:data:`MEMORY_PER_BYTE`) and checked against the process's budget
+    (:func:`remus_env.limits.check_allocation`). A UTF-8 byte-order mark before the header is
+    dropped.
+
     :param path: the file
     :param time: the time column's name
     :param time_unit: its unit when numeric (s, ms, us, ns)
-    :param sep: the separator (default: sniffed; tab for ``.tsv``)
+    :param sep: the separator (default: sniffed from the header row; tab for ``.tsv``)
     :param columns: the columns the mapping needs (each must exist and be numeric); ``None``:
         every numeric column
-    :raises LogError: for a missing or unreadable file, no header, a missing or non-numeric
-        column, a time column that is neither numbers nor date-times
+    :raises LogError: for a missing or unreadable file, no header (an empty, blank or
+        comment-only file included), a missing or non-numeric column, a time column that is
+        neither numbers nor date-times, a read beyond the memory budget
     """
     pd = _pandas()
 
@@ -53,39 +76,47 @@ def read_table(path: "str | os.PathLike[str]", time: str = "t", time_unit: str =
     where = f"log {p}"
     if not p.is_file():
         raise LogError(f"{where}: file not found" if not p.exists() else f"{where}: not a regular file")
-    if p.stat().st_size > MAX_TABLE_BYTES:
+    size = p.stat().st_size
+    if size > MAX_TABLE_BYTES:
         raise LogError(f"{where}: larger than {MAX_TABLE_BYTES} bytes")
     if time_unit not in FACTORS["time"]:
         raise LogError(f"{where}: time unit {time_unit!r} is not one of {list(FACTORS['time'])}")
     if sep is None and p.suffix.lower() == ".tsv":
         sep = "\t"
-    try:
-        frame = pd.read_csv(p, sep=sep, engine="python" if sep is None else "c", comment="#",
-                            dtype=str, keep_default_na=False, skipinitialspace=True)
-    except pd.errors.EmptyDataError:
-        raise LogError(f"{where}: the file is empty") from None
-    except (pd.errors.ParserError, UnicodeDecodeError, OSError) as e:
-        raise LogError(f"{where}: cannot be read as CSV ({' '.join(str(e).split())[:300]})") from None
-    names = [str(c).strip() for c in frame.columns]
-    frame.columns = names
+    header, sep = _header(p, sep, where)
+    names = [c.strip() for c in header]
     if all(_is_number(c) for c in names):
         raise LogError(f"{where}: no header row (the first row is all numbers: {', '.join(names[:8])}); the "
                        f"first row must name the columns")
-    dup = sorted({c for c in names if names.count(c) > 1})
+    dup = sorted(c for c, k in Counter(names).items() if k > 1)
     if dup:
-        raise LogError(f"{where}: columns {dup} appear twice in the header")
+        raise LogError(f"{where}: columns {dup[:20]} appear twice in the header")
     if time not in names:
-        raise LogError(f"{where}: no time column {time!r}; the columns are: {', '.join(names)}")
+        raise LogError(f"{where}: no time column {time!r}; the columns are: {_listing(names)}")
     wanted = [c for c in (columns or []) if c != time]
-    missing = [c for c in wanted if c not in names]
+    present = set(names)
+    missing = [c for c in wanted if c not in present]
     if missing:
         raise LogError(f"{where}: no column {', '.join(repr(c) for c in missing)}; the columns are: "
-                       f"{', '.join(names)}")
+                       f"{_listing(names)}")
+    if columns is None and len(names) > MAX_ALL_COLUMNS:
+        raise LogError(f"{where}: {len(names)} columns; reading every column is limited to {MAX_ALL_COLUMNS}: "
+                       f"name the columns the mapping needs")
+    keep = set(wanted) | {time} if columns is not None else set(names)
+    check_allocation(size * MEMORY_PER_BYTE * len(keep) / len(names), f"{where}: reading {len(keep)} of its "
+                     f"{len(names)} columns", "split the log into smaller files", LogError)
+    try:
+        frame = pd.read_csv(p, sep=sep, engine="c" if len(sep) == 1 else "python", comment="#", dtype=str,
+                            keep_default_na=False, skipinitialspace=True, encoding="utf-8-sig",
+                            usecols=lambda c: str(c).strip() in keep, skip_blank_lines=True)
+    except pd.errors.EmptyDataError:
+        raise LogError(f"{where}: the file is empty") from None
+    except (pd.errors.ParserError, UnicodeDecodeError, OSError, ValueError, csv.Error) as e:
+        raise LogError(f"{where}: cannot be read as CSV ({' '.join(str(e).split())[:300]})") from None
+    frame.columns = [str(c).strip() for c in frame.columns]
     stamps = _time_seconds(frame[time], time_unit, where, time)
     out: dict[str, Series] = {}
-    for c in names:
-        if c == time:
-            continue
+    for c in (n for n in names if n in keep and n != time):
         values, bad = _numeric(frame[c])
         if bad is not None:
             if c in wanted:
@@ -94,6 +125,46 @@ def read_table(path: "str | os.PathLike[str]", time: str = "t", time_unit: str =
             continue
         out[c] = Series(c, stamps, values)
     return out
+
+
+def _listing(names: "list[str]", most: int = 60) -> str:
+    """The column names for a message, the first ``most`` of them."""
+    return ", ".join(names[:most]) + (f" ... ({len(names)} in all)" if len(names) > most else "")
+
+
+#: the longest header row read [bytes] (a million columns of 16-character names)
+MAX_HEADER_BYTES = 16 * 2 ** 20
+
+
+def _header(p: Path, sep: "str | None", where: str) -> "tuple[list[str], str]":
+    """The header row's fields (the first line that is neither blank nor a ``#`` comment) and the
+    separator (``sep``, or sniffed from that line among :data:`SEPARATORS`; a single field: ``,``)."""
+    try:
+        with open(p, encoding="utf-8-sig", newline="") as f:
+            while True:
+                line = f.readline(MAX_HEADER_BYTES + 1)
+                if not line:
+                    raise LogError(f"{where}: the file is empty (no header row: it holds only blank or comment lines)"
+                                   if f.tell() else f"{where}: the file is empty")
+                if len(line) > MAX_HEADER_BYTES:
+                    raise LogError(f"{where}: the header row is longer than {MAX_HEADER_BYTES} bytes")
+                text = line.split("#", 1)[0].strip("\r\n")
+                if text.strip():
+                    break
+    except UnicodeDecodeError as e:
+        raise LogError(f"{where}: cannot be read as CSV (not UTF-8 text: {e})") from None
+    except OSError as e:
+        raise LogError(f"{where}: cannot be read ({e.strerror or e})") from None
+    if sep is None:
+        try:
+            sep = csv.Sniffer().sniff(text, delimiters=SEPARATORS).delimiter
+        except csv.Error:
+            sep = ","  # one column, or nothing a sniffer can tell: the CSV default
+    try:
+        fields = next(csv.reader([text], delimiter=sep, skipinitialspace=True)) if len(sep) == 1 else text.split(sep)
+    except csv.Error as e:
+        raise LogError(f"{where}: the header row cannot be read ({e})") from None
+    return fields, sep
 
 
 def _pandas() -> Any:

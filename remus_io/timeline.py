@@ -87,6 +87,7 @@ import numpy as np
 from scipy import ndimage, signal
 
 from remus_env.dataset import NAME_PATTERN, Dataset
+from remus_env.limits import check_allocation
 from remus_env.simulator import COMMAND_NAMES, OBSERVATION_NAMES
 
 from .mapping import ChannelSpec, LogError, Mapping
@@ -145,12 +146,17 @@ def build_dataset(series: dict[str, Series], mapping: Mapping, name: "str | None
         tol = 1e-9 * max(1.0, abs(start), abs(end))  # stamps on the phase already: keep them exactly
         start = start if abs(first - start) <= tol else first
         end = end if abs(last - end) <= tol else last
-    n = int(np.floor((end - start) / dt + 1e-9)) + 1
+    count = np.floor((end - start) / dt + 1e-9) + 1.0  # a float: a tiny dt gives more than any integer holds
+    check_allocation(count * 8.0 * (3 * len(prepared) + 4), f"{where}: a grid of {count:.3g} samples at sample_time "
+                     f"{dt:g} s over {end - start:g} s", "give a longer --sample-time (the mapping's sample_time)",
+                     LogError)
+    n = int(count)
     grid = start + np.arange(n) * dt
     report["grid"] = {"t0": start, "n": n, "seconds": (n - 1) * dt, "phase_from_stamps": phase is not None}
     columns = {}
     for c, t, v in prepared:
-        columns[c.name], anti, snapped = _resample(t, v, grid, dt, mapping.max_gap, mapping.cleaning.fill)
+        columns[c.name], anti, snapped = _resample(t, v, grid, dt, mapping.max_gap, mapping.cleaning.fill,
+                                                   f"{where}: channel {c.name!r}")
         report["channels"][c.name]["anti_aliased"] = anti
         report["channels"][c.name]["snapped"] = snapped
     valid = np.all(np.isfinite(np.column_stack(list(columns.values()))), axis=1)
@@ -347,8 +353,8 @@ def _snap(tp: np.ndarray, xp: np.ndarray, grid: np.ndarray, fill: str) -> "np.nd
     return out
 
 
-def _resample(t: np.ndarray, v: np.ndarray, grid: np.ndarray, dt: float, max_gap: float, fill: str = "split"
-              ) -> tuple[np.ndarray, bool, bool]:
+def _resample(t: np.ndarray, v: np.ndarray, grid: np.ndarray, dt: float, max_gap: float, fill: str = "split",
+              where: str = "log") -> tuple[np.ndarray, bool, bool]:
     """Step 6 for one channel: its values on ``grid`` (NaN outside its pieces), whether it was
     low-passed and whether it was snapped (every piece)."""
     out = np.full(grid.size, np.nan)
@@ -380,7 +386,10 @@ def _resample(t: np.ndarray, v: np.ndarray, grid: np.ndarray, dt: float, max_gap
             continue
         # the fine grid starts on the grid point k0, so its every m-th point is a grid point
         h = dt / m
-        fine = grid[k0] + np.arange(int(np.floor((tp[-1] - grid[k0]) / h + 1e-6)) + 1) * h
+        count = np.floor((tp[-1] - grid[k0]) / h + 1e-6) + 1.0
+        check_allocation(count * 8.0 * 6, f"{where}: anti-aliasing on a fine grid of {count:.3g} samples ({m} per "
+                         f"sample_time)", "give a shorter --sample-time (the mapping's sample_time)", LogError)
+        fine = grid[k0] + np.arange(int(count)) * h
         y = signal.resample_poly(_odd_pad(np.interp(fine, tp, xp), PAD_PERIODS * m, 2 * m + 1), 1, m, padtype="line")
         out[k0:k1] = y[PAD_PERIODS:PAD_PERIODS + k1 - k0]
     return out, m >= 2, snapped

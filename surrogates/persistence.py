@@ -36,7 +36,7 @@ from typing import Any, Sequence
 
 import torch
 
-from remus_env.files import atomic_write_pair, previous_version
+from remus_env.files import atomic_write_pair, pair_lock, previous_version
 
 SCHEMA = "remus100-gym/model"
 SCHEMA_VERSION = 1
@@ -199,8 +199,9 @@ def load_model_files(directory: "str | os.PathLike[str]") -> tuple[dict[str, Any
             raise ModelFileError(f"{where}: {missing}")
         if not path.is_file():
             raise ModelFileError(f"{where}: {path.name} is not a file (a directory?)")
-    meta = _read_meta(meta_path, where)
-    tensors = _read_tensors(tensor_path, where)
+    with pair_lock(tensor_path, exclusive=False):  # no writer replaces the pair between the two reads
+        meta = _read_meta(meta_path, where)
+        tensors = _read_tensors(tensor_path, where)
     problem = _mismatch(meta, tensors)
     if problem is None:
         return meta, tensors

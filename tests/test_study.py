@@ -157,12 +157,20 @@ def test_results_are_strict_json_and_units_record_artefact_checksums(tiny_study)
         assert r["threads"] == (os.cpu_count() or 1)  # what the fingerprint holds: cores / 1 job
 
 
-@pytest.mark.parametrize("damage", ["delete tensors.pt", "corrupt freerun.npz"])
+@pytest.mark.parametrize("damage", ["delete tensors.pt", "corrupt freerun.npz", "edit a metric in result.json"])
 def test_resume_reruns_a_unit_whose_artefact_is_missing_or_changed(tiny_study, monkeypatch, damage):
     out, results = tiny_study
     folder = _folder(out, results, 1, "rnn1")
     rel = str(folder.relative_to(out))
-    if damage == "delete tensors.pt":
+    if damage == "edit a metric in result.json":
+        doc = json.loads((folder / "result.json").read_text())
+        metrics = doc["naive"]["all"]["metrics"]
+        key = "rmse"
+        metrics[key] = metrics[key] * 0.5 + 1e-3  # a better-looking number, every artefact intact
+        (folder / "result.json").write_text(json.dumps(doc))
+        assert units.artefact_problem(folder, doc) is None
+        why = "result.json has been edited"
+    elif damage == "delete tensors.pt":
         (folder / "model" / "tensors.pt").unlink()
         why = "model/tensors.pt is missing"
     else:
