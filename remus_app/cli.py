@@ -260,7 +260,6 @@ def nominal_overrides(spec: str, who: str = "remus train") -> "str | dict[str, A
     :raises UsageError: an unknown set, a missing or unreadable file, a file that is not a JSON
         object, an unknown parameter or a value that is not a finite number, a bad ``perturbed:``
     """
-    import json
     import math
     from pathlib import Path
 
@@ -295,14 +294,9 @@ def nominal_overrides(spec: str, who: str = "remus train") -> "str | dict[str, A
             raise UsageError(f"{where}: cannot read the file: {e.strerror or e}") from None
         if len(raw) > MAX_NOMINAL_BYTES:
             raise UsageError(f"{where}: the file is larger than {MAX_NOMINAL_BYTES} bytes; a parameter file is a few kB")
+        from remus_env.limits import load_json
 
-        def refuse(name: str) -> None:
-            raise ValueError(f"non-finite number {name}")
-
-        try:
-            doc = json.loads(raw.decode("utf-8"), parse_constant=refuse)
-        except (UnicodeDecodeError, ValueError) as e:
-            raise UsageError(f"{where}: not a JSON file ({e})") from None
+        doc = load_json(raw, where, UsageError)  # bounded: nesting, finite numbers, int64
         if not isinstance(doc, dict):
             raise UsageError(f"{where}: the file must hold a JSON object of parameter overrides, e.g. "
                              f"{{\"set\": \"prestero_appendixB\", \"Xuu\": -2.0}}, not a {type(doc).__name__}")
@@ -481,7 +475,8 @@ def run_train(args: argparse.Namespace) -> int:
         with reported(who, ValueError):  # no held-out record long enough for the lags and the horizon
             cal = calibrate(model, held, calibration[0])
         model.calibration["naive"] = cal
-    out = model.save(args.out)
+    with reported(who, OSError):  # a write error after the --out check (disk full, a folder in a file's place)
+        out = model.save(args.out)
     if kind.family == "gp":
         score = f"log marginal likelihood {-model.nll():.2f}"
     else:
@@ -535,11 +530,13 @@ def run_evaluate(args: argparse.Namespace) -> int:
     if kind.leave_one_out:
         doc["press_loo"] = {"per_output": dict(zip(model.scaler.outputs, map(float, model.press_loo()))),
                             "note": "leave-one-time-step-out on the training rows, normalised units"}
-    write_json(out / "metrics.json", doc)
-    title = f"{kind.name} on {ds.name}: free run, {args.propagation} propagation"
-    plot_freerun(run, out / f"freerun_{args.propagation}.png", title, args.train_fraction)
-    if kind.has_variance:
-        plot_one_step(model, ds, out / "one_step.png", f"{kind.name} on {ds.name}: one-step-ahead", args.train_fraction)
+    with reported(who, OSError):  # a write error after the --out check (disk full, a folder in a file's place)
+        write_json(out / "metrics.json", doc)
+        title = f"{kind.name} on {ds.name}: free run, {args.propagation} propagation"
+        plot_freerun(run, out / f"freerun_{args.propagation}.png", title, args.train_fraction)
+        if kind.has_variance:
+            plot_one_step(model, ds, out / "one_step.png", f"{kind.name} on {ds.name}: one-step-ahead",
+                          args.train_fraction)
     m = result["metrics"]
     print(f"{out / 'metrics.json'}: {kind.name} {args.propagation} on {ds.name} ({args.split}): "
           f"rmse {m['rmse']:.4g}, mae {m['mae']:.4g}, sse {m['sse']:.4g}"

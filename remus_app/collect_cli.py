@@ -38,7 +38,7 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterable
 
 from remus_env.dataset import Dataset
 from remus_env.experiments import EXPERIMENT_NAMES, PROTOCOL, paper_experiment
@@ -215,7 +215,7 @@ def _check_applicable(who: str, what: "list[int] | str | tuple[str, ...]", args:
 
 def _collect_family(who: str, what: str, args: argparse.Namespace) -> int:
     """``--experiment control`` or ``--experiment manoeuvres``."""
-    from remus_env.control_data import DEFAULT_RANDOMIZATION, check_control_sample_time, collect_control, record_samples
+    from remus_env.control_data import DEFAULT_RANDOMIZATION, check_control_sample_time, control_episodes, record_samples
     from remus_env.manoeuvres import standard_manoeuvres
 
     sample_time = CONTROL_SAMPLE_TIME if args.sample_time is None else args.sample_time
@@ -227,17 +227,17 @@ def _collect_family(who: str, what: str, args: argparse.Namespace) -> int:
     out = check_out_dir(args.out, who)
     t0 = time.perf_counter()
     with reported(who, ValueError):  # the collectors' own refusals
-        if what == "control":
-            datasets = collect_control(
+        if what == "control":  # checked now, simulated chunk by chunk while _write saves them
+            datasets: "Iterable[Dataset]" = control_episodes(
                 CONTROL_EPISODES if args.episodes is None else args.episodes, sample_time=sample_time,
                 record_seconds=record_seconds, seed=args.seed, params=args.params,
                 randomization=DEFAULT_RANDOMIZATION if args.randomize else None, progress=not args.quiet)
         else:
             datasets = standard_manoeuvres(sample_time=sample_time, seed=args.seed, params=args.params)
-    _write(datasets, out, args, lambda ds: str(ds.meta.get("title", what)))
+    count = _write(datasets, out, args, lambda ds: str(ds.meta.get("title", what)), who)
     if what == "manoeuvres":
-        _report(datasets, out, args)
-    print(f"collected {len(datasets)} dataset(s) in {time.perf_counter() - t0:.1f} s -> {out}/")
+        _report(list(datasets), out, args)
+    print(f"collected {count} dataset(s) in {time.perf_counter() - t0:.1f} s -> {out}/")
     return 0
 
 
@@ -304,13 +304,18 @@ def _report(datasets: "list[Dataset]", out: Path, args: argparse.Namespace) -> N
                                        "manoeuvres": report})
 
 
-def _write(datasets: "list[Dataset]", out: Path, args: argparse.Namespace, describe: Callable[[Dataset], str]) -> None:
-    """Save ``datasets`` (and their figures) in ``out``; one line each."""
+def _write(datasets: "Iterable[Dataset]", out: Path, args: argparse.Namespace, describe: Callable[[Dataset], str],
+           who: str = "remus collect") -> int:
+    """Save ``datasets`` (and their figures) in ``out``, one line each; returns how many. A write
+    error (disk full, a folder in a file's place) is ``who``'s one line."""
     from remus_env.collect import envelope_usage
     from remus_env.plots import plot_dataset
 
+    count = 0
     for ds in datasets:
-        path = ds.save(out)
+        with reported(who, OSError):
+            path = ds.save(out)
+        count += 1
         if not args.no_plots:
             plot_dataset(ds, out / f"{ds.name}.png")
         use = envelope_usage(ds)
@@ -320,3 +325,4 @@ def _write(datasets: "list[Dataset]", out: Path, args: argparse.Namespace, descr
             if ds.meta.get("terminated") else ""
         print(f"{path}: {len(ds)} samples x {ds.sample_time:g} s, {describe(ds)}, "
               f"u {v[:, 0].min():.2f}..{v[:, 0].max():.2f} m/s, envelope use {use[worst]:.0%} ({worst}){ended}")
+    return count

@@ -86,6 +86,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from remus_env.files import atomic_write
+from remus_env.limits import INT_MAX, INT_MIN, load_json, load_toml
 
 #: H of the score: steps ahead of every prediction (12 s at 0.5 s)
 HORIZON = 24
@@ -272,6 +273,8 @@ def _candidates(key: str, entry: Any, where: str) -> list[Any]:
     if name == "randint":
         if not all(isinstance(v, int) for v in arg):
             raise ValueError(f"{where}{key}: randint takes whole numbers [low, high), got {arg!r}")
+        if not all(INT_MIN <= v <= INT_MAX for v in arg):
+            raise ValueError(f"{where}{key}: randint bounds must be 64-bit integers, got {arg!r}")
         return [arg[0], arg[1] - 1]
     if name == "loguniform" and arg[0] <= 0:
         raise ValueError(f"{where}{key}: loguniform needs low > 0, got {arg!r}")
@@ -294,12 +297,14 @@ def check_space(kind: str, space: Mapping[str, Any], where: str = "") -> dict[st
     for key, entry in space.items():
         _candidates(key, entry, where)  # the entry's form, before any value is used
     base = default_config(kind, space)
-    for key, entry in space.items():
-        for value in _candidates(key, entry, where):
-            try:
-                build_model(kind, {**base, key: value})
-            except (ValueError, TypeError) as e:
-                raise ValueError(f"{where}{key} = {value!r}: {e}") from None
+    plain = {k: v for k, v in base.items() if not (k in space and _is_constant(space[k]))}  # no constant of the space
+    for defaults in (plain, base):  # each value alone first, so a bad constant is blamed on its own key
+        for key, entry in space.items():
+            for value in _candidates(key, entry, where):
+                try:
+                    build_model(kind, {**defaults, key: value})
+                except (ValueError, TypeError) as e:
+                    raise ValueError(f"{where}{key} = {value!r}: {e}") from None
     return dict(space)
 
 
@@ -321,19 +326,10 @@ def load_space(path: "str | Path", kind: str) -> dict[str, Any]:
         raise ValueError(f"{where}cannot read it: {e.strerror or e}") from None
     if len(raw) > 1 << 20:
         raise ValueError(f"{where}larger than 1 MiB; a space file is a few lines")
-    try:
-        text = raw.decode("utf-8")
-        if path.suffix.lower() == ".json":
-            def refuse(name: str) -> None:
-                raise ValueError(f"non-finite number {name}")
-
-            doc = json.loads(text, parse_constant=refuse)
-        elif path.suffix.lower() == ".toml":
-            doc = _toml().loads(text)
-        else:
-            raise ValueError("the file must end in .toml or .json")
-    except ValueError as e:  # UnicodeDecodeError, JSONDecodeError and TOMLDecodeError are ValueErrors
-        raise ValueError(f"{where}{' '.join(str(e).split())}") from None
+    loaders = {".json": load_json, ".toml": load_toml}  # bounded: nesting, finite numbers, int64
+    if path.suffix.lower() not in loaders:
+        raise ValueError(f"{where}the file must end in .toml or .json")
+    doc = loaders[path.suffix.lower()](raw, where.rstrip(": "))
     if not isinstance(doc, dict):
         raise ValueError(f"{where}must hold a table (JSON object) of key = entry, not a {type(doc).__name__}")
     if set(doc) == {"space"} and isinstance(doc["space"], dict):
@@ -341,16 +337,6 @@ def load_space(path: "str | Path", kind: str) -> dict[str, Any]:
     if not doc:
         raise ValueError(f"{where}holds no entries")
     return check_space(kind, {**SPACES[kind], **doc}, where)
-
-
-def _toml() -> Any:
-    """:mod:`tomllib` (Python >= 3.11), else ``tomli`` (imported by name: mypy checks for 3.10)."""
-    import importlib
-
-    try:
-        return importlib.import_module("tomllib")
-    except ImportError:
-        return importlib.import_module("tomli")
 
 
 # ----------------------------------------------------------------------------- one trial

@@ -30,9 +30,12 @@ own arguments are not in the format (rl-zoo takes them on its command line, ``--
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 from pathlib import Path
 from typing import Any, Callable
+
+from remus_env.limits import load_yaml
 
 __all__ = ["ZooHyperparams", "load_zoo_hyperparams", "linear_schedule"]
 
@@ -83,11 +86,11 @@ def _schedule(path: Path, key: str, value: Any) -> Any:
             initial = float(number)
         except ValueError:
             initial = None
-        if kind != "lin" or initial is None:
-            raise ValueError(f"{path}: {key}: {value!r} is not a number or a linear schedule 'lin_<value>'")
+        if kind != "lin" or initial is None or not math.isfinite(initial):
+            raise ValueError(f"{path}: {key}: {value!r} is not a finite number or a linear schedule 'lin_<value>'")
         return linear_schedule(initial)
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"{path}: {key}: {value!r} is not a number or a linear schedule 'lin_<value>'")
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"{path}: {key}: {value!r} is not a finite number or a linear schedule 'lin_<value>'")
     return value
 
 
@@ -104,20 +107,18 @@ def load_zoo_hyperparams(path: "str | os.PathLike[str]", env_id: str) -> ZooHype
     :param env_id: the entry to read (``"Remus100-v0"``)
     :returns: the entry, split into the env's settings and the algorithm's arguments
     :raises FileNotFoundError: no such file
-    :raises ValueError: the file is not YAML, has no entry ``env_id``, or a key's value cannot be
-        used (each message names the file and the key)
+    :raises ValueError: the file cannot be read (a directory) or is not UTF-8 YAML, holds a
+        non-finite number (``.inf``, ``.nan``) or an integer beyond int64, has no entry ``env_id``,
+        or a key's value cannot be used (each message names the file and the key)
     """
-    import yaml
-
     path = Path(path)
     try:
-        text = path.read_text()
+        raw = path.read_bytes()
     except FileNotFoundError:
         raise FileNotFoundError(f"{path}: no such hyperparameter file") from None
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        raise ValueError(f"{path}: not a YAML file: {e}") from None
+    except OSError as e:  # a directory, no permission
+        raise ValueError(f"{path}: cannot read the hyperparameter file ({e.strerror or e})") from None
+    doc = load_yaml(raw, str(path))  # UTF-8, safe loader, every number finite and within int64, bounded nesting
     if not isinstance(doc, dict) or env_id not in doc:
         known = ", ".join(map(str, doc)) if isinstance(doc, dict) else "none"
         raise ValueError(f"{path}: no entry for {env_id!r} (entries: {known})")

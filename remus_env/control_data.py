@@ -1,7 +1,8 @@
 """Closed-loop *control* datasets: an autopilot tracking random set-points, perturbed on its outputs.
 
-:func:`collect_control` records ``episodes`` episodes together on one
-:class:`~remus_env.vector_env.Remus100VectorEnv` (one vehicle per episode, task ``"free"``). Each
+:func:`collect_control` records ``episodes`` episodes on
+:class:`~remus_env.vector_env.Remus100VectorEnv` s (one vehicle per episode, task ``"free"``; in
+chunks of episodes, :func:`control_episodes`, so memory does not grow with ``episodes``). Each
 episode follows its own :class:`SetpointSchedule` -- piecewise-constant depth, heading and
 propeller set-points -- with :class:`ScheduledAutopilot` on the fins, and adds to the three
 commands a random perturbation (:class:`ControlExcitation`) whose amplitude and hold times are
@@ -53,7 +54,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -61,6 +62,7 @@ from . import __version__
 from .collect import DepthHeadingAutopilot, DomainRandomization, _progress, check_seed
 from .dataset import MAX_SAMPLES, Dataset
 from .experiments import MAX_RECORD_SECONDS, check_sample_time, n_samples
+from .limits import check_allocation, max_memory
 from .params import Remus100Params, provenance, resolve_params
 from .signals import Multisine
 from .simulator import _lag_constants, cruise_speed, positive_seconds
@@ -439,7 +441,30 @@ def make_dataset(rec: ClosedLoopRecord, i: int, meta: dict[str, Any], sample_tim
 
 
 # ----------------------------------------------------------------------------- the collector
-def collect_control(
+#: most episodes :func:`control_episodes` simulates together on one vector env (a chunk): memory
+#: then grows with the chunk, not with ``episodes``
+CHUNK_EPISODES = 256
+#: most episodes one collection records (each is a file pair: about 10 kB and a fraction of a
+#: second per 600 s episode)
+MAX_EPISODES = 100_000
+#: memory of one episode besides its samples [bytes]: its metadata, schedule, parameter set
+EPISODE_OVERHEAD = 64 * 2 ** 10
+#: bytes per recorded sample of one episode: the run's states, commands, perturbation and
+#: references, and the dataset's copies (float64)
+SAMPLE_BYTES = 8 * (12 + 3 + 3 + 3 + 12 + 3 + 3 + 1)
+
+
+def collect_control(episodes: int, **kwargs: Any) -> list[Dataset]:
+    """Record ``episodes`` closed-loop control episodes (see the module docstring): the list of
+    :func:`control_episodes`, whose arguments it takes.
+
+    :returns: one :class:`~remus_env.dataset.Dataset` per episode, named ``control_s{seed}_{i:03d}``
+    :raises ValueError: naming the argument and the problem
+    """
+    return list(control_episodes(episodes, **kwargs))
+
+
+def control_episodes(
     episodes: int,
     *,
     sample_time: float = 0.5,
@@ -452,10 +477,19 @@ def collect_control(
     autopilot: "DepthHeadingAutopilot | None" = None,
     settle_seconds: float = SETTLE_SECONDS,
     progress: bool = False,
-) -> list[Dataset]:
-    """Record ``episodes`` closed-loop control episodes together (see the module docstring).
+    chunk: "int | None" = None,
+) -> Iterator[Dataset]:
+    """The ``episodes`` closed-loop control episodes (see the module docstring), one at a time.
 
-    :param episodes: number of episodes (vehicles), an integer >= 1
+    The arguments are checked when this is called; the episodes are then simulated in chunks of
+    ``chunk`` vehicles on one vector env each and yielded in order, so the memory held is one
+    chunk's whatever ``episodes`` is. The chunk is at most :data:`CHUNK_EPISODES` and fits a
+    quarter of the memory budget (:func:`remus_env.limits.max_memory`; one episode must fit it).
+    The random draws are those of one batch of every episode (the domain randomisation of every
+    episode first, then each episode's start, schedule and perturbation, from one generator), so
+    the datasets are the same, bit for bit, whatever the chunk.
+
+    :param episodes: number of episodes (vehicles), an integer in 1..:data:`MAX_EPISODES`
     :param sample_time: sample and controller period [s], a multiple of 0.1 s, at most
         :data:`MAX_CONTROL_SAMPLE_TIME`
     :param record_seconds: record length [s] (samples at 0, dt, ... < record_seconds), at most
@@ -470,12 +504,14 @@ def collect_control(
     :param autopilot: the fin autopilot (default :class:`ScheduledAutopilot`)
     :param settle_seconds: unrecorded settle phase at the start set-points [s], >= 0
     :param progress: show a tqdm progress bar over simulated time
-    :returns: one :class:`~remus_env.dataset.Dataset` per episode, named ``control_s{seed}_{i:03d}``
-        (mode ``"control"``); an episode that blew up ends early (``meta["terminated"]``)
-    :raises ValueError: naming the argument and the problem
+    :param chunk: episodes simulated together (default: from the budget, see above)
+    :returns: an iterator of one :class:`~remus_env.dataset.Dataset` per episode, named
+        ``control_s{seed}_{i:03d}`` (mode ``"control"``); an episode that blew up ends early
+        (``meta["terminated"]``)
+    :raises ValueError: naming the argument and the problem (when called, before any simulation)
     """
-    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
-        raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
+    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or not 1 <= episodes <= MAX_EPISODES:
+        raise ValueError(f"episodes must be an integer in 1..{MAX_EPISODES}, got {episodes!r}")
     n = int(episodes)
     sample_time = check_control_sample_time(sample_time)
     record_seconds, steps = record_samples(record_seconds, sample_time)
@@ -483,58 +519,89 @@ def collect_control(
     settle = _settle_steps(settle_seconds, sample_time)
     if randomization is not None and not isinstance(randomization, DomainRandomization):
         raise ValueError(f"randomization must be a DomainRandomization or None, got {type(randomization).__name__}")
-    spec = excitation or ControlExcitation()
-    pilot = autopilot or ScheduledAutopilot()
-    base = resolve_params(params)
-    rng = np.random.default_rng(seed)
     if isinstance(current, Mapping):
         raise ValueError("collect_control takes a constant current (3 NED components [m/s]); a Gauss-Markov "
                          "current is recorded by remus_env.collect.collect_batch")
-    env = Remus100VectorEnv(num_envs=n, dt=sample_time, integration_step=INTEGRATION_STEP, params=base,
-                            task="free", current=current, max_episode_steps=None)
-    plist = [base] * n
-    currents = np.tile(np.asarray(current if current is not None else [0.0, 0.0, 0.0], dtype=float), (n, 1))
+    per_episode = EPISODE_OVERHEAD + steps * SAMPLE_BYTES
+    check_allocation(per_episode, f"one control episode of {steps} samples", "give a shorter --record-seconds")
+    if chunk is None:
+        chunk = int(max(1, min(CHUNK_EPISODES, max_memory() // 4 // per_episode)))
+    elif isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
+        raise ValueError(f"chunk must be an integer >= 1, got {chunk!r}")
+    spec = excitation or ControlExcitation()
+    pilot = autopilot or ScheduledAutopilot()
+    base = resolve_params(params)
+    Remus100VectorEnv(num_envs=1, dt=sample_time, integration_step=INTEGRATION_STEP, params=base, task="free",
+                      current=current, max_episode_steps=None).close()  # the env's own checks, now
+    return _episodes(n, int(chunk), sample_time, record_seconds, steps, seed, settle, base, randomization, current,
+                     spec, pilot, progress)
+
+
+def _episodes(n: int, chunk: int, sample_time: float, record_seconds: float, steps: int, seed: int, settle: int,
+              base: Remus100Params, randomization: "DomainRandomization | None", current: "Sequence[float] | None",
+              spec: ControlExcitation, pilot: DepthHeadingAutopilot, progress: bool) -> Iterator[Dataset]:
+    """The simulation of :func:`control_episodes` (its arguments checked), chunk by chunk."""
+    rng = np.random.default_rng(seed)  # the randomisation draws of every episode, in order
+    episode_rng = rng  # the per-episode draws, which follow all of them in the same stream
     if randomization is not None:
-        for i in range(n):
-            plist[i], currents[i], _ = randomization.draw(rng, base)
-        env.set_params(plist)
-        env.set_current(currents)
-    start = np.zeros((n, 3))
-    schedules: list[SetpointSchedule] = []
-    perturbation = np.zeros((steps, n, 3))
-    perturbation_specs = []
-    for i in range(n):
-        start[i] = spec.draw_start(rng)
-        schedules.append(SetpointSchedule.draw(rng, record_seconds, start[i], spec))
-        perturbation[:, i], pspec = spec.draw_perturbation(rng, steps, sample_time, plist[i].max_fin)
-        perturbation_specs.append(pspec)
+        episode_rng = np.random.default_rng()
+        episode_rng.bit_generator.state = rng.bit_generator.state
+        for _ in range(n):
+            randomization.draw(episode_rng, base)
+    still = np.asarray(current if current is not None else [0.0, 0.0, 0.0], dtype=float)
+    chunks = range(0, n, chunk)
+    bar = _progress(len(chunks) * steps * sample_time, progress)
     t = np.arange(steps) * sample_time
-    references = np.stack([sch(t) for sch in schedules], axis=1)  # (steps, n, 3)
-    env.reset(seed=seed, options={"state": start_states(plist, start),
-                                  "command": np.column_stack([start[:, 2], np.zeros((n, 2))])})
-    bar = _progress(steps * sample_time, progress)
-    rec = run_closed_loop(env, pilot, sample_time, settle, start, np.full(n, steps),
-                          lambda k: references[k], lambda k, s, d: d + perturbation[k], bar)
+    for lo in chunks:
+        m = min(chunk, n - lo)
+        env = Remus100VectorEnv(num_envs=m, dt=sample_time, integration_step=INTEGRATION_STEP, params=base,
+                                task="free", current=current, max_episode_steps=None)
+        plist = [base] * m
+        currents = np.tile(still, (m, 1))
+        if randomization is not None:
+            for i in range(m):
+                plist[i], currents[i], _ = randomization.draw(rng, base)
+            env.set_params(plist)
+            env.set_current(currents)
+        start = np.zeros((m, 3))
+        schedules: list[SetpointSchedule] = []
+        perturbation = np.zeros((steps, m, 3))
+        perturbation_specs = []
+        for i in range(m):
+            start[i] = spec.draw_start(episode_rng)
+            schedules.append(SetpointSchedule.draw(episode_rng, record_seconds, start[i], spec))
+            perturbation[:, i], pspec = spec.draw_perturbation(episode_rng, steps, sample_time, plist[i].max_fin)
+            perturbation_specs.append(pspec)
+        references = np.stack([sch(t) for sch in schedules], axis=1)  # (steps, m, 3)
+        env.reset(seed=seed, options={"state": start_states(plist, start),
+                                      "command": np.column_stack([start[:, 2], np.zeros((m, 2))])})
+        rec = run_closed_loop(env, pilot, sample_time, settle, start, np.full(m, steps),
+                              references.__getitem__, _perturbed(perturbation), bar)
+        env.close()
+        for i in range(m):
+            e = lo + i
+            extra = {
+                "setpoints": schedules[i].to_dict(),
+                "start": {"depth": float(start[i, 0]), "heading": float(start[i, 1]), "rpm": float(start[i, 2])},
+                "perturbation": perturbation_specs[i],
+                "excitation": spec.to_dict(),
+                "speed_setpoint": "the propeller command itself [rpm] (no speed loop)",
+                "randomization": None if randomization is None else dataclasses.asdict(randomization),
+                "episode": e,
+                "episodes": n,
+            }
+            meta = record_metadata(f"control_s{seed}_{e:03d}", f"closed-loop control episode {e + 1} of {n}",
+                                   "control", "control", sample_time=sample_time, record_seconds=record_seconds,
+                                   seed=seed, params=plist[i], current=currents[i], pilot=pilot,
+                                   settle_seconds=settle * sample_time, ended=rec.ended[i], extra=extra)
+            yield make_dataset(rec, i, meta, sample_time)
     if bar is not None:
         bar.close()
-    datasets = []
-    for i in range(n):
-        extra = {
-            "setpoints": schedules[i].to_dict(),
-            "start": {"depth": float(start[i, 0]), "heading": float(start[i, 1]), "rpm": float(start[i, 2])},
-            "perturbation": perturbation_specs[i],
-            "excitation": spec.to_dict(),
-            "speed_setpoint": "the propeller command itself [rpm] (no speed loop)",
-            "randomization": None if randomization is None else dataclasses.asdict(randomization),
-            "episode": i,
-            "episodes": n,
-        }
-        meta = record_metadata(f"control_s{seed}_{i:03d}", f"closed-loop control episode {i + 1} of {n}",
-                               "control", "control", sample_time=sample_time, record_seconds=record_seconds,
-                               seed=seed, params=plist[i], current=currents[i], pilot=pilot,
-                               settle_seconds=settle * sample_time, ended=rec.ended[i], extra=extra)
-        datasets.append(make_dataset(rec, i, meta, sample_time))
-    return datasets
+
+
+def _perturbed(perturbation: np.ndarray) -> Callable[[int, np.ndarray, np.ndarray], np.ndarray]:
+    """:func:`run_closed_loop`'s ``adjust``: the demand plus sample k's perturbation."""
+    return lambda k, state, demand: demand + perturbation[k]
 
 
 def _settle_steps(settle_seconds: Any, sample_time: float) -> int:

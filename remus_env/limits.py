@@ -68,13 +68,13 @@ def format_bytes(n: float) -> str:
 
 
 def check_allocation(nbytes: float, what: str, remedy: "str | None" = None,
-                     error: "type[ValueError]" = BudgetError) -> None:
+                     error: "type[Exception]" = BudgetError) -> None:
     """Refuse an estimated allocation beyond :func:`max_memory`, in one line.
 
     :param nbytes: the estimate [bytes] (a float: an estimate may overflow any integer type)
     :param what: what would be allocated, with where it comes from (the message's start)
     :param remedy: what makes it smaller, naming the option, e.g. ``"give a longer --sample-time"``
-    :param error: the exception class to raise (the caller's documented one; a ``ValueError``)
+    :param error: the exception class to raise (the caller's documented one)
     :raises error: the estimate exceeds the budget
     """
     budget = max_memory()
@@ -85,7 +85,7 @@ def check_allocation(nbytes: float, what: str, remedy: "str | None" = None,
 
 
 # ----------------------------------------------------------------------------- documents
-def check_document(doc: Any, where: str, error: "type[ValueError]" = ValueError) -> Any:
+def check_document(doc: Any, where: str, error: "type[Exception]" = ValueError) -> Any:
     """``doc`` (a parsed JSON/TOML/YAML document) if it is bounded, else ``error``: nesting at most
     :data:`MAX_DEPTH`, floats finite, integers within int64, keys strings or numbers.
 
@@ -122,7 +122,7 @@ def check_document(doc: Any, where: str, error: "type[ValueError]" = ValueError)
 
 
 def _refuse_constant(name: str) -> Any:
-    raise ValueError(f"{name} is not a number JSON allows")
+    raise ValueError(f"non-finite number {name} (strict JSON has no NaN or Infinity)")
 
 
 def _bounded_int(text: str) -> int:
@@ -131,7 +131,7 @@ def _bounded_int(text: str) -> int:
     return int(text)
 
 
-def load_json(text: "str | bytes", where: str, error: "type[ValueError]" = ValueError) -> Any:
+def load_json(text: "str | bytes", where: str, error: "type[Exception]" = ValueError) -> Any:
     """Parse JSON ``text`` and :func:`check_document` it; ``error`` naming ``where`` for invalid
     JSON, ``NaN``/``Infinity``, integers beyond int64, nesting too deep.
 
@@ -145,11 +145,11 @@ def load_json(text: "str | bytes", where: str, error: "type[ValueError]" = Value
     except RecursionError:
         raise error(f"{where}: nested more than {MAX_DEPTH} levels deep") from None
     except ValueError as e:
-        raise error(f"{where}: not valid JSON ({' '.join(str(e).split())[:200]})") from None
+        raise error(f"{where}: not a JSON file ({' '.join(str(e).split())[:200]})") from None
     return check_document(doc, where, error)
 
 
-def load_toml(text: "str | bytes", where: str, error: "type[ValueError]" = ValueError) -> Any:
+def load_toml(text: "str | bytes", where: str, error: "type[Exception]" = ValueError) -> Any:
     """Parse TOML ``text`` (:mod:`tomllib`, or ``tomli`` on Python 3.10) and :func:`check_document` it.
 
     :param text: the document (bytes are decoded as UTF-8, a leading byte-order mark dropped)
@@ -167,7 +167,7 @@ def load_toml(text: "str | bytes", where: str, error: "type[ValueError]" = Value
     return check_document(doc, where, error)
 
 
-def load_yaml(text: "str | bytes", where: str, error: "type[ValueError]" = ValueError) -> Any:
+def load_yaml(text: "str | bytes", where: str, error: "type[Exception]" = ValueError) -> Any:
     """Parse YAML ``text`` with PyYAML's safe loader (no Python tags) and :func:`check_document` it.
 
     :param text: the document
@@ -182,11 +182,11 @@ def load_yaml(text: "str | bytes", where: str, error: "type[ValueError]" = Value
     except RecursionError:
         raise error(f"{where}: nested more than {MAX_DEPTH} levels deep") from None
     except yaml.YAMLError as e:
-        raise error(f"{where}: not valid YAML ({' '.join(str(e).split())[:200]})") from None
+        raise error(f"{where}: not a YAML file ({' '.join(str(e).split())[:200]})") from None
     return check_document(doc, where, error)
 
 
-def _decoded(text: "str | bytes", where: str, error: "type[ValueError]") -> str:
+def _decoded(text: "str | bytes", where: str, error: "type[Exception]") -> str:
     if isinstance(text, bytes):
         try:
             text = text.decode("utf-8")
@@ -195,7 +195,7 @@ def _decoded(text: "str | bytes", where: str, error: "type[ValueError]") -> str:
     return text[1:] if text.startswith("\ufeff") else text
 
 
-def _toml_module(where: str, error: "type[ValueError]") -> Any:
+def _toml_module(where: str, error: "type[Exception]") -> Any:
     """:mod:`tomllib` (Python >= 3.11), else ``tomli``."""
     import importlib
 

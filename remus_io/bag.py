@@ -295,14 +295,14 @@ def _bag_path(path: "str | os.PathLike[str]") -> tuple[Path, str]:
         raise FileNotFoundError(f"{where}: no such file or folder")
     if p.is_dir():
         if not (p / "metadata.yaml").is_file():
-            files = sorted(f for f in p.iterdir() if f.suffix in (".db3", ".mcap") and f.is_file())
+            files = sorted(f for f in p.iterdir() if f.suffix.lower() in (".db3", ".mcap") and f.is_file())
             if len(files) == 1:  # a recording killed before it wrote its metadata
                 return files[0], where
             raise BagError(f"{where}: a ROS 2 bag folder holds metadata.yaml, this one does not, and it holds "
                            f"{len(files)} .db3/.mcap files (pass the one to read)")
-    elif p.suffix == ".bag":
+    elif p.suffix.lower() == ".bag":
         raise BagError(f"{where}: a ROS 1 bag; convert it to ROS 2 first (rosbags-convert --src {p.name} --dst DIR)")
-    elif p.suffix not in (".db3", ".mcap"):
+    elif p.suffix.lower() not in (".db3", ".mcap"):
         raise BagError(f"{where}: not a ROS 2 bag (a folder with metadata.yaml, a .db3 or an .mcap file)")
     return p, where
 
@@ -421,6 +421,21 @@ def _unwrap(a: np.ndarray) -> np.ndarray:
     return out
 
 
+def _messages(reader: Any, connections: list[Any], where: str) -> Any:
+    """``reader.messages(connections=...)``, a damaged storage file (rosbags' ``ReaderError``,
+    sqlite's and the MCAP parser's errors, met while iterating) as one :class:`BagError`."""
+    it = reader.messages(connections=connections)
+    while True:
+        try:
+            item = next(it)
+        except StopIteration:
+            return
+        except Exception as e:  # noqa: BLE001 - ReaderError, sqlite3 and mcap errors of a damaged file
+            raise BagError(f"{where}: the storage cannot be read past a point ({type(e).__name__}: "
+                           f"{' '.join(str(e).split())[:200]})") from None
+        yield item
+
+
 def read_bag(path: "str | os.PathLike[str]", keys: Sequence[str], *, stamp: str = "header",
              msg_definitions: "Mapping[str, str] | None" = None, distro: str = "latest") -> dict[str, Series]:
     """Read message fields of a ROS 2 bag as raw series (the module docstring has the details).
@@ -447,10 +462,16 @@ def read_bag(path: "str | os.PathLike[str]", keys: Sequence[str], *, stamp: str 
     if not keys:
         raise BagError(f"{where}: no keys to read")
     parsed = {key: _split_key(key, where) for key in keys}
+    alias = None
+    if p.is_file() and p.suffix != p.suffix.lower():  # rosbags tells the storage by the exact suffix: X.MCAP
+        alias = Path(tempfile.mkdtemp(prefix=".remus-bag-"))
+        (alias / (p.stem + p.suffix.lower())).symlink_to(p.resolve())
     try:
-        reader = Reader(p)
+        reader = Reader(alias / (p.stem + p.suffix.lower()) if alias else p)
         reader.open()
     except Exception as e:  # noqa: BLE001 - rosbags raises ReaderError, yaml, sqlite and mcap errors
+        if alias:
+            shutil.rmtree(alias, ignore_errors=True)
         raise BagError(f"{where}: cannot open ({type(e).__name__}: {e})") from None
     try:
         by_topic: dict[str, list[Any]] = {}
@@ -474,7 +495,7 @@ def read_bag(path: "str | os.PathLike[str]", keys: Sequence[str], *, stamp: str 
         header: dict[str, list[float]] = {t: [] for t in wanted}
         values: dict[str, list[Any]] = {key: [] for key in keys}
         per_topic = {t: [fields[k] for k in keys if parsed[k][0] == t] for t in wanted}
-        for conn, ns, raw in reader.messages(connections=connections):
+        for conn, ns, raw in _messages(reader, connections, where):
             topic = conn.topic
             when = ns // 10 ** 9 + (ns % 10 ** 9) * 1e-9  # as a header stamp is: the same float for the same time
             try:
@@ -489,6 +510,8 @@ def read_bag(path: "str | os.PathLike[str]", keys: Sequence[str], *, stamp: str 
                 values[f.key].append(_value(msg, f, where, when))
     finally:
         reader.close()
+        if alias:
+            shutil.rmtree(alias, ignore_errors=True)
     for topic in wanted:
         if not receive[topic]:
             raise BagError(f"{where}: topic {topic!r} ({msgtype[topic]}) holds no messages")

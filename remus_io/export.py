@@ -99,6 +99,11 @@ def _write_mapping(path: Path, mapping: dict[str, Any]) -> None:
     atomic_write(path.with_suffix(".toml"), lambda f: f.write(text.encode()))
 
 
+#: characters a CSV column name may not hold: the reader's quote, comment and line breaks (and
+#: the separator, checked besides)
+CSV_SPECIAL = "\"#\r\n"
+
+
 def export_csv(ds: Dataset, path: "str | os.PathLike[str]", angle_unit: str = "deg", sep: str = ",") -> dict[str, Any]:
     """Write ``ds`` as a CSV (or TSV with ``sep="\\t"``) and its import mapping ``path.with_suffix(".toml")``.
 
@@ -107,13 +112,20 @@ def export_csv(ds: Dataset, path: "str | os.PathLike[str]", angle_unit: str = "d
     :param angle_unit: ``"deg"`` (default) or ``"rad"`` for angles and angular rates
     :param sep: the separator
     :returns: the mapping (dict form) written beside
-    :raises ValueError: for an unknown ``angle_unit``
+    :raises ValueError: for an unknown ``angle_unit``, a channel name that a CSV header cannot
+        hold (the separator, a quote, ``#``, a line break, surrounding spaces, ``t``)
     """
     if angle_unit not in ANGLE_UNITS:
         raise ValueError(f"angle_unit must be one of {ANGLE_UNITS}, got {angle_unit!r}")
     path = Path(path)
     cols, names, units = [ds.t], ["t"], {}
     for name, unit, _, values in _channels(ds):
+        bad = sorted(set(name) & (set(CSV_SPECIAL) | {sep}))
+        if bad or name != name.strip() or not name or name == "t":
+            why = (f"it holds {', '.join(repr(c) for c in bad)}" if bad else
+                   "it is the time column's name" if name == "t" else "it is empty or starts or ends with a space")
+            raise ValueError(f"export {path}: channel {name!r} cannot be a CSV column name ({why}, which the header "
+                             f"would not keep); export as MAT or a bag, or rename the channel")
         written, factor = _log_unit(unit, name, values, angle_unit)
         cols.append(values * factor)
         names.append(name)

@@ -72,6 +72,9 @@ from .persistence import ModelFileError, save_model_files
 __all__ = ["ADDED_MASS_COEFFICIENTS", "GreyBox", "GreyBoxConfig", "NominalStep", "perturbed_params",
            "HYDRODYNAMIC_COEFFICIENTS", "IDENTIFIED_COEFFICIENTS", "identify_coefficients"]
 
+#: most RK4 sub-steps of the nominal model per sample (``sample_time / integration_step``), as the
+#: simulator's own limit: a saved model beyond it would take hours per prediction
+MAX_NOMINAL_SUBSTEPS = 10_000
 #: the Appendix B hydrodynamic and fin coefficients :func:`perturbed_params` puts off
 HYDRODYNAMIC_COEFFICIENTS = (
     "Xuu", "Yvv", "Yrr", "Yuv", "Yur", "Zww", "Zqq", "Zuw", "Zuq", "Kpp", "Mww", "Mqq", "Muw",
@@ -433,9 +436,14 @@ class GreyBox:
         try:
             config = GreyBoxConfig.from_dict(meta["config"])
             values = meta["nominal"]["values"]
+            missing = sorted(set(Remus100Params().to_dict()) - {"name"} - set(values)) if isinstance(values, dict) else []
             params = Remus100Params.from_dict(values)
         except (KeyError, TypeError, ValueError, OverflowError) as e:
             raise ModelFileError(f"{where}: incompatible grey-box configuration or nominal parameters ({e})") from None
+        if missing:  # never filled in from the defaults: the model's physics would silently change
+            raise ModelFileError(f"{where}: nominal.values lacks {len(missing)} parameter(s): {', '.join(missing[:20])}"
+                                 f"{' ...' if len(missing) > 20 else ''}; a grey-box model file holds its whole "
+                                 f"nominal parameter set")
         model = cls(config, device)
         model.params = params
         corrections = meta["nominal"].get("corrections", {})
@@ -456,6 +464,10 @@ class GreyBox:
         model.sample_time = model.residual.sample_time
         if model.sample_time is None or model.scaler is None:
             raise ModelFileError(f"{where}: a grey-box model needs its sample time and scaler")
+        if model.sample_time / config.integration_step > MAX_NOMINAL_SUBSTEPS:
+            raise ModelFileError(f"{where}: integration_step {config.integration_step:g} s gives more than "
+                                 f"{MAX_NOMINAL_SUBSTEPS} RK4 sub-steps per sample of {model.sample_time:g} s; it must "
+                                 f"be at least {model.sample_time / MAX_NOMINAL_SUBSTEPS:g} s")
         model.train_seconds = model.residual.train_seconds
         model.trained_on = model.residual.trained_on
         model.nominal = NominalStep(params, config.narx, model.scaler, model.sample_time, config.integration_step)

@@ -63,7 +63,8 @@ def robust_cholesky(K: torch.Tensor, rel_jitter: float = 1e-8, max_rel_jitter: f
     :param max_rel_jitter: largest jitter, relative to the scale
     :param name: the matrix's name in warnings and errors
     :returns: (L, jitter added)
-    :raises NonFiniteMatrixError: ``K`` holds NaN or inf
+    :raises NonFiniteMatrixError: ``K`` holds NaN or inf, or its factor overflows (entries near
+        the float range)
     :raises CholeskyError: not positive definite even with the largest jitter, or a diagonal
         (mean |diag K|) below :data:`SCALE_FLOOR`
     """
@@ -85,6 +86,10 @@ def robust_cholesky(K: torch.Tensor, rel_jitter: float = 1e-8, max_rel_jitter: f
         for attempt in range(tries):
             diag.copy_(original + jitter)
             L, info = torch.linalg.cholesky_ex(K)
+            if int(info) == 0 and not bool(torch.isfinite(L).all()):  # entries near the float range overflow
+                raise NonFiniteMatrixError(f"{name}'s Cholesky factor is not finite (largest |diag| "
+                                           f"{float(original.abs().max()):.3g}): its entries are too large to "
+                                           f"factorise in {K.dtype}")
             if int(info) == 0:
                 if attempt > 0:
                     warnings.warn(f"{name}: Cholesky needed jitter {jitter:.3g} ({jitter / scale:.1g} x mean "

@@ -68,6 +68,8 @@ from remus_env.state import PHI, THETA
 N_OUT = 6
 VELOCITY_NAMES = OBSERVATION_NAMES[:N_OUT]
 VELOCITY_UNITS = OBSERVATION_UNITS[:N_OUT]
+#: the unit a channel of this name has when a model file records none (the simulator's channels)
+DEFAULT_UNITS = dict(zip(OBSERVATION_NAMES + COMMAND_NAMES, OBSERVATION_UNITS + COMMAND_UNITS))
 #: the REMUS NARX inputs: the three actuator commands (the default count)
 N_CMD = len(COMMAND_NAMES)
 #: the attitude regressors of ``attitude="sin"`` (at the sample of the newest velocity lag)
@@ -266,6 +268,10 @@ class Scaler:
         first = datasets[0]
         outputs, inputs = tuple(first.output_names), tuple(first.input_names)
         for d in datasets[1:]:
+            if output_units(d) + input_units(d) != output_units(first) + input_units(first):
+                raise ValueError(f"records {first.name!r} (units {output_units(first) + input_units(first)}) and "
+                                 f"{d.name!r} (units {output_units(d) + input_units(d)}) have the same channels in "
+                                 f"different units: a model is trained on records of the same units")
             if tuple(d.output_names) != outputs or tuple(d.input_names) != inputs:
                 raise ValueError(f"records {first.name!r} (outputs {list(outputs)}, inputs {list(inputs)}) and "
                                  f"{d.name!r} (outputs {d.output_names}, inputs {d.input_names}) have different "
@@ -326,7 +332,10 @@ class Scaler:
         """The scaler of :meth:`to_dict`, checked: n_out + n_in finite ``lo`` < ``hi`` pairs (a zero,
         negative or non-finite range would scale to inf or NaN), ``variables`` the names. Without
         ``n_outputs`` (a file written before the counts were stored) it is the REMUS scaler: 9
-        ranges, ``variables`` (if given) the six velocities and three commands.
+        ranges, ``variables`` (if given) the six velocities and three commands. Without ``units``
+        (a file written before units were stored) each channel has the project's default unit
+        (:data:`DEFAULT_UNITS`: the REMUS units of the REMUS channel names) or, for another name,
+        ``""``, which :func:`check_channels` does not compare.
 
         :param d: ``{"lo": [numbers], "hi": [numbers], "variables": [names], "n_outputs": n, "units": [...]}``
         :raises ValueError: naming the problem
@@ -362,7 +371,7 @@ class Scaler:
             names = _names(d.get("variables"), n, "variables")
             if len(set(names)) != n:
                 raise ValueError(f"scaler variables {list(names)} are not unique")
-            units = _names(d.get("units", [""] * n), n, "units")
+            units = _names(d["units"], n, "units") if "units" in d else tuple(DEFAULT_UNITS.get(v, "") for v in names)
         with np.errstate(all="ignore"):
             a = 2.0 / (hi - lo)
         bad = [names[i] for i in range(n) if not (np.isfinite(lo[i]) and np.isfinite(hi[i]) and hi[i] > lo[i]
@@ -374,18 +383,27 @@ class Scaler:
 
 
 def check_channels(ds: Dataset, scaler: Scaler, where: str = "the model") -> None:
-    """The one check that a record has the channels a model was trained on (names, in order).
+    """The one check that a record has the channels a model was trained on: names, in order, and
+    units. A model unit of ``""`` (a file that recorded no units for a channel the project has no
+    default for, :meth:`Scaler.from_dict`) is not compared.
 
     :param ds: the record
-    :param scaler: the model's scaler (its channel names)
+    :param scaler: the model's scaler (its channel names and units)
     :param where: the model, for the message
-    :raises ValueError: naming the model's channels and the record's
+    :raises ValueError: naming the model's channels and the record's (or their units)
     """
     outputs, inputs = ds.output_names, ds.input_names
     if outputs != list(scaler.outputs) or inputs != list(scaler.inputs):
         raise ValueError(f"{where} was trained on {scaler.n_outputs} outputs {list(scaler.outputs)} and "
                          f"{scaler.n_inputs} inputs {list(scaler.inputs)}, but record {ds.name!r} has "
                          f"{len(outputs)} outputs {outputs} and {len(inputs)} inputs {inputs}")
+    record_units = output_units(ds) + input_units(ds)
+    model_units = list(scaler.output_units + scaler.input_units)
+    differ = [f"{name} [{mine}] vs [{theirs}]" for name, mine, theirs in
+              zip(list(scaler.outputs + scaler.inputs), model_units, record_units) if mine and mine != theirs]
+    if differ:
+        raise ValueError(f"{where} was trained on other units than record {ds.name!r} has (model vs record): "
+                         f"{', '.join(differ)}")
 
 
 def check_model_channels(config: NARXConfig, scaler: "Scaler | None") -> None:

@@ -134,6 +134,12 @@ def _read_meta(path: Path, where: str) -> dict[str, Any]:
     for key in ("outputs", "inputs", "units", "input_units"):
         if key in meta and not (isinstance(meta[key], list) and all(isinstance(v, str) for v in meta[key])):
             raise ModelFileError(f"{where}: model.json {key!r} must be a list of names")
+    scaler = meta.get("scaler")
+    for top, inner in ((("outputs", "inputs"), "variables"), (("units", "input_units"), "units")):
+        if all(k in meta for k in top) and isinstance(scaler, dict) and inner in scaler \
+                and meta[top[0]] + meta[top[1]] != scaler[inner]:
+            raise ModelFileError(f"{where}: model.json's {top[0]} and {top[1]} {meta[top[0]] + meta[top[1]]} are "
+                                 f"not its scaler's {inner} {str(scaler[inner])[:200]}")
     for key in ("n_outputs", "n_inputs"):
         if key in meta and not (type(meta[key]) is int and meta[key] >= 1):
             raise ModelFileError(f"{where}: model.json {key!r} must be a positive integer, got {str(meta[key])[:40]!r}")

@@ -185,7 +185,7 @@ def test_documents_are_bounded() -> None:
         load_json("[" * 100 + "]" * 100, "f.json")
     with pytest.raises(ValueError, match="outside the 64-bit range"):
         load_json('{"a": ' + "9" * 400 + "}", "f.json")
-    with pytest.raises(ValueError, match="not valid JSON"):
+    with pytest.raises(ValueError, match="not a JSON file"):
         load_json('{"a": NaN}', "f.json")
     with pytest.raises(ValueError, match="at a.b is not finite"):
         load_json('{"a": {"b": 1e999}}', "f.json")
@@ -195,7 +195,7 @@ def test_documents_are_bounded() -> None:
         load_toml("x = " + "[" * 5000 + "]" * 5000, "f.toml")
     assert load_json('\ufeff{"a": [1, 2.5, "x"]}', "f.json") == {"a": [1, 2.5, "x"]}
     with pytest.raises(KeyError, match="at k"):  # the caller's error class
-        check_document({"k": float("nan")}, "doc", KeyError)  # type: ignore[arg-type]
+        check_document({"k": float("nan")}, "doc", KeyError)
 
 
 def test_mapping_nested_deep_or_huge_integer_is_one_line(logs: Path) -> None:
@@ -344,3 +344,294 @@ def test_study_result_checksum_covers_every_metric() -> None:
     assert result_checksum(back) == doc[CHECKSUM]  # as written: non-finite numbers are null
     back["naive"]["all"]["metrics"]["rmse"] = 0.2
     assert result_checksum(back) != doc[CHECKSUM]
+
+
+# ----------------------------------------------------------------------------- control collection
+def test_control_episodes_are_the_same_whatever_the_chunk() -> None:
+    from remus_env.control_data import DEFAULT_RANDOMIZATION, collect_control
+
+    for randomization in (None, DEFAULT_RANDOMIZATION):
+        one = collect_control(4, record_seconds=5, seed=3, randomization=randomization, settle_seconds=5, chunk=4)
+        for chunk in (1, 3):
+            other = collect_control(4, record_seconds=5, seed=3, randomization=randomization, settle_seconds=5,
+                                    chunk=chunk)
+            for a, b in zip(one, other):
+                assert a.name == b.name and np.array_equal(a.states, b.states)
+                assert np.array_equal(a.commands, b.commands)
+                assert json.dumps(a.meta, sort_keys=True, default=str) == json.dumps(b.meta, sort_keys=True, default=str)
+
+
+def test_control_episodes_are_simulated_lazily_within_the_budget(monkeypatch: pytest.MonkeyPatch) -> None:
+    from remus_env import control_data
+
+    made: list[int] = []
+    real = control_data.Remus100VectorEnv
+
+    def counting(*args: object, **kwargs: object) -> object:
+        made.append(int(kwargs["num_envs"]))  # type: ignore[call-overload]
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(control_data, "Remus100VectorEnv", counting)
+    it = control_data.control_episodes(7, record_seconds=2, settle_seconds=0, chunk=3)
+    assert made == [1]  # the arguments checked, nothing simulated yet
+    next(it)
+    assert made == [1, 3]  # one chunk, not seven vehicles
+    assert len(list(it)) == 6 and made == [1, 3, 3, 1]
+    monkeypatch.setenv(ENV, "1K")
+    with pytest.raises(BudgetError, match="one control episode of 20 samples would need .* shorter --record-seconds"):
+        control_data.control_episodes(1, record_seconds=10)
+
+
+def test_collect_refuses_a_billion_episodes_at_once(tmp_path: Path) -> None:
+    refused("collect", "--experiment", "control", "--episodes", "1000000000", "--record-seconds", "10", "--out", "c",
+            "--no-plots", "--quiet", cwd=tmp_path, match="episodes must be an integer in 1..100000")
+    assert not any((tmp_path / "c").glob("*.npz"))
+
+
+@pytest.mark.slow
+def test_control_collection_memory_does_not_grow_with_episodes(tmp_path: Path) -> None:
+    peaks = []
+    for episodes in (100, 1500):
+        code, err, _, rss = remus("collect", "--experiment", "control", "--episodes", str(episodes),
+                                  "--record-seconds", "2", "--out", f"c{episodes}", "--no-plots", "--quiet", cwd=tmp_path)
+        assert code == 0, err
+        peaks.append(rss)
+    assert peaks[1] < peaks[0] + 100 * 2 ** 20, [p / 2 ** 20 for p in peaks]
+
+
+def test_collect_write_error_is_one_line(tmp_path: Path) -> None:
+    (tmp_path / "c" / "control_s0_000.npz").mkdir(parents=True)  # a folder where the first file goes
+    refused("collect", "--experiment", "control", "--episodes", "1", "--record-seconds", "2", "--out", "c",
+            "--no-plots", "--quiet", cwd=tmp_path, match="remus collect:")
+
+
+# ----------------------------------------------------------------------------- exports, bags, zoo, sweep
+def test_csv_export_refuses_channel_names_a_header_cannot_hold(tmp_path: Path) -> None:
+    from remus_io.export import export_csv
+
+    rng = np.random.default_rng(0)
+    for bad in ("a,b", "a\nb", 'a"b', "a#b", " a", "t"):
+        ds = Dataset.from_channels(np.arange(20) * 0.5, rng.normal(size=(20, 2)), rng.normal(size=(20, 1)),
+                                   state_names=[bad, "c"], state_units=["m/s", "m/s"], state_roles=["output", "output"],
+                                   command_names=["d"], command_units=["rad"], sample_time=0.5, name="x", source="log")
+        with pytest.raises(ValueError, match="cannot be a CSV column name"):
+            export_csv(ds, tmp_path / "x.csv")
+        assert not (tmp_path / "x.csv").exists()
+
+
+def _zoo(tmp_path: Path, body: str) -> Path:
+    p = tmp_path / "ppo.yml"
+    p.write_text("Remus100-v0:\n  n_timesteps: 1000\n  policy: MlpPolicy\n" + body)
+    return p
+
+
+@pytest.mark.parametrize("body, match", [
+    ("  n_envs: .inf\n", "at Remus100-v0.n_envs is not finite"),
+    ("  gamma: .nan\n", "at Remus100-v0.gamma is not finite"),
+    ("  learning_rate: .nan\n", "learning_rate is not finite"),
+    ("  learning_rate: lin_nan\n", "not a finite number or a linear schedule"),
+    ("  batch_size: " + "9" * 30 + "\n", "outside the 64-bit range"),
+])
+def test_zoo_yaml_numbers_are_bounded(tmp_path: Path, body: str, match: str) -> None:
+    pytest.importorskip("yaml")
+    from remus_control.zoo import load_zoo_hyperparams
+
+    path = _zoo(tmp_path, body)
+    with pytest.raises(ValueError, match=match) as e:
+        load_zoo_hyperparams(path, "Remus100-v0")
+    assert str(path) in str(e.value)
+
+
+def test_zoo_yaml_directory_or_binary_names_the_file(tmp_path: Path) -> None:
+    pytest.importorskip("yaml")
+    from remus_control.zoo import load_zoo_hyperparams
+
+    (tmp_path / "dir.yml").mkdir()
+    (tmp_path / "bin.yml").write_bytes(b"\xff\xfe\x00garbage")
+    for name in ("dir.yml", "bin.yml"):
+        with pytest.raises(ValueError, match=str(tmp_path / name)):
+            load_zoo_hyperparams(tmp_path / name, "Remus100-v0")
+
+
+def test_sweep_space_blames_the_right_key_and_bounds_randint(tmp_path: Path) -> None:
+    pytest.importorskip("torch")
+    from remus_app.sweep import check_space, load_space
+
+    (tmp_path / "t.json").write_text('{"target": {"value": {"x": 1}}}')
+    with pytest.raises(ValueError, match=r"t\.json: target = \{'x': 1\}"):
+        load_space(tmp_path / "t.json", "mogp")
+    (tmp_path / "r.json").write_text('{"output_lags": {"randint": [1, 9223372036854775808]}}')
+    with pytest.raises(ValueError, match="outside the 64-bit range"):
+        load_space(tmp_path / "r.json", "mogp")
+    with pytest.raises(ValueError, match="randint bounds must be 64-bit integers"):
+        check_space("mogp", {"output_lags": {"randint": [1, 2 ** 70]}})
+    (tmp_path / "d.json").write_text('{"x": ' + "[" * 100000 + "]" * 100000 + "}")
+    with pytest.raises(ValueError, match="nested more than 64 levels"):
+        load_space(tmp_path / "d.json", "mogp")
+
+
+def test_nominal_json_nested_deep_is_one_line(tmp_path: Path) -> None:
+    pytest.importorskip("torch")
+    from remus_app.cli import nominal_overrides
+    from remus_app.requires import UsageError
+
+    (tmp_path / "n.json").write_text('{"Xuu": ' + "[" * 100000 + "]" * 100000 + "}")
+    with pytest.raises(UsageError, match="nested more than 64 levels"):
+        nominal_overrides(str(tmp_path / "n.json"))
+    (tmp_path / "i.json").write_text('{"Xuu": ' + "9" * 400 + "}")
+    with pytest.raises(UsageError, match="outside the 64-bit range"):
+        nominal_overrides(str(tmp_path / "i.json"))
+
+
+@pytest.fixture(scope="module")
+def bag(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[str]]:
+    pytest.importorskip("rosbags")
+    from remus_io.bag import mapping_keys, write_bag
+
+    d = tmp_path_factory.mktemp("bag")
+    ds = small_dataset()
+    return d / "run", mapping_keys(write_bag(ds, d / "run"))
+
+
+def test_upper_case_mcap_is_read(bag: tuple[Path, list[str]], tmp_path: Path) -> None:
+    from remus_io.api import detect_format
+    from remus_io.bag import read_bag
+
+    folder, keys = bag
+    upper = tmp_path / "RUN.MCAP"
+    upper.write_bytes((folder / "run.mcap").read_bytes())
+    assert detect_format(upper) == "bag"
+    a, b = read_bag(upper, keys), read_bag(folder / "run.mcap", keys)
+    assert set(a) == set(b) and all(np.array_equal(a[k].values, b[k].values) for k in a)
+    assert list(tmp_path.iterdir()) == [upper]
+
+
+def test_bag_reader_error_while_iterating_is_a_bag_error(bag: tuple[Path, list[str]],
+                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    from rosbags.rosbag2 import Reader, ReaderError
+
+    from remus_io.bag import BagError, read_bag
+
+    real = Reader.messages
+
+    def damaged(self: object, *args: object, **kwargs: object) -> object:
+        for i, item in enumerate(real(self, *args, **kwargs)):  # type: ignore[arg-type]
+            if i == 3:
+                raise ReaderError("could not read chunk")
+            yield item
+
+    monkeypatch.setattr(Reader, "messages", damaged)
+    folder, keys = bag
+    with pytest.raises(BagError, match="cannot be read past a point .*ReaderError: could not read chunk"):
+        read_bag(folder, keys)
+
+
+# ----------------------------------------------------------------------------- model files
+def test_cholesky_of_an_overflowing_matrix_raises() -> None:
+    torch = pytest.importorskip("torch")
+    from surrogates.linalg import NonFiniteMatrixError, robust_cholesky
+
+    with pytest.raises(NonFiniteMatrixError, match="not finite"):
+        robust_cholesky(torch.eye(3, dtype=torch.float64) * 1e308)
+    L, _ = robust_cholesky(torch.eye(3, dtype=torch.float64) * 1e300)
+    assert bool(torch.isfinite(L).all())
+
+
+@pytest.fixture(scope="module")
+def greybox(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """A tiny trained grey-box model directory and the record it was trained on."""
+    pytest.importorskip("torch")
+    from remus_env.control_data import collect_control
+    from surrogates import registry
+
+    d = tmp_path_factory.mktemp("greybox")
+    ds = collect_control(1, record_seconds=100, seed=0)[0]
+    npz = ds.save(d)
+    model = registry.make("greybox", settings={"restarts": 1, "max_iter": 3, "max_iter_independent": 3})
+    model.fit([ds])
+    model.save(d / "model")
+    return d / "model", npz
+
+
+def _edited(src: Path, dst: Path, edit: "object") -> Path:
+    import shutil
+
+    shutil.copytree(src, dst)
+    meta = json.loads((dst / "model.json").read_text())
+    edit(meta)  # type: ignore[operator]
+    (dst / "model.json").write_text(json.dumps(meta))
+    return dst
+
+
+def test_greybox_partial_nominal_values_are_refused(greybox: tuple[Path, Path], tmp_path: Path) -> None:
+    from surrogates import registry
+    from surrogates.persistence import ModelFileError
+
+    model_dir, _ = greybox
+    bad = _edited(model_dir, tmp_path / "m", lambda m: [m["nominal"]["values"].pop(k) for k in ("Xuu", "Nrr")])
+    with pytest.raises(ModelFileError, match="nominal.values lacks 2 parameter.*Nrr, Xuu"):
+        registry.load(bad)
+
+
+def test_greybox_integration_step_is_bounded(greybox: tuple[Path, Path], tmp_path: Path) -> None:
+    from surrogates import registry
+    from surrogates.persistence import ModelFileError
+
+    model_dir, _ = greybox
+
+    def tiny(meta: dict) -> None:
+        meta["config"]["integration_step"] = 1e-7
+
+    t0 = time.perf_counter()
+    with pytest.raises(ModelFileError, match="more than 10000 RK4 sub-steps"):
+        registry.load(_edited(model_dir, tmp_path / "m", tiny))
+    assert time.perf_counter() - t0 < CASE_SECONDS
+
+
+def test_model_and_record_are_matched_on_units(greybox: tuple[Path, Path], tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    from remus_app.cli import main
+    from surrogates import registry
+    from surrogates.narx import check_channels
+    from surrogates.persistence import ModelFileError
+
+    model_dir, npz = greybox
+    record = load_dataset(npz)
+
+    def top_only(meta: dict) -> None:
+        meta["units"][0] = "knots"
+
+    with pytest.raises(ModelFileError, match="units and input_units .* are not its scaler's units"):
+        registry.load(_edited(model_dir, tmp_path / "a", top_only))
+
+    def knots(meta: dict) -> None:
+        meta["units"][0] = meta["scaler"]["units"][0] = "knots"
+
+    model = registry.load(_edited(model_dir, tmp_path / "b", knots))
+    with pytest.raises(ValueError, match=r"u \[knots\] vs \[m/s\]"):
+        check_channels(record, model.scaler)
+    capsys.readouterr()
+    assert main(["evaluate", "--model", str(tmp_path / "b"), "--data", str(npz), "--propagation", "naive",
+                 "--out", str(tmp_path / "ev")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "u [knots] vs [m/s]" in err[0], err
+
+    def old(meta: dict) -> None:  # a file from before units were stored: the project's default units
+        for key in ("units", "input_units"):
+            meta.pop(key)
+        meta["scaler"].pop("units")
+
+    check_channels(record, registry.load(_edited(model_dir, tmp_path / "c", old)).scaler)
+
+
+def test_evaluate_write_error_after_the_out_check_is_one_line(greybox: tuple[Path, Path], tmp_path: Path,
+                                                             capsys: pytest.CaptureFixture[str]) -> None:
+    from remus_app.cli import main
+
+    model_dir, npz = greybox
+    (tmp_path / "ev" / "metrics.json").mkdir(parents=True)
+    capsys.readouterr()
+    assert main(["evaluate", "--model", str(model_dir), "--data", str(npz), "--propagation", "naive",
+                 "--out", str(tmp_path / "ev")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("remus evaluate:"), err
