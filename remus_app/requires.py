@@ -107,9 +107,12 @@ def reported(who: str, *errors: type[Exception]) -> Iterator[None]:
     about the user's input, e.g. ``with reported("remus train", ValueError): model.fit(...)``.
 
     :param who: the command (the message's prefix)
-    :param errors: the exception classes to report
+    :param errors: the exception classes to report (an ``OSError`` is told as ``FILE: reason``)
     """
     try:
         yield
     except errors as e:
+        if isinstance(e, OSError) and e.strerror:  # a file error: the file meant (a rename's target), not a temporary
+            target = e.filename2 if e.filename2 is not None else e.filename
+            raise UsageError(f"{who}: {target}: {e.strerror}" if target is not None else f"{who}: {e.strerror}") from None
         raise UsageError(f"{who}: {e}") from None

@@ -396,6 +396,7 @@ def test_control_collection_memory_does_not_grow_with_episodes(tmp_path: Path) -
                                   "--record-seconds", "2", "--out", f"c{episodes}", "--no-plots", "--quiet", cwd=tmp_path)
         assert code == 0, err
         peaks.append(rss)
+    print("peak RSS [MB] at 100 and 1500 episodes:", [round(p / 2 ** 20) for p in peaks])
     assert peaks[1] < peaks[0] + 100 * 2 ** 20, [p / 2 ** 20 for p in peaks]
 
 
@@ -635,3 +636,30 @@ def test_evaluate_write_error_after_the_out_check_is_one_line(greybox: tuple[Pat
                  "--out", str(tmp_path / "ev")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("remus evaluate:"), err
+
+
+def test_disk_full_while_importing_is_one_line_and_keeps_the_previous_pair(logs: Path, tmp_path: Path,
+                                                                           monkeypatch: pytest.MonkeyPatch,
+                                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    import errno
+
+    from remus_app.cli import main
+    from remus_env import files
+
+    out = tmp_path / "o"
+    assert main(["import", str(logs / "g.csv"), "--mapping", str(logs / "g.toml"), "--out", str(out)]) == 0
+    before = {p.name: sha(p) for p in out.iterdir()}
+    real = files._write_temporary
+
+    def full(path: Path, write: object) -> str:
+        if path.suffix == ".json":
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+        return real(path, write)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(files, "_write_temporary", full)
+    capsys.readouterr()
+    assert main(["import", str(logs / "g.csv"), "--mapping", str(logs / "g.toml"), "--sample-time", "1.0",
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"remus import: {out / 'demo.json'}: No space left on device"], err
+    assert {p.name: sha(p) for p in out.iterdir()} == before
