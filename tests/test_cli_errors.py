@@ -35,6 +35,11 @@ def work(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     shutil.copytree(root / "rnn1", root / "broken")
     (root / "broken" / "tensors.pt").unlink()
     (root / "afile").write_text("not a folder\n")
+    (root / "empty.csv").write_text("")
+    (root / "bom.csv").write_bytes(b"\xef\xbb\xbf# only a comment\n")
+    (root / "deep.json").write_text('{"sample_time": 0.5, "x": ' + "[" * 100000 + "]" * 100000 + "}")
+    (root / "huge.toml").write_text("sample_time = " + "9" * 400 + "\n")
+    (root / "bad.mat").write_bytes(b"MATLAB 5.0 MAT-file" + bytes(200))
     return {"data": str(data), "short": str(root / "short" / f"{RECORD}.npz"), "model": str(root / "rnn1"),
             "slow": str(root / "slow" / f"{RECORD}.npz"),
             "broken": str(root / "broken"), "file": str(root / "afile"), "tmp": str(root)}
@@ -85,6 +90,18 @@ CASES: list[tuple[str, str]] = [
     ("evaluate --model {broken} --data {data} --out {tmp}/e", "broken"),
     ("evaluate --model {model} --data {tmp}/nosuch.npz --out {tmp}/e", "nosuch"),
     ("evaluate --model {model} --data {data} --out {file}", "not a folder"),
+    ("collect --experiment control --episodes 1000000000 --out {tmp}/c", "episodes"),
+    # remus import / export
+    ("import {tmp}/nosuch.csv --sample-time 0.5 --channel u=u --out {tmp}/i", "file not found"),
+    ("import {tmp}/empty.csv --sample-time 0.5 --channel u=u --out {tmp}/i", "empty"),
+    ("import {tmp}/bom.csv --sample-time 0.5 --channel u=u --out {tmp}/i", "empty"),
+    ("import {tmp}/empty.csv --mapping {tmp}/deep.json --out {tmp}/i", "nested"),
+    ("import {tmp}/empty.csv --mapping {tmp}/huge.toml --out {tmp}/i", "64-bit"),
+    ("import {tmp}/bad.mat --sample-time 0.5 --channel u=u --out {tmp}/i", "MAT"),
+    ("import {tmp}/empty.csv --sample-time 0.5 --channel u=u --out {file}", "not a folder"),
+    ("export {data} --format csv --out {data}", "an input of this command"),
+    ("export {data} --format mat --out {tmp}/y.toml", "another file this command writes"),
+    ("export {tmp}/nosuch.npz --format csv --out {tmp}/x.csv", "nosuch"),
     # remus reproduce
     ("reproduce --out {tmp}/r --threads -1", "--threads"),
     ("reproduce --out {tmp}/r --jobs 0", "--jobs"),
@@ -110,7 +127,8 @@ def _one_line(err: str, command: str) -> str:
     assert "Traceback" not in err, err
     lines = err.strip().splitlines()
     assert len(lines) == 1, err
-    prefix = f"remus {command}: " if command in ("collect", "train", "evaluate", "reproduce", "bench") else "remus: "
+    prefix = f"remus {command}: " if command in ("collect", "import", "export", "train", "evaluate", "reproduce",
+                                                  "bench") else "remus: "
     assert lines[0].startswith(prefix), lines[0]
     return lines[0]
 
