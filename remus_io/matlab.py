@@ -96,16 +96,21 @@ def _check_size(nbytes: float, what: str, where: str) -> None:
 
 def _load5(p: Path, where: str, keys: "list[str] | None" = None) -> dict[str, Any]:
     """The variables of a v4-v7 file that ``keys`` address (all for None), their declared sizes
-    checked against the memory budget first (:func:`scipy.io.whosmat` reads only the headers)."""
+    checked against the memory budget first (:func:`_v5_headers`), then read by
+    :func:`scipy.io.loadmat` with ``variable_names`` (the others are skipped, never decompressed)."""
     from scipy.io import loadmat, whosmat
+    from scipy.io.matlab import matfile_version
 
     names = _variables(keys)
     try:
-        listing = whosmat(p)
-        for name, shape, cls in listing:
+        if matfile_version(p)[0] == 1:  # v5-v7: headers only, compressed variables not decompressed
+            listing = _v5_headers(p)
+        else:  # v4: never compressed
+            listing = [(name, shape, 8) for name, shape, _ in whosmat(p)]
+        for name, shape, itemsize in listing:
             if names is None or name in names:
-                _check_size(float(np.prod(shape, dtype=np.float64)) * 8.0, f"variable {name!r} ({cls}, "
-                            f"{'x'.join(map(str, shape))})", where)
+                _check_size(float(np.prod(shape, dtype=np.float64)) * itemsize, f"variable {name!r} "
+                            f"({'x'.join(map(str, shape))})", where)
         present = {name for name, _, _ in listing}
         wanted = None if names is None else sorted(names & present)
         data = loadmat(p, simplify_cells=True, variable_names=wanted) if wanted != [] else {}
@@ -117,6 +122,67 @@ def _load5(p: Path, where: str, keys: "list[str] | None" = None) -> dict[str, An
     for name in present - set(tree):  # named in the error messages, never read
         tree.setdefault(name, _UNREAD)
     return tree
+
+
+#: bytes per element of the MATLAB numeric classes (mxDOUBLE_CLASS = 6 ... mxUINT64_CLASS = 15)
+_ITEMSIZE = {6: 8, 7: 4, 8: 1, 9: 1, 10: 2, 11: 2, 12: 4, 13: 4, 14: 8, 15: 8}
+_MI_COMPRESSED, _MI_MATRIX = 15, 14
+
+
+def _v5_headers(p: Path) -> "list[tuple[str, tuple[int, ...], float]]":
+    """(name, dimensions, bytes per element) of every top-level variable of a v5-v7 MAT file,
+    read from the element headers alone: a compressed variable's first kilobyte is decompressed,
+    never the rest. Hand-written because :func:`scipy.io.whosmat` decompresses every compressed
+    variable whole (a 5 kB file can declare gigabytes of zeros). A struct, cell or other
+    non-numeric class counts its stored bytes per element (an estimate).
+
+    :raises ValueError: for headers that are not MAT v5 elements
+    """
+    import struct
+    import zlib
+
+    out: "list[tuple[str, tuple[int, ...], float]]" = []
+    with open(p, "rb") as f:
+        head = f.read(128)
+        e = "<" if head[126:128] == b"IM" else ">"
+        while True:
+            tag = f.read(8)
+            if len(tag) < 8:
+                return out
+            typ, n = struct.unpack(e + "II", tag)
+            if typ >> 16:  # a small element: its data is in the tag
+                continue
+            start = f.tell()
+            if typ == _MI_COMPRESSED:
+                body = zlib.decompressobj().decompress(f.read(min(n, 1 << 16)), 1024)
+            elif typ == _MI_MATRIX:
+                body = tag + f.read(min(n, 1024))
+            else:
+                body = b""
+            if len(body) >= 8 and struct.unpack(e + "I", body[:4])[0] == _MI_MATRIX:
+                out.append(_matrix_header(body, e, n))
+            f.seek(start + n + (0 if typ == _MI_COMPRESSED else (-n) % 8))
+
+
+def _matrix_header(b: bytes, e: str, stored: int) -> "tuple[str, tuple[int, ...], float]":
+    """(name, dimensions, bytes per element) of the miMATRIX element at the start of ``b``."""
+    import struct
+
+    pos = 8
+    flags_type, flags_n = struct.unpack(e + "II", b[pos:pos + 8])
+    cls = struct.unpack(e + "I", b[pos + 8:pos + 12])[0] & 0xFF
+    pos += 8 + flags_n + (-flags_n) % 8
+    dims_type, dims_n = struct.unpack(e + "II", b[pos:pos + 8])
+    dims = struct.unpack(e + f"{dims_n // 4}i", b[pos + 8:pos + 8 + dims_n - dims_n % 4])
+    pos += 8 + dims_n + (-dims_n) % 8
+    first = struct.unpack(e + "I", b[pos:pos + 4])[0]
+    if first >> 16:  # the name in the small-element format
+        name = b[pos + 4:pos + 4 + (first >> 16)]
+    else:
+        size = struct.unpack(e + "I", b[pos + 4:pos + 8])[0]
+        name = b[pos + 8:pos + 8 + size]
+    count = max(1.0, float(np.prod(dims, dtype=np.float64)))
+    return name.decode("latin-1"), tuple(int(d) for d in dims), _ITEMSIZE.get(cls, stored / count)
 
 
 class _Unread:

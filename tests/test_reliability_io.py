@@ -174,6 +174,17 @@ def test_mat5_reads_only_the_mapped_variables(tmp_path: Path, monkeypatch: pytes
 
     with pytest.raises(LogError, match="'big' .* would need 30.5 MiB"):
         read_mat(tmp_path / "v5.mat", keys=["big[:, 0]"])
+    import tracemalloc
+
+    savemat(tmp_path / "z.mat", {"t": t, "u": np.sin(t), "zeros": np.zeros((2048, 4096))}, do_compression=True)
+    assert (tmp_path / "z.mat").stat().st_size < 200_000  # 64 MiB of zeros, compressed
+    tracemalloc.start()
+    try:
+        assert set(read_mat(tmp_path / "z.mat", keys=["u"])) == {"u"}
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 8 * 2 ** 20, f"{peak / 2**20:.1f} MiB"  # the unused variable is never decompressed
 
 
 # ----------------------------------------------------------------------------- documents
