@@ -5,7 +5,8 @@
 one (``.<name>.staging``) and swapped in only when complete, so a crash at any point leaves the
 previous result (:func:`recover_unit_folder` puts an old folder renamed aside back).
 :func:`unit_problem` says why a unit must be rerun on ``--resume`` (no result, another
-fingerprint, an error, a missing or changed artefact). :func:`unit_cost` is the rough single-job
+fingerprint, an error, a ``result.json`` whose :func:`result_checksum` differs, a missing or
+changed artefact). :func:`unit_cost` is the rough single-job
 cost the executors order units by. This module is what both :mod:`remus_app.study` (the plan,
 the results) and :mod:`remus_app.executors` (where the units run) use, so neither imports the
 other's machinery.
@@ -81,8 +82,9 @@ def unit_done(out: Path, unit: Unit) -> bool:
 
 def unit_problem(out: Path, unit: Unit) -> "str | None":
     """Why ``unit`` must be (re)run, in a few words, or None when its result can be reused: it
-    has no or an unreadable ``result.json``, other settings (fingerprint), an error, or an
-    artefact that is missing or whose SHA-256 differs from the one recorded.
+    has no or an unreadable ``result.json``, other settings (fingerprint), an error, a document
+    whose :data:`CHECKSUM` is missing or differs (an edited metric, a file of an older version),
+    or an artefact that is missing or whose SHA-256 differs from the one recorded.
 
     :param out: the study folder
     :param unit: the unit

@@ -1,4 +1,4 @@
-"""Property-based fuzzing of every input the package reads (issue 14): dataset files, model
+"""Property-based fuzzing of every input the package reads: dataset files, model
 directories and the env's arguments, actions and reset options.
 
 Oracle, the same for every case: the outcome is either

@@ -148,11 +148,18 @@ def test_mat73_reads_only_the_mapped_variables(tmp_path: Path) -> None:
                                     cwd=tmp_path)
     assert code == 0, err
     assert seconds <= CASE_SECONDS and rss <= CASE_BYTES
+    import tracemalloc
+
     from remus_io.matlab import read_mat
 
+    tracemalloc.start()
     t0 = time.perf_counter()
-    series = read_mat(tmp_path / "big.mat", keys=["u"])
-    assert set(series) == {"u"} and time.perf_counter() - t0 < 2.0
+    try:
+        series = read_mat(tmp_path / "big.mat", keys=["u"])
+        seconds, peak = time.perf_counter() - t0, tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert set(series) == {"u"} and seconds < 2.0 and peak < 200 * 2 ** 20, (seconds, peak)
     refused("import", "big.mat", "--sample-time", "0.5", "--channel", "u=huge", "--out", "o", cwd=tmp_path,
             match="'huge' (float64, 1048576x131072) would need 1 TiB")
     refused("import", "big.mat", "--sample-time", "0.5", "--channel", "u=soft", "--out", "o", cwd=tmp_path,
