@@ -681,3 +681,16 @@ def test_disk_full_while_importing_is_one_line_and_keeps_the_previous_pair(logs:
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"remus import: {out / 'demo.json'}: No space left on device"], err
     assert {p.name: sha(p) for p in out.iterdir()} == before
+
+
+def test_train_write_error_after_the_out_check_is_one_line(greybox: tuple[Path, Path], tmp_path: Path,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    from remus_app.cli import main
+
+    _, npz = greybox
+    (tmp_path / "t" / "tensors.pt").mkdir(parents=True)  # a folder where the tensors go
+    capsys.readouterr()
+    assert main(["train", "--model", "rnn1", "--data", str(npz), "--split", "1", "--out", str(tmp_path / "t"),
+                 "--epochs", "1", "--restarts", "1", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("remus train:") and "tensors.pt" in err[0], err
