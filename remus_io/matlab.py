@@ -213,7 +213,7 @@ def _load73(p: Path, where: str, keys: "list[str] | None" = None) -> dict[str, A
     def walk(group: Any, path: "list[str]") -> dict[str, Any]:
         out: dict[str, Any] = {}
         for k in group:
-            if k.startswith("#"):
+            if not isinstance(k, str) or k.startswith("#"):  # MATLAB's own #refs#; a name that is not text
                 continue
             here = [*path, k]
             link = group.get(k, getlink=True)
@@ -226,7 +226,7 @@ def _load73(p: Path, where: str, keys: "list[str] | None" = None) -> dict[str, A
             node = group[k]
             if isinstance(node, h5py.Group):
                 out[k] = walk(node, here)
-            elif not needed(here):
+            elif not isinstance(node, h5py.Dataset) or not needed(here):  # a committed datatype: no data
                 out[k] = _UNREAD
             else:
                 _check_size(float(np.prod(node.shape, dtype=np.float64)) * node.dtype.itemsize,
@@ -240,7 +240,7 @@ def _load73(p: Path, where: str, keys: "list[str] | None" = None) -> dict[str, A
             return walk(f, [])
     except LogError:
         raise
-    except (OSError, KeyError, ValueError, RuntimeError) as e:
+    except Exception as e:  # noqa: BLE001 - h5py raises many kinds on a damaged file
         raise LogError(f"{where}: cannot be read as a MATLAB v7.3 file ({type(e).__name__}: {str(e)[:200]})") from None
 
 
