@@ -278,22 +278,22 @@ def _writer(folder: str, seed: int, rounds: int, errors: "list[str]") -> None:
             errors.append(f"{type(e).__name__}: {e}")
 
 
-def _reader(folder: str, stop: "threading.Event | None", done: "object", known: "set[str]",
+def _reader(folder: str, stop: "threading.Event | None", done: "object", known: "dict[int, str]",
             errors: "list[str]") -> int:
+    """Load the pair until told to stop; a DatasetError, or arrays that are not the ones of the
+    sidecar's writer (a torn pair), is an error."""
     reads = 0
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")  # an "interrupted write" recovery would be a torn pair seen
-        while True:
-            finished = stop.is_set() if stop is not None else done.value  # type: ignore[attr-defined]
-            try:
-                ds = load_dataset(Path(folder) / "demo")
-                if hashlib.sha256(ds.states.tobytes()).hexdigest() not in known:
-                    errors.append("read a dataset no writer wrote")
-            except (DatasetError, RuntimeWarning) as e:
-                errors.append(f"{type(e).__name__}: {e}")
-            reads += 1
-            if finished:
-                return reads
+    while True:
+        finished = stop.is_set() if stop is not None else done.value  # type: ignore[attr-defined]
+        try:
+            ds = load_dataset(Path(folder) / "demo")
+            if known.get(ds.meta.get("seed")) != hashlib.sha256(ds.states.tobytes()).hexdigest():
+                errors.append(f"sidecar of writer {ds.meta.get('seed')} beside another writer's arrays")
+        except DatasetError as e:
+            errors.append(f"{type(e).__name__}: {e}")
+        reads += 1
+        if finished:
+            return reads
 
 
 def _process_writer(folder: str, seed: int, rounds: int, queue: "multiprocessing.Queue[list[str]]") -> None:
@@ -302,14 +302,19 @@ def _process_writer(folder: str, seed: int, rounds: int, queue: "multiprocessing
     queue.put(errors)
 
 
-def _process_reader(folder: str, done: object, known: "set[str]", queue: "multiprocessing.Queue[list[str]]") -> None:
+def _process_reader(folder: str, done: object, known: "dict[int, str]",
+                    queue: "multiprocessing.Queue[list[str]]") -> None:
     errors: list[str] = []
-    _reader(folder, None, done, known, errors)
+    warnings.simplefilter("error")  # its own process: an "interrupted write" recovery counts as an error too
+    try:
+        _reader(folder, None, done, known, errors)
+    except RuntimeWarning as e:
+        errors.append(f"RuntimeWarning: {e}")
     queue.put(errors)
 
 
 def _concurrent_writers(folder: Path, rounds: int, writers: int = 3) -> None:
-    known = {hashlib.sha256(small_dataset(s).states.tobytes()).hexdigest() for s in range(writers)}
+    known = {s: hashlib.sha256(small_dataset(s).states.tobytes()).hexdigest() for s in range(writers)}
     save_dataset(small_dataset(0), folder)
     # threads
     errors: list[str] = []
