@@ -36,7 +36,7 @@ from typing import Any, Sequence
 
 import torch
 
-from remus_env.files import atomic_write_pair, previous_version
+from remus_env.files import atomic_write_pair, pair_lock, previous_version
 
 SCHEMA = "remus100-gym/model"
 SCHEMA_VERSION = 1
@@ -134,6 +134,12 @@ def _read_meta(path: Path, where: str) -> dict[str, Any]:
     for key in ("outputs", "inputs", "units", "input_units"):
         if key in meta and not (isinstance(meta[key], list) and all(isinstance(v, str) for v in meta[key])):
             raise ModelFileError(f"{where}: model.json {key!r} must be a list of names")
+    scaler = meta.get("scaler")
+    for top, inner in ((("outputs", "inputs"), "variables"), (("units", "input_units"), "units")):
+        if all(k in meta for k in top) and isinstance(scaler, dict) and inner in scaler \
+                and meta[top[0]] + meta[top[1]] != scaler[inner]:
+            raise ModelFileError(f"{where}: model.json's {top[0]} and {top[1]} {meta[top[0]] + meta[top[1]]} are "
+                                 f"not its scaler's {inner} {str(scaler[inner])[:200]}")
     for key in ("n_outputs", "n_inputs"):
         if key in meta and not (type(meta[key]) is int and meta[key] >= 1):
             raise ModelFileError(f"{where}: model.json {key!r} must be a positive integer, got {str(meta[key])[:40]!r}")
@@ -199,8 +205,9 @@ def load_model_files(directory: "str | os.PathLike[str]") -> tuple[dict[str, Any
             raise ModelFileError(f"{where}: {missing}")
         if not path.is_file():
             raise ModelFileError(f"{where}: {path.name} is not a file (a directory?)")
-    meta = _read_meta(meta_path, where)
-    tensors = _read_tensors(tensor_path, where)
+    with pair_lock(tensor_path, exclusive=False):  # no writer replaces the pair between the two reads
+        meta = _read_meta(meta_path, where)
+        tensors = _read_tensors(tensor_path, where)
     problem = _mismatch(meta, tensors)
     if problem is None:
         return meta, tensors
