@@ -40,6 +40,30 @@ class RemusArgumentParser(argparse.ArgumentParser):
         raise UsageError(f"{self.prog}: {' '.join(message.split())}")
 
 
+class _RenamedOption(argparse.Action):
+    """An option that was renamed: using it is the one-line usage error naming the new spelling."""
+
+    def __init__(self, option_strings: "list[str]", dest: str, new: str = "", **kwargs: object) -> None:
+        self.new = new
+        super().__init__(option_strings, dest, nargs="?", help=argparse.SUPPRESS)
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: object,
+                 option_string: "str | None" = None) -> None:
+        raise UsageError(f"{parser.prog}: {option_string} is not an option; use {self.new}")
+
+
+def renamed(parser: argparse.ArgumentParser, old: str, new: str) -> None:
+    """Refuse the old spelling ``old`` of the option ``new`` (hidden from ``--help``): ``remus
+    sweep --kind rnn1`` is ``remus sweep: --kind is not an option; use --model``, exit status 2.
+    One flag vocabulary: the model kind is ``--model`` in every sub-command.
+
+    :param parser: the sub-command's parser
+    :param old: the old option string
+    :param new: the option that replaces it
+    """
+    parser.add_argument(old, action=_RenamedOption, new=new, dest=f"_renamed_{old.strip('-')}")
+
+
 def _number(text: str) -> float:
     try:
         value = float(text)

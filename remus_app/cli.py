@@ -17,7 +17,7 @@
                 [--coupled|--independent] [--identify|--no-identify] [--calibrate H]
     remus evaluate --model DIR --data FILE --propagation naive|mc|taylor --out DIR [--device cpu|cuda]
     remus reproduce --out DIR [--quick] [--jobs N] [--resume] [--executor local|ray [--address ADDR]]
-    remus sweep --kind KIND --data FILE.. --validation FILE.. --out DIR [--trials N] [--space FILE]
+    remus sweep --model KIND --data FILE.. --validation FILE.. --out DIR [--trials N] [--space FILE]
                 [--seed S] [--cpus-per-trial C] [--address ADDR]    (Ray Tune, remus_app.sweep)
     remus bench --out DIR [--quick]
 
@@ -147,6 +147,7 @@ def add_train_parser(sub: "argparse._SubParsersAction[RemusArgumentParser]") -> 
                                    "calibrated over H-step predictions on it (stored in the model).")
     p.add_argument("--model", required=True, metavar="KIND", choices=_LazyChoices("remus train", _kind_names),
                    help="model kind: %(choices)s")
+    argtypes.renamed(p, "--kind", "--model")
     p.add_argument("--data", required=True, nargs="+",
                    help="dataset files (.npz or .json), all at one sample time, e.g. DIR/control_s0_*.npz")
     p.add_argument("--out", required=True, help="model directory to write")
@@ -219,6 +220,7 @@ def add_evaluate_parser(sub: "argparse._SubParsersAction[RemusArgumentParser]") 
                        description="Simulate the model free-run over the whole record (true commands, its "
                                    "own outputs fed back) and write OUT/metrics.json and +/-2 sigma figures.")
     p.add_argument("--model", required=True, help="model directory")
+    argtypes.renamed(p, "--kind", "--model")
     p.add_argument("--data", required=True, help="dataset file")
     p.add_argument("--propagation", default="naive", metavar="PROPAGATION",
                    choices=_LazyChoices("remus evaluate", _propagation_names),

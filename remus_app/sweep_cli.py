@@ -1,6 +1,6 @@
 """``remus sweep``: a hyperparameter sweep of one model kind with Ray Tune.
 
-    remus sweep --kind KIND --data TRAIN.npz [...] --validation VAL.npz [...] --out DIR
+    remus sweep --model KIND --data TRAIN.npz [...] --validation VAL.npz [...] --out DIR
                 [--trials N] [--space SPACE.toml|json] [--seed S] [--cpus-per-trial C]
                 [--address ADDR] [--horizon H] [--stride K] [--quiet]
 
@@ -58,9 +58,10 @@ def add_sweep_parser(sub: "argparse._SubParsersAction[Any]") -> None:
                                    "records, score each by the RMSE of its H-step-ahead predictions on the "
                                    "--validation records, and write DIR/trials.csv, DIR/trials.json, DIR/best/ (the "
                                    "best model) and DIR/summary.json (best against the default).")
-    p.add_argument("--kind", required=True, metavar="KIND",
+    p.add_argument("--model", dest="kind", required=True, metavar="KIND",
                    help="model kind: a name of surrogates.registry.KINDS (remus train --help lists them), e.g. "
                         "mogp_fitc, rnn1")
+    argtypes.renamed(p, "--kind", "--model")
     p.add_argument("--data", required=True, nargs="+", help="training dataset files (whole records), one sample time")
     p.add_argument("--validation", required=True, nargs="+", help="validation dataset file(s): the score's records")
     p.add_argument("--out", required=True, help="sweep folder (created; must not hold a sweep already)")

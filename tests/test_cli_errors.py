@@ -72,6 +72,7 @@ CASES: list[tuple[str, str]] = [
     ("train --model rnn1 --data {data} --out {file}", "not a folder"),
     ("train --model rnn1 --data {data} {slow} --out {tmp}/t --quiet", "sample time"),  # cause 2: 1.5 s and 3 s records
     ("train --model rnn1 --data {data} --out {file}/sub", "cannot create"),
+    ("train --kind mogp --data {data} --out {tmp}/t", "use --model"),  # one flag vocabulary: --model
     # remus evaluate
     ("evaluate --model {model} --data {data} --out {tmp}/e --propagation mc", "predictive variance"),
     ("evaluate --model {model} --data {data} --out {tmp}/e --propagation taylor", "predictive variance"),
@@ -85,6 +86,7 @@ CASES: list[tuple[str, str]] = [
     ("evaluate --model {broken} --data {data} --out {tmp}/e", "broken"),
     ("evaluate --model {model} --data {tmp}/nosuch.npz --out {tmp}/e", "nosuch"),
     ("evaluate --model {model} --data {data} --out {file}", "not a folder"),
+    ("evaluate --kind {model} --data {data} --out {tmp}/e", "use --model"),
     # remus reproduce
     ("reproduce --out {tmp}/r --threads -1", "--threads"),
     ("reproduce --out {tmp}/r --jobs 0", "--jobs"),

@@ -82,7 +82,7 @@ def local_ray() -> Iterator[None]:
 
 
 def _argv(work: dict[str, str], out: str, *extra: str) -> list[str]:
-    return ["sweep", "--kind", KIND, "--data", work["t0"], work["t1"], "--validation", work["val"],
+    return ["sweep", "--model", KIND, "--data", work["t0"], work["t1"], "--validation", work["val"],
             "--out", out, "--horizon", str(HORIZON), "--quiet", *extra]
 
 
@@ -189,6 +189,7 @@ ERRORS = [
     (["--space", "{tmp}/list.json"], "must hold a table"),
     (["--space", "{tmp}/space.yaml"], ".toml or .json"),
     (["--space", "{tmp}/nan.json"], "non-finite"),
+    (["--kind", "rnn1"], "--kind is not an option; use --model"),  # the one flag vocabulary
 ]
 
 
