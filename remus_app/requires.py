@@ -26,10 +26,10 @@ from typing import Iterator
 #: distribution name (``pip install "remus100-gym[extra]"``)
 DISTRIBUTION = "remus100-gym"
 #: the extra that provides each optional top-level module
-EXTRAS = {"torch": "learn", "sklearn": "learn", "threadpoolctl": "learn", "stable_baselines3": "rl",
+EXTRAS = {"torch": "learn", "threadpoolctl": "learn", "stable_baselines3": "rl",
           "minari": "minari", "ray": "scale", "yaml": "rl"}
 #: what pip calls the module's project, where that differs from the module name
-PROJECTS = {"sklearn": "scikit-learn", "stable_baselines3": "stable-baselines3", "yaml": "pyyaml"}
+PROJECTS = {"stable_baselines3": "stable-baselines3", "yaml": "pyyaml"}
 
 
 class UsageError(Exception):
