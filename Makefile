@@ -1,5 +1,7 @@
 # remus100-gym: the two front-door commands.
-#   make test   create/update .venv, install everything, lint (ruff), type-check (mypy), run the fast test suite
+#   make test   create/update .venv, install everything, lint (ruff), type-check (mypy), build the docs
+#               strictly (warnings are errors), run the fast test suite
+#   make docs   create/update .venv, build the documentation site into site/ (offline)
 #   make demo   create/update .venv, run the demo: a simulator manoeuvre, then `remus reproduce --quick`
 #               (the seed paper's study, reduced) into a fresh demo-out/
 # torch is installed first, pinned to 2.13.0, so that pip takes the CPU build on these
@@ -17,7 +19,7 @@ PACKAGES := remus_env surrogates remus_io remus_control remus_app
 # lint and type-check tools, pinned so that a new release cannot turn CI red by itself
 LINT_TOOLS := ruff==0.17.7 mypy==2.4.1
 
-.PHONY: test test-slow lint demo bench venv clean
+.PHONY: test test-slow lint docs docs-strict demo bench venv clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -25,7 +27,7 @@ $(PY):
 
 $(STAMP): pyproject.toml Makefile | $(PY)
 	$(PIP) install --quiet torch==2.13.0
-	$(PIP) install --quiet -e ".[test]" $(LINT_TOOLS)
+	$(PIP) install --quiet -e ".[test,docs]" $(LINT_TOOLS)
 	@touch $(STAMP)
 
 venv: $(STAMP)
@@ -34,7 +36,14 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check $(PACKAGES) benchmarks examples tests
 	$(VENV)/bin/mypy $(PACKAGES)
 
-test: lint
+# the site from docs/ and the docstrings (mkdocs.yml); no network needed once installed
+docs: $(STAMP)
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build
+
+docs-strict: $(STAMP)
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --site-dir $(VENV)/site-strict
+
+test: lint docs-strict
 	$(PY) -m pytest -q
 
 test-slow: $(STAMP)
@@ -54,4 +63,4 @@ bench: $(STAMP)
 	MPLBACKEND=Agg $(VENV)/bin/remus bench --out bench-out
 
 clean:
-	rm -rf $(VENV) $(DEMO_OUT) bench-out .pytest_cache
+	rm -rf $(VENV) $(DEMO_OUT) bench-out site .pytest_cache

@@ -208,8 +208,9 @@ class PhysicsVehicles(SimulatorActions):
     the NED current [m/s] at ``info["time"]`` (zeros in still water).
 
     :param reset_noise_scale: scale of the seeded start-state perturbation (:data:`RESET_NOISE`)
-    :param kwargs: the simulator's (``dt``, ``integration_step``, ``params``, ``current``,
-        ``sensor_noise``, ``actuator_lag``)
+
+    The other arguments are the simulator's (``dt``, ``integration_step``, ``params``,
+    ``current``, ``sensor_noise``, ``actuator_lag``).
     """
 
     def __init__(self, num: int = 1, dt: float = 0.1, integration_step: float = 0.02, params: Any = None,

@@ -11,16 +11,16 @@ readings of four sensors; :class:`SensorSuite` is the same model for a batch of 
 Sensors (defaults in :data:`DEFAULTS`; ``sensors={name: {key: value}}`` overrides them):
 
 - ``depth`` (10 Hz): z [m], read as z + ``bias`` + N(0, ``noise``^2).
-- ``dvl`` (5 Hz): the body velocity over the ground [u v w] [m/s], read as
+- ``dvl`` (5 Hz): the body velocity over the ground ``[u v w]`` [m/s], read as
   v_r + R(Theta)^T V_c + ``bias`` (3 values) + N(0, ``noise``^2); bottom lock only while the
   altitude ``seabed_depth`` - z is within [``min_altitude``, ``max_altitude``]; each ping is
   lost with probability ``dropout``.
-- ``ahrs`` (10 Hz): the rates [p q r] [rad/s] and the attitude [phi theta psi] [rad], read
+- ``ahrs`` (10 Hz): the rates ``[p q r]`` [rad/s] and the attitude ``[phi theta psi]`` [rad], read
   as truth + b + N(0, noise^2) (``rate_noise``, ``attitude_noise``); the biases b start at 0
   at every reset and random-walk, b += ``rate_bias_walk`` (``attitude_bias_walk``)
   sqrt(elapsed) N(0, 1) at every reading, elapsed the seconds since the previous reading, so
   that Var b(t) = walk^2 t.
-- ``gps`` (1 Hz): the position [x y] north, east [m], read as x, y + N(0, ``noise``^2); a
+- ``gps`` (1 Hz): the position ``[x y]`` north, east [m], read as x, y + N(0, ``noise``^2); a
   fix only at the surface (z < ``max_depth``, 0.5 m).
 
 The sea floor is flat at ``seabed_depth`` (default 30 m); it only decides the DVL's bottom

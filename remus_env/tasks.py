@@ -1,68 +1,120 @@
 """Tasks: set-points, rewards and termination for a batch of vehicles.
 
-A task sees states, not simulators, so the first-principles envs and the surrogate env share
-it. Every function works on batches: states (n, 12), normalised actions (n, 3).
+## Description
 
-``"free"``
-    Reward 0. Ends only on a blown-up state (non-finite, or beyond the simulator's bounds).
-    For data collection: the envelope checks are off.
+A task decides what an episode is for: the set-points drawn at reset, the reward of every
+step and when the vehicle has left the task's envelope. ``Remus100-v0``, its vector env and
+``Remus100Surrogate-v0`` share this code (``gym.make(..., task=NAME)``), so a policy or planner
+sees the same task on the first-principles and on the learned model. A task sees states, not
+simulators; every function works on batches: states (n, 12), normalised actions (n, 3).
 
-``"depth_heading"``
-    Track a depth set-point z_ref and a heading set-point psi_ref, both drawn at reset
-    (``depth_setpoint = z0 + U(-10, 10) m`` clipped to [2, 98] m, ``heading_setpoint =
-    psi0 + U(-pi/2, pi/2)``), or given by ``reset(options={"depth_setpoint": ...,
-    "heading_setpoint": ...})``. Per-step reward, in [-0.05, 1]::
+- ``"free"`` (default): reward 0, no envelope. For data collection.
+- ``"depth_heading"``: track a depth set-point z_ref and a heading set-point psi_ref.
+- ``"path_following"``: follow a 3-D waypoint path (:mod:`remus_env.paths`).
 
-        reward_depth   = 0.5 * (1 - min(|z - z_ref| / 10 m, 1))
-        reward_heading = 0.5 * (1 - |wrap(psi - psi_ref)| / pi)
-        reward_effort  = -0.05 * (a_rudder^2 + a_stern^2) / 2
-        reward         = reward_depth + reward_heading + reward_effort
+## Action Space
 
-    The reward is non-negative apart from the small effort term, so ending an episode early
-    never pays. Terminated when the vehicle leaves the operating envelope: surfaced (z < 0),
-    too deep (z > 100 m, the REMUS 100 rating), pitch abort (|theta| > 30 deg, Prestero
-    Sec. 9.5), or a blown-up state.
+The env's: ``Box(-1, 1, (3,))`` = ``[propeller, rudder, stern plane]``. The tasks' effort term
+uses the two fins.
 
-``"path_following"``
-    Follow a 3-D waypoint path (:mod:`remus_env.paths`). The path comes from
-    ``reset(options={"path": ...})`` (one path for every vehicle being reset: (m, 3) NED
-    waypoints, ``{"waypoints": ..., "radius": r}`` for rounded corners, or a
-    :class:`~remus_env.paths.Path3D`; or one per vehicle, a list of them) or is drawn with the
-    env's generator (:func:`~remus_env.paths.random_path`: 4 legs of 40-80 m from the vehicle's
-    start position along its start heading, turns up to 60 deg, depth changes up to 5 m per leg,
-    waypoints within 5-95 m). The vehicle starts where the backend puts it (the default cruise
-    start or ``options["state"]``), so a given path should start near it. Per step, with the
-    cross-track error y_e and the vertical-track error z_e (m), the along-track progress
-    ds = s_k+1 - s_k over the step and the nominal speed U = 1.5 m/s::
+## Observation Space
 
-        progress        = clip(ds / (U dt), -1, 2)
-        closeness       = 1 - min(sqrt(y_e^2 + z_e^2) / 10 m, 1)
-        reward_path     = progress * closeness   if progress > 0 else progress
-        reward_effort   = -0.05 * (a_rudder^2 + a_stern^2) / 2
-        reward          = reward_path + reward_effort
+The env's 12 states. The set-points and path errors are not in the observation; they are in
+``info``, and :class:`remus_env.wrappers.TaskObservation` appends the task's error features
+(float32):
 
-    so a vehicle on the path at 1.5 m/s earns 1 per step, the return over a path is about its
-    length / (U dt) times the mean closeness whatever the speed (dawdling does not pay), and
-    going backwards costs. ``info``: ``cross_track_error``, ``vertical_track_error``,
-    ``along_track`` (s, m), ``path_length`` (m), ``path_azimuth`` and ``path_elevation`` (rad),
-    ``path_depth`` (m), ``reward_path``, ``reward_effort``. Terminated on ``"path complete"``
-    (s >= the path's length), ``"left corridor"`` (|y_e| > 10 m or |z_e| > 5 m) and the
-    envelope of ``"depth_heading"`` (surfaced, too deep, pitch abort). Which path element a
-    vehicle is on is per-vehicle state (:class:`PathFollowingState`, progress along the
-    path), restarted with the vehicle. Features for ``TaskObservation`` (7):
-    ``[y_e / 10 m, z_e / 5 m, sin(pi_h - psi), cos(pi_h - psi), pi_v, 10 m * curvature, 1 - s / length]``
-    (the errors over the corridor's half-widths, the path azimuth pi_h relative to the heading,
-    the path elevation pi_v, the curvature at the projection and the share of the path left).
-    ``PathFollowingTask(speed=, corridor=, closeness_scale=, effort_weight=, legs=, radius=)``
-    changes the defaults (``radius`` rounds the corners of random paths).
+- ``"free"``: none;
+- ``"depth_heading"`` (3): ``[(z - z_ref) / 10 m, sin(psi - psi_ref), cos(psi - psi_ref)]``;
+- ``"path_following"`` (7): ``[y_e / 10 m, z_e / 5 m, sin(pi_h - psi), cos(pi_h - psi), pi_v,
+  10 m * curvature, 1 - s / length]``: the cross-track and vertical-track errors over the
+  corridor's half-widths, the path azimuth pi_h relative to the heading, the path elevation
+  pi_v, the curvature at the projection and the share of the path left.
 
-Stateful tasks. ``"free"`` and ``"depth_heading"`` are stateless: set-points (n, k) drawn at
-reset are all they keep. A task that keeps more per vehicle (the path task: its paths and
-progress) returns a :class:`TaskState` from :meth:`Task.new_state`; the
-:class:`~remus_env.vehicle_env.TaskBatch` holds it, starts it for the rows it (re)starts,
-updates it after every step (before the reward) and passes it to ``reward``,
-``termination`` and ``features`` as the keyword ``task_state`` (only to a stateful task, so
-that stateless tasks keep their signatures).
+## Rewards
+
+``"free"``: 0.
+
+``"depth_heading"``, per step, in [-0.05, 1]:
+
+```text
+reward_depth   = 0.5 * (1 - min(|z - z_ref| / 10 m, 1))
+reward_heading = 0.5 * (1 - |wrap(psi - psi_ref)| / pi)
+reward_effort  = -0.05 * (a_rudder^2 + a_stern^2) / 2
+reward         = reward_depth + reward_heading + reward_effort
+```
+
+The reward is non-negative apart from the small effort term, so ending an episode early never
+pays. ``info``: ``reward_depth``, ``reward_heading``, ``reward_effort``, the set-points and the
+errors.
+
+``"path_following"``, per step, with the cross-track error y_e and the vertical-track error
+z_e (m), the along-track progress ds = s_k+1 - s_k over the step and the nominal speed
+U = 1.5 m/s:
+
+```text
+progress        = clip(ds / (U dt), -1, 2)
+closeness       = 1 - min(sqrt(y_e^2 + z_e^2) / 10 m, 1)
+reward_path     = progress * closeness   if progress > 0 else progress
+reward_effort   = -0.05 * (a_rudder^2 + a_stern^2) / 2
+reward          = reward_path + reward_effort
+```
+
+A vehicle on the path at 1.5 m/s earns 1 per step, the return over a path is about its length
+/ (U dt) times the mean closeness whatever the speed (dawdling does not pay), and going
+backwards costs. ``info``: ``cross_track_error``, ``vertical_track_error``, ``along_track``
+(s, m), ``path_length`` (m), ``path_azimuth`` and ``path_elevation`` (rad), ``path_depth`` (m),
+``reward_path``, ``reward_effort``.
+
+## Starting State
+
+The vehicle starts where the env puts it (the default cruise start or ``options["state"]``).
+
+- ``"depth_heading"``: ``depth_setpoint = z0 + U(-10, 10) m`` clipped to [2, 98] m and
+  ``heading_setpoint = psi0 + U(-pi/2, pi/2)``, drawn at reset, or given by
+  ``reset(options={"depth_setpoint": ..., "heading_setpoint": ...})``.
+- ``"path_following"``: the path comes from ``reset(options={"path": ...})`` (one path for
+  every vehicle being reset: (m, 3) NED waypoints, ``{"waypoints": ..., "radius": r}`` for
+  rounded corners, or a :class:`~remus_env.paths.Path3D`; or one per vehicle, a list of them)
+  or is drawn with the env's generator (:func:`~remus_env.paths.random_path`: 4 legs of
+  40-80 m from the vehicle's start position along its start heading, turns up to 60 deg,
+  depth changes up to 5 m per leg, waypoints within 5-95 m). A given path should start near
+  the vehicle.
+
+## Episode End
+
+Every task terminates on a blown-up state (non-finite, or beyond the simulator's bounds).
+
+- ``"free"``: nothing else; the envelope checks are off.
+- ``"depth_heading"``: leaving the operating envelope: ``"surfaced"`` (z < 0), ``"too deep"``
+  (z > 100 m, the REMUS 100 rating), ``"pitch abort"`` (|theta| > 30 deg, Prestero Sec. 9.5).
+- ``"path_following"``: ``"path complete"`` (s >= the path's length), ``"left corridor"``
+  (|y_e| > 10 m or |z_e| > 5 m) and the envelope of ``"depth_heading"``.
+
+Truncation is the env's (``max_episode_steps``).
+
+## Arguments
+
+``task=`` takes a name or a :class:`Task` instance, so the defaults can be changed:
+
+- ``DepthHeadingTask(depth_range=10.0, heading_range=pi/2, depth_scale=10.0, effort_weight=0.05)``:
+  the set-point draw's half-ranges, the depth error's scale and the effort weight;
+- ``PathFollowingTask(speed=1.5, corridor=(10.0, 5.0), closeness_scale=10.0, effort_weight=0.05,
+  legs=4, radius=0.0)``: the nominal speed, the corridor's half-widths, the closeness scale, the
+  effort weight, and the legs and corner radius of random paths.
+
+## Version History
+
+- v0: first release (0.1.0), with the three tasks.
+
+## Stateful tasks
+
+``"free"`` and ``"depth_heading"`` are stateless: set-points (n, k) drawn at reset are all they
+keep. A task that keeps more per vehicle (the path task: its paths and progress) returns a
+:class:`TaskState` from :meth:`Task.new_state`; the :class:`~remus_env.vehicle_env.TaskBatch`
+holds it, starts it for the rows it (re)starts, updates it after every step (before the reward)
+and passes it to ``reward``, ``termination`` and ``features`` as the keyword ``task_state``
+(only to a stateful task, so that stateless tasks keep their signatures). Which path element a
+vehicle is on is such state (:class:`PathFollowingState`), restarted with the vehicle.
 """
 
 from __future__ import annotations

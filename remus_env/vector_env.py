@@ -40,8 +40,10 @@ class Remus100VectorEnv(VehicleVectorEnv):
 
     :param num_envs: number of vehicles
     :param max_episode_steps: truncation length in steps (None: never truncate)
-    :param kwargs: as :class:`~remus_env.env.Remus100Env` (``dt``, ``integration_step``, ``params``,
-        ``task``, ``current``, ``sensor_noise``, ``actuator_lag``, ``reset_noise_scale``)
+
+    The other arguments are those of :class:`~remus_env.env.Remus100Env` (``dt``,
+    ``integration_step``, ``params``, ``task``, ``current``, ``sensor_noise``, ``actuator_lag``,
+    ``reset_noise_scale``).
     """
 
     def __init__(

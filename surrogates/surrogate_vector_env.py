@@ -34,9 +34,10 @@ class SurrogateVectorEnv(VehicleVectorEnv):
 
     :param num_envs: number of vehicles
     :param max_episode_steps: truncation length in steps (None: never truncate)
-    :param kwargs: as :class:`~surrogates.surrogate_env.SurrogateEnv` (``model``, ``propagation``,
-        ``particles``, ``task``, ``uncertainty_penalty``, ``max_std``, ``lags``, ``dt``, ``params``,
-        ``feedback``, ``device``)
+
+    The other arguments are those of :class:`~surrogates.surrogate_env.SurrogateEnv` (``model``,
+    ``propagation``, ``particles``, ``task``, ``uncertainty_penalty``, ``max_std``, ``lags``,
+    ``dt``, ``params``, ``feedback``, ``device``).
     """
 
     def __init__(
