@@ -13,7 +13,6 @@ strict: false               # `mkdocs build --strict` in make test
 exclude_docs: |
   results/full/report.md
   results/sweep/
-  contributing.md
   hooks.py
 not_in_nav: |
   api/*.md
@@ -96,4 +95,5 @@ nav:
       - The GP maths: mogp-math.md
       - The paper's protocol: paper-protocol.md
       - Gymnasium and SB3 conventions: ecosystem.md
+      - Writing the docs: contributing.md
   - Changelog: changelog.md

@@ -73,7 +73,7 @@ def episodes(n: int) -> list[tuple[Any, np.ndarray]]:
 def evaluate(name: str, act: "Callable[[Any, np.ndarray, dict], np.ndarray]", cases: list, inner_loop: bool,
              reset: "Callable[[Any, np.ndarray, dict], None] | None" = None) -> dict[str, Any]:
     """Fly ``act(path, obs, info)`` over every case on the real env (through the inner loop and
-    the tracking observation, or on the bare env for the autopilot); ``reset(path, obs, info)``
+    the tracking observation, or on the env itself for the autopilot); ``reset(path, obs, info)``
     before each."""
     import gymnasium as gym
 

@@ -40,10 +40,10 @@ agents trained one after the other get the same compute whatever the load.
 
 Evaluation: ``--episodes`` seeded episodes of the real ``Remus100-v0`` (the same starts and
 set-points for every agent): return, mean |depth error| and |heading error| over each
-episode's second half, terminations. The bar of issue 16: ``sac_surrogate`` >= 90 % of
-``sac_real``'s return with <= 10 % of its real-env steps.
+episode's second half, terminations. The comparison (the JSON's ``bar`` block): does
+``sac_surrogate`` reach >= 90 % of ``sac_real``'s return with <= 10 % of its real-env steps?
 
-Writes ``OUT/sb3_surrogate.json`` (everything, with the bar) and ``OUT/sb3_surrogate.png``
+Writes ``OUT/sb3_surrogate.json`` (everything, with that comparison) and ``OUT/sb3_surrogate.png``
 (return per agent; the first evaluation episode's depth and heading error). Results:
 ``docs/results.md``.
 """
@@ -230,7 +230,7 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
         log(f"{name}: return {r['return_mean']:.1f} +/- {r['return_std']:.1f}, median depth error "
             f"{r['median_depth_abs_error_m']:.2f} m, heading {r['median_heading_abs_error_deg']:.1f} deg, "
             f"ends {sorted(set(r['terminations']))}")
-    log(f"bar: return ratio {ratio:.3f} (>= 0.9; gain over the inner loop alone: {gain_ratio:.3f}), "
+    log(f"comparison: return ratio {ratio:.3f} (>= 0.9; gain over the inner loop alone: {gain_ratio:.3f}), "
         f"real-step ratio {steps_ratio:.3f} (<= 0.1): "
         f"{'met' if summary['bar']['met'] else 'not met'}")
     return summary

@@ -107,7 +107,7 @@ class PIDAutopilot:
     :param k_p_speed: speed-loop proportional gain [rpm per m/s], >= 0
     :param k_i_speed: speed-loop integral gain [rpm per (m/s s)], >= 0
     :param depth_integral_zone: the pilot's depth-error integral runs only while |z - z_ref| <=
-        this [m] (None: always, the bare law)
+        this [m] (None: always, the plain law)
     :param trim_start: start every episode with the integrals at their trim values (:meth:`trim`)
         instead of 0
     :raises ValueError: for a non-positive ``dt``, negative gains or a non-positive zone

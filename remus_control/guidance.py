@@ -50,7 +50,7 @@ the lawnmower paths of ``benchmarks/bench_path_following.py`` (legs 40 m apart).
 trade-off there: 0.003 to 0.005 cut the mean |y_e| in a 0.2 m/s cross current from 1.23 m to
 0.95 to 0.73 m (the crab angle flips with every leg, and a slow estimate lags it), but raise it
 on the sharp-cornered path without current from 0.26 m to 0.36 m (the corner transients wind the
-estimate up); 0.001 keeps the bar's path best. With Delta_h = 10 m and U = 1.5 m/s the
+estimate up); 0.001 keeps the sharp-cornered lawnmower without current best. With Delta_h = 10 m and U = 1.5 m/s the
 linearised cross-track loop y'' + (U / Delta_h) y' + U gamma_h y = 0 (heading tracked perfectly)
 is stable for every gamma_h > 0 and critically damped at gamma_h = U / (4 Delta_h^2) = 0.0037.
 """
