@@ -683,10 +683,15 @@ def main(argv: "Sequence[str] | None" = None) -> int:
     dependency, a bad input file, an output folder that cannot be written, a command that needs
     a source checkout) is printed as one line on stderr and returns 2 (its ``exit_status``).
 
-    :param argv: the arguments after ``remus``
+    :param argv: the arguments after ``remus``; None (the program itself) also applies the thread
+        policy of :mod:`remus_app.threads` first
     """
     parser = build_parser()
     try:
+        if argv is None:
+            from . import threads
+            with reported("remus", ValueError):  # a bad REMUS_THREADS
+                threads.configure()
         args = parser.parse_args(argv)
         if not getattr(args, "func", None):
             parser.print_help()
