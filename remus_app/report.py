@@ -420,7 +420,7 @@ def _sensitivity_figure(results: dict[str, Any], path: Path) -> str:
 
 def main(argv: "Sequence[str] | None" = None) -> int:
     """``python -m remus_app.report DIR``: rewrite DIR/report.md and the figures from
-    DIR/results.json, and print the summary table (for the README)."""
+    DIR/results.json, and print the summary table (as docs/results.md shows it)."""
     args = list(sys.argv[1:] if argv is None else argv)
     if len(args) != 1:
         print("usage: python -m remus_app.report DIR", file=sys.stderr)

@@ -31,7 +31,7 @@ What open loop means for this vehicle: the Appendix B model is open-loop unstabl
 flight within a minute and settles into a descending spiral (pitch 25-45 deg, surge 0.4-1.5 m/s,
 depth growing by hundreds of metres; the model has no depth dependence, so the velocities
 stay physical). The excitation rides on that motion. ``mode="closed"`` holds depth and heading
-with an autopilot instead. README.md reports the envelope each experiment reaches.
+with an autopilot instead. docs/results.md reports the envelope each experiment reaches.
 """
 
 from __future__ import annotations

@@ -152,6 +152,8 @@ def _run_page(page: str, cwd: Path) -> float:
                        timeout=600)
     wall = time.perf_counter() - start
     assert r.returncode == 0, f"{page}:\n{r.stdout[-4000:]}\n{r.stderr[-6000:]}"
+    print(f"{page}: {wall:.1f} s;", "; ".join(line[4:] for line in r.stdout.splitlines()
+                                            if line.startswith("--- ") and line.endswith(" s")))
     return wall
 
 
@@ -163,8 +165,7 @@ def clone(tmp_path_factory: pytest.TempPathFactory) -> Path:
         subprocess.run(["git", "clone", "--quiet", str(ROOT), str(where)], check=True)
     else:
         where.mkdir()
-    wall = _run_page("README.md", where)
-    print(f"README.md ran in {wall:.1f} s")
+    _run_page("README.md", where)
     return where
 
 
