@@ -84,6 +84,7 @@ nav:
       - Control and planning: control.md
       - Your own vehicle: own-vehicle.md
       - Examples: examples.md
+      - In depth: details.md
   - Results:
       - Accuracy: results.md
       - Speed: benchmarks.md
