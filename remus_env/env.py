@@ -75,7 +75,8 @@ positive definite (see :class:`remus_env.params.Remus100Params`).
 
 - Terminated: on a blown-up state (non-finite, speed > 50 m/s, rate > 50 rad/s or pitch >
   85 deg; the observation is then the last finite state), and for ``"depth_heading"`` on
-  leaving the envelope: z < 0 (surfaced), z > 100 m, |theta| > 30 deg. Whatever the cause, a
+  leaving the envelope: z < 0 (surfaced), z > 100 m, |theta| > 30 deg (``"path_following"``:
+  also at the path's end and on leaving its corridor; :mod:`remus_env.tasks`). Whatever the cause, a
   step whose observation is not finite terminates with ``"non-finite observation"`` (its NaN
   entries then read 0, its infinities +/-3.4e38). ``info["termination"]`` says why ('' while
   running).
@@ -119,6 +120,8 @@ vec = gym.make_vec("Remus100-v0", num_envs=64, vectorization_mode="vector_entry_
 ## Version History
 
 - v0: first release (Prestero 2001 Appendix B, scaled n|n| thruster law).
+- v0, 0.2.0 (additions only; nothing 0.1.0 did changes): ``task="path_following"``, the
+  Gauss-Markov current, ``info["current"]``.
 """
 
 from __future__ import annotations

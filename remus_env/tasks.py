@@ -104,7 +104,8 @@ Truncation is the env's (``max_episode_steps``).
 
 ## Version History
 
-- v0: first release (0.1.0), with the three tasks.
+- v0, 0.1.0: ``"free"`` and ``"depth_heading"``.
+- v0, 0.2.0: ``"path_following"`` added (the other tasks unchanged).
 
 ## Stateful tasks
 

@@ -121,7 +121,10 @@ vec = gym.make_vec("Remus100Surrogate-v0", num_envs=64, model="models/mogp")  # 
 
 ## Version History
 
-- v0: first release.
+- v0, 0.1.0: first release.
+- v0, 0.2.0 (additions only): the ``greybox`` kind, ``rnn2`` and ``gru`` (stepped
+  through their hidden state), ``task="path_following"``, the pose integrated per Monte Carlo
+  particle for models with attitude regressors, ``device``.
 """
 
 from __future__ import annotations
