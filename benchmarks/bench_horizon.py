@@ -20,7 +20,11 @@ masses and inertias are off by ±30 % too, :func:`~surrogates.greybox.perturbed_
 structure is left to the GP; noiseless records of an exactly right structure otherwise leave
 the GP nothing to learn and no band to calibrate), the
 pure-data sparse MOGP (FITC) and RNN1 / GRU, all with one velocity and one command lag and the
-attitude (Markov regressors at 0.5 s); beside them two references that are not learned: the
+attitude (Markov regressors at 0.5 s). Each name is a registry kind or preset
+(:data:`surrogates.registry.PRESETS`) trained by :func:`surrogates.training.train` with its
+``planning`` regressors and ``quick`` or ``full`` budget, so ``remus train --model
+greybox_added_mass`` (or ``--model greybox --nominal added_mass:0.3:1``) trains the same model
+from the command line; beside them two references that are not learned: the
 nominal physics alone and the true physics (the simulator that made the data: zero error up to
 the integration step, a check of the benchmark itself).
 
@@ -55,9 +59,6 @@ import torch
 from timing import median_time
 
 H_DEFAULT = 24
-#: the nominal set of the grey-box kinds: every hydrodynamic and fin coefficient off by this, signs from NOMINAL_SEED
-NOMINAL_ERROR = 0.3
-NOMINAL_SEED = 1
 
 
 def log(msg: str) -> None:
@@ -130,40 +131,6 @@ def scores(vel: np.ndarray, vel_true: np.ndarray, pose: np.ndarray, pose_true: n
 
 def pooled(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if parts[0][k] is not None}
-
-
-def train_kind(kind: str, train: list, held: list, horizon: int, nominal: Any, quick: bool, seed: int,
-               propagation: str = "naive") -> Any:
-    from surrogates import registry
-    from surrogates.greybox import perturbed_params
-    from surrogates.horizon import calibrate
-    from surrogates.narx import NARXConfig
-
-
-    narx = NARXConfig(1, 1, attitude="sin", target="absolute" if kind.startswith("greybox") else "delta")
-    settings: dict[str, Any] = {}
-    if kind.startswith("greybox"):
-        if kind == "greybox_structural":
-            nominal = {**nominal, "thruster_law": "prestero_constant"}
-        elif kind == "greybox_added_mass":
-            nominal = perturbed_params(NOMINAL_ERROR, seed=NOMINAL_SEED, added_mass=True)
-        settings = {"nominal": nominal, "num_inducing": 96 if quick else 192, "max_iter": 25 if quick else 40,
-                    "identify": kind != "greybox_fixed"}
-        kind = "greybox"
-    elif kind in ("mogp_fitc", "mogp_pitc"):
-        settings = {"num_inducing": 96 if quick else 192, "max_iter": 25 if quick else 40}
-    elif kind in ("rnn1", "rnn2", "gru"):
-        settings = {"restarts": 1, "epochs": 10 if quick else 20}  # LM epochs over 24 000 rows are minutes each
-    model = registry.make(kind, narx, seed, settings)
-    t0 = time.perf_counter()
-    model.fit(train)
-    train_s = time.perf_counter() - t0
-    cal_s = 0.0
-    if registry.get(kind).has_variance:
-        t0 = time.perf_counter()
-        model.calibration[propagation] = calibrate(model, held, horizon, propagation)
-        cal_s = time.perf_counter() - t0
-    return model, train_s, cal_s
 
 
 def rollout_seconds(model: Any, start: np.ndarray, horizon: int) -> float:
@@ -252,9 +219,12 @@ def main(argv: "list[str] | None" = None) -> int:
     from remus_env.control_data import collect_control
     from remus_env.manoeuvres import standard_manoeuvres
     from remus_env.params import resolve_params
-    from surrogates.greybox import perturbed_params
+    from surrogates.greybox import nominal_from_spec
     from surrogates.horizon import predict_ahead, split_for_calibration
     from surrogates.narx import Scaler
+    from surrogates.registry import PLANNING_NOMINAL
+    from surrogates.training import Calibrate
+    from surrogates.training import train as train_model
 
     H = args.horizon
     episodes = args.episodes or (5 if args.quick else 25)
@@ -266,13 +236,13 @@ def main(argv: "list[str] | None" = None) -> int:
     log(f"data: {len(train)} training + {len(held)} calibration episodes, "
         f"{sum(len(d) for d in train)} training samples, {len(tests)} manoeuvres ({time.perf_counter() - t0:.1f} s)")
     scaler = Scaler.fit(train)  # the common units of the velocity RMSE (every model's own: the same data)
-    nominal = perturbed_params(NOMINAL_ERROR, seed=NOMINAL_SEED)
+    nominal = nominal_from_spec(PLANNING_NOMINAL)
     result: dict[str, Any] = {
         "benchmark": "horizon", "quick": args.quick, "horizon_steps": H, "sample_time": 0.5,
         "horizon_seconds": H * 0.5, "propagation": args.propagation, "training_samples": int(sum(len(d) for d in train)),
         "calibration_samples": int(sum(len(d) for d in held)), "episodes": episodes, "record_seconds": seconds,
         "test_records": {ds.name: {"samples": len(ds), **outside_training(train, ds)} for ds in tests},
-        "nominal": {"relative_error": NOMINAL_ERROR, "seed": NOMINAL_SEED,
+        "nominal": {"spec": PLANNING_NOMINAL,
                     "what": "every hydrodynamic and fin coefficient off by +/-30 % (greybox, greybox_fixed); "
                             "greybox_structural: the same and a propeller law that ignores the rpm (3.86 N at any "
                             "rpm, prestero_constant); greybox_added_mass: the hydrodynamic and fin coefficients and "
@@ -306,7 +276,9 @@ def main(argv: "list[str] | None" = None) -> int:
     best = None
     for kind in args.kinds:
         log(f"training {kind} ...")
-        model, train_s, cal_s = train_kind(kind, train, held, H, nominal, args.quick, args.seed, args.propagation)
+        model = train_model(kind, train, narx="planning", budget="quick" if args.quick else "full", seed=args.seed,
+                            calibrate=Calibrate(H, held=held, propagation=args.propagation, if_variance=True))
+        train_s, cal_s = model.provenance["train_seconds"], model.provenance.get("calibration_seconds", 0.0)
         runs = []
         for ds in tests:
             hp = predict_ahead(model, ds, H, args.propagation)

@@ -12,10 +12,11 @@ Training data
     (:func:`surrogates.horizon.split_for_calibration`, 20 %: every 5th episode, or the tail of
     each record with fewer than 5, a larger share where 20 % of a short record is under 40
     samples: ``data.calibration_fraction``); every kind of ``--kinds`` (default ``greybox rnn1 mogp_fitc``)
-    is trained on the rest by ``bench_horizon.train_kind`` (its settings, ``--quick`` ones
-    included, and its horizon calibration on the held-out records). The grey-box's nominal
-    physics is :func:`surrogates.greybox.perturbed_params` ``(0.3, seed=1)``: the 22
-    hydrodynamic and fin coefficients off by +/-30 %, which the grey-box identifies from the data.
+    is trained on the rest by :func:`surrogates.training.train` as ``bench_horizon.py`` trains it
+    (the kind's ``planning`` regressors, its ``quick`` or ``full`` budget, and its horizon
+    calibration on the held-out records). The grey-box's nominal physics is the budget's
+    :data:`surrogates.registry.PLANNING_NOMINAL` (``perturbed:0.3:1``): the 22 hydrodynamic and
+    fin coefficients off by +/-30 %, which the grey-box identifies from the data.
     Reported (``data``): records, training and calibration samples, minutes of vehicle data;
     (``models``) per kind its training and calibration seconds.
 
@@ -96,8 +97,6 @@ from timing import median_time
 
 from remus_app.jsonio import dumps, write_json
 
-#: grey-box nominal: relative error and seed of :func:`surrogates.greybox.perturbed_params`
-NOMINAL_ERROR, NOMINAL_SEED = 0.3, 1
 #: a kind whose 256-candidate means-only predict takes longer than this [s] plans with --fast-iterations
 FAST_THRESHOLD_S = 0.05
 #: the bars
@@ -281,8 +280,6 @@ def main(argv: "list[str] | None" = None) -> int:
 
     if args.threads:
         torch.set_num_threads(args.threads)
-    from bench_horizon import train_kind
-
     from remus_control.autopilot import PIDAutopilot
     from remus_control.backends import SurrogateModel, TrueModel
     from remus_control.episode import run_episode
@@ -292,7 +289,9 @@ def main(argv: "list[str] | None" = None) -> int:
     from remus_control.schedules import standard_schedules
     from remus_env.control_data import collect_control
     from remus_env.files import machine_info
-    from surrogates.greybox import perturbed_params
+    from surrogates.registry import PLANNING_NOMINAL
+    from surrogates.training import Calibrate
+    from surrogates.training import train as train_model
 
     t_start = time.perf_counter()
     schedules = schedules_for(args.schedules or list(standard_schedules()))
@@ -308,7 +307,6 @@ def main(argv: "list[str] | None" = None) -> int:
     collect_s = time.perf_counter() - t0
     log(f"data: {episodes} episodes of {seconds:g} s -> {len(train)} training + {len(held)} calibration records, "
         f"{n_train} training samples ({collect_s:.1f} s)")
-    nominal = perturbed_params(NOMINAL_ERROR, seed=NOMINAL_SEED)
 
     doc: dict[str, Any] = {
         "benchmark": "planning", "quick": args.quick,
@@ -318,7 +316,7 @@ def main(argv: "list[str] | None" = None) -> int:
                    "iterations": args.iterations, "fast_iterations": min(args.iterations, args.fast_iterations),
                    "fast_threshold_seconds": FAST_THRESHOLD_S, "threads": torch.get_num_threads(),
                    "objective": TrackingObjective().to_dict(), "inner_loop": RATE_DAMPING.to_dict(),
-                   "nominal": {"relative_error": NOMINAL_ERROR, "seed": NOMINAL_SEED,
+                   "nominal": {"spec": PLANNING_NOMINAL,
                                "what": "every hydrodynamic and fin coefficient off by +/-30 % (the grey-box's "
                                        "nominal physics; it identifies them)"}},
         "machine": machine_info(),
@@ -336,7 +334,9 @@ def main(argv: "list[str] | None" = None) -> int:
     trained: dict[str, Any] = {}
     for kind in args.kinds:
         log(f"training {kind} ...")
-        model, train_s, cal_s = train_kind(kind, train, held, args.horizon, nominal, args.quick, args.seed)
+        model = train_model(kind, train, narx="planning", budget="quick" if args.quick else "full", seed=args.seed,
+                            calibrate=Calibrate(args.horizon, held=held, if_variance=True))
+        train_s, cal_s = model.provenance["train_seconds"], model.provenance.get("calibration_seconds", 0.0)
         roll_s = predict_seconds(SurrogateModel(model), probe, args.horizon)
         fast = roll_s > FAST_THRESHOLD_S
         iters = min(args.iterations, args.fast_iterations) if fast else args.iterations

@@ -40,9 +40,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from bench_horizon import H_DEFAULT, NOMINAL_SEED, physics_ahead, wrap
+from bench_horizon import H_DEFAULT, physics_ahead, wrap
 
 from remus_app.jsonio import dumps, write_json
+
+#: the signs of the planning benchmark's nominal set (:data:`surrogates.registry.PLANNING_NOMINAL`)
+NOMINAL_SEED = 1
 
 #: the bars of issue 15 on the held-out manoeuvres at 12 s (median, 90th percentile)
 BARS = {"depth_error_median": 0.2, "depth_error_p90": 1.0, "heading_error_median_deg": 2.0,

@@ -11,9 +11,11 @@
                 [--restarts N] [--max-iter N] [--max-iter-independent N] [--inducing M] [--epochs N]
                 [--calibrate H [--calibration-fraction F]] [--seed S] [--device cpu|cuda]
                 (KIND: a name of surrogates.registry.KINDS: mogp, independent_gp, mogp_pitc,
-                 mogp_fitc, greybox, rnn1, rnn2, gru)
+                 mogp_fitc, greybox, rnn1, rnn2, gru, or of its PRESETS: greybox_fixed,
+                 greybox_structural, greybox_added_mass)
     remus train --model greybox --data DIR/control_s0_*.npz --split 1 --out DIR
-                [--nominal SET|FILE.json|perturbed:REL:SEED] [--inference exact|fitc|pitc]
+                [--nominal SET|FILE.json|perturbed:REL:SEED|added_mass:REL:SEED|structural:REL:SEED]
+                [--inference exact|fitc|pitc]
                 [--coupled|--independent] [--identify|--no-identify] [--calibrate H]
     remus evaluate --model DIR --data FILE --propagation naive|mc|taylor --out DIR [--device cpu|cuda]
     remus reproduce --out DIR [--quick] [--jobs N] [--resume] [--executor local|ray [--address ADDR]]
@@ -29,8 +31,8 @@ variance; ``--attitude sin``: not the recurrent rnn2 and gru) are a usage error 
 kind. The grey-box model always has ``--attitude sin`` and defaults to one lag of each (3
 for the others). ``--calibrate H`` holds out part of the
 training records (:func:`surrogates.horizon.split_for_calibration`), fits on the rest, stores
-``model.calibration["naive"]`` (:func:`surrogates.horizon.calibrate`) and prints the raw 2-sigma
-coverage and the calibrated factor at step H.
+the naive propagation's calibration in the model (:func:`surrogates.training.train`, the one
+training entry point) and prints the raw 2-sigma coverage and the calibrated factor at step H.
 
 Each sub-command explains itself with ``--help``. Every user error (a bad option value, a missing
 or corrupt file, an output folder that cannot be written, a model that cannot do what is asked)
@@ -85,9 +87,9 @@ class _LazyChoices:
 
 
 def _kind_names() -> Sequence[str]:
-    from surrogates.registry import KINDS
+    from surrogates.registry import KINDS, PRESETS
 
-    return tuple(KINDS)
+    return (*KINDS, *PRESETS)
 
 
 def _propagation_names() -> Sequence[str]:
@@ -122,12 +124,8 @@ TRAIN_SETTINGS = {"restarts": "--restarts", "max_iter": "--max-iter", "max_iter_
                   "identify": "--identify/--no-identify"}
 #: the two-way switches among them: setting -> (option when true, option when false)
 SWITCHES = {"coupled": ("--coupled", "--independent"), "identify": ("--identify", "--no-identify")}
-#: the kind whose nominal physics needs the attitude (``--attitude sin``, forced) and one lag of each
+#: the grey-box kind (named in the help texts of its options)
 GREYBOX = "greybox"
-#: ``--lags`` when neither it nor ``--output-lags``/``--input-lags`` is given: the paper's 3, and 1
-#: for the grey-box model (with the attitude, one lag of each is the vehicle's whole state)
-DEFAULT_LAGS = 3
-GREYBOX_LAGS = 1
 #: ``--calibration-fraction`` default: the share of the training records held out for the calibration
 CALIBRATION_FRACTION = 0.2
 #: the largest ``--nominal`` JSON file read (a full parameter set is about 2 kB)
@@ -146,7 +144,7 @@ def add_train_parser(sub: "argparse._SubParsersAction[RemusArgumentParser]") -> 
                                    "part of the training records is held out and the model's predictive std is "
                                    "calibrated over H-step predictions on it (stored in the model).")
     p.add_argument("--model", required=True, metavar="KIND", choices=_LazyChoices("remus train", _kind_names),
-                   help="model kind: %(choices)s")
+                   help="model kind or preset (a named variant, e.g. greybox_added_mass): %(choices)s")
     p.add_argument("--data", required=True, nargs="+",
                    help="dataset files (.npz or .json), all at one sample time, e.g. DIR/control_s0_*.npz")
     p.add_argument("--out", required=True, help="model directory to write")
@@ -155,7 +153,7 @@ def add_train_parser(sub: "argparse._SubParsersAction[RemusArgumentParser]") -> 
                         "training only, e.g. remus collect --experiment control) (default 0.5, the paper's halves)")
     p.add_argument("--layout", choices=("all", "own"), default="all", help="NARX regressors (default all)")
     p.add_argument("--lags", type=argtypes.positive_int, metavar="N", default=None,
-                   help=f"output and input lags, >= 1 (default {DEFAULT_LAGS}; {GREYBOX_LAGS} for {GREYBOX})")
+                   help=f"output and input lags, >= 1 (default: the kind's regressors, 3; 1 for {GREYBOX})")
     p.add_argument("--output-lags", type=argtypes.positive_int, metavar="N", default=None,
                    help="velocity lags ny alone, >= 1 (not with --lags)")
     p.add_argument("--input-lags", type=argtypes.positive_int, metavar="N", default=None,
@@ -181,7 +179,8 @@ def add_train_parser(sub: "argparse._SubParsersAction[RemusArgumentParser]") -> 
                    help=f"{GREYBOX}: its nominal parameter set: a set name (remus_env.params.PARAMETER_SETS), a "
                         "JSON file of overrides such as {\"set\": \"prestero_appendixB\", \"Xuu\": -2.0}, or "
                         "perturbed:REL:SEED (every hydrodynamic coefficient off by REL, signs drawn with SEED; "
-                        "surrogates.greybox.perturbed_params) (default prestero_appendixB)")
+                        "surrogates.greybox.perturbed_params), added_mass:REL:SEED (the added masses too) or "
+                        "structural:REL:SEED (and a propeller law that ignores the rpm) (default prestero_appendixB)")
     p.add_argument("--inference", choices=("exact", "fitc", "pitc"), default=None,
                    help=f"{GREYBOX}: inference of its residual GP (default: the model's, fitc)")
     coupling = p.add_mutually_exclusive_group()
@@ -251,8 +250,8 @@ def _load_datasets(paths: Sequence[str], who: str) -> list[Any]:
 def nominal_overrides(spec: str, who: str = "remus train") -> "str | dict[str, Any]":
     """What ``--nominal SPEC`` names, as :class:`surrogates.greybox.GreyBoxConfig` ``nominal``:
     a parameter set name (returned as is), the overrides object of a JSON file, or
-    ``perturbed:REL:SEED`` (``SEED`` may be left out: 0), the overrides of
-    :func:`surrogates.greybox.perturbed_params` ``(REL, SEED)``. The result is checked with
+    a preset ``perturbed:REL:SEED``, ``added_mass:REL:SEED`` or ``structural:REL:SEED``
+    (``SEED`` may be left out: 0; :func:`surrogates.greybox.nominal_from_spec`). The result is checked with
     :func:`remus_env.params.resolve_params` (every value finite).
 
     :param spec: the option's value
@@ -268,20 +267,11 @@ def nominal_overrides(spec: str, who: str = "remus train") -> "str | dict[str, A
 
     where = f"{who}: --nominal {spec}"
     nominal: "str | dict[str, Any]"
-    if spec.startswith("perturbed:"):
-        parts = spec.split(":")[1:]
-        try:
-            if len(parts) not in (1, 2):
-                raise ValueError
-            relative, seed = float(parts[0]), int(parts[1]) if len(parts) == 2 else 0
-        except ValueError:
-            raise UsageError(f"{where}: expected perturbed:REL:SEED, e.g. perturbed:0.3:0") from None
-        if not (math.isfinite(relative) and 0 <= seed <= argtypes.MAX_SEED):
-            raise UsageError(f"{where}: REL must be a finite number and SEED in 0..{argtypes.MAX_SEED}")
-        from surrogates.greybox import perturbed_params
+    from surrogates.greybox import NOMINAL_PRESETS, nominal_from_spec
 
-        with reported(where, ValueError):  # REL outside [0, 1)
-            nominal = perturbed_params(relative, seed)
+    if spec.partition(":")[0] in NOMINAL_PRESETS:
+        with reported(where, ValueError):  # a malformed spec, REL outside [0, 1)
+            nominal = nominal_from_spec(spec)
     elif spec in PARAMETER_SETS:
         nominal = spec
     elif spec.lower().endswith(".json") or "/" in spec or "\\" in spec or Path(spec).exists():
@@ -309,7 +299,8 @@ def nominal_overrides(spec: str, who: str = "remus train") -> "str | dict[str, A
         nominal = doc
     else:
         raise UsageError(f"{where}: unknown parameter set (known: {', '.join(sorted(PARAMETER_SETS))}); "
-                         f"SPEC is a set name, a JSON file of overrides or perturbed:REL:SEED")
+                         f"SPEC is a set name, a JSON file of overrides or perturbed:REL:SEED, added_mass:REL:SEED, "
+                         f"structural:REL:SEED")
     with reported(where, ValueError):  # an unknown set or parameter, a value that is not a number
         params = resolve_params(nominal)
     bad = sorted(k for k, v in params.to_dict().items() if isinstance(v, float) and not math.isfinite(v))
@@ -341,10 +332,11 @@ def train_settings(kind: Any, args: argparse.Namespace) -> dict[str, Any]:
 
 
 def narx_options(kind: Any, args: argparse.Namespace) -> dict[str, Any]:
-    """The :class:`surrogates.narx.NARXConfig` arguments that the ``remus train`` options give
-    for ``kind``: the lags (``--lags`` or ``--output-lags``/``--input-lags``, default
-    :data:`DEFAULT_LAGS`, :data:`GREYBOX_LAGS` for the grey-box model), ``--layout``,
-    ``--target`` and ``--attitude`` (``sin`` for the grey-box model).
+    """The :class:`surrogates.narx.NARXConfig` fields that the ``remus train`` options give
+    for ``kind`` over its default regressors (:meth:`surrogates.registry.ModelKind.narx`): the
+    lags (``--lags`` or ``--output-lags``/``--input-lags``), ``--layout``, ``--target`` and
+    ``--attitude``; a field the kind fixes (:attr:`~surrogates.registry.ModelKind.fixed`) or a
+    value it refuses (:attr:`~surrogates.registry.ModelKind.refused`) is a usage error.
 
     :param kind: the registry entry
     :param args: the parsed options
@@ -355,24 +347,20 @@ def narx_options(kind: Any, args: argparse.Namespace) -> dict[str, Any]:
     separate = [o for o, v in (("--output-lags", args.output_lags), ("--input-lags", args.input_lags)) if v is not None]
     if args.lags is not None and separate:
         raise UsageError(f"{who}: --lags sets both lags; give it or {' and '.join(separate)}, not both")
-    default = GREYBOX_LAGS if kind.name == GREYBOX else DEFAULT_LAGS
-    lags = default if args.lags is None else args.lags
-    output_lags = lags if args.output_lags is None else args.output_lags
-    input_lags = lags if args.input_lags is None else args.input_lags
-    attitude = args.attitude
-    if kind.name == GREYBOX:
-        if attitude == "none":
-            raise UsageError(f"{who}: --attitude none does not apply to {GREYBOX} (its nominal physics starts from "
-                             f"roll and pitch: it always uses --attitude sin)")
-        if args.target == "delta":
-            raise UsageError(f"{who}: --target delta does not apply to {GREYBOX} (its GP learns the residual of the "
-                             f"absolute nominal step)")
-        attitude = "sin"
-    elif attitude == "sin" and kind.stepping == "recurrent":
-        raise UsageError(f"{who}: --attitude sin does not apply to {kind.name} (a recurrent network: its inputs are "
-                         f"the commands only)")
-    return {"output_lags": output_lags, "input_lags": input_lags, "layout": args.layout, "target": args.target,
-            "attitude": attitude or "none"}
+    fields = dict(kind.regressors["default"])
+    given = {"layout": args.layout, "target": args.target, "attitude": args.attitude,
+             "output_lags": args.output_lags if args.output_lags is not None else args.lags,
+             "input_lags": args.input_lags if args.input_lags is not None else args.lags}
+    for key, value in given.items():
+        if value is None:
+            continue
+        option = f"--{key.replace('_', '-')}"
+        if key in kind.fixed and value != kind.fixed[key][0]:
+            raise UsageError(f"{who}: {option} {value} does not apply to {kind.name} ({kind.fixed[key][1]})")
+        if key in kind.refused and value == kind.refused[key][0]:
+            raise UsageError(f"{who}: {option} {value} does not apply to {kind.name} ({kind.refused[key][1]})")
+        fields[key] = value
+    return fields
 
 
 def _calibration_options(kind: Any, args: argparse.Namespace) -> "tuple[int, float] | None":
@@ -412,87 +400,66 @@ def _distinct_records(paths: Sequence[str], who: str) -> None:
 
 
 def run_train(args: argparse.Namespace) -> int:
-    """``remus train``: check everything (options, data, ``--out``), fit, calibrate, save.
+    """``remus train``: check everything (options, data, ``--out``), then
+    :func:`surrogates.training.train` (fit, calibrate, provenance) and save.
 
     :param args: the parsed options
     """
     who = "remus train"
     require_torch(who)
-    import time
-
     from remus_env.dataset import split_dataset
     from surrogates import registry
     from surrogates.device import DeviceError, resolve_device
-    from surrogates.horizon import calibrate, split_for_calibration
-    from surrogates.narx import NARXConfig, check_training
+    from surrogates.training import Calibrate, prepare
 
     with reported(who, DeviceError):  # an unknown device, or cuda without one
         device = resolve_device(args.device, "--device")
-    kind = registry.get(args.model)
+    kind, _ = registry.resolve(args.model)
     narx_args = narx_options(kind, args)
     calibration = _calibration_options(kind, args)
     settings = train_settings(kind, args)
     _distinct_records(args.data, who)
     datasets = _load_datasets(args.data, who)
-    with reported(who, ValueError):  # a split leaving too little data, a bad NARX or budget setting
-        train = list(datasets) if args.split == 1.0 else [split_dataset(d, args.split)[0] for d in datasets]
-        narx = NARXConfig(**narx_args)
-        model = registry.make(kind.name, narx, args.seed, settings, device)
-    with reported(who, ValueError):  # records of other sample times or channels, without the attitude, too short
-        check_training(train, model.narx)  # sized for the records' numbers of outputs and inputs
-    held: list[Any] = []
-    if calibration is not None:
-        horizon, fraction = calibration
-        with reported(who, ValueError):  # too short to hold a part out
-            train, held = split_for_calibration(train, fraction)
-        need = model.narx.max_lag + horizon + 1
-        if not any(len(d) >= need for d in held):
-            raise UsageError(f"{who}: --calibrate {horizon}: no held-out record is long enough ({need} samples needed "
-                             f"for {model.narx.max_lag} lags and {horizon} steps, the longest has "
-                             f"{max(len(d) for d in held)}); lower --calibrate or raise --calibration-fraction")
+    with reported(who, ValueError):  # a split leaving too little data
+        records = list(datasets) if args.split == 1.0 else [split_dataset(d, args.split)[0] for d in datasets]
+    plan = None if calibration is None else Calibrate(calibration[0], fraction=calibration[1])
+    # records of other channels or sample times, too short, a bad NARX or budget setting, a
+    # calibration no held-out record is long enough for: all before --out is made
+    with reported(who, ValueError):
+        training = prepare(args.model, records, narx=narx_args, settings=settings, calibrate=plan, seed=args.seed,
+                           device=device)
     check_out_dir(args.out, who)
-    if kind.family == "gp":  # the callback counts likelihood evaluations of both stages
-        c = model.config
-        total, unit = c.max_iter + (c.restarts * c.max_iter_independent if c.inference == "exact" else 0), "eval"
-    else:  # epochs over all restarts
-        total, unit = max(1, int(model.total_epochs)), "epoch"
     bar = None
-    if not args.quiet:
-        from tqdm.auto import tqdm
 
-        bar = tqdm(total=total, desc=f"train {kind.name}", unit=unit, disable=None)
+    def progress(done: int, total: int, unit: str, loss: float) -> None:
+        nonlocal bar
+        if args.quiet:
+            return
+        if bar is None:
+            from tqdm.auto import tqdm
 
-    def progress(i: int, loss: float) -> None:
-        if bar is not None:
-            bar.n = min(int(i), total)
-            bar.set_postfix(log_lik=f"{-loss:.1f}") if unit == "eval" else bar.set_postfix(loss=f"{loss:.3g}")
-            bar.refresh()
+            bar = tqdm(total=total, desc=f"train {args.model}", unit=unit, disable=None)
+        bar.n = done
+        bar.set_postfix(log_lik=f"{-loss:.1f}") if unit == "eval" else bar.set_postfix(loss=f"{loss:.3g}")
+        bar.refresh()
 
-    t0 = time.perf_counter()
     try:
-        with reported(who, ValueError):  # data the model cannot use (too short, not finite, ...)
-            model.fit(train, callback=progress)
+        with reported(who, ValueError):  # data the model cannot use (not finite, ...)
+            model = training.run(progress)
     finally:
         if bar is not None:
             bar.close()
-    train_seconds = time.perf_counter() - t0
-    cal = None
-    if calibration is not None:
-        with reported(who, ValueError):  # no held-out record long enough for the lags and the horizon
-            cal = calibrate(model, held, calibration[0])
-        model.calibration["naive"] = cal
     out = model.save(args.out)
-    if kind.family == "gp":
-        score = f"log marginal likelihood {-model.nll():.2f}"
-    else:
-        score = f"final training loss {model.history[-1]:.4g}" if model.history else ""
-    print(f"{out}: {kind.name} trained on {sum(len(d) for d in train)} samples of {len(train)} record(s) "
-          f"in {train_seconds:.1f} s" + ("" if device.type == "cpu" else f" on {device}") + f", {score}")
+    record = model.provenance
+    print(f"{out}: {args.model} trained on {record['training_samples']} samples of {len(record['training_records'])} "
+          f"record(s) in {record['train_seconds']:.1f} s" + ("" if device.type == "cpu" else f" on {device}")
+          + f", {kind.training_score(model)}")
+    cal = model.calibration.get("naive") if plan is not None else None
     if cal is not None:
         coverage = ", ".join(f"{n} {c:.0%}" for n, c in zip(cal.outputs, cal.coverage_raw))
         factors = ", ".join(f"{n} {s:.3g}" for n, s in zip(cal.outputs, cal.table[-1]))
         print(f"{out}: naive calibration over {cal.horizon} steps on {cal.runs} run(s) of {len(cal.records)} held-out "
-              f"record(s) ({sum(len(d) for d in held)} samples): raw 2-sigma coverage {coverage}; "
+              f"record(s) ({model.provenance['calibration_samples']} samples): raw 2-sigma coverage {coverage}; "
               f"calibrated std factor at step {cal.horizon}: {factors}")
     return 0
 

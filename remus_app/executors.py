@@ -73,11 +73,9 @@ MAX_RETRIES = 3
 #: seconds to wait for a TCP connection to ``--address host:port``
 CONNECT_TIMEOUT = 10.0
 #: the memory estimate of a unit: a worker with torch and a small model (measured peak RSS 0.45 to
-#: 0.65 GB on 240..2000 s records), plus, for the GPs, this many float64 (N x N) matrices of the
-#: kernel over the N = training samples x outputs (exact MOGP measured: about 10 to 15; e.g.
-#: 1.57 GB peak at N = 4002, the paper's size, against 2.6 GB estimated)
+#: 0.65 GB on 240..2000 s records), plus the kind's float64 (N x N) matrices
+#: (:attr:`surrogates.registry.Cost.matrices`)
 BASE_MEMORY = 600 * 2**20
-GP_MATRICES = 16
 
 #: a unit finished (or was given up): ``done(unit, stage)``
 Done = Callable[[Unit, str], None]
@@ -149,17 +147,18 @@ class LocalExecutor:
 # --------------------------------------------------------------------------- ray
 def unit_memory(unit: Unit) -> int:
     """A conservative estimate of ``unit``'s peak memory [bytes] (the Ray ``memory`` resource):
-    :data:`BASE_MEMORY`, plus for the GP family :data:`GP_MATRICES` float64 matrices of side N =
-    training samples x outputs (the coupled kernel of the MOGP; the independent GP's matrices are
-    smaller, so this over-asks for it).
+    :data:`BASE_MEMORY`, plus the kind's :attr:`surrogates.registry.Cost.matrices` float64
+    matrices of side N = training samples x outputs (the GPs: the coupled kernel of the MOGP;
+    the independent GP's matrices are smaller, so this over-asks for it).
 
     :param unit: the unit
     """
     extra = 0
-    if registry.get(unit.model).family == "gp":
+    matrices = registry.get(unit.model).cost.matrices
+    if matrices:
         ds = load_dataset(unit.path)
         n = int(len(ds) * unit.train_fraction) * len(ds.output_columns)
-        extra = GP_MATRICES * 8 * n * n
+        extra = matrices * 8 * n * n
     return BASE_MEMORY + extra
 
 

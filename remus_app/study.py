@@ -275,7 +275,7 @@ def seeds_for(config: StudyConfig, model: str) -> tuple[int, ...]:
     [ours]. A GP fit with one restart starts from the data (median heuristic, whose only
     randomness is the 400-row subsample it takes the median over) and an exact GP fit costs
     minutes, so its seed-to-seed spread is not bought with the study's hour."""
-    if registry.get(model).family == "gp":
+    if not registry.get(model).seeded:
         return config.seeds[:1]
     return tuple(config.seeds)
 

@@ -30,7 +30,7 @@ list or table, e.g. a grey-box ``nominal`` override table). The file may hold th
 top level or under a ``space`` table. Every key and every value (each choice, constant and
 bound) is checked before Ray starts by building the model with it (:func:`check_space`).
 
-**The budget** (:data:`BUDGETS`): every trial, the default one included, trains under the same
+**The budget** (:func:`budget`): every trial, the default one included, trains under the same
 small budget (one restart; GPs 20-25 L-BFGS-B iterations per stage, networks 20 LM epochs or 40
 Adam epochs), so that a sweep of 20 or more trials runs in a few minutes on two cores on small
 data (2-4 min of control data, a few hundred samples; measured: 24 trials of ``mogp_fitc`` on
@@ -91,8 +91,6 @@ from remus_env.files import atomic_write
 HORIZON = 24
 #: the NARX keys a space may hold (:class:`surrogates.narx.NARXConfig` fields)
 NARX_KEYS = ("output_lags", "input_lags", "target", "attitude", "layout")
-#: structure keys of the networks (not registry settings): hidden size, and layers of RNN1
-STRUCTURE_KEYS = {"rnn1": ("hidden", "layers"), "rnn2": ("hidden",), "gru": ("hidden",)}
 #: the distributions of a space file (a table with one of these keys)
 DISTRIBUTIONS = ("choice", "randint", "uniform", "loguniform", "value")
 #: the name of Tune's experiment folder under ``DIR/tune``
@@ -118,51 +116,43 @@ SPACES: dict[str, dict[str, Any]] = {
     "rnn2": {"output_lags": _LAGS, "input_lags": _LAGS, "hidden": [10, 20, 40, 80], "seed": _SEED},
     "gru": {"output_lags": _LAGS, "input_lags": _LAGS, "hidden": [16, 32, 64, 128], "seed": _SEED},
 }
-_EXACT_BUDGET = {"restarts": 1, "max_iter": 20, "max_iter_independent": 20}
-_SPARSE_BUDGET = {"restarts": 1, "max_iter": 25, "max_iter_independent": 25}
-#: the training budget of every trial of each kind (the default trial's too)
-BUDGETS: dict[str, dict[str, Any]] = {
-    "mogp": _EXACT_BUDGET, "independent_gp": _EXACT_BUDGET, "mogp_pitc": _SPARSE_BUDGET,
-    "mogp_fitc": _SPARSE_BUDGET, "greybox": {"restarts": 1, "max_iter": 25, "max_iter_independent": 25},
-    "rnn1": {"restarts": 1, "epochs": 20}, "rnn2": {"restarts": 1, "epochs": 20}, "gru": {"restarts": 1, "epochs": 40},
-}
-
-
 # ----------------------------------------------------------------------------- configurations
 def allowed_keys(kind: str) -> tuple[str, ...]:
-    """The keys a configuration of ``kind`` may hold: the NARX keys, the kind's registry
-    settings, the network structure keys and ``seed``.
+    """The keys a configuration of ``kind`` may hold: the NARX keys the kind does not fix, the
+    kind's registry settings and ``seed``.
 
     :param kind: a registry kind name
     """
     from surrogates import registry
 
     entry = registry.get(kind)
-    narx = NARX_KEYS if kind != "greybox" else ("output_lags", "input_lags", "layout")
-    return (*narx, *sorted(entry.settings), *STRUCTURE_KEYS.get(kind, ()), "seed")
+    narx = tuple(k for k in NARX_KEYS if k not in entry.fixed)
+    return (*narx, *sorted(entry.settings), "seed")
+
+
+def budget(kind: str) -> dict[str, Any]:
+    """The training budget of every trial of ``kind`` (the default trial's too): the kind's
+    ``"sweep"`` budget (:attr:`surrogates.registry.ModelKind.budgets`)."""
+    from surrogates import registry
+
+    return registry.get(kind).budget("sweep")
 
 
 def train_default(kind: str, key: str) -> Any:
-    """What ``remus train --model KIND`` uses for ``key`` without options (the NARX defaults of
-    :func:`remus_app.cli.narx_options`, the model's own settings, seed 0).
+    """What ``remus train --model KIND`` uses for ``key`` without options (the kind's default
+    regressors and settings, seed 0).
 
     :param kind: a registry kind name
     :param key: one of :func:`allowed_keys`
     """
-    model = build_model(kind, {})
-    c = model.config
+    from surrogates import registry
+
+    entry = registry.get(kind)
     if key in NARX_KEYS:
-        return dataclasses.asdict(model.narx)[key]
+        return dataclasses.asdict(entry.narx())[key]
     if key == "seed":
         return 0
-    if key in ("hidden", "layers"):
-        hidden = c.hidden
-        if key == "layers":
-            return len(hidden)
-        return int(hidden[0]) if isinstance(hidden, tuple) else int(hidden)
-    if key == "epochs" and hasattr(c, "lm"):
-        return int(c.lm.epochs)
-    return getattr(c, key)
+    return entry.defaults()[key]
 
 
 def _is_constant(entry: Any) -> bool:
@@ -176,55 +166,53 @@ def _constant(entry: Any) -> Any:
 def default_config(kind: str, space: "Mapping[str, Any] | None" = None) -> dict[str, Any]:
     """Trial 0 of a sweep of ``kind`` over ``space`` (default :data:`SPACES`): ``remus train
     --model KIND``'s default (:func:`train_default`) for every key the space searches, the
-    :data:`BUDGETS` values, and the space's constants (they fix a setting of every trial, this
+    :func:`budget` values, and the space's constants (they fix a setting of every trial, this
     one included).
 
     :param kind: a registry kind name
     :param space: the space (file notation)
     """
     space = SPACES[kind] if space is None else space
-    budget = BUDGETS[kind]
-    config = {k: budget[k] if k in budget else train_default(kind, k) for k in dict.fromkeys([*space, *budget])}
+    trial_budget = budget(kind)
+    config = {k: trial_budget[k] if k in trial_budget else train_default(kind, k)
+              for k in dict.fromkeys([*space, *trial_budget])}
     config.update({k: _constant(e) for k, e in space.items() if _is_constant(e)})
     return config
 
 
-def build_model(kind: str, config: Mapping[str, Any]) -> Any:
-    """An untrained model of ``kind`` with the settings of ``config`` (any subset of
-    :func:`allowed_keys`; a missing key takes ``remus train``'s default: 3 + 3 lags (1 + 1 and
-    the attitude for the grey-box), absolute target, the model's own settings, seed 0).
+def training_arguments(kind: str, config: Mapping[str, Any]) -> dict[str, Any]:
+    """The :func:`surrogates.training.train` arguments (``narx``, ``settings``, ``seed``) of a
+    configuration of ``kind`` (any subset of :func:`allowed_keys`; a missing key takes ``remus
+    train``'s default: the kind's default regressors and its own settings, seed 0).
 
     :param kind: a registry kind name
     :param config: the trial's configuration
-    :raises ValueError: an unknown key or a value the model refuses
+    :raises ValueError: an unknown key or a bad seed
     """
     from surrogates import registry
-    from surrogates.narx import NARXConfig
 
     entry = registry.get(kind)
     unknown = sorted(set(config) - set(allowed_keys(kind)))
     if unknown:
         raise ValueError(f"{kind} has no setting {', '.join(map(repr, unknown))}; its keys: "
                          f"{', '.join(allowed_keys(kind))}")
-    lags = 1 if kind == "greybox" else 3
-    narx = NARXConfig(output_lags=config.get("output_lags", lags), input_lags=config.get("input_lags", lags),
-                      layout=config.get("layout", "all"), target=config.get("target", "absolute"),
-                      attitude=config.get("attitude", "sin" if kind == "greybox" else "none"))
-    settings = {k: config[k] for k in entry.settings if k in config}
     seed = config.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
-    model = entry.make(narx, seed, settings)
-    if kind in STRUCTURE_KEYS and ("hidden" in config or "layers" in config):
-        current = model.config.hidden
-        size = config.get("hidden", current[0] if isinstance(current, tuple) else current)
-        if kind == "rnn1":
-            layers = config.get("layers", len(current))
-            if isinstance(layers, bool) or not isinstance(layers, int) or not 1 <= layers <= 8:
-                raise ValueError(f"layers must be an integer in 1..8, got {layers!r}")
-            size = (size,) * layers
-        model = type(model)(dataclasses.replace(model.config, hidden=size))
-    return model
+    return {"narx": {k: config[k] for k in NARX_KEYS if k in config},
+            "settings": {k: config[k] for k in entry.settings if k in config}, "seed": seed}
+
+
+def build_model(kind: str, config: Mapping[str, Any]) -> Any:
+    """An untrained model of ``kind`` with the settings of ``config`` (:func:`training_arguments`).
+
+    :param kind: a registry kind name
+    :param config: the trial's configuration
+    :raises ValueError: an unknown key or a value the model refuses
+    """
+    from surrogates.training import build
+
+    return build(kind, **training_arguments(kind, config))
 
 
 def tune_space(space: Mapping[str, Any]) -> dict[str, Any]:
@@ -401,13 +389,13 @@ def run_trial(kind: str, config: Mapping[str, Any], train: Sequence[Any], valida
         ``train_seconds``, ``score_seconds``
     """
     from surrogates.narx import Scaler
+    from surrogates.training import train as fit
 
-    model = build_model(kind, config)
-    t0 = time.perf_counter()
-    model.fit(list(train))
+    model = fit(kind, list(train), **training_arguments(kind, config))
     t1 = time.perf_counter()
     result = horizon_score(model, validation, Scaler.fit(list(train)), horizon, stride)
-    return model, {**result, "train_seconds": t1 - t0, "score_seconds": time.perf_counter() - t1}
+    return model, {**result, "train_seconds": model.provenance["train_seconds"],
+                   "score_seconds": time.perf_counter() - t1}
 
 
 def tune_trial(config: dict[str, Any], *, kind: str, train: Sequence[Any], validation: Sequence[Any],
@@ -622,7 +610,7 @@ def summary(kind: str, records: Sequence[Mapping[str, Any]], best: "Mapping[str,
         "horizon_seconds": None if not train else horizon * train[0].sample_time,
         "training": {"records": [d.name for d in train], "samples": int(sum(len(d) for d in train))},
         "validation": {"records": [d.name for d in validation], "samples": int(sum(len(d) for d in validation))},
-        "space": dict(space), "budget": BUDGETS[kind], "search": "ray.tune BasicVariantGenerator (random), "
+        "space": dict(space), "budget": budget(kind), "search": "ray.tune BasicVariantGenerator (random), "
         "trial 0 = the default (points_to_evaluate)", "seed": seed, "trials": len(records),
         "failed": sum(r.get("status") == "failed" for r in records),
         "diverged": sum(r.get("status") == "diverged" for r in records),

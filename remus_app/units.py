@@ -27,7 +27,7 @@ import numpy as np
 
 from remus_env.dataset import load_dataset, split_dataset
 from remus_env.files import atomic_write
-from surrogates import registry
+from surrogates import registry, training
 
 from .jsonio import write_json
 
@@ -233,10 +233,8 @@ def _train_and_evaluate(unit: Unit, folder: Path) -> dict[str, Any]:
     ds = load_dataset(unit.path)
     train, _ = split_dataset(ds, unit.train_fraction)
     kind = registry.get(unit.model)
-    model = make_model(unit.model, unit.budget, unit.seed)
-    t0 = time.perf_counter()
-    model.fit([train])
-    train_seconds = time.perf_counter() - t0
+    model = training.train(unit.model, [train], settings=unit.budget, seed=unit.seed)
+    train_seconds = model.provenance["train_seconds"]
     model.save(folder / "model")
     t0 = time.perf_counter()
     run = simulate(model, ds, "naive")
@@ -248,7 +246,7 @@ def _train_and_evaluate(unit: Unit, folder: Path) -> dict[str, Any]:
                   "validation": evaluate(run, "validation", unit.train_fraction)},
     }
     arrays = {"t": run.t, "truth": run.truth_phys, "mean": run.mean_phys, "var": run.var_phys}
-    if kind.family == "gp":
+    if kind.likelihood:
         result["log_marginal_likelihood"] = -float(model.nll())
     if kind.leave_one_out:
         result["press_loo"] = [float(x) for x in model.press_loo()]
@@ -285,26 +283,12 @@ def _write_json(path: Path, doc: Any) -> None:
     write_json(path, doc)
 
 
-#: measured single-job training + simulation seconds at paper size (667 training samples, 2
-#: cores, default budget): (seconds, exponent of the training-set size, default epochs) of the
-#: kinds the study has timed; other kinds are estimated like the first of their family
-UNIT_COST = {"mogp": (100.0, 2.5, None), "independent_gp": (35.0, 2.0, None),
-             "rnn1": (30.0, 1.0, 200.0), "rnn2": (45.0, 1.0, 200.0), "gru": (40.0, 1.0, 300.0)}
-
-
 def unit_cost(unit: Unit) -> float:
-    """Rough single-job wall time of ``unit`` [s] on a 2-core machine: per-model costs measured
-    at paper size (667 training samples), scaled with the training-set size and budget."""
-    kind = registry.get(unit.model)
-    seconds, exponent, epochs = UNIT_COST.get(unit.model) or UNIT_COST["mogp" if kind.family == "gp" else "rnn1"]
+    """Rough single-job wall time of ``unit`` [s] on a 2-core machine: the kind's cost
+    (:class:`surrogates.registry.Cost`, measured at paper size, 667 training samples) scaled
+    with the training-set size and budget."""
     n = load_dataset(unit.path).meta["n_samples"] * unit.train_fraction
-    scale = (n / 667.0) ** exponent
-    if kind.family == "gp":
-        if unit.model != "independent_gp":  # the coupled stage's iterations dominate
-            scale *= unit.budget.get("max_iter", 40) / 40.0
-    elif "epochs" in unit.budget and epochs:
-        scale *= unit.budget["epochs"] / epochs
-    return 8.0 + seconds * scale
+    return registry.get(unit.model).cost.seconds_for(n, unit.budget)
 
 
 def estimate_seconds(units: Sequence[Unit], cores: int) -> float:

@@ -97,31 +97,28 @@ def _minutes(data: Sequence[Dataset], sample_time: float) -> float:
 
 def fit_model(kind: str, data: Sequence[Dataset], *, nominal: Any, previous: Any = None, seed: int = 0,
               settings: "dict[str, Any] | None" = None) -> Any:
-    """A ``kind`` model fitted on ``data`` (NARX(1, 1) with the attitude, as the planning models).
+    """A ``kind`` model fitted on ``data`` (:func:`surrogates.training.train`: the kind's
+    ``"planning"`` regressors, one lag of each and the attitude, and its ``"loop"`` budget).
 
     :param kind: one of :data:`KINDS`
     :param data: the records
-    :param nominal: the grey-box's given parameter set (ignored by other kinds)
+    :param nominal: the grey-box's given parameter set (ignored by other kinds; None: the
+        ``"loop"`` budget's, every coefficient off by +/-30 %)
     :param previous: the previous iteration's model: the grey-box's identification starts at its
         coefficients
     :param seed: the model's seed
     :param settings: registry settings overriding the defaults
     """
-    from surrogates import registry
-    from surrogates.narx import NARXConfig
+    from surrogates.training import train
 
     if kind not in KINDS:
         raise ValueError(f"unknown kind {kind!r}; the loop trains {KINDS}")
-    narx = NARXConfig(1, 1, attitude="sin", target="absolute" if kind == "greybox" else "delta")
     base: dict[str, Any] = {}
-    if kind == "greybox":
-        start = nominal if previous is None else previous.params.to_dict()
-        base = {"nominal": start, "num_inducing": 96, "max_iter": 25}
-    elif kind == "mogp_fitc":
-        base = {"num_inducing": 96, "max_iter": 25}
-    elif kind == "rnn1":
-        base = {"restarts": 1, "epochs": 20}
-    return registry.make(kind, narx, seed, {**base, **(settings or {})}).fit(list(data))
+    if kind == "greybox" and previous is not None:  # the warm start: the previous iteration's coefficients
+        base = {"nominal": previous.params.to_dict()}
+    elif kind == "greybox" and nominal is not None:
+        base = {"nominal": nominal}
+    return train(kind, list(data), narx="planning", budget="loop", settings={**base, **(settings or {})}, seed=seed)
 
 
 def pid_reference(schedule: Schedule, sample_time: float = 0.5) -> dict[str, Any]:
@@ -141,19 +138,17 @@ def learn_to_control(schedule: Schedule, *, kind: str = "greybox", initial_secon
     :param iterations: episodes flown (= points of the curve)
     :param sample_time: the control period [s]
     :param seed: seeds the initial data, the models and the planners
-    :param nominal: the grey-box's given parameter set (default: every coefficient off by
-        +/-30 %, :func:`surrogates.greybox.perturbed_params` (0.3, seed=1))
+    :param nominal: the grey-box's given parameter set (default: the ``"loop"`` budget's, every
+        coefficient off by +/-30 %, ``perturbed:0.3:1``, :func:`surrogates.greybox.nominal_from_spec`)
     :param settings: registry settings of the model (budgets)
     :param mpc: :func:`~remus_control.mpc.make_mpc` keyword arguments (planner, horizon,
         candidates, iterations)
     :param callback: called with each point as it is made (progress, saving)
     """
     from remus_env.control_data import collect_control
-    from surrogates.greybox import perturbed_params
 
     if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
         raise ValueError(f"iterations must be an integer >= 1, got {iterations!r}")
-    nominal = perturbed_params(0.3, seed=1) if nominal is None else nominal
     data: list[Dataset] = list(collect_control(1, sample_time=sample_time, record_seconds=initial_seconds, seed=seed))
     model: Any = None
     curve: list[LearningPoint] = []

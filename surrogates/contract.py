@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any, Callable, Protocol, Sequence
+from typing import Any, Callable, Mapping, Protocol, Sequence
 
 import numpy as np
 import torch
@@ -68,6 +68,11 @@ class Surrogate(Protocol):
     #: sample time [s] of the training records (None before training if unknown)
     sample_time: "float | None"
     train_seconds: float
+    #: ``model.json`` as loaded, and how the model was trained
+    #: (:class:`surrogates.persistence.SavedModel`, the base of every kind)
+    meta: Mapping[str, Any]
+    provenance: Mapping[str, Any]
+
     @property
     def device(self) -> torch.device:
         """Where the model computes (:func:`surrogates.device.resolve_device`)."""
@@ -83,6 +88,14 @@ class Surrogate(Protocol):
 
     def state(self) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
         """(JSON metadata, plain tensors) of the trained model."""
+        ...
+
+    def settings(self) -> dict[str, Any]:
+        """The registry settings of its configuration (:attr:`surrogates.registry.ModelKind.settings`)."""
+        ...
+
+    def training_steps(self) -> tuple[int, str]:
+        """(steps ``fit``'s callback counts up to, their unit)."""
         ...
 
     def save(self, directory: "str | os.PathLike[str]") -> Path:

@@ -51,6 +51,7 @@ analytic Jacobian here).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Any, Mapping, Sequence
@@ -67,7 +68,7 @@ from .calibration import HorizonCalibration, tables_from_dict
 from .device import DeviceLike
 from .mogp import MOGP, MOGPConfig
 from .narx import N_OUT, NARXConfig, Scaler, common_sample_time, require_remus_record, training_data
-from .persistence import ModelFileError, save_model_files
+from .persistence import ModelFileError, SavedModel
 
 __all__ = ["ADDED_MASS_COEFFICIENTS", "GreyBox", "GreyBoxConfig", "NominalStep", "perturbed_params",
            "HYDRODYNAMIC_COEFFICIENTS", "IDENTIFIED_COEFFICIENTS", "identify_coefficients"]
@@ -106,6 +107,42 @@ def perturbed_params(relative: float = 0.3, seed: int = 0, base: "str | None" = 
     for name, s in zip(names, signs):
         out[name] = float(getattr(p, name) * (1.0 + s * relative))
     return out
+
+
+#: the nominal sets a spec names by preset (``PRESET:REL[:SEED]``, :func:`nominal_from_spec`):
+#: ``perturbed``: every hydrodynamic and fin coefficient off by REL (signs drawn with SEED);
+#: ``added_mass``: the same and the added masses and inertias too (the identification does not
+#: correct them, a small error of the structure left to the GP); ``structural``: the same as
+#: ``perturbed`` with a propeller law that ignores the rpm (``prestero_constant``: 3.86 N at any
+#: rpm, an error no coefficient can fix)
+NOMINAL_PRESETS = ("perturbed", "added_mass", "structural")
+#: the largest seed of a preset spec
+_MAX_SEED = 2**32 - 1
+
+
+def nominal_from_spec(spec: str) -> "str | dict[str, Any]":
+    """The grey-box ``nominal`` a spec names: ``PRESET:REL[:SEED]`` (:data:`NOMINAL_PRESETS`,
+    SEED default 0) as its overrides dict, anything else (a parameter set name) as is.
+
+    :raises ValueError: a malformed preset spec, REL outside [0, 1), SEED outside 0..2**32-1
+    """
+    head, sep, tail = spec.partition(":")
+    if not sep or head not in NOMINAL_PRESETS:
+        return spec
+    parts = tail.split(":")
+    try:
+        if len(parts) not in (1, 2):
+            raise ValueError
+        relative, seed = float(parts[0]), int(parts[1]) if len(parts) == 2 else 0
+    except ValueError:
+        raise ValueError(f"expected {head}:REL:SEED, e.g. {head}:0.3:0 (presets: "
+                         f"{', '.join(p + ':REL:SEED' for p in NOMINAL_PRESETS)})") from None
+    if not (math.isfinite(relative) and 0 <= seed <= _MAX_SEED):
+        raise ValueError(f"REL must be a finite number and SEED in 0..{_MAX_SEED}")
+    overrides = perturbed_params(relative, seed, added_mass=head == "added_mass")
+    if head == "structural":
+        overrides["thruster_law"] = "prestero_constant"
+    return overrides
 
 
 def identify_coefficients(params: Remus100Params, X: np.ndarray, Y: np.ndarray, narx: NARXConfig, scaler: Scaler,
@@ -302,7 +339,7 @@ class GreyBoxConfig:
         return cls(**d)
 
 
-class GreyBox:
+class GreyBox(SavedModel):
     """Nominal physics + GP residual (see the module docstring).
 
     :param config: structure and training settings (default :class:`GreyBoxConfig`)
@@ -329,6 +366,17 @@ class GreyBox:
     @property
     def trained(self) -> bool:
         return self.residual.trained and self.nominal is not None
+
+    def settings(self) -> dict[str, Any]:
+        """The registry settings of this model's configuration (residual GP budget, nominal set)."""
+        c = self.config
+        return {"restarts": c.restarts, "max_iter": c.max_iter, "max_iter_independent": c.max_iter_independent,
+                "num_inducing": c.num_inducing, "nominal": c.nominal, "inference": c.inference,
+                "coupled": c.coupled, "identify": c.identify}
+
+    def training_steps(self) -> tuple[int, str]:
+        """(steps ``fit``'s callback counts up to, their unit): the residual GP's."""
+        return self.residual.training_steps()
 
     @property
     def noise_variance(self) -> np.ndarray:
@@ -422,9 +470,6 @@ class GreyBox:
         meta["calibration"] = {k: v.to_dict() for k, v in self.calibration.items()}
         return meta, tensors
 
-    def save(self, directory: Any) -> Any:
-        meta, tensors = self.state()
-        return save_model_files(directory, meta, tensors)
 
     @classmethod
     def from_state(cls, meta: dict[str, Any], tensors: dict[str, torch.Tensor], where: str = "model",

@@ -178,7 +178,7 @@ def split_for_calibration(datasets: Sequence[Dataset], fraction: float = 0.2,
 def calibrate(model: Any, records: Sequence[Dataset], horizon: int = 24, propagation: str = "naive",
               stride: int = 1, particles: int = 32, seed: int = 0) -> HorizonCalibration:
     """Measure the horizon calibration of ``model`` on held-out ``records`` and return it
-    (the caller stores it: ``model.calibration[propagation] = cal``).
+    (the caller stores it: ``model.set_calibration(cal)``; :func:`surrogates.training.train` does).
 
     :param model: a trained model with a predictive variance
     :param records: held-out records (never those it was trained on)

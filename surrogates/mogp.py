@@ -52,7 +52,7 @@ from .inference import Inference, TrainingData, package
 from .kernels import Hyper
 from .linalg import LOG_2PI, CholeskyError, _one_blas_thread, robust_cholesky
 from .narx import NARXConfig, Scaler, check_model_channels, common_sample_time, training_data
-from .persistence import ModelFileError, checked_tensor, read_training, save_model_files
+from .persistence import ModelFileError, SavedModel, checked_tensor, read_training
 from .sparse_gp import FITCInference, PITCInference
 
 __all__ = ["MOGP", "MOGPConfig", "INFERENCE", "make_inference", "CholeskyError", "robust_cholesky", "LOG_2PI"]
@@ -153,7 +153,7 @@ def make_inference(config: MOGPConfig, data: TrainingData) -> Inference:
     return sparse(data, config.coupled, config.num_inducing, config.Q)
 
 
-class MOGP:
+class MOGP(SavedModel):
     """Convolved multi-output GP of the NARX outputs (REMUS: the six body velocities; see the
     module docstring). Its outputs and inputs are those of its training records: ``fit`` sizes
     the NARX configuration from them (:meth:`surrogates.narx.NARXConfig.sized_for`).
@@ -194,6 +194,17 @@ class MOGP:
         if not self.config.coupled:
             return "independent_gp"
         return "mogp" if self.config.inference == "exact" else f"mogp_{self.config.inference}"
+
+    def settings(self) -> dict[str, Any]:
+        """The registry settings of this model's configuration (training budget)."""
+        c = self.config
+        return {"restarts": c.restarts, "max_iter": c.max_iter, "max_iter_independent": c.max_iter_independent,
+                "num_inducing": c.num_inducing}
+
+    def training_steps(self) -> tuple[int, str]:
+        """(steps ``fit``'s callback counts up to, their unit): likelihood evaluations of both stages."""
+        c = self.config
+        return c.max_iter + (c.restarts * c.max_iter_independent if c.inference == "exact" else 0), "eval"
 
     @property
     def name(self) -> str:
@@ -545,10 +556,6 @@ class MOGP:
                 "calibration": {k: v.to_dict() for k, v in self.calibration.items()}}
         return meta, tensors
 
-    def save(self, directory) -> "Any":
-        """Write the model to ``directory`` (``model.json`` + ``tensors.pt``)."""
-        meta, tensors = self.state()
-        return save_model_files(directory, meta, tensors)
 
     @classmethod
     def from_state(cls, meta: dict[str, Any], tensors: dict[str, torch.Tensor], where: str = "model",

@@ -32,7 +32,8 @@ import pickle
 import re
 import warnings
 from pathlib import Path
-from typing import Any, Sequence
+from types import MappingProxyType
+from typing import Any, Mapping, Sequence
 
 import torch
 
@@ -282,3 +283,38 @@ def read_training(meta: dict[str, Any]) -> dict[str, Any]:
         raise ValueError(f"training.sample_time must be a positive number of seconds or null, got {str(dt)[:40]!r}")
     out["sample_time"] = None if dt is None else float(dt)
     return out
+
+
+# ----------------------------------------------------------------------------- the kinds' base
+class SavedModel:
+    """What every model kind shares about its files: one :meth:`save`, the metadata it was
+    loaded with (:attr:`meta`), its training provenance (:attr:`provenance`, written to
+    ``model.json``) and how a horizon calibration is stored (:meth:`set_calibration`).
+
+    A kind implements ``state() -> (metadata, tensors)`` and ``from_state``;
+    :func:`surrogates.registry.load` sets :attr:`meta` and :attr:`provenance` of what it loads.
+    """
+
+    #: ``model.json`` as loaded (empty for a model built in this process; an instance's own once set)
+    meta: Mapping[str, Any] = MappingProxyType({})
+    #: how the model was trained: kind or preset, settings, budget, timings, calibration records
+    provenance: Mapping[str, Any] = MappingProxyType({})
+
+    def state(self) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
+        raise NotImplementedError
+
+    def save(self, directory: "str | os.PathLike[str]") -> Path:
+        """Write the model to ``directory`` (``model.json`` + ``tensors.pt``, :func:`save_model_files`)."""
+        meta, tensors = self.state()
+        provenance = getattr(self, "provenance", None)
+        if provenance:
+            meta = {**meta, "provenance": dict(provenance)}
+        return save_model_files(directory, meta, tensors)
+
+    def set_calibration(self, calibration: Any) -> None:
+        """Store a horizon calibration (:func:`surrogates.horizon.calibrate`) under its propagation;
+        ``ValueError`` for a kind without a predictive variance."""
+        tables = getattr(self, "calibration", None)
+        if not isinstance(tables, dict):
+            raise ValueError(f"{getattr(self, 'kind', type(self).__name__)} has no predictive variance to calibrate")
+        tables[calibration.propagation] = calibration

@@ -65,7 +65,7 @@ import math
 import time
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
-from typing import TYPE_CHECKING, Any, Callable, Iterator, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -85,7 +85,7 @@ from .narx import (
     record_segments,
     regressors,
 )
-from .persistence import ModelFileError, read_training, save_model_files
+from .persistence import ModelFileError, SavedModel, read_training
 from .rnn_lm import LMConfig, LMResult, levenberg_marquardt
 
 if TYPE_CHECKING:
@@ -347,7 +347,7 @@ def _nested(d: dict[str, Any]) -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------- base class
-class _Network:
+class _Network(SavedModel):
     """Shared data handling, restarts, free-run API and persistence of the three networks."""
 
     kind = ""
@@ -371,6 +371,48 @@ class _Network:
     @property
     def name(self) -> str:
         return self.kind
+
+    @classmethod
+    def configure(cls, narx: NARXConfig, seed: int, settings: Mapping[str, Any]) -> Any:
+        """The configuration of registry ``settings`` (``restarts``, ``epochs``: Levenberg-Marquardt
+        epochs where the network trains with it, ``hidden``: units per layer, ``layers``: RNN1's
+        hidden layers, 1..8) on the defaults.
+
+        :raises ValueError: a size or layer count the network cannot have
+        """
+        config = cls.config_cls()
+        changes: dict[str, Any] = {"seed": int(seed), "narx": narx}
+        if "restarts" in settings:
+            changes["restarts"] = int(settings["restarts"])
+        if "epochs" in settings:
+            if hasattr(config, "lm"):
+                changes["lm"] = dataclasses.replace(config.lm, epochs=int(settings["epochs"]))
+            else:
+                changes["epochs"] = int(settings["epochs"])
+        if "hidden" in settings or "layers" in settings:
+            current = config.hidden
+            size = settings.get("hidden", current[0] if isinstance(current, tuple) else current)
+            if isinstance(current, tuple):
+                layers = settings.get("layers", len(current))
+                if isinstance(layers, bool) or not isinstance(layers, int) or not 1 <= layers <= 8:
+                    raise ValueError(f"layers must be an integer in 1..8, got {layers!r}")
+                size = (size,) * layers
+            changes["hidden"] = size
+        return dataclasses.replace(config, **changes)
+
+    def settings(self) -> dict[str, Any]:
+        """The registry settings of this network's configuration (:meth:`configure`'s keys)."""
+        c = self.config
+        hidden = c.hidden
+        out = {"restarts": int(c.restarts), "epochs": int(c.lm.epochs if hasattr(c, "lm") else c.epochs),
+               "hidden": int(hidden[0]) if isinstance(hidden, tuple) else int(hidden)}
+        if isinstance(hidden, tuple):
+            out["layers"] = len(hidden)
+        return out
+
+    def training_steps(self) -> tuple[int, str]:
+        """(steps ``fit``'s callback counts up to, their unit): epochs over all restarts."""
+        return max(1, int(self.total_epochs)), "epoch"
 
     @property
     def init_window(self) -> int:
@@ -551,10 +593,6 @@ class _Network:
                 "predictive_variance": "none (deterministic network; naive free run only)"}
         return meta, self._tensors()
 
-    def save(self, directory: Any) -> Any:
-        """Write the model to ``directory`` (``model.json`` + ``tensors.pt``)."""
-        meta, tensors = self.state()
-        return save_model_files(directory, meta, tensors)
 
     @classmethod
     def from_state(cls, meta: dict[str, Any], tensors: dict[str, torch.Tensor], where: str = "model",

@@ -31,10 +31,8 @@ planners' batched rollouts need from a GPU.
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
@@ -47,7 +45,6 @@ from remus_env.vehicle_env import STATE_OPTIONS, SimulatorActions, VehicleStep, 
 from .contract import Surrogate
 from .device import DeviceLike, resolve_device
 from .narx import N_CMD, N_OUT, VELOCITY_NAMES, check_sample_time, require_remus
-from .persistence import ModelFileError
 from .propagation import PROPAGATIONS, Propagator
 from .registry import ModelKind, kind_of, load
 
@@ -115,16 +112,10 @@ def prepare_model(model: Any, propagation: str = "naive", lags: Any = None,
     if propagation not in PROPAGATIONS:
         raise ValueError(f"propagation must be one of {PROPAGATIONS}, got {propagation!r}")
     source = None
-    meta: dict[str, Any] = {}
     if isinstance(model, (str, os.PathLike)):
         source = str(model)
         model = load(source, "cpu" if dev is None else dev)  # ModelFileError: missing, schema, version, kind, checksum
-        try:  # load() has read and checked it: this can only fail if the file changed since
-            meta = json.loads((Path(source) / "model.json").read_text())
-        except (OSError, ValueError, RecursionError) as e:
-            raise ModelFileError(f"model {source}: model.json changed while it was loaded ({type(e).__name__})") from None
-        if not isinstance(meta, dict):
-            raise ModelFileError(f"model {source}: model.json changed while it was loaded")
+    meta: Mapping[str, Any] = getattr(model, "meta", {})  # what load() read and checked (empty: built here)
     where = f"model {source}" if source else f"model {type(model).__name__}"
     spec = kind_of(model)  # ValueError for an object of no registered kind
     if not model.trained:

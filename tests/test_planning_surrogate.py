@@ -475,7 +475,7 @@ def test_calibrate_reproduces_the_known_answer(records) -> None:
     assert cal.runs == len(z) and cal.records == tuple(d.name for d in held) and cal.propagation == "naive"
     np.testing.assert_allclose(cal.coverage_raw, (err <= 2.0 * sigma).reshape(-1, 6).mean(axis=0), rtol=0, atol=1e-15)
     # calibrated: cov = sigma^2 s_h^2 for h <= H, then s_H^2 h / H
-    model.calibration["naive"] = cal
+    model.set_calibration(cal)
     hp = predict_ahead(model, held[0], 2 * H)
     assert hp.calibrated
     var = np.diagonal(hp.cov, axis1=2, axis2=3)

@@ -251,7 +251,7 @@ def test_build_model_sets_network_sizes_and_default_is_remus_train() -> None:
     assert model.config.seed == 4
     default = sweep.default_config("rnn1")
     assert (default["hidden"], default["layers"]) == (RNN1Config().hidden[0], len(RNN1Config().hidden))
-    assert default["epochs"] == sweep.BUDGETS["rnn1"]["epochs"] and default["output_lags"] == 3
+    assert default["epochs"] == sweep.budget("rnn1")["epochs"] and default["output_lags"] == 3
     gru = sweep.build_model("gru", {"hidden": 9})
     assert gru.config.hidden == 9
     with pytest.raises(ValueError, match="dropout"):
