@@ -31,9 +31,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from timing import median_time
 
-from remus_app.jsonio import dumps, write_json
+from remus_env.files import dumps, write_json
+from remus_env.timing import median_time
 
 
 def long_log(seconds: float, rate: float) -> Any:

@@ -20,7 +20,6 @@ import json
 import platform
 import statistics
 import sys
-import time
 
 import gymnasium as gym
 import numpy as np
@@ -28,26 +27,7 @@ import numpy as np
 import remus_env  # noqa: F401  (registers the envs)
 from remus_env.dynamics import state_derivative
 from remus_env.params import Remus100Params
-
-CRUISE_ACTION = np.array([0.5, 0.0, 0.0], dtype=np.float32)
-
-
-def single_env_rates(n_steps: int, repeats: int, task: str = "free") -> tuple[gym.Env, list[float]]:
-    """Steps/s of one ``Remus100-v0`` of ``task`` at cruise, ``repeats`` times (and the env)."""
-    env = gym.make("Remus100-v0", task=task)
-    env.reset(seed=0)
-    for _ in range(200):  # warm-up (JIT already cached after the first run)
-        env.step(CRUISE_ACTION)
-    rates = []
-    for _ in range(repeats):
-        env.reset(seed=0)
-        t0 = time.perf_counter()
-        for _ in range(n_steps):
-            _, _, terminated, truncated, _ = env.step(CRUISE_ACTION)
-            if terminated or truncated:
-                env.reset()
-        rates.append(n_steps / (time.perf_counter() - t0))
-    return env, rates
+from remus_env.timing import single_env_rates, vector_env_steps_per_second
 
 
 def single_env_steps_per_second(n_steps: int, repeats: int) -> dict:
@@ -58,27 +38,6 @@ def single_env_steps_per_second(n_steps: int, repeats: int) -> dict:
     sampled = benchmark_step(env, target_duration=2)
     return {"steps_per_second_median": statistics.median(rates), "repeats": rates,
             "benchmark_step_random_actions": sampled, "dt": 0.1, "bar": 25000}
-
-
-def vector_env_steps_per_second(num_envs: int, seconds: float, repeats: int, task: str = "free") -> dict:
-    env = gym.make_vec("Remus100-v0", num_envs=num_envs, vectorization_mode="vector_entry_point", task=task)
-    env.reset(seed=0)
-    actions = np.tile(CRUISE_ACTION, (num_envs, 1))
-    env.step(actions)
-    t0 = time.perf_counter()
-    n = 0
-    while time.perf_counter() - t0 < 0.3:
-        env.step(actions)
-        n += 1
-    per_call = (time.perf_counter() - t0) / n
-    calls = max(3, int(seconds / per_call))
-    rates = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(calls):
-            env.step(actions)
-        rates.append(num_envs * calls / (time.perf_counter() - t0))
-    return {"num_envs": num_envs, "vehicle_steps_per_second_median": statistics.median(rates), "repeats": rates}
 
 
 def manoeuvre_command(t: float) -> np.ndarray:

@@ -56,7 +56,8 @@ from typing import Any
 
 import numpy as np
 import torch
-from timing import median_time
+
+from remus_env.timing import median_time
 
 H_DEFAULT = 24
 
@@ -83,35 +84,15 @@ def outside_training(train: list, test: Any) -> dict[str, float]:
             "nn_distance_p90": float(np.quantile(dist, 0.9))}
 
 
-def physics_ahead(params: Any, ds: Any, horizon: int, L: int = 1) -> dict[str, np.ndarray]:
-    """H-step predictions of the first-principles model under ``params`` from every start of
-    ``ds`` (the same starts and indexing as :func:`surrogates.horizon.predict_ahead`)."""
-    from remus_env.simulator import Remus100Simulator
-
-    n = len(ds)
-    ks = np.arange(L, n - horizon + 1)
-    sim = Remus100Simulator(len(ks), ds.sample_time, params=params)
-    sim.set_state(np.arange(len(ks)), ds.states[ks - 1].copy(), ds.commands[ks - 1].copy())
-    states = np.zeros((len(ks), horizon, 12))
-    for h in range(horizon):
-        sim.step(ds.commands[ks - 1 + h])
-        states[:, h] = sim.state
-    idx = ks[:, None] + np.arange(horizon)[None, :]
-    return {"starts": ks, "states": states, "truth": ds.states[idx]}
-
-
-def wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2 * np.pi) - np.pi
-
-
 def scores(vel: np.ndarray, vel_true: np.ndarray, pose: np.ndarray, pose_true: np.ndarray,
            var: "np.ndarray | None", var_raw: "np.ndarray | None") -> dict[str, Any]:
     """The benchmark's numbers for runs (B, H, .): velocities scaled, poses physical."""
+    from remus_env.tasks import wrap_angle
     from surrogates.calibration import coverage, nlpd
 
     err = vel - vel_true
     dz = np.abs(pose[:, -1, 2] - pose_true[:, -1, 2])
-    dpsi = np.degrees(np.abs(wrap(pose[:, -1, 5] - pose_true[:, -1, 5])))
+    dpsi = np.degrees(np.abs(wrap_angle(pose[:, -1, 5] - pose_true[:, -1, 5])))
     out: dict[str, Any] = {
         "runs": int(len(vel)),
         "velocity_rmse": float(np.sqrt(np.mean(err ** 2))),
@@ -220,7 +201,7 @@ def main(argv: "list[str] | None" = None) -> int:
     from remus_env.manoeuvres import standard_manoeuvres
     from remus_env.params import resolve_params
     from surrogates.greybox import nominal_from_spec
-    from surrogates.horizon import predict_ahead, split_for_calibration
+    from surrogates.horizon import physics_ahead, predict_ahead, split_for_calibration
     from surrogates.narx import Scaler
     from surrogates.registry import PLANNING_NOMINAL
     from surrogates.training import Calibrate
@@ -267,7 +248,7 @@ def main(argv: "list[str] | None" = None) -> int:
     for label, params in (("true_physics", resolve_params(None)), ("nominal_physics", resolve_params(nominal))):
         runs = []
         for ds in tests:
-            ph = physics_ahead(params, ds, H)
+            ph = physics_ahead(params, ds, H)  # the first-principles model's own H-step predictions
             runs.append({"vel": scaler.scale_outputs(ph["states"][..., :6]),
                          "vel_true": scaler.scale_outputs(ph["truth"][..., :6]),
                          "pose": ph["states"][..., 6:], "pose_true": ph["truth"][..., 6:]})

@@ -42,9 +42,8 @@ from typing import Any
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+from remus_env.collect import paper_halves
+from remus_env.dataset import block_rows, without_rows
 
 JITTER = 0.020  # s
 HORIZON = 8  # steps (12 s) of the second, steadier comparison
@@ -62,9 +61,7 @@ def log(msg: str) -> None:
 
 def gap_rows(t: np.ndarray) -> tuple[int, int]:
     """The rows [a, b) of the 30 s block cut out of the CSV (in the middle of the record)."""
-    start = t[len(t) // 2] - GAP_SECONDS / 2
-    inside = np.flatnonzero((t >= start) & (t < start + GAP_SECONDS))
-    return int(inside[0]), int(inside[-1]) + 1
+    return block_rows(t, GAP_SECONDS, 0.5)
 
 
 def messy_csv(path: Path, seed: int, defects: tuple[str, ...] = ("jitter", "drop", "gap")) -> dict[str, Any]:
@@ -119,37 +116,15 @@ def export_and_import(train: Any, fmt: str, folder: Path, seed: int) -> tuple[An
 def native_record(seconds: float) -> tuple[Any, Any, np.ndarray]:
     """(record, training half, the metric's per-output scale): the paper's experiment 4 of
     ``Remus100-v0`` at 1.5 s, ``seconds`` long, split in half (the round trip's data)."""
-    from remus_env.collect import collect
-    from remus_env.dataset import split_dataset
-    from remus_env.experiments import paper_experiment
-
-    record = collect(paper_experiment(4, seconds, 1.5))
-    train, _ = split_dataset(record, 0.5)
+    record, train = paper_halves(4, seconds, 1.5)
     return record, train, record.outputs.std(axis=0)
 
 
-def without_rows(train: Any, a: int, b: int) -> list[Any]:
-    """The training half without rows [a, b): the two segments around them."""
-    return [train.subset(0, a, "before_gap"), train.subset(b, len(train), "after_gap")]
-
-
 def validation_nrmse(model: Any, record: Any, scale: np.ndarray) -> dict[str, Any]:
-    """The free run of ``model`` over ``record``: per-output validation RMSE (physical) / ``scale``;
-    and the same for :data:`HORIZON`-step-ahead predictions from every validation start."""
-    from surrogates.horizon import predict_ahead
-    from surrogates.metrics import evaluate
-    from surrogates.simulate import simulate
+    """:func:`surrogates.metrics.validation_nrmse` over :data:`HORIZON` steps."""
+    from surrogates.metrics import validation_nrmse as measure
 
-    m = evaluate(simulate(model, record, "naive"), "validation", 0.5)
-    rmse = np.array([m["physical"]["per_output"][name]["rmse"] for name in record.output_names])
-    nrmse = rmse / scale
-    n = len(record)
-    starts = np.arange(n // 2, n - HORIZON + 1)
-    ahead = predict_ahead(model, record, HORIZON, starts=starts)
-    err = model.scaler.unscale_outputs(ahead.mean) - model.scaler.unscale_outputs(ahead.truth)
-    h_nrmse = np.sqrt(np.mean(err ** 2, axis=(0, 1))) / scale
-    return {"nrmse_mean": float(np.mean(nrmse)), "nrmse": nrmse.tolist(), "rmse_physical": rmse.tolist(),
-            "diverged": m["diverged"], "horizon_nrmse_mean": float(np.mean(h_nrmse)), "horizon_nrmse": h_nrmse.tolist()}
+    return measure(model, record, scale, HORIZON)
 
 
 def main(argv: "list[str] | None" = None) -> dict[str, Any]:
@@ -168,8 +143,8 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
     if args.restarts < 1:
         ap.error(f"--restarts must be >= 1, got {args.restarts}")
 
-    from remus_app.jsonio import dumps, write_json
     from remus_app.requires import require_or_exit
+    from remus_env.files import dumps, write_json
 
     torch = require_or_exit("torch", "benchmarks/bench_import.py")
     for module in ("pandas", "h5py", "rosbags"):

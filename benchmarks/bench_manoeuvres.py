@@ -45,9 +45,8 @@ from typing import Any
 
 import numpy as np
 
-from remus_app.jsonio import dumps, write_json
 from remus_env.dataset import Dataset
-from remus_env.files import save_figure
+from remus_env.files import dumps, save_figure, write_json
 from remus_env.manoeuvres import Manoeuvre, manoeuvre_metrics, run_manoeuvres
 from remus_env.plots import plot_manoeuvre
 

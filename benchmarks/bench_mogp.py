@@ -32,7 +32,8 @@ import time
 
 import numpy as np
 import torch
-from timing import median_time
+
+from remus_env.timing import median_time
 
 
 def log(msg: str) -> None:

@@ -49,13 +49,11 @@ from typing import Any
 import numpy as np
 
 import remus_env  # noqa: F401  (registers Remus100-v0)
-from remus_app.jsonio import dumps, write_json
 from remus_control.guidance import LOSGuidance
 from remus_control.path_autopilot import PathAutopilot, PathEpisode, run_path_episode
+from remus_env.files import dumps, write_json
 from remus_env.paths import Path3D, lawnmower_path
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_env import single_env_rates, vector_env_steps_per_second  # noqa: E402  (the env benchmark's timing)
+from remus_env.timing import single_env_rates, vector_env_steps_per_second
 
 SPEED = 1.5
 CROSS_BAR_M = 1.0

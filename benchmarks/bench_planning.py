@@ -93,9 +93,9 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
-from timing import median_time
 
-from remus_app.jsonio import dumps, write_json
+from remus_env.files import dumps, write_json
+from remus_env.timing import median_time
 
 #: a kind whose 256-candidate means-only predict takes longer than this [s] plans with --fast-iterations
 FAST_THRESHOLD_S = 0.05

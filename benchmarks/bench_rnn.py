@@ -34,8 +34,6 @@ from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # repo root, if not installed
-
 BAR_SECONDS = 300.0
 METRIC_KEYS = ("rmse", "mae", "sse")
 

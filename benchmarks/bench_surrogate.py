@@ -8,7 +8,7 @@ trained once and cached in ``--model-dir`` (about 100-160 s on 2 cores); a spars
 - ``step``: median wall time of one ``Remus100Surrogate-v0`` step *with variance* (full 6x6
   covariance in ``info``), naive propagation, through the model's prediction engine
   (:mod:`surrogates.exact_predictor`), with ``--threads`` and with one thread, and through
-  the general block code (``use_block_code`` of ``tests/gp_oracles.py``); Taylor and Monte Carlo (32 particles)
+  the general block code (``ExactInference.use_engine = False``); Taylor and Monte Carlo (32 particles)
   steps; the same for the PITC model. Bar: <= 2 ms (exact).
 - ``free_run``: the exact model's naive free run over the whole record (``simulate``, what
   ``remus evaluate`` and the study run), per step, covariances included. Bar: <= 2 ms.
@@ -33,10 +33,15 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from timing import median_time
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from gp_oracles import use_block_code  # noqa: E402  (the engine's reference: the general block code)
+from remus_env.timing import median_time
+
+
+def use_block_code(model):
+    """``model`` predicting through the general block code of exact inference from now on (the
+    engine's reference; ``ExactInference.use_engine``), its factors shared; returns the model."""
+    model.inference.use_engine = False
+    return model
 
 
 def log(msg: str) -> None:

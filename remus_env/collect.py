@@ -40,8 +40,8 @@ from typing import Any, Sequence, TypedDict
 import numpy as np
 
 from . import __version__
-from .dataset import Dataset
-from .experiments import Experiment, check_sample_time, n_samples
+from .dataset import Dataset, split_dataset
+from .experiments import Experiment, check_sample_time, n_samples, paper_experiment
 from .params import Remus100Params, provenance, resolve_params
 from .simulator import MAX_CURRENT, _lag_constants, _noise_std, positive_seconds
 from .state import PHI, PSI, THETA, Q, R, Z
@@ -184,6 +184,13 @@ def check_seed(seed: Any) -> int:
 def collect(experiment: Experiment, **kwargs: Any) -> Dataset:
     """Record one experiment (see :func:`collect_batch` for the keyword arguments)."""
     return collect_batch([experiment], **kwargs)[0]
+
+
+def paper_halves(number: int, seconds: float, sample_time: float = 1.5) -> tuple[Dataset, Dataset]:
+    """(record, its training half): the paper's experiment ``number`` of ``Remus100-v0``,
+    ``seconds`` long at ``sample_time``, and its first half (the paper's split)."""
+    record = collect(paper_experiment(number, seconds, sample_time))
+    return record, split_dataset(record, 0.5)[0]
 
 
 def collect_batch(

@@ -770,6 +770,33 @@ def _previous_arrays(npz_path: Path, meta: dict[str, Any], where: str) -> dict[s
     return arrays
 
 
+def block_rows(t: np.ndarray, seconds: float, centre: float = 0.5) -> tuple[int, int]:
+    """The rows [a, b) of a block of ``seconds`` centred at the sample ``int(centre * len(t))``
+    (a gap to cut out of a record, :func:`without_rows`).
+
+    :param t: the record's time stamps [s]
+    :param seconds: the block's length
+    :param centre: where the block's centre lies, as a fraction of the record, in (0, 1)
+    :raises ValueError: a centre outside (0, 1), or a block that leaves no record on one side
+    """
+    if not 0.0 < centre < 1.0:
+        raise ValueError(f"a position must be a fraction in (0, 1) of the record, got {centre}")
+    t = np.asarray(t, dtype=float)
+    start = t[int(centre * len(t))] - seconds / 2
+    inside = np.flatnonzero((t >= start) & (t < start + seconds))
+    a, b = int(inside[0]), int(inside[-1]) + 1
+    if a == 0 or b == len(t):
+        raise ValueError(f"a {seconds:g} s block at {centre} of a {t[-1] - t[0]:.0f} s record reaches its end: "
+                         f"choose a position further inside")
+    return a, b
+
+
+def without_rows(ds: Dataset, a: int, b: int) -> list[Dataset]:
+    """``ds`` without rows [a, b): the two segments around them (``before_gap``, ``after_gap``),
+    as a log with a gap would be imported (no NARX window crosses it)."""
+    return [ds.subset(0, a, "before_gap"), ds.subset(b, len(ds), "after_gap")]
+
+
 def split_dataset(ds: Dataset, fraction: float = 0.5) -> tuple[Dataset, Dataset]:
     """(train, validation): the first ``fraction`` of the samples and the rest (paper: halves)."""
     if not 0.0 < fraction < 1.0:

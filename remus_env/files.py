@@ -11,6 +11,7 @@ overwrite.
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import shutil
@@ -18,6 +19,8 @@ import tempfile
 import time
 from pathlib import Path
 from typing import IO, Any, Callable
+
+import numpy as np
 
 
 def _umask() -> int:
@@ -163,3 +166,45 @@ def machine_info() -> dict[str, Any]:
     except OSError:
         pass
     return info
+
+
+# ----------------------------------------------------------------------------- strict JSON
+def finite(x: Any) -> Any:
+    """``x`` with every non-finite float replaced by None, numpy scalars and arrays turned into
+    Python numbers and lists, tuples into lists (JSON without NaN/Infinity: Python's :mod:`json`
+    writes ``NaN`` and ``Infinity`` by default, which strict parsers such as ``jq`` reject; a
+    diverged free run's metrics become ``null`` beside the word that says so).
+
+    :param x: a JSON-like document (dicts, lists, numbers, strings, numpy values)
+    """
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (float, np.floating)):
+        return float(x) if np.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.ndarray):
+        return finite(x.tolist())
+    if isinstance(x, dict):
+        return {k: finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [finite(v) for v in x]
+    return x
+
+
+def dumps(doc: Any) -> str:
+    """Strict JSON text of ``doc`` (see :func:`finite`), indented, with a final newline.
+
+    :param doc: the document
+    """
+    return json.dumps(finite(doc), indent=2, allow_nan=False) + "\n"
+
+
+def write_json(path: "str | os.PathLike[str]", doc: Any) -> None:
+    """Write :func:`dumps` ``(doc)`` to ``path`` atomically (:func:`atomic_write`).
+
+    :param path: the file
+    :param doc: the document
+    """
+    data = dumps(doc).encode()
+    atomic_write(path, lambda f: f.write(data))

@@ -119,6 +119,9 @@ class ExactInference(Inference):
         self.factors: "ExactFactors | None" = None
         #: the prediction engine, built at the first prediction of an ``"all"``-layout model
         self.engine: "ExactPredictor | None" = None
+        #: False: every prediction runs the general block code instead of the cached engine (the
+        #: engine's reference, what the tests and the surrogate benchmark compare it with)
+        self.use_engine = True
 
     # ------------------------------------------------------------------ training
     @property
@@ -160,8 +163,10 @@ class ExactInference(Inference):
         """The cached prediction engine, built at the first prediction, or None where it does not
         apply. It needs the ``"all"`` layout: every output then sees the same regressor, and
         :func:`~surrogates.kernels.components` builds symmetric blocks (C_de = C_ed, P_de = P_ed),
-        which is what the engine assumes."""
+        which is what the engine assumes. None while :attr:`use_engine` is False."""
         f = self._ready()
+        if not self.use_engine:
+            return None
         if self.engine is None and self.data.shared:
             self.engine = ExactPredictor(self.data.X[0], f.comps, f.alpha, f.L, f.kss, bool(self.coupled))
         return self.engine

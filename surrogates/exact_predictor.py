@@ -28,7 +28,7 @@ Precision: V from the explicit inverse agrees with the triangular solve to about
 posterior variance at paper size (measured on the experiment-4 model, whose noise sits at
 its 1e-6 floor), against 5e-9 between the solve and ``cholesky_solve``; a triangular inverse
 is computed to about the accuracy of a solve (Higham 2002, ch. 8). ``tests/test_mogp.py``
-checks the engine against the general block code (``tests/gp_oracles.py``, ``block_code``).
+checks the engine against the general block code (``tests/helpers.py``, ``block_code``).
 """
 
 from __future__ import annotations

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from remus_env.dataset import Dataset, split_dataset
+from remus_env.simulator import Remus100Simulator
 from remus_env.state import POSE
 
 from .calibration import COVERAGE, MAX_HORIZON, HorizonCalibration, coverage
@@ -216,3 +217,26 @@ def calibrate(model: Any, records: Sequence[Dataset], horizon: int = 24, propaga
     cov_raw = coverage(err, std)
     return HorizonCalibration(propagation, table, tuple(used), tuple(float(c) for c in cov_raw), int(len(z)),
                               tuple(model.scaler.outputs))
+
+
+def physics_ahead(params: Any, ds: Dataset, horizon: int, L: int = 1) -> dict[str, np.ndarray]:
+    """H-step predictions of the first-principles model (:class:`remus_env.simulator.Remus100Simulator`)
+    under ``params`` from every start of ``ds`` (the same starts and indexing as
+    :func:`predict_ahead`): ``starts`` (B,), ``states`` (B, H, 12) and the record's ``truth``
+    (B, H, 12). The reference a learned model's horizon errors are read against.
+
+    :param params: the parameter set (:func:`remus_env.params.resolve_params`)
+    :param ds: the record (its commands drive the predictions)
+    :param horizon: H
+    :param L: the first start
+    """
+    n = len(ds)
+    ks = np.arange(L, n - horizon + 1)
+    sim = Remus100Simulator(len(ks), ds.sample_time, params=params)
+    sim.set_state(np.arange(len(ks)), ds.states[ks - 1].copy(), ds.commands[ks - 1].copy())
+    states = np.zeros((len(ks), horizon, 12))
+    for h in range(horizon):
+        sim.step(ds.commands[ks - 1 + h])
+        states[:, h] = sim.state
+    idx = ks[:, None] + np.arange(horizon)[None, :]
+    return {"starts": ks, "states": states, "truth": ds.states[idx]}

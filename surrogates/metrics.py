@@ -83,3 +83,30 @@ def evaluate(run: FreeRun, split: str = "all", train_fraction: float = 0.5) -> d
         else:
             result["physical"] = {"metrics": avg, "per_output": per_out}
     return result
+
+
+def validation_nrmse(model: Any, record: Any, scale: np.ndarray, horizon: int = 8,
+                     train_fraction: float = 0.5) -> dict[str, Any]:
+    """The free run of ``model`` over ``record``: per-output validation RMSE (physical) divided
+    by ``scale`` (e.g. each output's standard deviation, so that the outputs share one scale);
+    and the same for ``horizon``-step-ahead predictions from every validation start.
+
+    :param model: a trained model
+    :param record: the whole record (its first ``train_fraction`` the training part)
+    :param scale: per-output divisors (D,)
+    :param horizon: steps of the second, steadier measure
+    :param train_fraction: where the validation part starts
+    """
+    from .horizon import predict_ahead
+    from .simulate import simulate
+
+    m = evaluate(simulate(model, record, "naive"), "validation", train_fraction)
+    rmse = np.array([m["physical"]["per_output"][name]["rmse"] for name in record.output_names])
+    nrmse = rmse / scale
+    n = len(record)
+    starts = np.arange(int(n * train_fraction), n - horizon + 1)
+    ahead = predict_ahead(model, record, horizon, starts=starts)
+    err = model.scaler.unscale_outputs(ahead.mean) - model.scaler.unscale_outputs(ahead.truth)
+    h_nrmse = np.sqrt(np.mean(err ** 2, axis=(0, 1))) / scale
+    return {"nrmse_mean": float(np.mean(nrmse)), "nrmse": nrmse.tolist(), "rmse_physical": rmse.tolist(),
+            "diverged": m["diverged"], "horizon_nrmse_mean": float(np.mean(h_nrmse)), "horizon_nrmse": h_nrmse.tolist()}

@@ -48,6 +48,7 @@ from remus_env.dataset import Dataset
 from .calibration import HorizonCalibration, tables_from_dict
 from .device import DeviceLike, resolve_device
 from .exact_gp import ExactInference
+from .hyperprior import HyperPrior
 from .inference import Inference, TrainingData, package
 from .kernels import Hyper
 from .linalg import LOG_2PI, CholeskyError, _one_blas_thread, robust_cholesky
@@ -96,6 +97,9 @@ class MOGPConfig:
         and PITC; 0 skips it for PITC)
     :param noise_floor: lower bound of the noise variances (scaled units)
     :param seed: seed of the restarts and the inducing-point selection
+    :param hyperprior: ``"none"`` (ML-II, the default and the paper's protocol) or a MAP prior
+        on the hyperparameters centred on the data set's heuristic start, e.g.
+        ``"ell=0.5,S=0.5,noise=0.5"`` or ``"gamma_ell=3"`` (:mod:`surrogates.hyperprior`)
     """
 
     narx: NARXConfig = field(default_factory=NARXConfig)
@@ -110,6 +114,7 @@ class MOGPConfig:
     max_iter_independent: int = 100
     noise_floor: float = 1e-6
     seed: int = 0
+    hyperprior: str = "none"
 
     def __post_init__(self) -> None:
         if not isinstance(self.narx, NARXConfig):
@@ -128,6 +133,7 @@ class MOGPConfig:
         floor = self.noise_floor
         if isinstance(floor, bool) or not isinstance(floor, (int, float)) or not (0 < floor < math.inf):
             raise ValueError(f"noise_floor must be a positive number, got {floor!r}")
+        HyperPrior.parse(self.hyperprior)  # ValueError naming the problem
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -187,6 +193,10 @@ class MOGP(SavedModel):
         self.inference: "Inference | None" = None
         #: horizon calibrations by propagation (:mod:`surrogates.calibration`)
         self.calibration: dict[str, HorizonCalibration] = {}
+        #: (hyperprior, its centre) while :meth:`fit` trains by MAP
+        self._prior: "tuple[HyperPrior, Hyper] | None" = None
+        #: the centre of the last fit's hyperprior (its heuristic start; None without one; not saved)
+        self.prior_centre: "Hyper | None" = None
 
     @property
     def kind(self) -> str:
@@ -377,6 +387,9 @@ class MOGP(SavedModel):
         with _one_blas_thread():
             inference.prepare(rng)
             h = self.initial_hyper(rng)
+            prior = HyperPrior.parse(c.hyperprior)
+            self._prior = None if prior is None else (prior, h)  # centred on this data set's own start
+            self.prior_centre = None if prior is None else h
             stage = inference.independent_stage(c.max_iter_independent)
             if stage is not None:
                 best = None
@@ -391,6 +404,7 @@ class MOGP(SavedModel):
                     h = self._with_coupling_signs(stage.finish(h))
             if inference.joint_stage:
                 h, _ = self._optimise(h, lambda hh: inference.nll(hh, need_grad=True), c.max_iter, callback)
+        self._prior = None
         self.hyper = h
         self._precompute()
         self.train_seconds = time.perf_counter() - t0
@@ -447,8 +461,19 @@ class MOGP(SavedModel):
     def _optimise(self, h0: Hyper, objective: Callable[[Hyper], float], max_iter: int,
                   callback: "Callable[[int, float], None] | None" = None) -> tuple[Hyper, float]:
         """L-BFGS-B from ``h0`` on ``objective(h)`` (returns the NLL, gradients accumulated in
-        ``h``'s leaves); returns the best hyperparameters seen and their NLL."""
+        ``h``'s leaves), plus the negative log hyperprior while :meth:`fit` trains with one;
+        returns the best hyperparameters seen and their objective."""
         from scipy.optimize import minimize
+
+        if self._prior is not None:
+            prior, centre = self._prior
+            likelihood = objective
+
+            def objective(h: Hyper) -> float:
+                pen = prior.neg_log_prior(h, centre)  # first, keeping the graph theta -> h for the NLL's backward
+                if pen.requires_grad:
+                    pen.backward(retain_graph=True)
+                return likelihood(h) + float(pen.detach())
 
         specs = self._specs(h0)
         p = self._data().p
@@ -599,6 +624,15 @@ class MOGP(SavedModel):
         except CholeskyError as e:
             raise ModelFileError(f"{where}: the saved hyperparameters give no valid factorisation ({e})") from None
         return model
+
+    def conditioned(self, records: Sequence[Dataset]) -> "MOGP":
+        """A model with this one's hyperparameters and scaler conditioned on ``records`` (no
+        training: the saved state with another training set, one factorisation): how much the
+        data alone move the predictions, whatever the optimiser does."""
+        meta, tensors = self.state()
+        X, Y, _ = training_data(list(records), self.narx, self.scaler)
+        tensors = {**tensors, "X": torch.as_tensor(X, dtype=torch.float64), "Y": torch.as_tensor(Y, dtype=torch.float64)}
+        return type(self).from_state(meta, tensors, where="conditioned model", device=self.device)
 
     def _load_hyper(self, tensors: dict[str, torch.Tensor]) -> None:
         """Training set, hyperparameters and inference tensors from a model file, each checked.

@@ -7,7 +7,7 @@ what they share is in :class:`SparseInference` and in the functions of this modu
 - cross-covariances K_fu, K_uu in the gg standardised scaling (section 8.1);
 - the PITC (block-diagonal per output) and FITC (diagonal) marginal likelihood in the whitened
   Woodbury form, B = I + V Sigma'^-1 V^T with V = L_uu^-1 K_uf, with its hand-derived gradient
-  (the sparse analogue of the W trick, :func:`sparse_nll`; ``tests/gp_oracles.py`` keeps the
+  (the sparse analogue of the W trick, :func:`sparse_nll`; ``tests/helpers.py`` keeps the
   plain-autograd version it is tested against);
 - the PITC start from the per-output GPs its exact diagonal blocks are (:func:`independent_nll`);
 - prediction in whitened coordinates, PITC with the test value in its output's block (PIC).

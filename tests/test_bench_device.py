@@ -11,28 +11,22 @@ from __future__ import annotations
 import json
 import math
 import statistics
-import sys
 from pathlib import Path
 
 import pytest
 
 torch = pytest.importorskip("torch")
 
+from helpers import load_script  # noqa: E402
+
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
 ARGS = ["--record-seconds", "150", "--candidates", "8", "--horizon", "3", "--max-iter", "2",
         "--max-iter-independent", "3", "--rollout-repeats", "3", "--threads", "1"]
 
 
 def _run(argv: list[str]) -> dict:
-    sys.path.insert(0, str(BENCH))
-    try:
-        import bench_device
-
-        return bench_device.main(argv)
-    finally:
-        sys.path.remove(str(BENCH))
+    return load_script("benchmarks/bench_device.py").main(argv)
 
 
 def test_bench_device_tiny(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -9,22 +9,15 @@ the nominal ±30 % physics does not, the identified grey-box beats it, and the f
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
 import pytest
+from helpers import load_script
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
-
 
 def test_bench_horizon_tiny(tmp_path, capsys) -> None:
-    sys.path.insert(0, str(BENCH))
-    try:
-        import bench_horizon
-    finally:
-        sys.path.remove(str(BENCH))
+    bench_horizon = load_script("benchmarks/bench_horizon.py")
     out = tmp_path / "horizon"
     assert bench_horizon.main(["--quick", "--episodes", "5", "--record-seconds", "60", "--kinds", "greybox",
                                "--horizon", "8", "--out", str(out)]) == 0
@@ -47,15 +40,11 @@ def test_bench_horizon_tiny(tmp_path, capsys) -> None:
 
 
 def test_horizon_sensitivity_measures_the_open_loop_amplification(tmp_path, capsys) -> None:
-    """benchmarks/horizon_sensitivity.py: the sway-yaw mode at cruise is unstable at about +1/s
+    """studies/horizon_sensitivity.py: the sway-yaw mode at cruise is unstable at about +1/s
     (the issue's figure; the thesis' vehicle is directionally unstable), so a start state off by a
     thousandth of the sensor noise already misses the 8 deg heading bar on the straight runs, and so
     does a model with every coefficient off by 0.1 %; on the zigzags both stay far inside it."""
-    sys.path.insert(0, str(BENCH))
-    try:
-        import horizon_sensitivity
-    finally:
-        sys.path.remove(str(BENCH))
+    horizon_sensitivity = load_script("studies/horizon_sensitivity.py")
     out = tmp_path / "hs"
     assert horizon_sensitivity.main(["--noise-scales", "0.001", "--coefficient-errors", "0.001",
                                      "--out", str(out)]) == 0

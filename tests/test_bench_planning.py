@@ -13,7 +13,6 @@ folder are replaced.
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -21,9 +20,9 @@ import pytest
 
 pytest.importorskip("torch")
 
-pytestmark = pytest.mark.usefixtures("one_torch_thread")
+from helpers import load_script  # noqa: E402
 
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 ARGS = ["--quick", "--episodes", "3", "--record-seconds", "60", "--kinds", "greybox", "--schedules", "quick",
         "--candidates", "32", "--horizon", "8", "--iterations", "1"]
@@ -31,13 +30,7 @@ CONTROLLERS = {"pid", "mpc-true", "mpc-greybox"}
 
 
 def _run(out: Path) -> int:
-    sys.path.insert(0, str(BENCH))  # the benchmark imports its neighbours (bench_horizon, timing)
-    try:
-        import bench_planning
-
-        return bench_planning.main(ARGS + ["--out", str(out)])
-    finally:
-        sys.path.remove(str(BENCH))
+    return load_script("benchmarks/bench_planning.py").main(ARGS + ["--out", str(out)])
 
 
 def test_bench_planning_tiny(tmp_path, capsys) -> None:
@@ -117,11 +110,6 @@ def test_bench_planning_tiny(tmp_path, capsys) -> None:
 
 
 def test_bench_planning_rejects_unknown_schedule(tmp_path) -> None:
-    sys.path.insert(0, str(BENCH))
-    try:
-        import bench_planning
-
-        with pytest.raises(SystemExit, match="unknown schedule"):
-            bench_planning.main(["--schedules", "nosuch", "--out", str(tmp_path)])
-    finally:
-        sys.path.remove(str(BENCH))
+    bench_planning = load_script("benchmarks/bench_planning.py")
+    with pytest.raises(SystemExit, match="unknown schedule"):
+        bench_planning.main(["--schedules", "nosuch", "--out", str(tmp_path)])

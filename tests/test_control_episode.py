@@ -9,6 +9,7 @@ from typing import Any, Mapping
 import gymnasium as gym
 import numpy as np
 import pytest
+from helpers import load_script  # noqa: E402
 
 import remus_control.autopilot as autopilot_module
 from remus_control.autopilot import PIDAutopilot, feedforward_rpm
@@ -393,14 +394,8 @@ def test_mbrl_loop_example_runs(tmp_path) -> None:
     """examples/mbrl_loop.py end to end on a tiny budget: one grey-box iteration from 60 s of data,
     the PID line, and SAC's policy flown through the schedule (300 env steps, untrained)."""
     import json
-    import sys
-    from pathlib import Path
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
-    try:
-        import mbrl_loop
-    finally:
-        sys.path.pop(0)
+    mbrl_loop = load_script("examples/mbrl_loop.py")
     result = mbrl_loop.main(["--out", str(tmp_path), "--kinds", "greybox", "--schedule", "quick", "--initial-seconds", "60",
                              "--iterations", "1",
                              "--candidates", "16", "--horizon", "4", "--plan-iterations", "1", "--sac-steps", "300",

@@ -6,6 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
+from helpers import load_script  # noqa: E402
 
 import remus_env  # noqa: F401
 from remus_control.feedback import RateDamping
@@ -75,14 +76,8 @@ def test_sb3_surrogate_example_runs(tmp_path):
     """examples/sb3_surrogate.py end to end on a tiny budget: a grey-box from 60 s of data, SAC on
     it and on the real env for 3 s each, SAC with the surrogate's 120 real steps, the evaluation."""
     import json
-    import sys
-    from pathlib import Path
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
-    try:
-        import sb3_surrogate
-    finally:
-        sys.path.pop(0)
+    sb3_surrogate = load_script("examples/sb3_surrogate.py")
     sb3_surrogate.main(["--out", str(tmp_path), "--budget", "3", "--initial-seconds", "60", "--episodes", "2",
                         "--episode-steps", "20"])
     doc = json.loads((tmp_path / "sb3_surrogate.json").read_text())
@@ -100,14 +95,8 @@ def test_sb3_path_following_example_runs(tmp_path):
     """examples/sb3_path_following.py on a tiny budget: SAC for 2 CPU seconds, then the SAC, ALOS
     and cruise policies on one seeded random path; the ALOS baseline completes it."""
     import json
-    import sys
-    from pathlib import Path
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
-    try:
-        import sb3_path_following
-    finally:
-        sys.path.pop(0)
+    sb3_path_following = load_script("examples/sb3_path_following.py")
     sb3_path_following.main(["--out", str(tmp_path), "--budget", "2", "--episodes", "1"])
     doc = json.loads((tmp_path / "sb3_path_following.json").read_text())
     assert set(doc["results"]) == {"sac", "alos", "cruise"} and doc["sac_env_steps"] > 0

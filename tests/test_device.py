@@ -34,7 +34,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from test_rnn import tiny_config  # noqa: E402  (tests/ is on sys.path: fast network configurations)
+from helpers import tiny_config  # noqa: E402  (fast network configurations)
 
 import surrogates  # noqa: E402,F401  (registers Remus100Surrogate-v0)
 from remus_app.cli import main  # noqa: E402

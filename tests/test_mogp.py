@@ -15,7 +15,7 @@ cross-checks of ``docs/mogp-math.md`` section 12:
 - input validation and a small training smoke test.
 
 The textbook references the fast code is compared with (plain-autograd likelihoods, the block
-code the exact engine replaces) are in ``tests/gp_oracles.py``.
+code the exact engine replaces) are in ``tests/helpers.py``.
 
 Float64 throughout; the whole file runs in well under a minute on 2 cores.
 """
@@ -23,8 +23,6 @@ Float64 throughout; the whole file runs in well under a minute on 2 cores.
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -32,9 +30,8 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("sklearn")
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # repo root, if not installed
 
-from gp_oracles import block_code, block_code_mean, exact_nll_autograd, sparse_nll_autograd  # noqa: E402
+from helpers import block_code, block_code_mean, exact_nll_autograd, sparse_nll_autograd  # noqa: E402
 
 from remus_env.dataset import Dataset  # noqa: E402
 from surrogates import kernels, sparse_gp  # noqa: E402

@@ -18,6 +18,7 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
+from helpers import load_script, tiny_config  # noqa: E402
 
 import remus_env  # noqa: F401
 from remus_control.guidance import LOSGuidance, adapt, los_heading, los_pitch
@@ -188,7 +189,6 @@ def test_vector_env_restarts_task_state_by_rows() -> None:
 @pytest.fixture(scope="module")
 def tiny_model(tmp_path_factory):
     torch = pytest.importorskip("torch")
-    from test_rnn import tiny_config  # tests/ is on sys.path
 
     from remus_env.collect import collect
     from remus_env.experiments import paper_experiment
@@ -284,14 +284,8 @@ def test_benchmark_lawnmower_meets_the_bar() -> None:
 
 def test_benchmark_quick_writes_its_json_and_figure(tmp_path, capsys) -> None:
     import json
-    import sys
-    from pathlib import Path
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    try:
-        import bench_path_following
-    finally:
-        sys.path.pop(0)
+    bench_path_following = load_script("benchmarks/bench_path_following.py")
     assert bench_path_following.main(["--quick", "--out", str(tmp_path)]) == 0
     printed = json.loads(capsys.readouterr().out)
     doc = json.loads((tmp_path / "path_following.json").read_text())

@@ -12,15 +12,11 @@ State order: [u v w p q r x y z phi theta psi]; command: [rpm, delta_r, delta_s]
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # repo root, if not installed
 
 from remus_env import dynamics  # noqa: E402
 from remus_env.dynamics import (  # noqa: E402

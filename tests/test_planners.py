@@ -7,13 +7,8 @@ seed 0 (and a few seeds where cheap).
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # repo root, if not installed
 
 from remus_control.planners import CEM, MPPI, Planner, colored_noise  # noqa: E402
 

@@ -11,7 +11,6 @@ checks the JSON and the class the runners step.
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -22,11 +21,9 @@ import pytest
 pytest.importorskip("ray.rllib")
 pytest.importorskip("torch")
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
-try:
-    import rllib_ppo
-finally:
-    sys.path.pop(0)
+from helpers import load_script  # noqa: E402
+
+rllib_ppo = load_script("examples/rllib_ppo.py")
 
 import remus_env  # noqa: E402,F401  registers Remus100-v0
 from remus_control.wrappers import TrackingObservation  # noqa: E402

@@ -9,15 +9,14 @@ from __future__ import annotations
 
 import json
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch")
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # repo root, if not installed
+
+from helpers import tiny_config  # noqa: E402
 
 from remus_env.collect import collect  # noqa: E402
 from remus_env.dataset import Dataset  # noqa: E402
@@ -26,7 +25,7 @@ from surrogates import registry  # noqa: E402
 from surrogates.metrics import evaluate  # noqa: E402
 from surrogates.narx import regressors  # noqa: E402
 from surrogates.persistence import ModelFileError  # noqa: E402
-from surrogates.rnn import GRU, RNN1, RNN2, GRUConfig, RNN1Config, RNN2Config  # noqa: E402
+from surrogates.rnn import GRU, RNN1, RNN2, RNN1Config, RNN2Config  # noqa: E402
 from surrogates.rnn_lm import LMConfig, autograd_jacobian, levenberg_marquardt  # noqa: E402
 from surrogates.simulate import simulate  # noqa: E402
 
@@ -41,16 +40,6 @@ def make_model(kind: str, config=None):
 
 def model_from_state(meta: dict, tensors: dict):
     return registry.get(meta["kind"]).cls.from_state(meta, tensors)
-
-
-def tiny_config(kind: str, **kw):
-    """Small, fast configurations (one restart unless given)."""
-    if kind == "rnn1":
-        return RNN1Config(**{"hidden": (8, 8), "lm": LMConfig(epochs=60), "restarts": 1, **kw})
-    if kind == "rnn2":
-        return RNN2Config(**{"hidden": 8, "lm": LMConfig(epochs=60), "restarts": 1, **kw})
-    return GRUConfig(**{"hidden": 16, "window": 24, "batch_size": 16, "batches_per_epoch": 2, "epochs": 60,
-                        "val_every": 10, "restarts": 1, **kw})
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import load_script  # noqa: E402
 
 pytest.importorskip("stable_baselines3")
 
@@ -176,14 +177,8 @@ def test_ppo_learns_through_the_adapter() -> None:
 
 def test_ppo_example_runs_on_a_tiny_budget(capsys: pytest.CaptureFixture[str]) -> None:
     """examples/ppo_vec_env.py end to end: 1 CPU second of PPO on 4 vehicles, 1 evaluation episode."""
-    import sys
-    from pathlib import Path
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
-    try:
-        import ppo_vec_env
-    finally:
-        sys.path.pop(0)
+    ppo_vec_env = load_script("examples/ppo_vec_env.py")
     result = ppo_vec_env.main(["--seconds", "1", "--num-envs", "4", "--episodes", "1"])
     assert result["timesteps"] >= 4 * 128 and result["num_envs"] == 4
     assert np.isfinite(result["ppo_return_mean"]) and -10.0 <= result["ppo_return_mean"] <= 200.0

@@ -4,15 +4,11 @@ from __future__ import annotations
 
 import json
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 from scipy.signal import chirp as sp_chirp
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # repo root, if not installed
 
 from remus_env.signals import (  # noqa: E402
     PRBS,

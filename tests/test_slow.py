@@ -11,9 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))  # the benchmarks are scripts of the source checkout
+from helpers import load_script
 
 pytestmark = pytest.mark.slow
 
@@ -21,9 +19,7 @@ pytestmark = pytest.mark.slow
 def test_integration_matches_solve_ivp_over_the_60_s_manoeuvre() -> None:
     """RK4 at the default 0.02 s step against DOP853 (rtol 1e-10) over bench_env's 60 s
     rudder-and-stern-plane manoeuvre: the README's <= 1e-4 bar, on every velocity."""
-    from benchmarks.bench_env import accuracy
-
-    result = accuracy(60.0)
+    result = load_script("benchmarks/bench_env.py").accuracy(60.0)
     assert set(result["relative_error"]) == {"u", "v", "w", "p", "q", "r"}
     assert result["max_relative_error"] <= 1e-4, result["relative_error"]
 

@@ -11,21 +11,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import TINY, TINY_BUDGET
 
 from remus_app import study, units
 from remus_app.paper_results import PAPER, PAPER_AVERAGE, sample_std
 from remus_app.study import MODELS, StudyConfig, run_study
 from remus_app.units import make_model
-
-TINY_BUDGET = {
-    "mogp": {"restarts": 1, "max_iter": 3, "max_iter_independent": 8},
-    "independent_gp": {"restarts": 1, "max_iter_independent": 8},
-    "rnn1": {"restarts": 1, "epochs": 3},
-    "rnn2": {"restarts": 1, "epochs": 2},
-    "gru": {"restarts": 1, "epochs": 3},
-}
-TINY = StudyConfig(experiments=(4, 8), record_seconds=240.0, sensitivity_seconds=(240.0, 360.0),
-                   budget=TINY_BUDGET, quick=True)
 
 
 @pytest.fixture(scope="module")

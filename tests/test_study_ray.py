@@ -31,14 +31,13 @@ import pytest
 pytest.importorskip("torch")
 ray = pytest.importorskip("ray")
 
-from test_study import TINY  # noqa: E402
+from helpers import RAY_STUDY  # noqa: E402
 
 from remus_app import executors, study, units  # noqa: E402
 from remus_app.executors import ExecutorError  # noqa: E402
 from remus_app.study import run_study  # noqa: E402
 
-CFG = dataclasses.replace(TINY, experiments=(4,), models=("mogp", "rnn1"), sensitivity_seconds=(240.0,),
-                          sensitivity_models=("mogp", "rnn2"), calibration=(4,))
+CFG = RAY_STUDY
 UNITS = 3
 TIMINGS = ("train_seconds", "simulate_seconds")
 #: Ray's title of a worker process while it runs a unit (the task's name)
@@ -245,12 +244,13 @@ def test_a_killed_worker_is_rerun_by_ray(cluster, local_reference, tmp_path):
     assert not any("given up" in line for line in logs), logs
 
 
+#: the driver process: ``remus reproduce --quick`` with the tiny study (``helpers`` is importable
+#: there through the child's PYTHONPATH, which the test sets to the tests folder)
 SUBPROCESS_DRIVER = """
-import dataclasses, sys
-sys.path.insert(0, {tests!r})
+import sys
 import remus_app.study as study
-from test_study_ray import CFG
-study.QUICK = CFG
+from helpers import RAY_STUDY
+study.QUICK = RAY_STUDY
 from remus_app.cli import main
 sys.exit(main(sys.argv[1:]))
 """
@@ -263,8 +263,9 @@ def test_resume_after_a_killed_driver_reruns_only_the_missing_units(cluster, loc
     out = tmp_path / "study"
     args = ["reproduce", "--quick", "--executor", "ray", "--address", cluster, "--threads", "1", "--quiet",
             "--out", str(out)]
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    code = SUBPROCESS_DRIVER.format(tests=str(Path(__file__).parent))
+    path = os.pathsep.join([str(Path(__file__).parent), *filter(None, [os.environ.get("PYTHONPATH")])])
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONPATH": path}
+    code = SUBPROCESS_DRIVER
     proc = subprocess.Popen([sys.executable, "-c", code, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             start_new_session=True, env=env)
     try:

@@ -29,8 +29,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from gp_oracles import block_code  # noqa: E402  (tests/ is on sys.path: the engine's reference, the block code)
-from test_rnn import tiny_config  # noqa: E402  (tests/ is on sys.path: fast network configurations)
+from helpers import block_code, tiny_config  # noqa: E402  (the engine's reference; fast network configurations)
 
 import surrogates  # noqa: E402,F401  (registers Remus100Surrogate-v0)
 from remus_env import state as ix  # noqa: E402  (named state indices)

@@ -1,6 +1,7 @@
-"""Reference implementations ("oracles") the MOGP tests compare the production code with.
+"""Shared helpers of the tests (the one module beside ``conftest.py`` that tests import).
 
-Nothing in the package uses them; they are the textbook routes that the fast code replaces:
+Reference implementations ("oracles") the MOGP tests compare the production code with; nothing
+in the package uses them, they are the textbook routes that the fast code replaces:
 
 - :func:`exact_nll_autograd`: the exact NLL with autograd through ``torch.linalg.cholesky``, the
   reference of the W-trick gradient of :func:`surrogates.exact_gp.exact_nll`
@@ -8,26 +9,37 @@ Nothing in the package uses them; they are the textbook routes that the fast cod
 - :func:`sparse_nll_autograd`: the PITC / FITC NLL in the whitened Woodbury form with plain
   autograd through its Cholesky factors, the reference of the hand-derived gradient of
   :func:`surrogates.sparse_gp.sparse_nll` (section 8.2);
-- :func:`block_code` / :func:`use_block_code`: an exact ``"all"``-layout model predicting through
-  the general block code of :class:`~surrogates.exact_gp.ExactInference` instead of the cached
-  engine of :mod:`surrogates.exact_predictor` (which it is tested against), and
-  :func:`block_code_mean`, that mean with autograd.
+- :func:`block_code`: an exact ``"all"``-layout model predicting through the general block code
+  of :class:`~surrogates.exact_gp.ExactInference` instead of the cached engine of
+  :mod:`surrogates.exact_predictor` (which it is tested against), and :func:`block_code_mean`,
+  that mean with autograd;
+- :func:`tiny_config`: fast network configurations for the tests that train networks;
+- :data:`TINY` / :data:`RAY_STUDY`: tiny study configurations;
+- :func:`load_script`: a benchmark, study or example script loaded from its file as a module
+  (what ``python benchmarks/NAME.py`` runs; the scripts import only installed packages).
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import importlib.util
 import math
+import sys
+from pathlib import Path
+from types import ModuleType
 from typing import Iterator
 
 import torch
 
+from remus_app.study import StudyConfig
 from surrogates import kernels, sparse_gp
 from surrogates.exact_gp import ExactInference
-from surrogates.exact_predictor import ExactPredictor
 from surrogates.kernels import Hyper
 from surrogates.linalg import robust_cholesky
 from surrogates.mogp import MOGP
+from surrogates.rnn import GRUConfig, RNN1Config, RNN2Config
+from surrogates.rnn_lm import LMConfig
 
 LOG_2PI = math.log(2.0 * math.pi)
 
@@ -109,32 +121,18 @@ def sparse_nll_autograd(m: MOGP, h: Hyper) -> torch.Tensor:
 
 
 # ----------------------------------------------------------------------------- block code
-class BlockCodeExact(ExactInference):
-    """Exact inference that never builds the engine: every prediction runs the general block code."""
-
-    def prediction_engine(self) -> "ExactPredictor | None":
-        return None
-
-
-def use_block_code(model: MOGP) -> MOGP:
-    """Make an exact model predict through the general block code from now on (its factors
-    shared, not recomputed); returns the model."""
-    inference = model.inference
-    assert isinstance(inference, ExactInference), "the block code is exact inference's"
-    ref = BlockCodeExact(inference.data, inference.coupled)
-    ref.factors = inference.factors
-    model.inference = ref
-    return model
-
-
 @contextlib.contextmanager
 def block_code(model: MOGP) -> Iterator[MOGP]:
-    """Context: ``model`` predicts through the general block code (see :func:`use_block_code`)."""
+    """Context: ``model`` predicts through the general block code of
+    :class:`~surrogates.exact_gp.ExactInference` instead of its cached engine
+    (``inference.use_engine = False``), its factors shared, not recomputed."""
     inference = model.inference
+    assert isinstance(inference, ExactInference), "the block code is exact inference's"
+    inference.use_engine = False
     try:
-        yield use_block_code(model)
+        yield model
     finally:
-        model.inference = inference
+        inference.use_engine = True
 
 
 def block_code_mean(m: MOGP, x: torch.Tensor) -> torch.Tensor:
@@ -143,3 +141,49 @@ def block_code_mean(m: MOGP, x: torch.Tensor) -> torch.Tensor:
     with block_code(m):
         assert m.inference is not None and m.data is not None
         return m.inference.predict_mean(m.data.inputs(x))
+
+
+# ----------------------------------------------------------------------------- networks
+def tiny_config(kind: str, **kw):
+    """Small, fast network configurations (one restart unless given)."""
+    if kind == "rnn1":
+        return RNN1Config(**{"hidden": (8, 8), "lm": LMConfig(epochs=60), "restarts": 1, **kw})
+    if kind == "rnn2":
+        return RNN2Config(**{"hidden": 8, "lm": LMConfig(epochs=60), "restarts": 1, **kw})
+    return GRUConfig(**{"hidden": 16, "window": 24, "batch_size": 16, "batches_per_epoch": 2, "epochs": 60,
+                        "val_every": 10, "restarts": 1, **kw})
+
+
+# ----------------------------------------------------------------------------- studies
+#: the tiny budgets of the study tests
+TINY_BUDGET = {
+    "mogp": {"restarts": 1, "max_iter": 3, "max_iter_independent": 8},
+    "independent_gp": {"restarts": 1, "max_iter_independent": 8},
+    "rnn1": {"restarts": 1, "epochs": 3},
+    "rnn2": {"restarts": 1, "epochs": 2},
+    "gru": {"restarts": 1, "epochs": 3},
+}
+TINY = StudyConfig(experiments=(4, 8), record_seconds=240.0, sensitivity_seconds=(240.0, 360.0),
+                   budget=TINY_BUDGET, quick=True)
+#: the Ray executor tests' study: three units
+RAY_STUDY = dataclasses.replace(TINY, experiments=(4,), models=("mogp", "rnn1"), sensitivity_seconds=(240.0,),
+                                sensitivity_models=("mogp", "rnn2"), calibration=(4,))
+
+
+# ----------------------------------------------------------------------------- scripts
+#: the repository's root (benchmarks/, studies/ and examples/ are scripts in it)
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def load_script(relative: str) -> ModuleType:
+    """The script at ``ROOT / relative`` (e.g. ``"benchmarks/bench_horizon.py"``) loaded as a
+    module named after its file (its ``main`` not run), from its path: the scripts import only
+    installed packages, so nothing is added to the import path."""
+    path = ROOT / relative
+    name = path.stem
+    spec = importlib.util.spec_from_file_location(name, path)
+    assert spec is not None and spec.loader is not None, path
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # dataclasses and pickling look a module up by name
+    spec.loader.exec_module(module)
+    return module

@@ -40,119 +40,66 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
-import bench_import
-import import_sensitivity
 import numpy as np
 import torch
 
-from remus_app import jsonio
-from surrogates.kernels import Hyper
+from remus_env import files
+from remus_env.collect import paper_halves
+from remus_env.dataset import block_rows, without_rows
+from surrogates.hyperprior import HyperPrior
+from surrogates.metrics import validation_nrmse
 from surrogates.mogp import MOGP, MOGPConfig
 
-
-class MAPMOGP(MOGP):
-    """The exact MOGP trained by MAP (module docstring).
-
-    :param config: the MOGP's configuration
-    :param prior_std: ``{"ell" | "S" | "noise": std of the log}`` and/or ``{"gamma_ell": shape a}``
-    :param device: where it computes
-    """
-
-    def __init__(self, config: MOGPConfig, prior_std: "dict[str, float]", device: Any = "cpu") -> None:
-        super().__init__(config, device)
-        self.prior_std = dict(prior_std)
-        self.prior_centre: "Hyper | None" = None  # this data set's heuristic start
-
-    def initial_hyper(self, rng: np.random.Generator, perturb: float = 0.0) -> Hyper:
-        h = super().initial_hyper(rng, perturb)
-        if perturb == 0.0 and self.prior_centre is None:
-            self.prior_centre = h
-        return h
-
-    def neg_log_prior(self, h: Hyper) -> torch.Tensor:
-        """-log p(h) up to a constant (0 at the centre for the log-normal terms)."""
-        c = self.prior_centre
-        if c is None:
-            raise RuntimeError("no prior centre yet: the prior is centred on the fit's own heuristic start")
-        total = torch.zeros((), dtype=torch.float64, device=h.ell.device)
-        for name in ("ell", "S", "noise"):
-            s = self.prior_std.get(name)
-            if s is None:
-                continue
-            v, v0 = getattr(h, name), getattr(c, name).detach()
-            z = (torch.log(v.abs()) - torch.log(v0.abs())) / s
-            total = total + 0.5 * (z ** 2).sum()
-        a = self.prior_std.get("gamma_ell")
-        if a is not None:  # Gamma(shape a, rate b) density of ell itself, its mode (a-1)/b at the heuristic width
-            ell, ell0 = h.ell, c.ell.detach()
-            b = (a - 1.0) / ell0
-            total = total + (b * ell - (a - 1.0) * torch.log(ell)).sum() - (b * ell0 - (a - 1.0) * torch.log(ell0)).sum()
-        return total
-
-    def _optimise(self, h0: Hyper, objective: Callable[[Hyper], float], max_iter: int,
-                  callback: "Callable[[int, float], None] | None" = None) -> tuple[Hyper, float]:
-        def map_objective(h: Hyper) -> float:
-            pen = self.neg_log_prior(h)  # first, keeping the graph theta -> h for the NLL's backward
-            if pen.requires_grad:
-                pen.backward(retain_graph=True)
-            nll = objective(h)
-            return nll + float(pen.detach())
-        return super()._optimise(h0, map_objective, max_iter, callback)
+#: the round trip benchmark's (``benchmarks/bench_import.py``) gap and second measure, and the
+#: positions of the gap ``studies/import_sensitivity.py`` cuts at
+GAP_SECONDS = 30.0
+HORIZON = 8
+POSITIONS = (0.2, 0.35, 0.5, 0.65, 0.8)
 
 
-def parse_prior(spec: str) -> "dict[str, float]":
-    """``"none"`` or e.g. ``"ell=1,S=1,noise=1"`` / ``"gamma_ell=3"``."""
-    if spec == "none":
-        return {}
-    out = {}
-    for kv in spec.split(","):
-        key, _, value = kv.partition("=")
-        if key not in ("ell", "S", "noise", "gamma_ell") or not value:
-            raise ValueError(f"a prior is 'none' or comma-separated ell=, S=, noise=, gamma_ell= entries, got {spec!r}")
-        out[key] = float(value)
-    return out
+def fit(records: list, prior: str) -> MOGP:
+    """The exact MOGP (restarts 1, seed 0) on ``records``, by MAP under ``prior`` (``"none"``: ML-II)."""
+    return MOGP(MOGPConfig(restarts=1, seed=0, hyperprior=prior)).fit(records)
 
 
-def fit(records: list, prior: "dict[str, float]") -> MOGP:
-    cfg = MOGPConfig(restarts=1, seed=0)
-    return (MOGP(cfg) if not prior else MAPMOGP(cfg, prior)).fit(records)
+def native_record() -> tuple[Any, Any, np.ndarray]:
+    """(record, training half, per-output scale): the round trip's 1000 s record."""
+    record, train = paper_halves(4, 1000.0, 1.5)
+    return record, train, record.outputs.std(axis=0)
 
 
 def gapped(train: Any, p: float) -> list:
-    a, b = import_sensitivity.block_rows(train.t, p)
-    if p == 0.5:
-        assert (a, b) == bench_import.gap_rows(train.t)
-    return bench_import.without_rows(train, a, b)
+    return without_rows(train, *block_rows(train.t, GAP_SECONDS, p))
 
 
 def write_json(path: Path, doc: Any) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    jsonio.write_json(path, doc)
+    files.write_json(path, doc)
 
 
 def run_priors(specs: list, positions: list, out: Path) -> None:
-    record, train, scale = bench_import.native_record(1000.0)
+    record, train, scale = native_record()
     doc = json.loads(out.read_text()) if out.exists() else {}
     for spec in specs:
-        prior = parse_prior(spec)
+        prior = HyperPrior.parse(spec)
         res = doc.setdefault(spec, {})
         todo = [("native", None)] + [(f"gap{p:g}", p) for p in positions]
         for name, p in todo:
             recs = [train] if p is None else gapped(train, p)
             t0 = time.perf_counter()
-            model = fit(recs, prior)
+            model = fit(recs, spec)
             tfit = time.perf_counter() - t0
-            m = bench_import.validation_nrmse(model, record, scale)
+            m = validation_nrmse(model, record, scale, HORIZON)
             teval = time.perf_counter() - t0 - tfit
             h = model.hyper
             row = {"nrmse_mean": m["nrmse_mean"], "horizon_nrmse_mean": m["horizon_nrmse_mean"],
                    "diverged": m["diverged"], "fit_s": tfit, "eval_s": teval, "nll": float(model.nll()),
                    "log_ell": np.log(h.ell.numpy()).ravel().tolist(), "S": h.S.numpy().ravel().tolist(),
                    "log_noise": np.log(h.noise.numpy()).tolist(), "rows": int(model.data.N)}
-            if isinstance(model, MAPMOGP):
-                row["neg_log_prior"] = float(model.neg_log_prior(h))
+            if prior is not None and model.prior_centre is not None:
+                row["neg_log_prior"] = float(prior.neg_log_prior(h, model.prior_centre))
                 c = model.prior_centre
                 row["max_abs_log_dev_from_centre"] = {
                     k: float(np.max(np.abs(np.log(np.abs(getattr(h, k).numpy())) - np.log(np.abs(getattr(c, k).numpy())))))
@@ -172,15 +119,15 @@ def run_priors(specs: list, positions: list, out: Path) -> None:
 
 
 def run_swap(specs: list, positions: list, out: Path) -> None:
-    record, train, scale = bench_import.native_record(1000.0)
+    record, train, scale = native_record()
     doc: dict[str, Any] = {}
     for spec in specs:
-        nat = fit([train], parse_prior(spec))
-        base = bench_import.validation_nrmse(nat, record, scale)
+        nat = fit([train], spec)
+        base = validation_nrmse(nat, record, scale, HORIZON)
         doc[spec] = {"native": [base["nrmse_mean"], base["horizon_nrmse_mean"]]}
         for p in positions:
-            m = import_sensitivity.conditioned(nat, gapped(train, p))
-            r = bench_import.validation_nrmse(m, record, scale)
+            m = nat.conditioned(gapped(train, p))
+            r = validation_nrmse(m, record, scale, HORIZON)
             doc[spec][f"gap{p:g}_native_hyper"] = [r["nrmse_mean"], r["horizon_nrmse_mean"],
                                                   r["nrmse_mean"] / base["nrmse_mean"] - 1,
                                                   r["horizon_nrmse_mean"] / base["horizon_nrmse_mean"] - 1]
@@ -192,12 +139,12 @@ def main(argv: "list[str] | None" = None) -> int:
     ap.add_argument("--priors", nargs="+", default=["none", "ell=0.5,S=0.5,noise=0.5"])
     ap.add_argument("--swap", nargs="+", default=None, metavar="PRIOR",
                     help="instead: the native fit's hyperparameters on each gapped half (no refit)")
-    ap.add_argument("--positions", type=float, nargs="+", default=list(import_sensitivity.POSITIONS))
+    ap.add_argument("--positions", type=float, nargs="+", default=list(POSITIONS))
     ap.add_argument("--out", default="bench-out/import_hyperprior")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     for spec in args.swap or args.priors:
-        parse_prior(spec)  # a bad spec fails before the first fit
+        HyperPrior.parse(spec)  # a bad spec fails before the first fit
     out = Path(args.out)
     if args.swap:
         run_swap(args.swap, args.positions, out / "import_hyperprior_swap.json")

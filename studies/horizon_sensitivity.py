@@ -40,9 +40,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from bench_horizon import H_DEFAULT, physics_ahead, wrap
 
-from remus_app.jsonio import dumps, write_json
+from remus_env.files import dumps, write_json
+from remus_env.tasks import wrap_angle
+from surrogates.horizon import physics_ahead
 
 #: the signs of the planning benchmark's nominal set (:data:`surrogates.registry.PLANNING_NOMINAL`)
 NOMINAL_SEED = 1
@@ -106,7 +107,7 @@ def errors_at_horizon(params: Any, records: list, horizon: int, start_noise: "np
         idx = ph["starts"][:, None] + np.arange(horizon)[None, :]
         truth = ds.states[idx]
         dz = np.abs(ph["states"][:, -1, 8] - truth[:, -1, 8])
-        dpsi = np.degrees(np.abs(wrap(ph["states"][:, -1, 11] - truth[:, -1, 11])))
+        dpsi = np.degrees(np.abs(wrap_angle(ph["states"][:, -1, 11] - truth[:, -1, 11])))
         per[ds.name] = summary(dz, dpsi)
         all_dz.append(dz)
         all_dpsi.append(dpsi)
@@ -125,7 +126,7 @@ def write(out: "Path | None", result: dict[str, Any]) -> None:
 def main(argv: "list[str] | None" = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="bench-out/horizon_sensitivity", help="folder for horizon_sensitivity.json")
-    ap.add_argument("--horizon", type=int, default=H_DEFAULT)
+    ap.add_argument("--horizon", type=int, default=24, help="steps ahead (default 24: 12 s, the horizon benchmark's)")
     ap.add_argument("--noise-scales", type=float, nargs="+", default=[1e-4, 1e-3, 1e-2, 1e-1, 1.0],
                     help="start-state noise in units of the sensor layer's noise (default 1e-4 ... 1)")
     ap.add_argument("--coefficient-errors", type=float, nargs="+", default=[1e-4, 1e-3, 1e-2, 0.1, 0.3],

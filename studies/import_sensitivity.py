@@ -60,12 +60,12 @@ from typing import Any
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-for entry in (ROOT, ROOT / "benchmarks"):
-    if str(entry) not in sys.path:
-        sys.path.insert(0, str(entry))
+from remus_env.collect import paper_halves
+from remus_env.dataset import block_rows, without_rows
 
-import bench_import  # noqa: E402  (the benchmark this one explains: its record, cut and metrics)
+#: the round trip benchmark's (``benchmarks/bench_import.py``) gap and second measure
+GAP_SECONDS = 30.0
+HORIZON = 8
 
 #: the fractions of the training half the 30 s block is centred at (0.5: bench_import's)
 POSITIONS = (0.2, 0.35, 0.5, 0.65, 0.8)
@@ -81,25 +81,6 @@ def log(msg: str) -> None:
     print(f"[import_sensitivity {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
-def block_rows(t: np.ndarray, fraction: float) -> tuple[int, int]:
-    """The rows [a, b) of a :data:`bench_import.GAP_SECONDS` block centred at the sample
-    ``int(fraction * len(t))`` (bench_import's :func:`~bench_import.gap_rows` at 0.5).
-
-    :param t: the training record's time stamps
-    :param fraction: where the block's centre lies, as a fraction of the record, in (0, 1)
-    :raises ValueError: a fraction outside (0, 1), or a block that leaves no record on one side
-    """
-    if not 0.0 < fraction < 1.0:
-        raise ValueError(f"a position must be a fraction in (0, 1) of the training record, got {fraction}")
-    start = t[int(fraction * len(t))] - bench_import.GAP_SECONDS / 2
-    inside = np.flatnonzero((t >= start) & (t < start + bench_import.GAP_SECONDS))
-    a, b = int(inside[0]), int(inside[-1]) + 1
-    if a == 0 or b == len(t):
-        raise ValueError(f"a 30 s block at {fraction} of a {t[-1] - t[0]:.0f} s record reaches its end: "
-                         f"choose a position further inside")
-    return a, b
-
-
 def physical_nll(model: Any) -> float:
     """``model.nll()`` in physical units of the targets: NLL - N sum_d log a_d."""
     a = model.scaler.a[: model.scaler.n_outputs]
@@ -110,20 +91,6 @@ def hyper_vector(model: Any) -> np.ndarray:
     """log widths and log noise variances of ``model``, flat (to say how far two fits are apart)."""
     h = model.hyper
     return np.concatenate([np.log(h.ell.detach().cpu().numpy()).ravel(), np.log(h.noise.detach().cpu().numpy())])
-
-
-def conditioned(hyper_from: Any, records: list[Any]) -> Any:
-    """A model with ``hyper_from``'s hyperparameters and scaler conditioned on ``records`` (no
-    training: the saved state with another training set, through :meth:`MOGP.from_state`)."""
-    import torch
-
-    from surrogates.mogp import MOGP
-    from surrogates.narx import training_data
-
-    meta, tensors = hyper_from.state()
-    X, Y, _ = training_data(records, hyper_from.narx, hyper_from.scaler)
-    tensors = {**tensors, "X": torch.as_tensor(X, dtype=torch.float64), "Y": torch.as_tensor(Y, dtype=torch.float64)}
-    return MOGP.from_state(meta, tensors, where="conditioned model")
 
 
 def jittered(model: Any, rng: np.random.Generator) -> Any:
@@ -221,27 +188,26 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
             or any(i < 1 for i in args.max_iter):
         ap.error("--restarts and --max-iter must be >= 1, --seeds and --jitter >= 0")
 
-    from remus_app.jsonio import dumps, write_json
     from remus_app.requires import require_or_exit
+    from remus_env.files import dumps, write_json
 
-    torch = require_or_exit("torch", "benchmarks/import_sensitivity.py")
+    torch = require_or_exit("torch", "studies/import_sensitivity.py")
     torch.set_num_threads(args.threads)
+    from surrogates.metrics import validation_nrmse
     from surrogates.mogp import MOGP, MOGPConfig
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    record, train, scale = bench_import.native_record(args.seconds)
-    cuts = {p: block_rows(train.t, p) for p in args.positions}
-    if 0.5 in cuts and cuts[0.5] != bench_import.gap_rows(train.t):
-        raise AssertionError(f"the block at 0.5 {cuts[0.5]} is not bench_import's {bench_import.gap_rows(train.t)}")
+    record, train = paper_halves(4, args.seconds, 1.5)
+    scale = record.outputs.std(axis=0)
+    cuts = {p: block_rows(train.t, GAP_SECONDS, p) for p in args.positions}
     t_start = time.perf_counter()
     rows: dict[str, Any] = {}
     models: dict[str, Any] = {}
     doc: dict[str, Any] = {
         "benchmark": "import_sensitivity", "record": record.name, "record_seconds": args.seconds, "sample_time": 1.5,
         "train_samples": len(train), "model": "mogp (exact, defaults except restarts and seed)",
-        "metric": bench_import.validation_nrmse.__doc__.split("\n")[0].strip() if bench_import.validation_nrmse.__doc__
-        else "bench_import.validation_nrmse", "horizon_steps": bench_import.HORIZON, "reference": "native_r1_s0",
+        "metric": "surrogates.metrics.validation_nrmse", "horizon_steps": HORIZON, "reference": "native_r1_s0",
         "blocks": {str(p): {"rows": list(ab), "t_s": [float(train.t[ab[0]]), float(train.t[ab[1] - 1])]}
                    for p, ab in cuts.items()},
         "rows": rows}
@@ -252,7 +218,7 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
         row["nll_physical_per_row"] = row["nll_physical"] / row["rows"]
         if train_seconds is not None:
             row["train_seconds"] = train_seconds
-        row.update(bench_import.validation_nrmse(model, record, scale))
+        row.update(validation_nrmse(model, record, scale, HORIZON))
         ref = row if name == "native_r1_s0" else rows.get("native_r1_s0")
         if ref is not None:
             row["relative_to_native"] = row["nrmse_mean"] / ref["nrmse_mean"] - 1.0
@@ -283,7 +249,7 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
         record_row(name, model, what, time.perf_counter() - t0)
 
     def gapped(p: float) -> list[Any]:
-        return bench_import.without_rows(train, *cuts[p])
+        return without_rows(train, *cuts[p])
 
     # the reference first (and the rows that reproduce bench_import's two), then the rest
     restarts = sorted({1, *args.restarts})
@@ -299,9 +265,9 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
                 {"data": f"native without the 30 s block at {p:g}", "samples": len(train) - (b - a), "position": p})
             # data or hyperparameters: swap them between the two fits
             native = f"native_r{r}_s0"
-            record_row(f"gap{p:g}_r{r}_data_native_hyper", conditioned(models[native], gapped(p)),
+            record_row(f"gap{p:g}_r{r}_data_native_hyper", models[native].conditioned(gapped(p)),
                        {"data": f"gapped at {p:g}", "hyper": native, "position": p})
-            record_row(f"native_data_gap{p:g}_r{r}_hyper", conditioned(models[f"gap{p:g}_r{r}"], [train]),
+            record_row(f"native_data_gap{p:g}_r{r}_hyper", models[f"gap{p:g}_r{r}"].conditioned([train]),
                        {"data": "native", "hyper": f"gap{p:g}_r{r}", "position": p})
             if r == 1 and p == order[0]:
                 rng = np.random.default_rng(0)
