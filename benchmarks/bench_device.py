@@ -92,14 +92,15 @@ def main(argv: "list[str] | None" = None) -> dict:
     from remus_env.experiments import paper_experiment
     from remus_env.params import resolve_params
     from remus_env.simulator import CRUISE_RPM, default_state
+    from surrogates import training
     from surrogates.device import available_devices, resolve_device
-    from surrogates.mogp import MOGP, MOGPConfig
+    from surrogates.mogp import MOGP
+    from surrogates.training import train as train_model
 
     data = collect(paper_experiment(4, record_seconds=record))
     train, _ = split_dataset(data)
     changes = {k: v for k, v in (("max_iter", args.max_iter), ("max_iter_independent", args.max_iter_independent))
                if v is not None}
-    config = MOGPConfig(**changes)
     rng = np.random.default_rng(0)
     actions = np.clip(rng.normal(0.0, 0.4, size=(candidates, args.horizon, 3)), -1.0, 1.0)
     history = History()
@@ -110,7 +111,8 @@ def main(argv: "list[str] | None" = None) -> dict:
         "benchmark": "device",
         "settings": {"record_seconds": record, "candidates": candidates, "horizon": args.horizon,
                      "train_repeats": train_repeats, "rollout_repeats": rollout_repeats,
-                     "mogp_config": {k: v for k, v in config.to_dict().items() if k != "narx"},
+                     "mogp_config": {k: v for k, v in training.build("mogp", settings=changes).config.to_dict().items()
+                                     if k != "narx"},
                      "propagation": "naive with variance", "dtype": "float64"},
         "machine": {"platform": platform.platform(), "torch": torch.__version__, "threads": torch.get_num_threads(),
                     "cuda_device": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None},
@@ -124,7 +126,7 @@ def main(argv: "list[str] | None" = None) -> dict:
         fits = []
         model = None
         for _ in range(train_repeats):
-            seconds, model = _timed(lambda dev=device: MOGP(config, dev).fit([train]), device)
+            seconds, model = _timed(lambda dev=device: train_model("mogp", [train], settings=changes, device=dev), device)
             fits.append(seconds)
             log(f"{name}: trained the exact MOGP in {seconds:.2f} s (NLL {model.nll():.2f})")
         assert model is not None

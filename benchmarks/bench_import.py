@@ -150,10 +150,11 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
     for module in ("pandas", "h5py", "rosbags"):
         require_or_exit(module, "benchmarks/bench_import.py")
     torch.set_num_threads(args.threads)
-    from surrogates.mogp import MOGP, MOGPConfig
+    from surrogates.training import train as train_model
 
-    def mogp() -> MOGP:
-        return MOGP(MOGPConfig(restarts=args.restarts))
+    def fit(records: list) -> Any:
+        """The exact MOGP (the kind's defaults, ``--restarts``) on ``records``."""
+        return train_model("mogp", records, settings={"restarts": args.restarts})
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -161,7 +162,7 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
     record, train, scale = native_record(seconds)
     rows: dict[str, Any] = {}
     t0 = time.perf_counter()
-    native = mogp().fit([train])
+    native = fit([train])
     rows["native"] = {"samples": len(train), "segments": 1, "train_seconds": time.perf_counter() - t0,
                       **validation_nrmse(native, record, scale)}
     log(f"native: nRMSE {rows['native']['nrmse_mean']:.4f}, {HORIZON}-step {rows['native']['horizon_nrmse_mean']:.4f} "
@@ -171,7 +172,7 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
         # records), nothing else changed; the floor of any import of that log
         a, b = gap_rows(train.t)
         t0 = time.perf_counter()
-        model = mogp().fit(without_rows(train, a, b))
+        model = fit(without_rows(train, a, b))
         rows["native_without_the_gap"] = {"samples": len(train) - (b - a), "segments": 2,
                                           "train_seconds": time.perf_counter() - t0,
                                           **validation_nrmse(model, record, scale)}
@@ -184,7 +185,7 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
         folder.mkdir(parents=True, exist_ok=True)
         ds, what = export_and_import(train, fmt, folder, args.seed)
         t0 = time.perf_counter()
-        model = mogp().fit(ds.segments())
+        model = fit(ds.segments())
         row = {**what, "train_seconds": time.perf_counter() - t0, **validation_nrmse(model, record, scale)}
         row["relative_to_native"] = row["nrmse_mean"] / rows["native"]["nrmse_mean"] - 1.0
         row["horizon_relative_to_native"] = row["horizon_nrmse_mean"] / rows["native"]["horizon_nrmse_mean"] - 1.0

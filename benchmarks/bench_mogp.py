@@ -80,9 +80,9 @@ def main(argv: "list[str] | None" = None) -> dict:
     from remus_env.dataset import split_dataset
     from remus_env.experiments import paper_experiment
     from surrogates.metrics import evaluate
-    from surrogates.mogp import MOGP, MOGPConfig
-    from surrogates.narx import NARXConfig, regressors
+    from surrogates.narx import regressors
     from surrogates.simulate import simulate
+    from surrogates.training import train as train_model
 
     record = 600.0 if args.quick else 2000.0
     data = collect(paper_experiment(4, record_seconds=record))
@@ -93,15 +93,12 @@ def main(argv: "list[str] | None" = None) -> dict:
 
     models = {}
     timing = {}
-    delta = NARXConfig(target="delta")
-    for name, cfg in (("mogp", MOGPConfig()), ("independent_gp", MOGPConfig(coupled=False)),
-                      ("mogp_delta", MOGPConfig(narx=delta)),
-                      ("independent_gp_delta", MOGPConfig(narx=delta, coupled=False)),
-                      ("mogp_pitc", MOGPConfig(inference="pitc", num_inducing=200, max_iter=40)),
-                      ("mogp_fitc", MOGPConfig(inference="fitc", num_inducing=200, max_iter=40))):
-        t0 = time.perf_counter()
-        models[name] = MOGP(cfg).fit([train])
-        timing[name] = {"seconds": time.perf_counter() - t0, "evaluations": len(models[name].history),
+    delta = {"target": "delta"}
+    for name, kind, narx in (("mogp", "mogp", None), ("independent_gp", "independent_gp", None),
+                             ("mogp_delta", "mogp", delta), ("independent_gp_delta", "independent_gp", delta),
+                             ("mogp_pitc", "mogp_pitc", None), ("mogp_fitc", "mogp_fitc", None)):
+        models[name] = train_model(kind, [train], narx=narx)  # the kind's defaults (sparse: 200 inducing, 40 its)
+        timing[name] = {"seconds": models[name].provenance["train_seconds"], "evaluations": len(models[name].history),
                         "nll": models[name].nll(), "rows": models[name].data.N}
         log(f"trained {name}: {timing[name]}")
     timing["bars"] = {"mogp": 120.0, "mogp_pitc": 20.0, "mogp_fitc": 20.0}

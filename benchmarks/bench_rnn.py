@@ -58,11 +58,11 @@ def run_one(kind: str, seed: int, train, data) -> dict:
     from surrogates import registry
     from surrogates.metrics import evaluate
     from surrogates.simulate import simulate
+    from surrogates.training import train as train_model
 
-    if registry.get(kind).family != "network":
+    if registry.get(kind).likelihood:
         raise SystemExit(f"bench_rnn: {kind} is not a network kind")
-    model = registry.make(kind, seed=seed)
-    model.fit([train])
+    model = train_model(kind, [train], seed=seed)
     run = simulate(model, data, "naive")
     whole, val = evaluate(run, "all"), evaluate(run, "validation")
     restarts = model.training["restarts"]

@@ -53,7 +53,7 @@ def cached_models(model_dir: Path) -> tuple[Path, Path, Path]:
     from remus_env.collect import collect
     from remus_env.dataset import split_dataset
     from remus_env.experiments import paper_experiment
-    from surrogates.mogp import MOGP, MOGPConfig
+    from surrogates.training import train as train_model
 
     exact, pitc, data_dir = model_dir / "mogp", model_dir / "mogp_pitc", model_dir / "data"
     files = sorted(data_dir.glob("*.npz")) if data_dir.is_dir() else []
@@ -65,11 +65,11 @@ def cached_models(model_dir: Path) -> tuple[Path, Path, Path]:
         ds = collect(paper_experiment(4))
         files = [ds.save(data_dir)]
     train, _ = split_dataset(ds)
-    for path, cfg in ((exact, MOGPConfig(restarts=1)), (pitc, MOGPConfig(inference="pitc", num_inducing=200))):
+    for path, kind, settings in ((exact, "mogp", {"restarts": 1}), (pitc, "mogp_pitc", {"num_inducing": 200})):
         if not (path / "model.json").exists():
             log(f"training {path.name} on {len(train)} samples (cached in {path})")
             t0 = time.perf_counter()
-            MOGP(cfg).fit([train]).save(path)
+            train_model(kind, [train], settings=settings).save(path)
             log(f"trained {path.name} in {time.perf_counter() - t0:.1f} s")
     return exact, pitc, files[0]
 

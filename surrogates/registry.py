@@ -31,8 +31,8 @@ from .device import DeviceLike, resolve_device
 from .greybox import GreyBox, GreyBoxConfig, nominal_from_spec
 from .mogp import MOGP, MOGPConfig
 from .narx import NARXConfig
+from .networks import GRU, RNN1, RNN2, _Network
 from .persistence import ModelFileError, load_model_files
-from .rnn import GRU, RNN1, RNN2, _Network
 
 #: what a model kind's ``stepping`` may be (one protocol of :mod:`surrogates.contract` each)
 STEPPINGS = ("gaussian", "deterministic", "recurrent")

@@ -115,9 +115,9 @@ def prepare_model(model: Any, propagation: str = "naive", lags: Any = None,
     if isinstance(model, (str, os.PathLike)):
         source = str(model)
         model = load(source, "cpu" if dev is None else dev)  # ModelFileError: missing, schema, version, kind, checksum
-    meta: Mapping[str, Any] = getattr(model, "meta", {})  # what load() read and checked (empty: built here)
     where = f"model {source}" if source else f"model {type(model).__name__}"
     spec = kind_of(model)  # ValueError for an object of no registered kind
+    meta: Mapping[str, Any] = model.meta  # what load() read and checked (empty for a model built here)
     if not model.trained:
         raise ValueError(f"{where}: the model is not trained")
     if dev is not None and source is None:

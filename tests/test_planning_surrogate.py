@@ -48,7 +48,7 @@ from surrogates.calibration import HorizonCalibration, coverage, tables_from_dic
 from surrogates.greybox import HYDRODYNAMIC_COEFFICIENTS, GreyBox, GreyBoxConfig, NominalStep, perturbed_params  # noqa: E402
 from surrogates.horizon import calibrate, predict_ahead  # noqa: E402
 from surrogates.narx import NARXConfig, Scaler, regressors, training_data  # noqa: E402
-from surrogates.persistence import ModelFileError  # noqa: E402
+from surrogates.persistence import ModelFileError, SavedModel  # noqa: E402
 from surrogates.pose import integrate_pose  # noqa: E402
 from surrogates.propagation import Propagator  # noqa: E402
 from surrogates.rollout import rollout  # noqa: E402
@@ -429,7 +429,7 @@ def test_calibration_factors_and_checks() -> None:
         HorizonCalibration.from_dict([1, 2])
 
 
-class _Persistence:
+class _Persistence(SavedModel):
     """A model whose calibration is known in closed form: the NARX persistence model (delta
     target, zero mean increment: every prediction is the start velocity) with a constant
     predictive standard deviation ``sigma`` (6,). Steps as a registered Gaussian kind."""
