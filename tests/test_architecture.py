@@ -1,6 +1,8 @@
 """The package layout's rules, checked on the source: no import circles (function-level imports
-included), layers import only downwards, no probing of models outside the registry, every
-document reference inside the repository, release files present."""
+included), layers import only downwards, no probing of models outside the registry, no
+branching on a kind's family above the model layer, no edits of the import path, scripts that import
+only installed packages, tests that import no other test file, every document reference inside
+the repository, release files present."""
 
 from __future__ import annotations
 
@@ -101,6 +103,69 @@ def test_no_module_probes_a_model_outside_the_registry() -> None:
     hits = [f"{p.relative_to(ROOT)}:{i}: {line.strip()}"
             for p in package_modules().values() if p.name != "registry.py"
             for i, line in enumerate(p.read_text().splitlines(), 1) if probe.search(line)]
+    assert not hits, hits
+
+
+#: the scripts: run as ``python DIR/NAME.py``, importing only the installed packages
+SCRIPT_DIRS = ("benchmarks", "studies", "examples")
+#: what a test may import from ``tests/``
+TEST_SHARED = {"conftest", "helpers"}
+
+
+def tracked_python() -> list[Path]:
+    out = subprocess.run(["git", "ls-files", "*.py"], cwd=ROOT, capture_output=True, text=True, check=True).stdout
+    return [ROOT / f for f in out.split() if (ROOT / f).is_file()]
+
+
+def imported_names(path: Path) -> set[str]:
+    """Top-level module names a file imports (absolute imports, anywhere in it)."""
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+            names.add(node.module.split(".")[0])
+    return names
+
+
+#: an edit of the import path (written in pieces so that this file does not match it)
+EDITS_PATH = re.compile(r"\bsys\." r"path\b|syspath" r"_prepend")
+
+
+def test_nothing_edits_the_import_path() -> None:
+    """No file of the repository puts a folder on the import path by hand: the packages are
+    installed, the scripts import only them, the tests share ``tests/helpers.py``."""
+    hits = [f"{p.relative_to(ROOT)}:{i}" for p in tracked_python()
+            for i, line in enumerate(p.read_text().splitlines(), 1) if EDITS_PATH.search(line)]
+    assert not hits, hits
+
+
+def test_scripts_import_only_installed_packages() -> None:
+    """A benchmark, study or example imports no other script and nothing under ``tests/``."""
+    scripts = {p.stem for d in SCRIPT_DIRS for p in (ROOT / d).glob("*.py")}
+    tests = {p.stem for p in (ROOT / "tests").glob("*.py")}
+    bad = [f"{p.relative_to(ROOT)} imports {n}" for d in SCRIPT_DIRS for p in sorted((ROOT / d).glob("*.py"))
+           for n in sorted(imported_names(p) & (scripts | tests))]
+    assert not bad, bad
+
+
+def test_tests_import_no_other_test_file() -> None:
+    """Shared fixtures live in ``conftest.py``, shared helpers in ``helpers.py``; a test file
+    imports neither another test file nor a script (it loads a script from its path)."""
+    local = {p.stem for p in (ROOT / "tests").glob("*.py")} - TEST_SHARED
+    scripts = {p.stem for d in SCRIPT_DIRS for p in (ROOT / d).glob("*.py")}
+    bad = [f"tests/{p.name} imports {n}" for p in sorted((ROOT / "tests").glob("*.py"))
+           for n in sorted(imported_names(p) & (local | scripts | set(SCRIPT_DIRS)))]
+    assert not bad, bad
+
+
+def test_app_layers_never_branch_on_a_kinds_family() -> None:
+    """What a kind can do is asked of the kind (its registry fields) or the model, never read off
+    its family: nothing above the model layer looks at ``.family``."""
+    places = [p for pkg in ("remus_app", "remus_control") for p in (ROOT / pkg).rglob("*.py")]
+    places += [p for d in SCRIPT_DIRS for p in (ROOT / d).glob("*.py")]
+    hits = [f"{p.relative_to(ROOT)}:{i}: {line.strip()}" for p in places
+            for i, line in enumerate(p.read_text().splitlines(), 1) if re.search(r"\.family\b", line)]
     assert not hits, hits
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import load_script  # noqa: E402
 
 from remus_app.cli import main
 from remus_app.collect_cli import MANOEUVRE_NAMES, REPORT_NAME
@@ -194,9 +195,7 @@ def test_cli_usage_errors(argv: str, word: str, tmp_path: Path, capsys: pytest.C
 
 
 def test_benchmark_table(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
-    import bench_manoeuvres
-
+    bench_manoeuvres = load_script("benchmarks/bench_manoeuvres.py")
     monkeypatch.setattr(bench_manoeuvres, "manoeuvres", lambda quick: [
         Manoeuvre.zigzag(10.0, 10.0, record_seconds=30.0), Manoeuvre.zigzag(20.0, 20.0, record_seconds=30.0),
         Manoeuvre.turning_circle(turn_seconds=70.0), Manoeuvre.spiral((13.6, 4.0, 0.0, -4.0), hold_seconds=20.0)])
