@@ -14,7 +14,7 @@ mapping the export returns (15 channels: the quaternion's roll/pitch/yaw compute
 unwrapped, the cleaning timeline run: sorted, de-duplicated, checked for gaps and outliers),
 once onto the log's own grid and once resampled to 0.5 s (the anti-aliasing path,
 ``scipy.signal.resample_poly``). Writing the bag is timed once. Prints JSON (and writes
-``OUT/bag_import.json``); the bar of issue 17 is <= 30 s for one hour at 50 Hz (``meets_bar``:
+``OUT/bag_import.json``); the target is <= 30 s for one hour at 50 Hz (``meets_bar``:
 the median within 30 s per hour of log).
 """
 

@@ -23,7 +23,7 @@ says what the CSV's gap alone costs: the native training half without the same 3
 
 Compared: the validation RMSE of every output in physical units, each divided by that output's
 standard deviation on the native record (so that the six outputs share one scale), averaged
-over the outputs. The bar of issue 17: every format within 10 % of the native model's. Beside
+over the outputs. The target: every format within 10 % of the native model's. Beside
 it the same measure of 8-step (12 s) predictions from every validation start: a free run of
 500 s of this vehicle amplifies small differences between two models many-fold (removing 6 %
 of the training rows moved it by +59 %, see ``native_without_the_gap``), the 12 s predictions

@@ -7,7 +7,7 @@ Paths (:func:`remus_env.paths.lawnmower_path`): 4 parallel legs of 150 m, 40 m a
 25 and 30 m depth (the depth changes by 5 m along each 40 m cross leg, a 7 deg slope), 720 m
 of track:
 
-- ``lawnmower``: sharp corners (straight segments only) -- the bar's path;
+- ``lawnmower``: sharp corners (straight segments only) -- the target's path;
 - ``lawnmower_smooth``: the same with 20 m fillets at every corner (668 m of track);
 - ``lawnmower_current``: ``lawnmower`` in a 0.2 m/s current towards the east (NED (0, 0.2, 0)):
   across the parallel legs, along the cross legs.
@@ -119,7 +119,7 @@ def figure(path: Path, runs: dict[str, dict[str, PathEpisode]]) -> None:
 
 def main(argv: "list[str] | None" = None) -> int:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="dt 0.5 s, the bar's path only, shorter speed runs")
+    ap.add_argument("--quick", action="store_true", help="dt 0.5 s, the target's path only, shorter speed runs")
     ap.add_argument("--out", default="bench-out/path_following", help="output folder (default bench-out/path_following)")
     args = ap.parse_args(argv)
     out = Path(args.out)

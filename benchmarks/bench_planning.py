@@ -66,7 +66,7 @@ Bars (``bars``), computed from those numbers, each with the numbers it compares.
       within the limit (``within_limit``).
     - ``best_kind``: the kind with the highest mean return over the schedules (``best_return``;
       ``mean_return`` per kind).
-    - ``passed``: true_mpc_beats_pid and the best kind's bars and plan time (the issue's bars are
+    - ``passed``: true_mpc_beats_pid and the best kind's bars and plan time (the targets are
       those of the best surrogate; every kind's own are beside it); ``thresholds``: the
       numbers above.
 

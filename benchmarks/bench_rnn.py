@@ -7,7 +7,7 @@ experiments 1 and 8.
 
 Per network and experiment:
 
-- ``train_seconds`` (all restarts) against the bar of 300 s on a 2-core machine, the epochs,
+- ``train_seconds`` (all restarts) against the target of 300 s on a 2-core machine, the epochs,
   stop reasons and validation scores of the restarts, the selected restart, the parameter
   count;
 - free-run metrics (``rmse``, ``mae``, ``sse`` = the paper's "PRESS"), whole record and
@@ -103,7 +103,7 @@ def main(argv: "list[str] | None" = None) -> dict:
     parser.add_argument("--quick", action="store_true", help="600 s record instead of 2000 s")
     parser.add_argument("--kinds", default="rnn1,rnn2,gru", help="comma-separated networks")
     parser.add_argument("--seeds", type=int, default=1, help="trainings per network (seeds 0, 100, ...)")
-    parser.add_argument("--threads", type=int, default=2, help="torch threads (the bar is for 2 cores)")
+    parser.add_argument("--threads", type=int, default=2, help="torch threads (the target is for 2 cores)")
     parser.add_argument("--out", default=None, help="also write the JSON here")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)

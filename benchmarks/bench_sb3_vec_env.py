@@ -18,7 +18,7 @@ single envs). ``SubprocVecEnv`` is not measured: it runs one process per env, 64
 a 2-core machine, which is slower than ``DummyVecEnv`` there by construction.
 
 torch runs on one thread (the machine's cores are shared; one thread is also fastest for a
-64-row MLP). The issue's bar: >= 50 000 env steps/s of collection with 64 native envs.
+64-row MLP). The target: >= 50 000 env steps/s of collection with 64 native envs.
 
 Run: ``python benchmarks/bench_sb3_vec_env.py [--quick]``.
 """

@@ -1,9 +1,9 @@
 """How exact must a model and its start state be to predict 12 s ahead on the held-out manoeuvres?
-A diagnostic of ``benchmarks/bench_horizon.py`` (issue 15): the bars there (median heading error
+A diagnostic of ``benchmarks/bench_horizon.py``: the targets there (median heading error
 <= 2 deg, 90th percentile <= 8 deg after 24 steps of 0.5 s) and the 90-98 % band, measured on the
 true physics itself.
 
-    python benchmarks/horizon_sensitivity.py --out bench-out/horizon_sensitivity   # about 1 min
+    python studies/horizon_sensitivity.py --out bench-out/horizon_sensitivity   # about 1 min
 
 The predictions are bench_horizon's (:func:`bench_horizon.physics_ahead`, imported, not copied):
 from every start of each standard manoeuvre (:func:`remus_env.manoeuvres.standard_manoeuvres`,
@@ -48,7 +48,7 @@ from surrogates.horizon import physics_ahead
 #: the signs of the planning benchmark's nominal set (:data:`surrogates.registry.PLANNING_NOMINAL`)
 NOMINAL_SEED = 1
 
-#: the bars of issue 15 on the held-out manoeuvres at 12 s (median, 90th percentile)
+#: the benchmark's targets on the held-out manoeuvres at 12 s (median, 90th percentile)
 BARS = {"depth_error_median": 0.2, "depth_error_p90": 1.0, "heading_error_median_deg": 2.0,
         "heading_error_p90_deg": 8.0}
 

@@ -1,9 +1,9 @@
 """Does a hyperprior (MAP instead of ML-II) make the round-trip MOGP stable against a 30 s gap?
-A diagnostic of ``benchmarks/bench_import.py`` after ``benchmarks/import_sensitivity.py`` (issue 17).
+A diagnostic of ``benchmarks/bench_import.py`` after ``studies/import_sensitivity.py``.
 
-    OMP_NUM_THREADS=1 python benchmarks/import_hyperprior.py --priors none ell=0.5,S=0.5,noise=0.5 gamma_ell=3 \\
+    OMP_NUM_THREADS=1 python studies/import_hyperprior.py --priors none ell=0.5,S=0.5,noise=0.5 gamma_ell=3 \\
         --out bench-out/import_hyperprior                           # about 3.5 min per setting
-    OMP_NUM_THREADS=1 python benchmarks/import_hyperprior.py --swap ell=0.5,S=0.5,noise=0.5 --out ...   # no refit
+    OMP_NUM_THREADS=1 python studies/import_hyperprior.py --swap ell=0.5,S=0.5,noise=0.5 --out ...   # no refit
 
 import_sensitivity found the +59 % of the gapped fit to be the exact MOGP's maximum-likelihood
 (ML-II) choice of hyperparameters on a flat, multimodal likelihood. The textbook remedy is a prior

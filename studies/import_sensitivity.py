@@ -1,8 +1,8 @@
 """Why does removing a 30 s block from the training record move the round-trip model by +59 %?
-A diagnostic of ``benchmarks/bench_import.py`` (issue 17): a property of the data, or of the fit?
+A diagnostic of ``benchmarks/bench_import.py``: a property of the data, or of the fit?
 
-    OMP_NUM_THREADS=1 python benchmarks/import_sensitivity.py --max-iter 40 200 --out bench-out/import_sensitivity   # 14 min
-    python benchmarks/import_sensitivity.py --seconds 240 --restarts 1 --positions 0.5   # a quick look
+    OMP_NUM_THREADS=1 python studies/import_sensitivity.py --max-iter 40 200 --out bench-out/import_sensitivity   # 14 min
+    python studies/import_sensitivity.py --seconds 240 --restarts 1 --positions 0.5   # a quick look
 
 The record, the split and both metrics are bench_import's, imported from it (not copied): the
 paper's experiment 4 of ``Remus100-v0`` (1000 s at 1.5 s), its first half trains an exact MOGP

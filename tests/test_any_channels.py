@@ -324,7 +324,7 @@ def test_train_and_evaluate_on_the_command_line(tanks, tmp_path: Path) -> None:
         record = Dataset(ds.t, ds.inputs, ds.states, {**ds.meta, "package_version": __version__})
         try:
             record.save(tmp_path / "data")
-        except Exception as e:  # schema 2 (any channels) is helper A's part of issue 17
+        except Exception as e:  # a dataset of other channels than the REMUS's: schema 2
             pytest.fail(f"saving a 2-output dataset is not possible yet ({type(e).__name__}: {e})")
     data = tmp_path / "data"
     for kind, budget in (("mogp", ["--restarts", "1", "--max-iter", "15"]), ("rnn1", ["--epochs", "30"])):

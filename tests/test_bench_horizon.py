@@ -41,7 +41,7 @@ def test_bench_horizon_tiny(tmp_path, capsys) -> None:
 
 def test_horizon_sensitivity_measures_the_open_loop_amplification(tmp_path, capsys) -> None:
     """studies/horizon_sensitivity.py: the sway-yaw mode at cruise is unstable at about +1/s
-    (the issue's figure; the thesis' vehicle is directionally unstable), so a start state off by a
+    (the thesis' vehicle is directionally unstable), so a start state off by a
     thousandth of the sensor noise already misses the 8 deg heading bar on the straight runs, and so
     does a model with every coefficient off by 0.1 %; on the zigzags both stay far inside it."""
     horizon_sensitivity = load_script("studies/horizon_sensitivity.py")

@@ -450,7 +450,7 @@ def test_crash_before_sidecar_new_name(tmp_path: Path, monkeypatch: pytest.Monke
 
 
 def test_crash_before_sidecar_old_sidecar_new_npz(saved: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Issue 14: the old pair stays loadable (the previous arrays were kept), with a warning.
+    """An interrupted overwrite: the old pair stays loadable (the previous arrays were kept), with a warning.
     (Before, the loader could only say "replaced or modified" and the old data were lost.)"""
     old_json = sidecar(saved).read_bytes()
     _crash_on_sidecar(monkeypatch)

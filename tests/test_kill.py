@@ -1,4 +1,4 @@
-"""SIGKILL at random points of ``remus collect`` and ``remus reproduce`` (issue 14); all slow.
+"""SIGKILL at random points of ``remus collect`` and ``remus reproduce``; all slow.
 
 Each command runs as a real subprocess in its own session and is killed with SIGKILL (the whole
 process group, children included) at a seeded random time. After every kill:

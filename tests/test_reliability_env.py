@@ -1,4 +1,4 @@
-"""Issue 14, remus_env: no NaN observation from accepted parameters, no path traversal, every bad
+"""Reliability of remus_env: no NaN observation from accepted parameters, no path traversal, every bad
 dataset file a DatasetError, invalid numbers refused, interrupted overwrites recovered, and
 clear errors for malformed API input. Each test names what it guards (what failed before)."""
 
@@ -84,7 +84,7 @@ def tree(folder: Path) -> list[str]:
 # =============================================================== 1. no NaN from accepted parameters
 
 @pytest.mark.parametrize("override, name", [
-    ({"Xuu": 1.62}, "Xuu"),  # the issue's example: u = NaN at reset (sqrt of a negative number)
+    ({"Xuu": 1.62}, "Xuu"),  # u = NaN at reset (sqrt of a negative number)
     ({"Kpp": 0.13}, "Kpp"), ({"Mqq": 188.0}, "Mqq"), ({"Xudot": 0.93}, "Xudot"), ({"Nrdot": 4.88}, "Nrdot"),
     ({"Xprop": -3.86}, "Xprop"), ({"thruster_ref_rpm": 0.0}, "thruster_ref_rpm"),
     ({"thruster_ref_rpm": -1500.0}, "thruster_ref_rpm"), ({"W": 1e300}, "W"), ({"max_fin": 3.0}, "max_fin"),

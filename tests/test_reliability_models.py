@@ -1,4 +1,4 @@
-"""Reliability of the learned models (issue 14): no hangs, no silently wrong runs, loaders that
+"""Reliability of the learned models: no hangs, no silently wrong runs, loaders that
 raise only ``ModelFileError``, model content checked where it enters, interrupted overwrites
 recovered, clear errors for bad start histories.
 
@@ -128,7 +128,7 @@ def test_robust_cholesky_terminates_on_degenerate_matrices() -> None:
     (``robust_cholesky(torch.zeros(3, 3))`` never returned). Run with a deadline, so that a
     regression fails instead of hanging the suite."""
     t0 = time.perf_counter()
-    with pytest.raises(CholeskyError, match="vanishing diagonal"):  # the issue's one-line case
+    with pytest.raises(CholeskyError, match="vanishing diagonal"):  # the one-line case
         _finishes(lambda: robust_cholesky(torch.zeros(3, 3, dtype=torch.float64)))
     assert time.perf_counter() - t0 < 1.0
     L, jitter = _finishes(lambda: robust_cholesky(torch.eye(3, dtype=torch.float64)))

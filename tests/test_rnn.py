@@ -210,7 +210,7 @@ def test_divergence_is_reported_not_hidden(trained, record, kind, tmp_path) -> N
         broken[out_w] = broken[out_w] * bad if bad == bad else torch.full_like(broken[out_w], bad)
         if bad == bad:
             m = model_from_state(meta, broken)
-        else:  # NaN weights are refused at load (issue 14): poison a loaded model in memory instead
+        else:  # NaN weights are refused at load: poison a loaded model in memory instead
             m = model_from_state(meta, tensors)
             m._load_tensors(broken, "test")
         out = m.free_run(m.scaler.scale_inputs(record.commands),

@@ -78,7 +78,7 @@ def one_thread() -> Iterator[None]:
     """Run a block on one intra-op thread, then restore the setting.
 
     Recurrences are chains of small operations: extra threads only add synchronisation, and
-    on a loaded machine each parallel region waits for a descheduled thread (measured on a
+    on a busy machine each parallel region waits for a descheduled thread (measured on a
     busy 2-core machine: RNN2 epochs 12x, RNN1 epochs 4x slower with 2 threads than with 1).
     """
     n = torch.get_num_threads()
