@@ -13,7 +13,7 @@ the task itself (as in PETS and the model-based RL literature): the loop's data 
 manoeuvres it has to fly, which is what a user with a vehicle would do.
 
 Refits: the grey-box starts its coefficient identification at the previous fit's coefficients
-(its warm start: :class:`surrogates.greybox.GreyBoxConfig` ``nominal`` = the identified set);
+(its warm start, ``model.warm_start()``: the grey-box's ``nominal`` = the identified set);
 other kinds are refitted from scratch (the registry has no warm start for networks or GPs; on
 these data sizes a refit takes seconds to a minute).
 
@@ -109,14 +109,15 @@ def fit_model(kind: str, data: Sequence[Dataset], *, nominal: Any, previous: Any
     :param seed: the model's seed
     :param settings: registry settings overriding the defaults
     """
+    from surrogates import registry
     from surrogates.training import train
 
     if kind not in KINDS:
         raise ValueError(f"unknown kind {kind!r}; the loop trains {KINDS}")
     base: dict[str, Any] = {}
-    if kind == "greybox" and previous is not None:  # the warm start: the previous iteration's coefficients
-        base = {"nominal": previous.params.to_dict()}
-    elif kind == "greybox" and nominal is not None:
+    if previous is not None:  # the kind's warm start (the grey-box: the previous iteration's coefficients)
+        base = previous.warm_start()
+    elif nominal is not None and "nominal" in registry.get(kind).settings:
         base = {"nominal": nominal}
     return train(kind, list(data), narx="planning", budget="loop", settings={**base, **(settings or {})}, seed=seed)
 

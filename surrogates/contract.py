@@ -98,6 +98,10 @@ class Surrogate(Protocol):
         """(steps ``fit``'s callback counts up to, their unit)."""
         ...
 
+    def warm_start(self) -> dict[str, Any]:
+        """Settings that start a new model of this kind from this one (a refit on more data)."""
+        ...
+
     def save(self, directory: "str | os.PathLike[str]") -> Path:
         """Write ``directory/model.json`` + ``directory/tensors.pt`` atomically."""
         ...

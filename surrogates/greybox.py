@@ -378,6 +378,10 @@ class GreyBox(SavedModel):
         """(steps ``fit``'s callback counts up to, their unit): the residual GP's."""
         return self.residual.training_steps()
 
+    def warm_start(self) -> dict[str, Any]:
+        """A refit starts from the identified coefficients: ``{"nominal": identified set}``."""
+        return {"nominal": self.params.to_dict()}
+
     @property
     def noise_variance(self) -> np.ndarray:
         return self.residual.noise_variance

@@ -311,6 +311,11 @@ class SavedModel:
             meta = {**meta, "provenance": dict(provenance)}
         return save_model_files(directory, meta, tensors)
 
+    def warm_start(self) -> dict[str, Any]:
+        """Settings that start a new model of this kind from this trained one (a refit on more
+        data): none by default; the grey-box gives its identified coefficients as the nominal set."""
+        return {}
+
     def set_calibration(self, calibration: Any) -> None:
         """Store a horizon calibration (:func:`surrogates.horizon.calibrate`) under its propagation;
         ``ValueError`` for a kind without a predictive variance."""
