@@ -91,7 +91,8 @@ def test_require_names_the_extra_and_reraises_other_import_errors() -> None:
 def test_bench_from_an_installed_package_needs_a_source_checkout(tmp_path) -> None:
     """An installed (non-editable) remus_app has no benchmarks/ beside it: one line, exit 2."""
     site = tmp_path / "site-packages"
-    shutil.copytree(ROOT / "remus_app", site / "remus_app", ignore=shutil.ignore_patterns("__pycache__"))
+    for package in ("remus_env", "surrogates", "remus_io", "remus_app"):  # these sources, whatever else is installed
+        shutil.copytree(ROOT / package, site / package, ignore=shutil.ignore_patterns("__pycache__"))
     (site / "benchmarks").mkdir()  # some other distribution's top-level benchmarks/ is not ours
     out = tmp_path / "b"
     proc = _run("import sys, remus_app.cli; assert remus_app.cli.__file__.startswith(" + repr(str(site)) + "); "
