@@ -230,8 +230,8 @@ _PLANNING = {"output_lags": 1, "input_lags": 1, "layout": "all", "target": "delt
 _REGRESSORS = {"default": _PAPER, "planning": _PLANNING}
 #: the grey-box's: with the attitude, one lag of each is the vehicle's whole state; the GP learns
 #: the residual of the absolute nominal step
-_GREYBOX_REGRESSORS = {"default": {**_PAPER, "output_lags": 1, "input_lags": 1, "attitude": "sin"},
-                       "planning": {**_PLANNING, "target": "absolute"}}
+_GREYBOX_DEFAULT = GreyBoxConfig().narx.to_dict()  # the class's own default, stated once there
+_GREYBOX_REGRESSORS = {"default": _GREYBOX_DEFAULT, "planning": _GREYBOX_DEFAULT}
 _GREYBOX_FIXED = {"attitude": ("sin", "its nominal physics starts from roll and pitch: it always uses --attitude sin"),
                   "target": ("absolute", "its GP learns the residual of the absolute nominal step")}
 _RECURRENT_REFUSED = {"attitude": ("sin", "a recurrent network: its inputs are the commands only")}
