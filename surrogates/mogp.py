@@ -209,7 +209,7 @@ class MOGP(SavedModel):
         """The registry settings of this model's configuration (training budget)."""
         c = self.config
         return {"restarts": c.restarts, "max_iter": c.max_iter, "max_iter_independent": c.max_iter_independent,
-                "num_inducing": c.num_inducing}
+                "num_inducing": c.num_inducing, "hyperprior": c.hyperprior}
 
     def training_steps(self) -> tuple[int, str]:
         """(steps ``fit``'s callback counts up to, their unit): likelihood evaluations of both stages."""

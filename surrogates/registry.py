@@ -219,10 +219,12 @@ def _network(cls: type[_Network]) -> Callable[[NARXConfig, int, Mapping[str, Any
     return build
 
 
-_GP_SETTINGS = frozenset({"restarts", "max_iter", "max_iter_independent"})
+_BUDGET_SETTINGS = frozenset({"restarts", "max_iter", "max_iter_independent"})
+#: the MOGP's: its budget and its hyperprior (``"none"``: ML-II; :mod:`surrogates.hyperprior`)
+_GP_SETTINGS = _BUDGET_SETTINGS | {"hyperprior"}
 _SPARSE_SETTINGS = _GP_SETTINGS | {"num_inducing"}
 _NET_SETTINGS = frozenset({"restarts", "epochs", "hidden"})
-_GREYBOX_SETTINGS = _SPARSE_SETTINGS | {"nominal", "inference", "coupled", "identify"}
+_GREYBOX_SETTINGS = _BUDGET_SETTINGS | {"num_inducing", "nominal", "inference", "coupled", "identify"}
 
 #: the paper's regressors (3 lags of each), and the planners' (one lag of each and the attitude)
 _PAPER = {"output_lags": 3, "input_lags": 3, "layout": "all", "target": "absolute", "attitude": "none"}

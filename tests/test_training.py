@@ -44,6 +44,10 @@ def test_every_kind_knows_its_regressors_settings_budgets_and_cost() -> None:
     assert registry.get("rnn1").narx("planning").target == "delta"
     with pytest.raises(ValueError, match="unknown budget"):
         registry.get("mogp").budget("huge")
+    assert registry.get("mogp").defaults()["hyperprior"] == "none"  # ML-II unless a prior is asked for
+    assert training.build("mogp_fitc", settings={"hyperprior": "ell=0.5"}).config.hyperprior == "ell=0.5"
+    with pytest.raises(ValueError, match="unknown settings"):
+        training.build("greybox", settings={"hyperprior": "ell=0.5"})
 
 
 def test_nominal_presets_are_the_benchmark_variants() -> None:
