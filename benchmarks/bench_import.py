@@ -23,7 +23,7 @@ says what the CSV's gap alone costs: the native training half without the same 3
 
 Compared: the validation RMSE of every output in physical units, each divided by that output's
 standard deviation on the native record (so that the six outputs share one scale), averaged
-over the outputs. The bar of issue 17: every format within 10 % of the native model's. Beside
+over the outputs. The target: every format within 10 % of the native model's. Beside
 it the same measure of 8-step (12 s) predictions from every validation start: a free run of
 500 s of this vehicle amplifies small differences between two models many-fold (removing 6 %
 of the training rows moved it by +59 %, see ``native_without_the_gap``), the 12 s predictions
@@ -42,9 +42,8 @@ from typing import Any
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+from remus_env.collect import paper_halves
+from remus_env.dataset import block_rows, without_rows
 
 JITTER = 0.020  # s
 HORIZON = 8  # steps (12 s) of the second, steadier comparison
@@ -62,9 +61,7 @@ def log(msg: str) -> None:
 
 def gap_rows(t: np.ndarray) -> tuple[int, int]:
     """The rows [a, b) of the 30 s block cut out of the CSV (in the middle of the record)."""
-    start = t[len(t) // 2] - GAP_SECONDS / 2
-    inside = np.flatnonzero((t >= start) & (t < start + GAP_SECONDS))
-    return int(inside[0]), int(inside[-1]) + 1
+    return block_rows(t, GAP_SECONDS, 0.5)
 
 
 def messy_csv(path: Path, seed: int, defects: tuple[str, ...] = ("jitter", "drop", "gap")) -> dict[str, Any]:
@@ -119,37 +116,15 @@ def export_and_import(train: Any, fmt: str, folder: Path, seed: int) -> tuple[An
 def native_record(seconds: float) -> tuple[Any, Any, np.ndarray]:
     """(record, training half, the metric's per-output scale): the paper's experiment 4 of
     ``Remus100-v0`` at 1.5 s, ``seconds`` long, split in half (the round trip's data)."""
-    from remus_env.collect import collect
-    from remus_env.dataset import split_dataset
-    from remus_env.experiments import paper_experiment
-
-    record = collect(paper_experiment(4, seconds, 1.5))
-    train, _ = split_dataset(record, 0.5)
+    record, train = paper_halves(4, seconds, 1.5)
     return record, train, record.outputs.std(axis=0)
 
 
-def without_rows(train: Any, a: int, b: int) -> list[Any]:
-    """The training half without rows [a, b): the two segments around them."""
-    return [train.subset(0, a, "before_gap"), train.subset(b, len(train), "after_gap")]
-
-
 def validation_nrmse(model: Any, record: Any, scale: np.ndarray) -> dict[str, Any]:
-    """The free run of ``model`` over ``record``: per-output validation RMSE (physical) / ``scale``;
-    and the same for :data:`HORIZON`-step-ahead predictions from every validation start."""
-    from surrogates.horizon import predict_ahead
-    from surrogates.metrics import evaluate
-    from surrogates.simulate import simulate
+    """:func:`surrogates.metrics.validation_nrmse` over :data:`HORIZON` steps."""
+    from surrogates.metrics import validation_nrmse as measure
 
-    m = evaluate(simulate(model, record, "naive"), "validation", 0.5)
-    rmse = np.array([m["physical"]["per_output"][name]["rmse"] for name in record.output_names])
-    nrmse = rmse / scale
-    n = len(record)
-    starts = np.arange(n // 2, n - HORIZON + 1)
-    ahead = predict_ahead(model, record, HORIZON, starts=starts)
-    err = model.scaler.unscale_outputs(ahead.mean) - model.scaler.unscale_outputs(ahead.truth)
-    h_nrmse = np.sqrt(np.mean(err ** 2, axis=(0, 1))) / scale
-    return {"nrmse_mean": float(np.mean(nrmse)), "nrmse": nrmse.tolist(), "rmse_physical": rmse.tolist(),
-            "diverged": m["diverged"], "horizon_nrmse_mean": float(np.mean(h_nrmse)), "horizon_nrmse": h_nrmse.tolist()}
+    return measure(model, record, scale, HORIZON)
 
 
 def main(argv: "list[str] | None" = None) -> dict[str, Any]:
@@ -168,17 +143,18 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
     if args.restarts < 1:
         ap.error(f"--restarts must be >= 1, got {args.restarts}")
 
-    from remus_app.jsonio import dumps, write_json
     from remus_app.requires import require_or_exit
+    from remus_env.files import dumps, write_json
 
     torch = require_or_exit("torch", "benchmarks/bench_import.py")
     for module in ("pandas", "h5py", "rosbags"):
         require_or_exit(module, "benchmarks/bench_import.py")
     torch.set_num_threads(args.threads)
-    from surrogates.mogp import MOGP, MOGPConfig
+    from surrogates.training import train as train_model
 
-    def mogp() -> MOGP:
-        return MOGP(MOGPConfig(restarts=args.restarts))
+    def fit(records: list) -> Any:
+        """The exact MOGP (the kind's defaults, ``--restarts``) on ``records``."""
+        return train_model("mogp", records, settings={"restarts": args.restarts})
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -186,7 +162,7 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
     record, train, scale = native_record(seconds)
     rows: dict[str, Any] = {}
     t0 = time.perf_counter()
-    native = mogp().fit([train])
+    native = fit([train])
     rows["native"] = {"samples": len(train), "segments": 1, "train_seconds": time.perf_counter() - t0,
                       **validation_nrmse(native, record, scale)}
     log(f"native: nRMSE {rows['native']['nrmse_mean']:.4f}, {HORIZON}-step {rows['native']['horizon_nrmse_mean']:.4f} "
@@ -196,7 +172,7 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
         # records), nothing else changed; the floor of any import of that log
         a, b = gap_rows(train.t)
         t0 = time.perf_counter()
-        model = mogp().fit(without_rows(train, a, b))
+        model = fit(without_rows(train, a, b))
         rows["native_without_the_gap"] = {"samples": len(train) - (b - a), "segments": 2,
                                           "train_seconds": time.perf_counter() - t0,
                                           **validation_nrmse(model, record, scale)}
@@ -209,7 +185,7 @@ def main(argv: "list[str] | None" = None) -> dict[str, Any]:
         folder.mkdir(parents=True, exist_ok=True)
         ds, what = export_and_import(train, fmt, folder, args.seed)
         t0 = time.perf_counter()
-        model = mogp().fit(ds.segments())
+        model = fit(ds.segments())
         row = {**what, "train_seconds": time.perf_counter() - t0, **validation_nrmse(model, record, scale)}
         row["relative_to_native"] = row["nrmse_mean"] / rows["native"]["nrmse_mean"] - 1.0
         row["horizon_relative_to_native"] = row["horizon_nrmse_mean"] / rows["native"]["horizon_nrmse_mean"] - 1.0

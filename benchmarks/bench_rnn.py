@@ -7,7 +7,7 @@ experiments 1 and 8.
 
 Per network and experiment:
 
-- ``train_seconds`` (all restarts) against the bar of 300 s on a 2-core machine, the epochs,
+- ``train_seconds`` (all restarts) against the target of 300 s on a 2-core machine, the epochs,
   stop reasons and validation scores of the restarts, the selected restart, the parameter
   count;
 - free-run metrics (``rmse``, ``mae``, ``sse`` = the paper's "PRESS"), whole record and
@@ -34,8 +34,6 @@ from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # repo root, if not installed
-
 BAR_SECONDS = 300.0
 METRIC_KEYS = ("rmse", "mae", "sse")
 
@@ -60,11 +58,11 @@ def run_one(kind: str, seed: int, train, data) -> dict:
     from surrogates import registry
     from surrogates.metrics import evaluate
     from surrogates.simulate import simulate
+    from surrogates.training import train as train_model
 
-    if registry.get(kind).family != "network":
+    if registry.get(kind).likelihood:
         raise SystemExit(f"bench_rnn: {kind} is not a network kind")
-    model = registry.make(kind, seed=seed)
-    model.fit([train])
+    model = train_model(kind, [train], seed=seed)
     run = simulate(model, data, "naive")
     whole, val = evaluate(run, "all"), evaluate(run, "validation")
     restarts = model.training["restarts"]
@@ -105,7 +103,7 @@ def main(argv: "list[str] | None" = None) -> dict:
     parser.add_argument("--quick", action="store_true", help="600 s record instead of 2000 s")
     parser.add_argument("--kinds", default="rnn1,rnn2,gru", help="comma-separated networks")
     parser.add_argument("--seeds", type=int, default=1, help="trainings per network (seeds 0, 100, ...)")
-    parser.add_argument("--threads", type=int, default=2, help="torch threads (the bar is for 2 cores)")
+    parser.add_argument("--threads", type=int, default=2, help="torch threads (the target is for 2 cores)")
     parser.add_argument("--out", default=None, help="also write the JSON here")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)

@@ -1,9 +1,9 @@
 """How exact must a model and its start state be to predict 12 s ahead on the held-out manoeuvres?
-A diagnostic of ``benchmarks/bench_horizon.py`` (issue 15): the bars there (median heading error
+A diagnostic of ``benchmarks/bench_horizon.py``: the targets there (median heading error
 <= 2 deg, 90th percentile <= 8 deg after 24 steps of 0.5 s) and the 90-98 % band, measured on the
 true physics itself.
 
-    python benchmarks/horizon_sensitivity.py --out bench-out/horizon_sensitivity   # about 1 min
+    python studies/horizon_sensitivity.py --out bench-out/horizon_sensitivity   # about 1 min
 
 The predictions are bench_horizon's (:func:`bench_horizon.physics_ahead`, imported, not copied):
 from every start of each standard manoeuvre (:func:`remus_env.manoeuvres.standard_manoeuvres`,
@@ -40,11 +40,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from bench_horizon import H_DEFAULT, NOMINAL_SEED, physics_ahead, wrap
 
-from remus_app.jsonio import dumps, write_json
+from remus_env.files import dumps, write_json
+from remus_env.tasks import wrap_angle
+from surrogates.horizon import physics_ahead
 
-#: the bars of issue 15 on the held-out manoeuvres at 12 s (median, 90th percentile)
+#: the signs of the planning benchmark's nominal set (:data:`surrogates.registry.PLANNING_NOMINAL`)
+NOMINAL_SEED = 1
+
+#: the benchmark's targets on the held-out manoeuvres at 12 s (median, 90th percentile)
 BARS = {"depth_error_median": 0.2, "depth_error_p90": 1.0, "heading_error_median_deg": 2.0,
         "heading_error_p90_deg": 8.0}
 
@@ -103,7 +107,7 @@ def errors_at_horizon(params: Any, records: list, horizon: int, start_noise: "np
         idx = ph["starts"][:, None] + np.arange(horizon)[None, :]
         truth = ds.states[idx]
         dz = np.abs(ph["states"][:, -1, 8] - truth[:, -1, 8])
-        dpsi = np.degrees(np.abs(wrap(ph["states"][:, -1, 11] - truth[:, -1, 11])))
+        dpsi = np.degrees(np.abs(wrap_angle(ph["states"][:, -1, 11] - truth[:, -1, 11])))
         per[ds.name] = summary(dz, dpsi)
         all_dz.append(dz)
         all_dpsi.append(dpsi)
@@ -122,7 +126,7 @@ def write(out: "Path | None", result: dict[str, Any]) -> None:
 def main(argv: "list[str] | None" = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="bench-out/horizon_sensitivity", help="folder for horizon_sensitivity.json")
-    ap.add_argument("--horizon", type=int, default=H_DEFAULT)
+    ap.add_argument("--horizon", type=int, default=24, help="steps ahead (default 24: 12 s, the horizon benchmark's)")
     ap.add_argument("--noise-scales", type=float, nargs="+", default=[1e-4, 1e-3, 1e-2, 1e-1, 1.0],
                     help="start-state noise in units of the sensor layer's noise (default 1e-4 ... 1)")
     ap.add_argument("--coefficient-errors", type=float, nargs="+", default=[1e-4, 1e-3, 1e-2, 0.1, 0.3],
