@@ -136,7 +136,7 @@ def timed_rates(step: Callable[[], object], per_call: int, seconds: float) -> di
 
 
 def worker(workload: str, seconds: float) -> dict:
-    """One A/B run in this process (the ``remus_env`` on ``sys.path`` is the tree measured)."""
+    """One A/B run in this process (the ``remus_env`` it imports is the tree measured)."""
     if workload == "peer":
         return peer_rates(seconds)
     kind, task, n = WORKLOADS[workload]

@@ -61,7 +61,7 @@ import torch
 
 from remus_env.dataset import Dataset
 from remus_env.params import Remus100Params, resolve_params
-from remus_env.simulator import Remus100Simulator
+from remus_env.simulator import MAX_SUBSTEPS, Remus100Simulator
 from remus_env.state import PHI, PSI, THETA
 
 from .calibration import HorizonCalibration, tables_from_dict
@@ -73,9 +73,9 @@ from .persistence import ModelFileError, SavedModel
 __all__ = ["ADDED_MASS_COEFFICIENTS", "GreyBox", "GreyBoxConfig", "NominalStep", "perturbed_params",
            "HYDRODYNAMIC_COEFFICIENTS", "IDENTIFIED_COEFFICIENTS", "identify_coefficients"]
 
-#: most RK4 sub-steps of the nominal model per sample (``sample_time / integration_step``), as the
-#: simulator's own limit: a saved model beyond it would take hours per prediction
-MAX_NOMINAL_SUBSTEPS = 10_000
+#: most RK4 sub-steps of the nominal model per sample (``sample_time / integration_step``): the
+#: simulator's own limit; a saved model beyond it would take hours per prediction
+MAX_NOMINAL_SUBSTEPS = MAX_SUBSTEPS
 #: the Appendix B hydrodynamic and fin coefficients :func:`perturbed_params` puts off
 HYDRODYNAMIC_COEFFICIENTS = (
     "Xuu", "Yvv", "Yrr", "Yuv", "Yur", "Zww", "Zqq", "Zuw", "Zuq", "Kpp", "Mww", "Mqq", "Muw",

@@ -2,22 +2,13 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import pytest
-
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+from helpers import load_script
 
 
 @pytest.fixture(scope="module")
 def bench_env():
-    sys.path.insert(0, str(BENCH))
-    try:
-        import bench_env
-    finally:
-        sys.path.remove(str(BENCH))
-    return bench_env
+    return load_script("benchmarks/bench_env.py")
 
 
 @pytest.mark.parametrize("workload", ["single_free", "single_path_following"])

@@ -49,7 +49,7 @@ from remus_env.params import Remus100Params
 
 torch = pytest.importorskip("torch")
 
-from fuzzing import CASE_SECONDS, DEADLINE_MS, MEMORY_HEADROOM, bounded, byte_mutations, mutate_bytes, outcome  # noqa: E402,F401
+from helpers import CASE_SECONDS, DEADLINE_MS, MEMORY_HEADROOM, bounded, byte_mutations, mutate_bytes, outcome  # noqa: E402,F401
 
 from surrogates import registry  # noqa: E402
 from surrogates.mogp import MOGP, MOGPConfig  # noqa: E402

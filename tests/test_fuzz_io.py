@@ -22,7 +22,7 @@ from typing import Any, Callable
 
 import numpy as np
 import pytest
-from fuzzing import DEADLINE_MS, byte_mutations, mutate_bytes, outcome
+from helpers import DEADLINE_MS, byte_mutations, mutate_bytes, outcome
 from hypothesis import HealthCheck, given, seed, settings
 from hypothesis import strategies as st
 

@@ -3,7 +3,7 @@ data, one line (never a traceback) for every malformed input.
 
 Each command-line case runs ``remus`` in a subprocess and asserts its exit status, its one-line
 message and its resources: wall time at most :data:`CASE_SECONDS` and peak resident memory
-(``ru_maxrss`` of that child, from :func:`os.wait4`) at most :data:`CASE_BYTES`. The library
+(``ru_maxrss`` of that child, from :func:`os.wait4` in a small launcher) at most :data:`CASE_BYTES`. The library
 cases run in-process. The concurrent-writer profile runs :data:`ROUNDS` rounds by default and
 :data:`SLOW_ROUNDS` under ``pytest -m slow``.
 """
@@ -36,19 +36,27 @@ CASE_BYTES = 2 ** 30
 ROUNDS, SLOW_ROUNDS = 60, 1000
 
 
+#: runs its arguments as a child and prints that child's exit status and peak RSS (KiB): Linux
+#: counts the memory of the process that forks into a child's ``ru_maxrss``, so the command is
+#: started from this small launcher, never from the (large) test process itself
+LAUNCHER = ("import os, subprocess, sys\n"
+            "p = subprocess.Popen(sys.argv[1:], stdout=subprocess.DEVNULL)\n"
+            "_, status, usage = os.wait4(p.pid, 0)\n"
+            "p.returncode = 0\n"
+            "print(os.waitstatus_to_exitcode(status), usage.ru_maxrss)\n")
+
+
 def remus(*args: str, cwd: Path, env: "dict[str, str] | None" = None) -> tuple[int, str, float, int]:
     """Run ``remus ARGS`` in ``cwd``: (exit status, stderr, wall seconds, peak RSS bytes)."""
     environ = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg", **(env or {})}
     err = cwd / ".stderr"
     t0 = time.perf_counter()
-    with open(err, "wb") as e, open(os.devnull, "wb") as o:
-        proc = subprocess.Popen([sys.executable, "-m", "remus_app", *args], cwd=cwd, env=environ, stdout=o, stderr=e)
-        try:
-            _, status, usage = os.wait4(proc.pid, 0)
-        finally:
-            proc.returncode = 0  # reaped by wait4
+    with open(err, "wb") as e:
+        done = subprocess.run([sys.executable, "-c", LAUNCHER, sys.executable, "-m", "remus_app", *args], cwd=cwd,
+                              env=environ, stdout=subprocess.PIPE, stderr=e, check=True)
     seconds = time.perf_counter() - t0
-    return os.waitstatus_to_exitcode(status), err.read_text(), seconds, usage.ru_maxrss * 1024
+    code, maxrss = (int(v) for v in done.stdout.split())
+    return code, err.read_text(), seconds, maxrss * 1024
 
 
 def refused(*args: str, cwd: Path, match: str, env: "dict[str, str] | None" = None) -> str:

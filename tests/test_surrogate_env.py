@@ -261,7 +261,9 @@ def test_env_episode_reproduces_free_run_metrics(models, record, kind, propagati
             want = b[units] if units == "metrics" else b[units]["metrics"]
             assert got.keys() == want.keys()
             for key in want:
-                assert got[key] == pytest.approx(want[key], rel=1e-8, abs=1e-12), (split, units, key)
+                # the NLPD reads the covariance, equal above only to its rtol of 1e-7
+                rel = 1e-7 if "nlpd" in key else 1e-8
+                assert got[key] == pytest.approx(want[key], rel=rel, abs=1e-12), (split, units, key)
 
 
 # ----------------------------------------------------------------------------- rollout
