@@ -614,11 +614,7 @@ class MOGP(SavedModel):
             model._load_hyper(tensors)
         except (KeyError, ValueError) as e:
             raise ModelFileError(f"{where}: tensors do not fit the configuration ({e})") from None
-        model.train_seconds = training["train_seconds"]
-        model.trained_on = training["datasets"]
-        model.sample_time = training["sample_time"]
-        trained_device = training.get("device")
-        model.trained_device = trained_device if isinstance(trained_device, str) else None
+        model.restore_training(training)
         try:
             model._precompute()
         except CholeskyError as e:

@@ -318,6 +318,15 @@ class SavedModel:
             meta = {**meta, "provenance": dict(provenance)}
         return save_model_files(directory, meta, tensors)
 
+    def restore_training(self, training: Mapping[str, Any]) -> None:
+        """Set what every kind keeps of its ``model.json`` training record (checked on load): the
+        training seconds, the dataset names, the sample time and the device it was trained on."""
+        self.train_seconds = training["train_seconds"]
+        self.trained_on = training["datasets"]
+        self.sample_time = training["sample_time"]
+        trained_device = training.get("device")
+        self.trained_device = trained_device if isinstance(trained_device, str) else None
+
     def warm_start(self) -> dict[str, Any]:
         """Settings that start a new model of this kind from this trained one (a refit on more
         data): none by default; the grey-box gives its identified coefficients as the nominal set."""

@@ -462,11 +462,7 @@ class _Network(SavedModel):
                               "val_score": math.inf if val_score is None else float(val_score)}
         except (TypeError, ValueError, OverflowError) as e:
             raise ModelFileError(f"{where}: bad training record in model.json ({e})") from None
-        model.train_seconds = training["train_seconds"]
-        model.trained_on = training["datasets"]
-        model.sample_time = training["sample_time"]
-        trained_device = training.get("device")
-        model.trained_device = trained_device if isinstance(trained_device, str) else None
+        model.restore_training(training)
         return model
 
     # ------------------------------------------------------------------ per network
