@@ -84,7 +84,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy import ndimage, signal
 
 from remus_env.dataset import NAME_PATTERN, Dataset
 from remus_env.limits import check_allocation
@@ -296,6 +295,8 @@ def find_spikes(v: np.ndarray, threshold: float) -> np.ndarray:
     if fallback <= 0.0:
         return np.zeros(0, dtype=int)
     w = min(SPIKE_WINDOW, d.size)
+    from scipy import ndimage  # imported here: only spike detection needs it (about 60 MB)
+
     local_med = ndimage.median_filter(d, size=w, mode="nearest")
     sigma = MAD_TO_STD * ndimage.median_filter(np.abs(d - local_med), size=w, mode="nearest")
     sigma = np.where(sigma > 0.0, sigma, fallback)
@@ -390,6 +391,8 @@ def _resample(t: np.ndarray, v: np.ndarray, grid: np.ndarray, dt: float, max_gap
         check_allocation(count * 8.0 * 6, f"{where}: anti-aliasing on a fine grid of {count:.3g} samples ({m} per "
                          f"sample_time)", "give a shorter --sample-time (the mapping's sample_time)", LogError)
         fine = grid[k0] + np.arange(int(count)) * h
+        from scipy import signal  # imported here: only a rate change needs it (about 80 MB)
+
         y = signal.resample_poly(_odd_pad(np.interp(fine, tp, xp), PAD_PERIODS * m, 2 * m + 1), 1, m, padtype="line")
         out[k0:k1] = y[PAD_PERIODS:PAD_PERIODS + k1 - k0]
     return out, m >= 2, snapped
