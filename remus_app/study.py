@@ -111,7 +111,7 @@ class StudyConfig:
     :param data_seed: collection seed (only matters with sensor noise; none here)
     :param calibration: experiments where the GP models are also simulated with Taylor
         propagation, to report calibrated (propagated) uncertainty beside the naive one
-    :param budget: per-model training settings (see :func:`make_model`)
+    :param budget: per-model training settings (the registry kind's settings, :func:`surrogates.registry.make`)
     :param quick: the reduced study
     """
 

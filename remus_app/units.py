@@ -33,18 +33,6 @@ from surrogates import registry, training
 from .jsonio import dumps, write_json
 
 
-def make_model(kind: str, budget: "dict[str, Any] | None" = None, seed: int = 0) -> Any:
-    """An untrained model of ``kind`` (a registry name) with the study's budget: the registry's
-    :func:`surrogates.registry.make` with ``budget`` as the settings (default NARX configuration).
-
-    Budget keys (the registry's ``settings``): GP models ``restarts``, ``max_iter``,
-    ``max_iter_independent`` (sparse ones also ``num_inducing``); networks ``restarts`` and
-    ``epochs`` (Levenberg-Marquardt epochs for RNN1/RNN2, Adam epochs for the GRU). Unknown
-    keys: ``ValueError`` naming them.
-    """
-    return registry.make(kind, seed=seed, settings=budget)
-
-
 @dataclass(frozen=True)
 class Unit:
     """One (record, model, seed): train on the first part, free-run the whole record."""

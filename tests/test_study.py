@@ -16,7 +16,7 @@ from helpers import TINY, TINY_BUDGET
 from remus_app import study, units
 from remus_app.paper_results import PAPER, PAPER_AVERAGE, sample_std
 from remus_app.study import MODELS, StudyConfig, run_study
-from remus_app.units import make_model
+from surrogates import registry
 
 
 @pytest.fixture(scope="module")
@@ -298,9 +298,9 @@ def test_bad_config_and_budget():
     with pytest.raises(ValueError, match="too little data"):
         StudyConfig(record_seconds=60.0)
     with pytest.raises(ValueError, match="rnn1: unknown settings \\[.lr.\\]"):
-        make_model("rnn1", {"lr": 0.1})
-    assert make_model("rnn2", {"epochs": 7, "restarts": 1}, seed=3).config.lm.epochs == 7
-    assert make_model("independent_gp").config.coupled is False
+        registry.make("rnn1", settings={"lr": 0.1})
+    assert registry.make("rnn2", seed=3, settings={"epochs": 7, "restarts": 1}).config.lm.epochs == 7
+    assert registry.make("independent_gp").config.coupled is False
 
 
 def test_cli_reproduce_rejects_bad_experiment(capsys):
