@@ -126,7 +126,7 @@ from typing import Any, Mapping
 import numba
 import numpy as np
 
-from .paths import Path3D, PathErrors, PathTracker, parse_paths, random_path, random_waypoints
+from .paths import Path3D, PathErrors, PathTracker, _project, parse_paths, random_path, random_waypoints
 from .state import POSITION, PSI, THETA, Z
 
 MAX_DEPTH = 100.0
@@ -179,6 +179,20 @@ class Task:
     def features(self, states: np.ndarray, setpoints: np.ndarray) -> np.ndarray:
         """Task-error features (n, k) an agent needs beside the state (see ``TaskObservation``)."""
         return np.zeros((states.shape[0], 0), dtype=np.float32)
+
+    def score(self, states: np.ndarray, actions: np.ndarray, setpoints: np.ndarray,
+              task_state: "TaskState | None" = None) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
+        """One step's scoring of n vehicles now at ``states`` (n, 12) after ``actions`` (n, 3):
+        the task state updated (a stateful task), then (rewards (n,), ``info`` terms, reasons
+        (n,)) as :meth:`reward` and :meth:`termination` give them. A task may do all three in
+        one pass (the path task's compiled step)."""
+        if task_state is None:
+            raw, terms = self.reward(states, actions, setpoints)
+            return raw, terms, self.termination(states)
+        task_state.update(states)
+        kw = {"task_state": task_state}
+        raw, terms = self.reward(states, actions, setpoints, **kw)
+        return raw, terms, self.termination(states, **kw)
 
     @property
     def option_axes(self) -> dict[str, Any]:
@@ -280,15 +294,37 @@ class PathFollowingState(TaskState):
         self.dt = float(dt)
         self.tracker = PathTracker(self.n)
         zeros = np.zeros(self.n)
+        #: the last :meth:`score`'s output block and elements (its :class:`PathErrors` made when asked for)
+        self._block: "np.ndarray | None" = None
+        self._element = np.zeros(self.n, dtype=np.int64)
+        self._errors: "PathErrors | None" = None
+        self._s = zeros
         self.errors = PathErrors(zeros.copy(), zeros.copy(), zeros.copy(), zeros.copy(), zeros.copy(), zeros.copy(),
                                  zeros.copy(), zeros.copy(), np.zeros(self.n, dtype=np.int64))
         #: (n,) along-track progress over the last step [m]
         self.progress = zeros.copy()
+        #: the task's settings as :func:`_path_score` reads them
+        self._consts = np.array([task.speed * self.dt, task.closeness_scale, task.effort_weight, task.corridor[0],
+                                 task.corridor[1], MAX_PITCH, MAX_DEPTH, self.tracker.switch_distance])
 
     @property
     def paths(self) -> "list[Path3D | None]":
         """Every vehicle's path (None before its first start)."""
         return self.tracker.paths
+
+    @property
+    def errors(self) -> PathErrors:
+        """Every vehicle's last projection."""
+        if self._errors is None:
+            o = self._block
+            assert o is not None
+            self._errors = PathErrors(o[0], o[1], o[2], o[3], o[4], o[5], o[6], o[7], self._element)
+        return self._errors
+
+    @errors.setter
+    def errors(self, e: PathErrors) -> None:
+        self._errors = e
+        self._s = e.s
 
     def start(self, rows: np.ndarray, rng: np.random.Generator, states: np.ndarray,
               options: "Mapping[str, Any] | None") -> None:
@@ -315,6 +351,20 @@ class PathFollowingState(TaskState):
         e = self.tracker.update(states[:, POSITION])
         self.progress = e.s - self.errors.s
         self.errors = e
+
+    def score(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
+        """:meth:`update`, :meth:`PathFollowingTask.reward` and :meth:`PathFollowingTask.termination`
+        of every vehicle in one compiled pass (the same numbers); returns (rewards, terms, reasons)."""
+        tr, n = self.tracker, self.n
+        out = np.empty((_SCORE_ROWS, n))  # new arrays every step: the info of earlier steps may hold the old ones
+        code = np.empty(n, dtype=np.int64)
+        ended = _path_score(states, actions, self._s, tr._all, tr.kind, tr.point, tr.shape, tr.length, tr.start,
+                            tr.depth, tr.slope, tr.count, tr.radius, tr.total, tr.element, self._consts, out, code)
+        self._block, self._errors, self._element = out, None, tr.element.copy()
+        self._s = s = out[0]
+        self.progress = out[8]
+        terms = _path_terms(s, out[1], out[2], out[7], out[3], out[4], out[6], out[9], out[10])
+        return out[11], terms, _PATH_REASONS[code] if ended else no_reasons(n)
 
 
 class PathFollowingTask(Task):
@@ -368,6 +418,11 @@ class PathFollowingTask(Task):
         (:func:`~remus_env.paths.random_waypoints`: the numbers of k :meth:`draw_path` calls)."""
         return random_waypoints(rng, states[:, POSITION], states[:, PSI], legs=self.legs)
 
+    def score(self, states: np.ndarray, actions: np.ndarray, setpoints: np.ndarray,
+              task_state: "TaskState | None" = None) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
+        """The batch's :meth:`PathFollowingState.score`: projection, reward and termination in one compiled pass."""
+        return self._state(task_state).score(states, actions)
+
     @staticmethod
     def _state(task_state: "TaskState | None") -> PathFollowingState:
         if not isinstance(task_state, PathFollowingState):
@@ -387,18 +442,8 @@ class PathFollowingTask(Task):
         r_effort = np.empty(states.shape[0])
         _path_reward(st.progress, e.cross_track, e.vertical_track, actions,
                      self.speed * st.dt, self.closeness_scale, self.effort_weight, r_path, r_effort)
-        # the task state's arrays are replaced, never written, after this step: no copies needed
-        terms = {
-            "cross_track_error": e.cross_track,
-            "vertical_track_error": e.vertical_track,
-            "along_track": e.s,
-            "path_length": e.length,
-            "path_azimuth": e.azimuth,
-            "path_elevation": e.elevation,
-            "path_depth": e.depth,
-            "reward_path": r_path,
-            "reward_effort": r_effort,
-        }
+        terms = _path_terms(e.s, e.cross_track, e.vertical_track, e.length, e.azimuth, e.elevation, e.depth,
+                            r_path, r_effort)
         return r_path + r_effort, terms
 
     def termination(self, states: np.ndarray, task_state: "TaskState | None" = None) -> np.ndarray:
@@ -419,6 +464,15 @@ class PathFollowingTask(Task):
         left = 1.0 - e.s / np.maximum(e.length, 1e-9)
         return np.stack([e.cross_track / self.corridor[0], e.vertical_track / self.corridor[1], np.sin(d_psi),
                          np.cos(d_psi), e.elevation, 10.0 * e.curvature, left], axis=1).astype(np.float32)
+
+
+def _path_terms(s: np.ndarray, cross: np.ndarray, vertical: np.ndarray, length: np.ndarray, azimuth: np.ndarray,
+                elevation: np.ndarray, depth: np.ndarray, r_path: np.ndarray, r_effort: np.ndarray) -> dict[str, np.ndarray]:
+    """The path task's ``info`` terms. The task state's arrays are replaced, never written,
+    after a step: no copies needed."""
+    return {"cross_track_error": cross, "vertical_track_error": vertical, "along_track": s, "path_length": length,
+            "path_azimuth": azimuth, "path_elevation": elevation, "path_depth": depth, "reward_path": r_path,
+            "reward_effort": r_effort}
 
 
 #: the path task's reasons by code (``_path_termination``), later ones winning as in "depth_heading"
@@ -459,6 +513,30 @@ def _path_termination(cross: np.ndarray, vertical: np.ndarray, s: np.ndarray, le
         code[i] = c
         ended += c > 0
     return ended
+
+
+#: rows of :func:`_path_score`'s output: the 8 of the projection (:meth:`PathTracker.update`),
+#: progress, reward_path, reward_effort, reward
+_SCORE_ROWS = 12
+
+
+@numba.njit(cache=True)
+def _path_score(states: np.ndarray, actions: np.ndarray, last_s: np.ndarray, rows: np.ndarray, kind: np.ndarray,
+                point: np.ndarray, shape: np.ndarray, length: np.ndarray, start: np.ndarray, depth: np.ndarray,
+                slope: np.ndarray, count: np.ndarray, radius: np.ndarray, total: np.ndarray, element: np.ndarray,
+                consts: np.ndarray, out: np.ndarray, code: np.ndarray) -> int:  # pragma: no cover  (compiled)
+    """One step of the path task for every vehicle: the projection (``paths._project``), the
+    progress since ``last_s``, :func:`_path_reward` and :func:`_path_termination`, into ``out``
+    (:data:`_SCORE_ROWS`, n) and ``code``; returns how many ended. ``consts``: [U dt, closeness
+    scale, effort weight, corridor h, corridor v, max pitch, max depth, switch distance]."""
+    _project(states[:, 6:9], rows, kind, point, shape, length, start, depth, slope, count, radius, total, element,
+             consts[7], out[:8])
+    for i in range(out.shape[1]):
+        out[8, i] = out[0, i] - last_s[i]
+    _path_reward(out[8], out[1], out[2], actions, consts[0], consts[1], consts[2], out[9], out[10])
+    for i in range(out.shape[1]):
+        out[11, i] = out[9, i] + out[10, i]
+    return _path_termination(out[1], out[2], out[0], out[7], states, consts[3], consts[4], consts[5], consts[6], code)
 
 
 def _setpoint_option(options: Mapping[str, Any], name: str, k: int) -> np.ndarray:

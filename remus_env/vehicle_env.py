@@ -348,11 +348,7 @@ class TaskBatch:
             self.start(restart, rng)
         else:
             restart = None
-        state = v.state
-        if self.task_state is not None:
-            self.task_state.update(state)
-        raw, terms = self.task.reward(state, out.actions, self.setpoints, **self._state_kw)
-        reasons = self.task.termination(state, **self._state_kw)
+        raw, terms, reasons = self.task.score(v.state, out.actions, self.setpoints, **self._state_kw)
         for reason, mask in out.failures.items():
             reasons[mask] = reason
         rewards = raw if out.penalty is None else raw - out.penalty
