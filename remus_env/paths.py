@@ -342,6 +342,9 @@ def line_elements(waypoints: np.ndarray) -> tuple[np.ndarray, ...]:
 
 
 # ----------------------------------------------------------------------------- batch projection
+#: floats per packed element (:attr:`PathTracker.elements`): point (2), shape (2), length, start, depth, slope
+_ELEMENT_FIELDS = 8
+
 @dataclass
 class PathErrors:
     """Where n vehicles are relative to their paths (each (n,)).
@@ -380,7 +383,9 @@ class PathTracker:
         #: the waypoints of the paths given by :meth:`set_lines` (their Path3D made when asked for)
         self._waypoints: list["np.ndarray | None"] = [None] * self.n
         self.width = 0
-        #: (n, width) padded element arrays: the Path3D fields of the same names
+        #: (n, width) padded element arrays: the Path3D fields of the same names; the float ones
+        #: are views of one (n, width, 8) block, :attr:`elements` (what the compiled projection reads)
+        self.elements: np.ndarray
         self.kind: np.ndarray
         self.point: np.ndarray
         self.shape: np.ndarray
@@ -391,8 +396,11 @@ class PathTracker:
         self._alloc(1)
         self.element = np.zeros(self.n, dtype=np.int64)
         self.count = np.ones(self.n, dtype=np.int64)
-        self.total = np.zeros(self.n)
-        self.radius = np.ones(self.n)
+        #: (n, 2) per-vehicle [total length, radius]; ``total`` and ``radius`` are its columns
+        self.lengths = np.zeros((self.n, 2))
+        self.lengths[:, 1] = 1.0
+        self.total = self.lengths[:, 0]
+        self.radius = self.lengths[:, 1]
 
     @property
     def paths(self) -> "list[Path3D | None]":
@@ -405,17 +413,20 @@ class PathTracker:
 
     def _alloc(self, width: int) -> None:
         """Room for ``width`` elements per vehicle, the paths packed so far kept."""
-        fields = {"kind": ((), np.int64), "point": ((2,), np.float64), "shape": ((2,), np.float64),
-                  "length": ((), np.float64), "start": ((), np.float64), "depth": ((), np.float64),
-                  "slope": ((), np.float64)}
         old = self.width
-        for name, (tail, dtype) in fields.items():
-            a = np.zeros((self.n, width, *tail), dtype=dtype)
-            if name == "shape":
-                a[:, :, 0] = 1.0
-            if old:
-                a[:, :old] = getattr(self, name)
-            setattr(self, name, a)
+        kind = np.zeros((self.n, width), dtype=np.int64)
+        elements = np.zeros((self.n, width, _ELEMENT_FIELDS))
+        elements[:, :, 2] = 1.0  # shape[0]: a unit tangent for the padding
+        if old:
+            kind[:, :old] = self.kind
+            elements[:, :old] = self.elements
+        self.kind, self.elements = kind, elements
+        self.point = elements[:, :, 0:2]
+        self.shape = elements[:, :, 2:4]
+        self.length = elements[:, :, 4]
+        self.start = elements[:, :, 5]
+        self.depth = elements[:, :, 6]
+        self.slope = elements[:, :, 7]
         self.width = width
 
     def _pack(self, i: int, path: Path3D) -> None:
@@ -475,8 +486,7 @@ class PathTracker:
         if pos.shape != (len(rows), 3):
             raise ValueError(f"positions must have shape ({len(rows)}, 3), got {pos.shape}")
         out = np.empty((8, len(rows)))
-        _project(pos, rows, self.kind, self.point, self.shape, self.length, self.start, self.depth, self.slope,
-                 self.count, self.radius, self.total, self.element, self.switch_distance, out)
+        _project(pos, rows, self.kind, self.elements, self.count, self.lengths, self.element, self.switch_distance, out)
         element = self.element.copy() if rows is self._all else self.element[rows]
         return PathErrors(out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], element)
 
@@ -497,39 +507,39 @@ def _local(x: float, y: float, kind: int, px: float, py: float, s0: float, s1: f
 
 
 @numba.njit(cache=True)
-def _project(pos: np.ndarray, rows: np.ndarray, kind: np.ndarray, point: np.ndarray, shape: np.ndarray,
-             length: np.ndarray, start: np.ndarray, depth: np.ndarray, slope: np.ndarray, count: np.ndarray,
-             radius: np.ndarray, total: np.ndarray, element: np.ndarray, switch_distance: float,
+def _project(pos: np.ndarray, rows: np.ndarray, kind: np.ndarray, elements: np.ndarray, count: np.ndarray,
+             lengths: np.ndarray, element: np.ndarray, switch_distance: float,
              out: np.ndarray) -> None:  # pragma: no cover  (compiled; tested through PathTracker.update)
-    """The batch projection of :meth:`PathTracker.update`: out[:, j] = [s, y_e, z_e, pi_h, pi_v,
-    kappa, z_p, length] of vehicle rows[j]; ``element`` advanced in place."""
+    """The batch projection of :meth:`PathTracker.update` (its arrays: ``elements`` (n, width, 8)
+    [point, shape, length, start, depth, slope], ``lengths`` (n, 2) [total, radius]): out[:, j] =
+    [s, y_e, z_e, pi_h, pi_v, kappa, z_p, length] of vehicle rows[j]; ``element`` advanced in place."""
     for j in range(rows.shape[0]):
         i = rows[j]
         x, y, z = pos[j, 0], pos[j, 1], pos[j, 2]
         k = element[i]
-        r = radius[i]
-        a, ye, az, kap = _local(x, y, kind[i, k], point[i, k, 0], point[i, k, 1], shape[i, k, 0], shape[i, k, 1], r)
+        r = lengths[i, 1]
+        e = elements[i]
+        a, ye, az, kap = _local(x, y, kind[i, k], e[k, 0], e[k, 1], e[k, 2], e[k, 3], r)
         while k < count[i] - 1:
-            end = length[i, k]
+            end = e[k, 4]
             if switch_distance > 0.0 and kind[i, k] == LINE and kind[i, k + 1] == LINE:
                 end -= switch_distance
-            a2, ye2, az2, kap2 = _local(x, y, kind[i, k + 1], point[i, k + 1, 0], point[i, k + 1, 1],
-                                        shape[i, k + 1, 0], shape[i, k + 1, 1], r)
+            a2, ye2, az2, kap2 = _local(x, y, kind[i, k + 1], e[k + 1, 0], e[k + 1, 1], e[k + 1, 2], e[k + 1, 3], r)
             if a > end or (a2 >= 0.0 and abs(ye2) < abs(ye)):
                 k += 1
                 a, ye, az, kap = a2, ye2, az2, kap2
             else:
                 break
         element[i] = k
-        zp = depth[i, k] + slope[i, k] * a
-        out[0, j] = start[i, k] + a
+        zp = e[k, 6] + e[k, 7] * a
+        out[0, j] = e[k, 5] + a
         out[1, j] = ye
         out[2, j] = z - zp
         out[3, j] = az
-        out[4, j] = -math.atan(slope[i, k])
+        out[4, j] = -math.atan(e[k, 7])
         out[5, j] = kap
         out[6, j] = zp
-        out[7, j] = total[i]
+        out[7, j] = lengths[i, 0]
 
 
 # ----------------------------------------------------------------------------- path makers

@@ -358,8 +358,8 @@ class PathFollowingState(TaskState):
         tr, n = self.tracker, self.n
         out = np.empty((_SCORE_ROWS, n))  # new arrays every step: the info of earlier steps may hold the old ones
         code = np.empty(n, dtype=np.int64)
-        ended = _path_score(states, actions, self._s, tr._all, tr.kind, tr.point, tr.shape, tr.length, tr.start,
-                            tr.depth, tr.slope, tr.count, tr.radius, tr.total, tr.element, self._consts, out, code)
+        ended = _path_score(states, actions, self._s, tr._all, tr.kind, tr.elements, tr.count, tr.lengths,
+                            tr.element, self._consts, out, code)
         self._block, self._errors, self._element = out, None, tr.element.copy()
         self._s = s = out[0]
         self.progress = out[8]
@@ -522,15 +522,13 @@ _SCORE_ROWS = 12
 
 @numba.njit(cache=True)
 def _path_score(states: np.ndarray, actions: np.ndarray, last_s: np.ndarray, rows: np.ndarray, kind: np.ndarray,
-                point: np.ndarray, shape: np.ndarray, length: np.ndarray, start: np.ndarray, depth: np.ndarray,
-                slope: np.ndarray, count: np.ndarray, radius: np.ndarray, total: np.ndarray, element: np.ndarray,
-                consts: np.ndarray, out: np.ndarray, code: np.ndarray) -> int:  # pragma: no cover  (compiled)
+                elements: np.ndarray, count: np.ndarray, lengths: np.ndarray, element: np.ndarray, consts: np.ndarray,
+                out: np.ndarray, code: np.ndarray) -> int:  # pragma: no cover  (compiled)
     """One step of the path task for every vehicle: the projection (``paths._project``), the
     progress since ``last_s``, :func:`_path_reward` and :func:`_path_termination`, into ``out``
     (:data:`_SCORE_ROWS`, n) and ``code``; returns how many ended. ``consts``: [U dt, closeness
     scale, effort weight, corridor h, corridor v, max pitch, max depth, switch distance]."""
-    _project(states[:, 6:9], rows, kind, point, shape, length, start, depth, slope, count, radius, total, element,
-             consts[7], out[:8])
+    _project(states[:, 6:9], rows, kind, elements, count, lengths, element, consts[7], out[:8])
     for i in range(out.shape[1]):
         out[8, i] = out[0, i] - last_s[i]
     _path_reward(out[8], out[1], out[2], actions, consts[0], consts[1], consts[2], out[9], out[10])
