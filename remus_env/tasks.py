@@ -112,9 +112,11 @@ Truncation is the env's (``max_episode_steps``).
 ``"free"`` and ``"depth_heading"`` are stateless: set-points (n, k) drawn at reset are all they
 keep. A task that keeps more per vehicle (the path task: its paths and progress) returns a
 :class:`TaskState` from :meth:`Task.new_state`; the :class:`~remus_env.vehicle_env.TaskBatch`
-holds it, starts it for the rows it (re)starts, updates it after every step (before the reward)
-and passes it to ``reward``, ``termination`` and ``features`` as the keyword ``task_state``
-(only to a stateful task, so that stateless tasks keep their signatures). Which path element a
+holds it, starts it for the rows it (re)starts, scores every step through :meth:`Task.score`
+(which updates it, before the reward) and passes it to ``reward``, ``termination``, ``score``
+and ``features`` as the keyword ``task_state`` (only to a stateful task, so that stateless
+tasks keep their signatures). The path task's ``score`` does the update, the reward and the
+termination in one compiled pass. Which path element a
 vehicle is on is such state (:class:`PathFollowingState`), restarted with the vehicle.
 """
 
