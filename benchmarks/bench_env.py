@@ -288,7 +288,7 @@ def main(argv: "list[str] | None" = None) -> dict:
             "accuracy": accuracy(5.0 if q else 60.0),
         }
     if args.out:
-        from remus_app.jsonio import write_json
+        from remus_env.files import write_json
 
         write_json(args.out, result)
     print(json.dumps(result, indent=2))

@@ -77,7 +77,7 @@ Outputs (``--out``, default ``bench-out/planning``)
     stern plane (dotted) [deg]; propeller [rpm]; one colour per controller); ``episodes/CTRL_SCHED.json``
     per episode (:meth:`remus_control.episode.Episode.to_dict`, so figures can be redrawn:
     :func:`figure` takes the episodes). Every file is written atomically (temporary file and
-    rename) and strict JSON (NaN / inf become null, :mod:`remus_app.jsonio`), so a rerun over an
+    rename) and strict JSON (NaN / inf become null, :func:`remus_env.files.write_json`), so a rerun over an
     existing folder replaces it file by file, and an interrupted one leaves whole files.
 
 Other options: ``--threads`` (torch threads), ``--progress`` (a tqdm bar per episode on stderr).

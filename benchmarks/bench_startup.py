@@ -34,7 +34,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from remus_app.jsonio import dumps, write_json
+from remus_env.files import dumps, write_json
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTICE = "remus100-gym: compiling the numba kernels"

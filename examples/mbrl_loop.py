@@ -35,13 +35,12 @@ from typing import Any, Mapping
 import numpy as np
 
 import remus_env  # noqa: F401  registers Remus100-v0
-from remus_app.jsonio import write_json
 from remus_control.feedback import RateDamping
 from remus_control.learning import KINDS, learn_to_control, pid_reference
 from remus_control.metrics import tracking_metrics
 from remus_control.schedules import quick_schedule, standard_schedules
 from remus_control.wrappers import make_tracking_env, tracking_observation
-from remus_env.files import save_figure
+from remus_env.files import save_figure, write_json
 from remus_env.tasks import DepthHeadingTask
 
 SAMPLE_TIME = 0.5

@@ -325,8 +325,7 @@ def main(argv: "Sequence[str] | None" = None) -> dict[str, Any]:
         ray.shutdown()
         shutil.rmtree(temp_dir, ignore_errors=True)
 
-    from remus_app.jsonio import dumps, write_json
-    from remus_env.files import machine_info
+    from remus_env.files import dumps, machine_info, write_json
 
     total_steps = rows[-1]["num_env_steps_sampled_lifetime"] or sum(r["num_env_steps_sampled"] for r in rows)
     record = {

@@ -37,10 +37,10 @@ from typing import Any, Callable
 import numpy as np
 
 import remus_env  # noqa: F401  registers Remus100-v0
-from remus_app.jsonio import write_json
 from remus_control.path_autopilot import PathAutopilot, path_start_state
 from remus_control.rl import train_sac
 from remus_control.wrappers import make_tracking_env
+from remus_env.files import write_json
 from remus_env.paths import random_path
 
 SAMPLE_TIME = 0.5

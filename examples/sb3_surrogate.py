@@ -60,9 +60,9 @@ import numpy as np
 
 import remus_env  # noqa: F401  registers Remus100-v0
 import surrogates  # noqa: F401  registers Remus100Surrogate-v0
-from remus_app.jsonio import write_json
 from remus_control.rl import clock, train_sac
 from remus_control.wrappers import make_tracking_env
+from remus_env.files import write_json
 
 SAMPLE_TIME = 0.5
 NOMINALS = ("structural", "perturbed")
