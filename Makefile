@@ -33,7 +33,7 @@ $(STAMP): pyproject.toml Makefile | $(PY)
 venv: $(STAMP)
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check $(PACKAGES) benchmarks examples tests
+	$(VENV)/bin/ruff check $(PACKAGES) benchmarks studies examples tests
 	$(VENV)/bin/mypy $(PACKAGES)
 
 # the site from docs/ and the docstrings (mkdocs.yml); no network needed once installed
