@@ -9,8 +9,8 @@ Oracle, the same for every case: the outcome is either
   unless ``terminated`` is True for it.
 
 Anything else fails: an undocumented exception type, a wrong valid-looking result, or a hang (each
-case runs under a hard wall-clock alarm, :data:`CASE_SECONDS`, besides hypothesis's deadline) or a
-runaway allocation (each case runs under an address-space limit of :data:`MEMORY_HEADROOM` bytes
+case runs under a hard wall-clock alarm, :data:`helpers.CASE_SECONDS`, besides hypothesis's deadline) or a
+runaway allocation (each case runs under an address-space limit of :data:`helpers.MEMORY_HEADROOM` bytes
 above the process's size, so it raises instead of taking the shared machine's memory).
 
 The expensive parts (a 30 s collection, four tiny trained models) are made once per module; a case
@@ -49,7 +49,7 @@ from remus_env.params import Remus100Params
 
 torch = pytest.importorskip("torch")
 
-from helpers import CASE_SECONDS, DEADLINE_MS, MEMORY_HEADROOM, bounded, byte_mutations, mutate_bytes, outcome  # noqa: E402,F401
+from helpers import DEADLINE_MS, bounded, byte_mutations, mutate_bytes, outcome  # noqa: E402
 
 from surrogates import registry  # noqa: E402
 from surrogates.mogp import MOGP, MOGPConfig  # noqa: E402
