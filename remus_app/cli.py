@@ -469,6 +469,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     """
     who = "remus evaluate"
     require_torch(who)
+    from surrogates.anchors import MissingExtra
     from surrogates.device import DeviceError, resolve_device
     from surrogates.metrics import evaluate
     from surrogates.narx import check_dataset
@@ -481,7 +482,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
 
     with reported(who, DeviceError):  # an unknown device, or cuda without one
         device = resolve_device(args.device, "--device")
-    with reported(who, ModelFileError):
+    with reported(who, ModelFileError, MissingExtra):  # MissingExtra: a kind whose optional library is missing
         model = load(args.model, device)
     kind = kind_of(model)
     (ds,) = _load_datasets([args.data], who)

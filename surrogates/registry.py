@@ -26,6 +26,9 @@ import os
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
+from .anchors import MissingExtra
+from .anchors.gpytorch_lmc import GPyTorchLMC
+from .anchors.gpytorch_lmc import build as _gpytorch_lmc
 from .contract import Surrogate, SurrogateClass
 from .device import DeviceLike, resolve_device
 from .greybox import GreyBox, GreyBoxConfig, nominal_from_spec
@@ -257,6 +260,14 @@ _NET_BUDGETS = {"quick": {"restarts": 1, "epochs": 10}, "full": _NET_FULL, "loop
 _GP_MATRICES = 16
 _GP_COST = Cost(100.0, 2.5, ("max_iter", 40.0), _GP_MATRICES)
 
+#: the GPyTorch anchor (:mod:`surrogates.anchors.gpytorch_lmc`): L-BFGS iterations (exact),
+#: inducing points and Adam epochs (variational)
+_ANCHOR_SETTINGS = frozenset({"max_iter", "num_inducing", "epochs", "minibatch", "num_latents", "inference",
+                              "exact_limit"})
+_ANCHOR_QUICK = {"num_inducing": 96, "epochs": 10}
+_ANCHOR_BUDGETS = {"quick": _ANCHOR_QUICK, "full": {"num_inducing": 192, "epochs": 8}, "loop": _ANCHOR_QUICK,
+                   "sweep": {"max_iter": 20, "epochs": 20}}
+
 #: every model kind, in the order tables list them
 KINDS: dict[str, ModelKind] = {k.name: k for k in (
     ModelKind("mogp", "MOGP", "gp", "gaussian", MOGP, _gp(True, "exact"), _GP_SETTINGS, _REGRESSORS,
@@ -283,6 +294,9 @@ KINDS: dict[str, ModelKind] = {k.name: k for k in (
               {**_NET_BUDGETS, "sweep": {"restarts": 1, "epochs": 40}}, Cost(40.0, 1.0, ("epochs", 300.0)),
               refused=_RECURRENT_REFUSED, seeded=True,
               description="GRU, Adam with truncated backpropagation through time"),
+    ModelKind("gpytorch_lmc", "GPyTorch LMC", "gp", "gaussian", GPyTorchLMC, _gpytorch_lmc, _ANCHOR_SETTINGS,
+              _REGRESSORS, _ANCHOR_BUDGETS, Cost(150.0, 3.0, ("max_iter", 40.0), _GP_MATRICES),
+              description="GPyTorch multitask GP (LMC): exact up to 1 000 rows, variational above (anchors extra)"),
 )}
 
 
@@ -367,7 +381,7 @@ def load(directory: "str | os.PathLike[str]", device: DeviceLike = "cpu") -> Any
         raise ModelFileError(f"{where}: unknown model kind {meta['kind'][:80]!r}; known kinds: {', '.join(KINDS)}")
     try:
         model = entry.cls.from_state(meta, tensors, where=where, device=dev)
-    except ModelFileError:
+    except (ModelFileError, MissingExtra):
         raise
     except (ValueError, TypeError, KeyError, IndexError, AttributeError, OverflowError, RuntimeError) as e:
         # a check the kind's from_state does not make itself: still bad content, never a traceback

@@ -60,7 +60,7 @@ SPARSE = {**GP, "num_inducing": 20}
 #: tiny budgets per kind: registry settings for the GPs, configurations for the networks
 SETTINGS: dict[str, dict[str, Any]] = {
     "mogp": GP, "independent_gp": GP, "mogp_pitc": SPARSE, "mogp_fitc": SPARSE,
-    "greybox": {**SPARSE, "inference": "exact", "identify": False}}
+    "greybox": {**SPARSE, "inference": "exact", "identify": False}, "gpytorch_lmc": {"max_iter": 3}}
 NETWORKS = {"rnn1": {"lm": LMConfig(epochs=5)}, "rnn2": {"lm": LMConfig(epochs=3)}, "gru": {"epochs": 3}}
 NO_CUDA = "--device cuda: no CUDA device is available (torch.cuda.is_available() is False)"
 
@@ -92,6 +92,8 @@ def _all_tensors(model: Any) -> list[torch.Tensor]:
     """The model's saved tensors and, for the GPs, its training set and cached factors."""
     out = list(model.state()[1].values())
     gp = model.residual if model.kind == "greybox" else model  # the grey-box holds its GP as .residual
+    if model.kind == "gpytorch_lmc":  # GPyTorch's modules (saved as the state) and the cached factor
+        return [t for t in out + [model._blocks.L, model._blocks.alpha] if isinstance(t, torch.Tensor)]
     if kind_family(model) == "gp":
         out += [gp.data.X_full, gp.data.X, gp.data.Y, *gp.hyper.__dict__.values()]
         factors = gp.inference.factors
