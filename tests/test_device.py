@@ -128,7 +128,9 @@ def test_resolve_device_and_its_errors(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 # ----------------------------------------------------------------------------- every kind
-@pytest.mark.parametrize("kind", list(registry.KINDS))
+#: GPyTorch's per-call overhead makes the anchor's four free runs here about a minute and a half
+@pytest.mark.parametrize("kind", [pytest.param(k, marks=pytest.mark.slow) if k == "gpytorch_lmc" else k
+                                  for k in registry.KINDS])
 def test_every_kind_on_explicit_cpu_equals_the_default(kind: str, record, train) -> None:
     default = make(kind).fit([train])
     with torch.device("meta"):  # no tensor may fall back to the ambient default device
