@@ -15,9 +15,10 @@ Inference (``inference="auto"``): exact where the data fit, variational above
 - **Exact** (N <= ``exact_limit``, default 1 000 rows: N D = 6 000 stacked targets): the LCM
   kernel of Q = ``num_latents`` RBF-ARD kernels, the exact marginal likelihood (Cholesky; no
   conjugate gradients), maximised by L-BFGS (``torch.optim.LBFGS``, strong Wolfe line search)
-  for ``max_iter`` iterations -- our exact MOGP's budget (40). A likelihood evaluation costs
-  (N D)^3 / 3: about 1 s at the paper's 664 rows on one core, about 4 s at 1 000; the
-  (N D)^2 covariance is 290 MB there. Past that size the variational form is the one to use.
+  for ``max_iter`` iterations -- our exact MOGP's budget (40). A likelihood evaluation with its
+  gradient costs (N D)^3: measured on two busy shared cores, 1.6 s at 197 rows and about 45 s
+  at 640; the (N D)^2 covariance is 290 MB at 1 000 rows. Past that size the variational form
+  is the one to use.
 - **Variational** (N > ``exact_limit``): Q latent GPs with ``num_inducing`` inducing points
   each (initialised by k-means++ as our sparse GPs', :func:`surrogates.sparse_gp.inducing_inputs`,
   then learned), whitened, a full Cholesky variational covariance, mixed by a learned Q x D
