@@ -161,23 +161,25 @@ def tracks_for(model: Any, tests: list, horizon: int, every: int = 24, propagati
     """Predicted and true depth, heading and yaw rate of runs started every ``every`` samples."""
     from surrogates.horizon import predict_ahead
 
-    out = {}
-    for ds in tests:
-        hp = predict_ahead(model, ds, horizon, propagation)
-        sc = model.scaler
-        dt = ds.sample_time
-        runs: dict[str, list] = {"depth": [], "heading": [], "r": []}
-        for b in range(0, len(hp.starts), every):
-            tt = (hp.starts[b] + np.arange(horizon)) * dt
-            runs["depth"].append((tt, hp.pose[b, :, 2], None))
-            runs["heading"].append((tt, np.degrees(hp.pose[b, :, 5]), None))
-            r = sc.unscale_outputs(hp.mean[b])[:, 5]
-            sd = np.sqrt(sc.unscale_variance(hp.var[b]))[:, 5] if hp.has_variance else None
-            runs["r"].append((tt, np.degrees(r), None if sd is None else np.degrees(sd)))
-        out[ds.name] = {"t": ds.t, "depth_true": ds.states[:, 8], "heading_true": np.degrees(ds.states[:, 11]),
-                        "r_true": np.degrees(ds.states[:, 5]), "depth_runs": runs["depth"],
-                        "heading_runs": runs["heading"], "r_runs": runs["r"]}
-    return out
+    return {ds.name: track_of(ds, predict_ahead(model, ds, horizon, propagation), model.scaler, every)
+            for ds in tests}
+
+
+def track_of(ds: Any, hp: Any, scaler: Any, every: int = 1) -> dict[str, Any]:
+    """The figure's tracks of one record: its truth and every ``every``-th run of the predictions
+    ``hp`` (:class:`surrogates.horizon.HorizonPrediction`), the yaw rate with its ±2σ."""
+    horizon = hp.mean.shape[1]
+    runs: dict[str, list] = {"depth": [], "heading": [], "r": []}
+    for b in range(0, len(hp.starts), every):
+        tt = (hp.starts[b] + np.arange(horizon)) * ds.sample_time
+        runs["depth"].append((tt, hp.pose[b, :, 2], None))
+        runs["heading"].append((tt, np.degrees(hp.pose[b, :, 5]), None))
+        r = scaler.unscale_outputs(hp.mean[b])[:, 5]
+        sd = np.sqrt(scaler.unscale_variance(hp.var[b]))[:, 5] if hp.has_variance else None
+        runs["r"].append((tt, np.degrees(r), None if sd is None else np.degrees(sd)))
+    return {"t": ds.t, "depth_true": ds.states[:, 8], "heading_true": np.degrees(ds.states[:, 11]),
+            "r_true": np.degrees(ds.states[:, 5]), "depth_runs": runs["depth"],
+            "heading_runs": runs["heading"], "r_runs": runs["r"]}
 
 
 def main(argv: "list[str] | None" = None) -> int:
@@ -287,19 +289,25 @@ def main(argv: "list[str] | None" = None) -> int:
                    f"(held-out manoeuvres)")
         if best is None or p["heading_error_p90_deg"] < best[1]:
             best = (kind, p["heading_error_p90_deg"], tracks)
-    if args.out:
-        out = Path(args.out)
+    title = None if best is None else (f"{best[0]}: {H}-step ({H * 0.5:g} s) predictions from every 24th sample, "
+                                       f"±2σ calibrated (held-out manoeuvres)")
+    write_result(Path(args.out) if args.out else None, "horizon", result, best, title)
+    return 0
+
+
+def write_result(out: "Path | None", name: str, result: dict[str, Any], best: "tuple | None",
+                 title: "str | None") -> None:
+    """``out/NAME.png`` of the best model's tracks (``best``: (kind, score, tracks)) and
+    ``out/NAME.json`` (atomically; nothing without ``out``); the JSON on stdout."""
+    if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         if best is not None:
-            figure(out / "horizon.png", best[2],
-                   f"{best[0]}: {H}-step ({H * 0.5:g} s) predictions from every 24th sample, ±2σ calibrated "
-                   f"(held-out manoeuvres)")
-            result["figure"] = str(out / "horizon.png")
-        tmp = out / ".horizon.json.tmp"
+            figure(out / f"{name}.png", best[2], title or best[0])
+            result["figure"] = str(out / f"{name}.png")
+        tmp = out / f".{name}.json.tmp"
         tmp.write_text(json.dumps(result, indent=1))
-        os.replace(tmp, out / "horizon.json")
+        os.replace(tmp, out / f"{name}.json")
     print(json.dumps(result, indent=1))
-    return 0
 
 
 if __name__ == "__main__":

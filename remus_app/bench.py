@@ -30,6 +30,7 @@ BENCHMARKS = {
     "rnn": "bench_rnn.py",
     "surrogate": "bench_surrogate.py",
     "horizon": "bench_horizon.py",
+    "closed_loop": "bench_closed_loop.py",
     "planning": "bench_planning.py",
     "path_following": "bench_path_following.py",
     "manoeuvres": "bench_manoeuvres.py",

@@ -17,6 +17,23 @@ horizon's errors. Beyond H the last factor grows as sqrt(h / H) (a random-walk e
 documented, not measured). The raw (``calibrated=False``) and calibrated numbers are both
 reported by ``remus train`` and the benchmark.
 
+**State-adaptive factors (regimes).** One factor per step and output is one band for every
+state: it over-covers where the held-out errors are small and under-covers where they are large.
+Where the model's outputs include the yaw rate ``r``, :func:`surrogates.horizon.calibrate` also
+splits the held-out (run, step) pairs into regimes by the turn rate |r| of the *predicted* mean at
+that step (what is known when the band is reported) and stores one table per regime::
+
+    regime k:  e_{k-1} <= |r_pred| < e_k      (e_0 = 0, e_K = inf)
+    s_{k,h,d} = quantile_{0.95}(z over the pairs of regime k at step h) / 2
+
+with the edges e_k at the turn rates of the held-out predictions that split them in equal shares
+(:data:`REGIME_LEVELS`: straight runs, gentle and hard turns). The last regime is open: a state
+turning harder than any held-out one gets the factor of the hardest held-out turns, and its band
+widens beyond that through the model's own sigma (which grows away from the training data). A
+(regime, step) cell with fewer than :data:`MIN_REGIME_RUNS` held-out runs takes the pooled factor.
+Regime factors are kept non-decreasing in h within each regime. Files without regimes (older
+ones) load and apply the pooled table.
+
 :func:`surrogates.horizon.split_for_calibration` decides what is held out: with at least 5 records, every 5th
 record (whole episodes, so that the held-out errors are those of unseen manoeuvres); with
 fewer, the last ``fraction`` of every record.
@@ -32,12 +49,71 @@ import numpy as np
 
 from .narx import MAX_CHANNELS, VELOCITY_NAMES
 
-__all__ = ["COVERAGE", "MAX_HORIZON", "HorizonCalibration", "coverage", "nlpd", "tables_from_dict"]
+__all__ = ["COVERAGE", "MAX_HORIZON", "MAX_REGIMES", "MIN_REGIME_RUNS", "REGIME_LEVELS", "HorizonCalibration",
+           "Regimes", "coverage", "nlpd", "tables_from_dict"]
 
 #: the share of held-out errors the calibrated ±2 sigma band is to cover
 COVERAGE = 0.95
 #: the largest horizon a calibration table may hold (keeps model files bounded)
 MAX_HORIZON = 10_000
+#: quantile levels of the held-out predicted |r| at which the regime edges are put
+REGIME_LEVELS = (1.0 / 3.0, 2.0 / 3.0)
+#: the least held-out runs a (regime, step) cell needs for its own factor
+MIN_REGIME_RUNS = 30
+#: the most regimes a calibration may hold
+MAX_REGIMES = 16
+
+
+@dataclass(frozen=True)
+class Regimes:
+    """Regimes of a state-adaptive calibration: bins of |output| of the predicted mean.
+
+    :param output: index of the output that picks the regime (REMUS: 5, the yaw rate r)
+    :param scale: (a, b) of that output's scaling (scaled = a * physical + b)
+    :param edges: (K - 1,) ascending edges on the physical |value| [rad/s for r]
+    :param tables: (K, H, D) factors per regime, step and output
+    """
+
+    output: int
+    scale: tuple[float, float]
+    edges: tuple[float, ...]
+    tables: np.ndarray
+
+    def index(self, mean: np.ndarray) -> np.ndarray:
+        """(B,) regime of runs whose predicted (scaled) means are ``mean`` (B, D)."""
+        a, b = self.scale
+        value = np.abs((np.asarray(mean, dtype=np.float64)[:, self.output] - b) / a)
+        return np.searchsorted(np.asarray(self.edges), np.nan_to_num(value, nan=np.inf), side="right")
+
+    def to_dict(self, outputs: tuple[str, ...]) -> dict[str, Any]:
+        return {"output": outputs[self.output], "scale": list(self.scale), "edges": list(self.edges),
+                "tables": self.tables.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: Any, outputs: tuple[str, ...], shape: tuple[int, int]) -> "Regimes":
+        """The regimes of :meth:`to_dict`, checked against the pooled table's ``shape`` (H, D)."""
+        if not isinstance(d, Mapping):
+            raise ValueError("calibration regimes must be an object")
+        name = d.get("output")
+        if name not in outputs:
+            raise ValueError(f"calibration regimes: output must be one of {list(outputs)}, got {str(name)[:40]!r}")
+        try:
+            scale = tuple(float(x) for x in d.get("scale", ()))
+            edges = tuple(float(x) for x in d.get("edges", ()))
+            tables = np.asarray(d.get("tables"), dtype=np.float64)
+        except (TypeError, ValueError, OverflowError):
+            raise ValueError("calibration regimes: scale, edges and tables must be numbers") from None
+        if len(scale) != 2 or not all(math.isfinite(x) for x in scale) or scale[0] == 0:
+            raise ValueError("calibration regimes: scale must be two finite numbers [a, b], a != 0")
+        if not (all(math.isfinite(e) and e >= 0 for e in edges) and list(edges) == sorted(edges)):
+            raise ValueError("calibration regimes: edges must be finite, >= 0 and ascending")
+        K = len(edges) + 1
+        if K > MAX_REGIMES or tables.shape != (K, *shape):
+            raise ValueError(f"calibration regimes: tables must have shape ({K}, {shape[0]}, {shape[1]}) "
+                             f"(at most {MAX_REGIMES} regimes), got {tables.shape}")
+        if not (np.isfinite(tables).all() and (tables > 0).all()):
+            raise ValueError("calibration regime factors must be finite and > 0")
+        return cls(outputs.index(name), (scale[0], scale[1]), edges, tables)
 
 
 @dataclass(frozen=True)
@@ -50,6 +126,7 @@ class HorizonCalibration:
     :param coverage_raw: (D,) 2-sigma coverage of the raw std over steps 1..H on those records
     :param runs: number of H-step runs measured
     :param outputs: the names of the D outputs (the model's)
+    :param regimes: state-adaptive factors (:class:`Regimes`; None: the pooled table for every state)
     """
 
     propagation: str
@@ -58,23 +135,33 @@ class HorizonCalibration:
     coverage_raw: tuple[float, ...] = ()
     runs: int = 0
     outputs: tuple[str, ...] = VELOCITY_NAMES
+    regimes: "Regimes | None" = None
 
     @property
     def horizon(self) -> int:
         return int(self.table.shape[0])
 
-    def factors(self, age: np.ndarray) -> np.ndarray:
-        """(B, D) factors for runs ``age`` (B,) steps after their start (>= 1)."""
+    def factors(self, age: np.ndarray, mean: "np.ndarray | None" = None) -> np.ndarray:
+        """(B, D) factors for runs ``age`` (B,) steps after their start (>= 1) whose predicted
+        (scaled) means at that step are ``mean`` (B, D): the regime's factors where the calibration
+        has regimes and ``mean`` is given, else the pooled ones."""
         age = np.maximum(np.asarray(age, dtype=np.int64), 1)
         H = self.horizon
-        s = self.table[np.minimum(age, H) - 1]
+        row = np.minimum(age, H) - 1
+        if self.regimes is not None and mean is not None:
+            s = self.regimes.tables[self.regimes.index(mean), row]
+        else:
+            s = self.table[row]
         grow = np.sqrt(np.maximum(age, H) / H)
         return s * grow[:, None]
 
     def to_dict(self) -> dict[str, Any]:
-        return {"propagation": self.propagation, "table": self.table.tolist(), "records": list(self.records),
-                "coverage_raw": list(self.coverage_raw), "runs": int(self.runs), "target": COVERAGE,
-                "outputs": list(self.outputs)}
+        out = {"propagation": self.propagation, "table": self.table.tolist(), "records": list(self.records),
+               "coverage_raw": list(self.coverage_raw), "runs": int(self.runs), "target": COVERAGE,
+               "outputs": list(self.outputs)}
+        if self.regimes is not None:
+            out["regimes"] = self.regimes.to_dict(self.outputs)
+        return out
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "HorizonCalibration":
@@ -107,7 +194,8 @@ class HorizonCalibration:
             raise ValueError("calibration coverage_raw must be a list of numbers")
         if isinstance(runs, bool) or not isinstance(runs, int) or runs < 0:
             raise ValueError("calibration runs must be an integer >= 0")
-        return cls(str(prop), table, tuple(records), tuple(float(c) for c in cov), runs, tuple(outputs))
+        regimes = None if d.get("regimes") is None else Regimes.from_dict(d["regimes"], tuple(outputs), table.shape)
+        return cls(str(prop), table, tuple(records), tuple(float(c) for c in cov), runs, tuple(outputs), regimes)
 
 
 def tables_from_dict(d: Any, where: str, outputs: "tuple[str, ...] | None" = None) -> "dict[str, HorizonCalibration]":

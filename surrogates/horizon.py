@@ -12,25 +12,52 @@ benchmark (``benchmarks/bench_horizon.py``) scores them. :func:`calibrate` and
 Indexing. A run whose first predicted sample is k1 is started from v_{k1-1}, ..., v_{k1-ny}, the
 older commands of its window and the pose at t_{k1-1}; it predicts v_{k1}, ..., v_{k1+H-1}.
 Every k1 in [max_lag, n - H] can start a run (``stride`` keeps every stride-th one).
+
+Closed loop. What a planner under an inner loop asks (``remus_control``: the candidates are
+outer offsets a_t, the vehicle applies ``clip(a_t + K(s_t), -1, 1)`` with K a state feedback such
+as :class:`remus_control.feedback.RateDamping`) is :func:`predict_closed_loop`: the same inner
+loop closed around the model's own predicted state, through :func:`surrogates.rollout.rollout`
+with ``inner_loop=K``, the call the planning backend (:class:`remus_control.backends.SurrogateModel`)
+makes, here with one run per start and the record's lag window per run. Its records are flown by
+the true simulator through the same loop (:func:`fly_closed_loop`), so the truth obeys the same
+feedback; :func:`outer_of` turns any recorded command sequence into the outer offsets that,
+flown through the loop, give those commands back. :func:`physics_ahead` with ``outer`` and
+``inner_loop`` is the first-principles reference under the same protocol.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import torch
 
 from remus_env.dataset import Dataset, split_dataset
+from remus_env.params import resolve_params
 from remus_env.simulator import Remus100Simulator
 from remus_env.state import POSE
+from remus_env.tasks import DepthHeadingTask
 
-from .calibration import COVERAGE, MAX_HORIZON, HorizonCalibration, coverage
+from .calibration import (
+    COVERAGE,
+    MAX_HORIZON,
+    MAX_REGIMES,
+    MIN_REGIME_RUNS,
+    REGIME_LEVELS,
+    HorizonCalibration,
+    Regimes,
+    coverage,
+)
 from .narx import check_dataset, check_sample_time, record_sample_time
 from .propagation import Propagator, known_pose
 
-__all__ = ["HorizonPrediction", "calibrate", "predict_ahead", "split_for_calibration"]
+__all__ = ["FlownRecord", "HorizonPrediction", "calibrate", "closed_loop_starts", "fly_closed_loop", "outer_of",
+           "physics_ahead", "predict_ahead", "predict_closed_loop", "regime_factors", "split_for_calibration"]
+
+#: the first start of closed-loop runs: room for any lag window the planning backend keeps
+#: (:class:`remus_control.backends.History` keeps 16 samples)
+CLOSED_LOOP_FIRST = 16
 
 
 @dataclass
@@ -177,7 +204,8 @@ def split_for_calibration(datasets: Sequence[Dataset], fraction: float = 0.2,
 
 
 def calibrate(model: Any, records: Sequence[Dataset], horizon: int = 24, propagation: str = "naive",
-              stride: int = 1, particles: int = 32, seed: int = 0) -> HorizonCalibration:
+              stride: int = 1, particles: int = 32, seed: int = 0,
+              regimes: "Sequence[float] | None" = REGIME_LEVELS) -> HorizonCalibration:
     """Measure the horizon calibration of ``model`` on held-out ``records`` and return it
     (the caller stores it: ``model.set_calibration(cal)``; :func:`surrogates.training.train` does).
 
@@ -188,12 +216,15 @@ def calibrate(model: Any, records: Sequence[Dataset], horizon: int = 24, propaga
     :param stride: keep every stride-th start
     :param particles: Monte Carlo particles
     :param seed: Monte Carlo seed
+    :param regimes: quantile levels of the predicted |r| that split the runs into regimes, one
+        factor table each (:class:`surrogates.calibration.Regimes`); None or () or a model without
+        a yaw-rate output: the pooled table only
     :raises ValueError: no record long enough for the lags and the horizon, or a model without variance
     """
     horizon = int(horizon)
     if not 1 <= horizon <= MAX_HORIZON:
         raise ValueError(f"the calibration horizon must be in 1..{MAX_HORIZON}, got {horizon}")
-    z_parts, raw = [], []
+    z_parts, raw, means = [], [], []
     used = []
     for d in records:
         if len(d) < model.narx.max_lag + horizon + 1:
@@ -206,6 +237,7 @@ def calibrate(model: Any, records: Sequence[Dataset], horizon: int = 24, propaga
         err = np.abs(hp.truth[ok] - hp.mean[ok])
         z_parts.append(err / std)  # (b, H, 6)
         raw.append((err, std))
+        means.append(hp.mean[ok])
         used.append(d.name)
     if not z_parts:
         raise ValueError(f"no held-out record is long enough for {model.narx.max_lag} lags and a horizon of {horizon}")
@@ -215,11 +247,44 @@ def calibrate(model: Any, records: Sequence[Dataset], horizon: int = 24, propaga
     err = np.concatenate([r[0] for r in raw])
     std = np.concatenate([r[1] for r in raw])
     cov_raw = coverage(err, std)
+    outputs = tuple(model.scaler.outputs)
+    regime_tables = None
+    if regimes and "r" in outputs:
+        regime_tables = regime_factors(z, np.concatenate(means), table, outputs.index("r"), model.scaler, regimes)
     return HorizonCalibration(propagation, table, tuple(used), tuple(float(c) for c in cov_raw), int(len(z)),
-                              tuple(model.scaler.outputs))
+                              outputs, regime_tables)
 
 
-def physics_ahead(params: Any, ds: Dataset, horizon: int, L: int = 1) -> dict[str, np.ndarray]:
+def regime_factors(z: np.ndarray, mean: np.ndarray, pooled: np.ndarray, output: int, scaler: Any,
+                   levels: Sequence[float]) -> Regimes:
+    """The state-adaptive factors of :mod:`surrogates.calibration` from the standardised held-out
+    errors ``z`` (runs, H, D) and the predicted scaled means ``mean`` (runs, H, D).
+
+    :param pooled: (H, D) the pooled factors (a cell with too few runs takes them)
+    :param output: the output whose predicted |value| picks the regime
+    :param scaler: the model's scaler (the regime edges are physical)
+    :param levels: quantile levels of the edges, in (0, 1)
+    """
+    if not all(0.0 < float(q) < 1.0 for q in levels) or len(levels) + 1 > MAX_REGIMES:
+        raise ValueError(f"regime levels must lie in (0, 1), at most {MAX_REGIMES - 1}, got {list(levels)}")
+    a, b = float(scaler.a[output]), float(scaler.b[output])
+    value = np.abs((mean[..., output] - b) / a)  # (runs, H) physical |r| of the prediction
+    edges = np.unique(np.quantile(value, sorted(float(q) for q in levels)))
+    first = Regimes(output, (a, b), tuple(float(e) for e in edges), np.zeros((len(edges) + 1,) + pooled.shape))
+    which = first.index(mean.reshape(-1, mean.shape[-1])).reshape(value.shape)
+    tables = np.repeat(pooled[None], len(edges) + 1, axis=0)
+    for k in range(len(edges) + 1):
+        for h in range(pooled.shape[0]):
+            sel = which[:, h] == k
+            if sel.sum() >= MIN_REGIME_RUNS:
+                tables[k, h] = np.maximum(np.quantile(z[sel, h], COVERAGE, axis=0) / 2.0, 1e-6)
+        tables[k] = np.maximum.accumulate(tables[k], axis=0)
+    return Regimes(output, (a, b), first.edges, tables)
+
+
+def physics_ahead(params: Any, ds: Dataset, horizon: int, L: int = 1, outer: "np.ndarray | None" = None,
+                  inner_loop: "Callable[[np.ndarray], np.ndarray] | None" = None,
+                  starts: "np.ndarray | None" = None) -> dict[str, np.ndarray]:
     """H-step predictions of the first-principles model (:class:`remus_env.simulator.Remus100Simulator`)
     under ``params`` from every start of ``ds`` (the same starts and indexing as
     :func:`predict_ahead`): ``starts`` (B,), ``states`` (B, H, 12) and the record's ``truth``
@@ -229,14 +294,168 @@ def physics_ahead(params: Any, ds: Dataset, horizon: int, L: int = 1) -> dict[st
     :param ds: the record (its commands drive the predictions)
     :param horizon: H
     :param L: the first start
+    :param outer: (n, 3) normalised outer actions of a closed-loop record (:class:`FlownRecord`);
+        with ``inner_loop`` the runs apply ``clip(outer + inner_loop(state), -1, 1)`` as the record
+        was flown, instead of the recorded commands
+    :param inner_loop: the state feedback of the closed loop
+    :param starts: the first predicted samples k1 (default every one from ``L``)
     """
     n = len(ds)
-    ks = np.arange(L, n - horizon + 1)
+    ks = np.arange(L, n - horizon + 1) if starts is None else np.asarray(starts, dtype=np.int64)
     sim = Remus100Simulator(len(ks), ds.sample_time, params=params)
     sim.set_state(np.arange(len(ks)), ds.states[ks - 1].copy(), ds.commands[ks - 1].copy())
     states = np.zeros((len(ks), horizon, 12))
     for h in range(horizon):
-        sim.step(ds.commands[ks - 1 + h])
+        if outer is None or inner_loop is None:
+            sim.step(ds.commands[ks - 1 + h])
+        else:
+            sim.step_actions(np.clip(outer[ks - 1 + h] + inner_loop(sim.state), -1.0, 1.0))
         states[:, h] = sim.state
     idx = ks[:, None] + np.arange(horizon)[None, :]
     return {"starts": ks, "states": states, "truth": ds.states[idx]}
+
+
+# ----------------------------------------------------------------------------- closed loop
+@dataclass
+class FlownRecord:
+    """A record flown by the true simulator through an inner loop (:func:`fly_closed_loop`).
+
+    :param dataset: the record (row k: t_k, the state at t_k, the command held over [t_k, t_k+1))
+    :param outer: (n, 3) the normalised outer actions, row k held over [t_k, t_k+1); the command
+        of row k is ``clip(outer[k] + inner_loop(state[k]), -1, 1)`` mapped to physical units
+    """
+
+    dataset: Dataset
+    outer: np.ndarray
+
+
+def _action_of(command: np.ndarray, params: Any) -> np.ndarray:
+    """Physical commands (..., 3) -> normalised actions (float64; the simulator's mapping inverted)."""
+    p = resolve_params(params)
+    c = np.asarray(command, dtype=np.float64)
+    return np.stack([2.0 * c[..., 0] / p.max_rpm - 1.0, c[..., 1] / p.max_fin, c[..., 2] / p.max_fin], axis=-1)
+
+
+def outer_of(dataset: Dataset, inner_loop: Callable[[np.ndarray], np.ndarray], params: Any = None) -> np.ndarray:
+    """(n, 3) outer actions that, flown through ``inner_loop`` from the record's own states, give
+    its recorded commands back: ``action(c_k) - inner_loop(s_k)``. A recorded manoeuvre (an
+    autopilot's or a script's commands) becomes an outer command sequence this way.
+
+    :param dataset: the record
+    :param inner_loop: the state feedback (normalised actions)
+    :param params: the parameter set of the action mapping
+    """
+    return _action_of(dataset.commands, params) - np.asarray(inner_loop(dataset.states), dtype=np.float64)
+
+
+def fly_closed_loop(name: str, start: np.ndarray, outer: np.ndarray, inner_loop: Callable[[np.ndarray], np.ndarray],
+                    sample_time: float = 0.5, params: Any = None, integration_step: float = 0.02,
+                    meta: "dict[str, Any] | None" = None) -> FlownRecord:
+    """Fly ``outer`` (n, 3) through ``inner_loop`` with the true simulator from ``start`` (12,):
+    each period applies ``clip(outer[k] + inner_loop(s_k), -1, 1)``. The record stops early (its
+    rows up to there) where the vehicle leaves :class:`remus_env.tasks.DepthHeadingTask`'s
+    envelope (surfaced, deeper than 100 m, |pitch| > 30 deg) or blows up.
+
+    :param name: the record's name
+    :param start: the start state
+    :param outer: normalised outer actions, one row per period
+    :param inner_loop: the state feedback
+    :param sample_time: the period [s] (of the record and of the loop)
+    :param params: the true parameter set
+    :param integration_step: the largest RK4 step [s]
+    :param meta: extra metadata of the record
+    """
+    outer = np.asarray(outer, dtype=np.float64)
+    if outer.ndim != 2 or outer.shape[1] != 3 or len(outer) < 2 or not np.isfinite(outer).all():
+        raise ValueError(f"outer actions must be finite numbers of shape (n >= 2, 3), got {outer.shape}")
+    sim = Remus100Simulator(1, sample_time, integration_step, params)
+    sim.set_state(np.array([0]), np.asarray(start, dtype=np.float64)[None].copy())
+    task = DepthHeadingTask()
+    n = len(outer)
+    states, commands = np.zeros((n, 12)), np.zeros((n, 3))
+    m = n
+    for k in range(n):
+        states[k] = sim.state[0]
+        if k and (task.termination(sim.state)[0] != ""):
+            m = k
+            break
+        a = np.clip(outer[k:k + 1] + inner_loop(sim.state), -1.0, 1.0)
+        commands[k] = sim.action_to_physical(a)[0]
+        if sim.step_actions(a)[0]:
+            m = k + 1
+            break
+    t = np.arange(m) * sample_time
+    info = {"name": name, "mode": "closed_loop", "sample_time": sample_time, "integration_step": integration_step,
+            "inner_loop": getattr(inner_loop, "to_dict", lambda: repr(inner_loop))(), **(meta or {})}
+    ds = Dataset(t, commands[:m].copy(), states[:m].copy(), info, commands[:m].copy())
+    return FlownRecord(ds, outer[:m].copy())
+
+
+def closed_loop_starts(n: int, horizon: int, stride: int = 1, first: int = CLOSED_LOOP_FIRST,
+                       name: str = "record", sample_time: float = 0.5) -> np.ndarray:
+    """The first predicted samples k1 of closed-loop runs on a record of ``n`` samples.
+
+    :raises ValueError: the horizon is beyond the record
+    """
+    if horizon < 1:
+        raise ValueError(f"the horizon must be >= 1 step, got {horizon}")
+    if n - horizon < first:
+        raise ValueError(f"a horizon of {horizon} steps ({horizon * sample_time:g} s) is beyond record {name!r}: "
+                         f"it has {n} samples, {first} of them before the first start")
+    return np.arange(first, n - horizon + 1, max(int(stride), 1), dtype=np.int64)
+
+
+def predict_closed_loop(model: Any, record: FlownRecord, horizon: int,
+                        inner_loop: Callable[[np.ndarray], np.ndarray], propagation: str = "naive",
+                        starts: "np.ndarray | None" = None, stride: int = 1, particles: int = 32, seed: int = 0,
+                        calibrated: bool = True) -> HorizonPrediction:
+    """H-step closed-loop predictions from the starts of a flown record, all at once: each run
+    starts at the record's state s_{k1-1} with its recorded lag window and applies
+    ``clip(outer + inner_loop(predicted state), -1, 1)`` through :func:`surrogates.rollout.rollout`
+    (the planners' prediction; see the module docstring).
+
+    :param model: a trained model of any registered kind (or a prepared one)
+    :param record: the flown record (its outer actions drive the runs)
+    :param horizon: H, steps per run
+    :param inner_loop: the inner loop the record was flown with
+    :param propagation: ``"naive"``, ``"mc"`` or ``"taylor"``
+    :param starts: the first predicted samples k1 (default :func:`closed_loop_starts`)
+    :param stride: keep every stride-th default start
+    :param particles: Monte Carlo particles per run
+    :param seed: Monte Carlo seed
+    :param calibrated: calibrated covariances where the model carries a calibration
+    :raises ValueError: the model's sample time is not the loop's period, a horizon beyond the record
+    """
+    from .rollout import SurrogateBatch, prepare_model, rollout
+
+    ds = record.dataset
+    prepared = prepare_model(model, propagation)
+    trained = prepared.model.sample_time
+    dt = record_sample_time(ds)
+    if trained is not None and dt is not None and not np.isclose(float(trained), float(dt), rtol=1e-9, atol=0):
+        raise ValueError(f"{prepared.spec.name}: trained at a sample time of {float(trained):g} s, but the inner loop "
+                         f"of record {ds.name!r} runs every {float(dt):g} s: fly the records at the model's sample time")
+    horizon = int(horizon)
+    ks = closed_loop_starts(len(ds), horizon, stride, name=ds.name, sample_time=float(dt or 0.5)) \
+        if starts is None else np.asarray(starts, dtype=np.int64)
+    probe = SurrogateBatch(prepared, 1, propagation, particles)
+    ny, nc = max(probe.ny, 1), max(probe.nu - 1, 1)
+    if ks.ndim != 1 or len(ks) == 0 or ks.min() < max(ny, nc + 1) or ks.max() > len(ds) - horizon:
+        raise ValueError(f"starts must lie in [{max(ny, nc + 1)}, {len(ds) - horizon}] for record {ds.name!r}")
+    now = ks - 1
+    hist = {"states": ds.states[now[:, None] + np.arange(-ny + 1, 1)[None, :]],
+            "commands": ds.commands[now[:, None] + np.arange(-nc, 0)[None, :]]}
+    actions = record.outer[now[:, None] + np.arange(horizon)[None, :]]
+    res = rollout(prepared, ds.states[now], actions, propagation, task="free", history=hist, particles=particles,
+                  seed=seed, variance=True, inner_loop=inner_loop, calibrated=calibrated)
+    scaler = prepared.model.scaler
+    assert scaler is not None  # prepare_model checked it
+    a = scaler.a[:6]
+    mean = scaler.scale_outputs(res.means)
+    B = len(ks)
+    cov = np.zeros((B, horizon, 6, 6)) if res.covariances is None else res.covariances * np.multiply.outer(a, a)
+    idx = ks[:, None] + np.arange(horizon)[None, :]
+    truth = scaler.scale_outputs(ds.outputs)[idx]
+    has_cal = bool(getattr(prepared.model, "calibration", {}).get(propagation))
+    return HorizonPrediction(ks, mean, cov, truth, res.states[:, 1:, 6:12], ds.states[idx][..., POSE],
+                             res.terminated, prepared.has_variance, calibrated and prepared.has_variance and has_cal)

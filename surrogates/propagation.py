@@ -288,7 +288,7 @@ class Propagator:
             out.pose = self.pose.copy()
         self.age += 1
         if self.calibration is not None and out.cov is not None:
-            s = self.calibration.factors(self.age)  # (B, 6)
+            s = self.calibration.factors(self.age, out.mean)  # (B, 6): by step and regime
             out.cov = out.cov * s[:, :, None] * s[:, None, :]
         return out
 

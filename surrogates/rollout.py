@@ -88,7 +88,8 @@ def rollout(model: Any, initial_states: np.ndarray, action_sequences: np.ndarray
         -1, 1)`` (a pre-stabilising loop under a planner, e.g.
         :class:`remus_control.feedback.RateDamping`); the states are the predicted means
     :param kwargs: passed to :class:`~surrogates.surrogate_vehicles.SurrogateBatch` (``lags``,
-        ``dt``, ``feedback``, ``pose_step``, ``device``: where the model predicts, None where it is)
+        ``dt``, ``feedback``, ``pose_step``, ``device``: where the model predicts, None where it is;
+        ``calibrated=False``: the raw covariances of a calibrated model)
     """
     actions = np.asarray(action_sequences, dtype=np.float64)
     if actions.ndim != 3 or actions.shape[2] != 3:

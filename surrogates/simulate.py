@@ -180,7 +180,7 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
             j = min(i + 256, len(X))
             cov[L + i: L + j] = model.predict(X[i:j])["cov_y"].cpu().numpy()
         if prop.calibration is not None:  # the same calibration the propagator applies step by step
-            s = prop.calibration.factors(np.arange(1, len(X) + 1))
+            s = prop.calibration.factors(np.arange(1, len(X) + 1), mean[L: L + len(X)])
             cov[L: L + len(X)] *= s[:, :, None] * s[:, None, :]
     if pose is not None:
         pose[L:, unknown] = np.nan  # columns the record does not know

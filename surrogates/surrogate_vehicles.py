@@ -289,6 +289,7 @@ class SurrogateBatch(SimulatorActions):
     :param feedback: ``"latent"`` or ``"noisy"`` (see :mod:`surrogates.propagation`)
     :param pose_step: largest RK4 sub-step of the pose integration [s]
     :param device: where the model predicts (see the module docstring; None: where it is)
+    :param calibrated: report calibrated covariances where the model carries a horizon calibration
     """
 
     option_axes = {**STATE_OPTIONS, "history": {"states": 2, "velocities": 2, "commands": 2}}
@@ -296,7 +297,7 @@ class SurrogateBatch(SimulatorActions):
     def __init__(self, model: Any, num: int = 1, propagation: str = "naive", particles: int = 32,
                  params: Any = None, uncertainty_penalty: float = 0.0, max_std: "float | None" = None,
                  variance: bool = True, lags: Any = None, dt: "float | None" = None, feedback: str = "latent",
-                 pose_step: float = 0.1, device: "DeviceLike | None" = None) -> None:
+                 pose_step: float = 0.1, device: "DeviceLike | None" = None, calibrated: bool = True) -> None:
         self.prepared = prepare_model(model, propagation, lags, dt, device)
         self.model = self.prepared.model
         scaler = self.model.scaler
@@ -320,7 +321,7 @@ class SurrogateBatch(SimulatorActions):
         self.pose_step = float(pose_step)
         self.sim = Remus100Simulator(self.num, self.dt, params=params)  # action mapping, default start
         self.prop = Propagator(self.model, self.num, propagation, particles, None, feedback, dt=self.dt,
-                               pose_step=self.pose_step)
+                               pose_step=self.pose_step, calibrated=calibrated)
         self.ny, self.nu = self.prop.velocity_lags, self.prop.command_history + 1
         self.state = np.tile(default_state(self.sim.params), (self.num, 1))
         self.command = np.tile(CRUISE_COMMAND, (self.num, 1))

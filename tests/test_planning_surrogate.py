@@ -460,7 +460,7 @@ def test_calibrate_reproduces_the_known_answer(records) -> None:
     sigma = np.array([0.01, 0.02, 0.05, 0.1, 0.2, 0.5])
     model = _Persistence(records[:3], sigma)
     H = 6
-    cal = calibrate(model, held, H)
+    cal = calibrate(model, held, H, regimes=None)  # the pooled table
     # the answer: every run k1 predicts v_{k1-1} for all its steps, with std sigma
     z, err_all = [], []
     for ds in held:
@@ -493,7 +493,7 @@ def test_calibrated_coverage_on_the_calibration_records(greybox, records, monkey
     the raw coverage is the one the calibration reports."""
     held = records[3:]
     H = 8
-    cal = calibrate(greybox, held, H)
+    cal = calibrate(greybox, held, H, regimes=None)  # the pooled table (regimes: tests/test_closed_loop.py)
     monkeypatch.setitem(greybox.calibration, "naive", cal)
     raw = [predict_ahead(greybox, d, H, calibrated=False) for d in held]
     hps = [predict_ahead(greybox, d, H) for d in held]
