@@ -71,7 +71,8 @@ kinematics), which is the physics' own pose where the GP residual vanishes.
 Calibration. A model may carry a horizon calibration (:mod:`surrogates.calibration`): per-step,
 per-output factors s_{h,d} chosen on held-out training records, by which the reported standard
 deviations of step h after the start are multiplied (``calibrated=True``, the default where the
-model has one for the propagation). It scales what is reported, never what is fed back.
+model has one for the propagation); where it has regimes, the factors of the regime of each run's
+predicted mean at that step (its turn rate). It scales what is reported, never what is fed back.
 """
 
 from __future__ import annotations
