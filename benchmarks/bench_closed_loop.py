@@ -192,10 +192,11 @@ def with_pooled(sc: dict[str, Any], r: dict[str, np.ndarray]) -> dict[str, Any]:
     (``var_pooled``: the calibration without its regimes), where the runs carry them."""
     from surrogates.calibration import coverage, nlpd
 
-    if r.get("var_pooled") is not None:
-        v = np.maximum(r["var_pooled"], 1e-30)
-        sc["coverage_calibrated_pooled"] = coverage(r["vel"] - r["vel_true"], np.sqrt(v)).tolist()
-        sc["nlpd_calibrated_pooled"] = nlpd(r["vel"] - r["vel_true"], v)
+    for key, tag in (("var_pooled", "calibrated_pooled"), ("var_open", "calibrated_open_loop")):
+        if r.get(key) is not None:
+            v = np.maximum(r[key], 1e-30)
+            sc[f"coverage_{tag}"] = coverage(r["vel"] - r["vel_true"], np.sqrt(v)).tolist()
+            sc[f"nlpd_{tag}"] = nlpd(r["vel"] - r["vel_true"], v)
     return sc
 
 
@@ -271,6 +272,7 @@ def run(args: argparse.Namespace) -> int:
     from remus_env.params import resolve_params
     from surrogates.greybox import nominal_from_spec
     from surrogates.horizon import (
+        calibrate,
         closed_loop_starts,
         physics_ahead,
         predict_ahead,
@@ -358,6 +360,12 @@ def run(args: argparse.Namespace) -> int:
         t1 = time.perf_counter()
         per = {}
         ratio = (scaler.a[:6] / model.scaler.a[:6]) ** 2
+        open_cal = getattr(model, "calibration", {}).get("naive")
+        closed_cal = None
+        if open_cal is not None:  # the same held-out training records, predicted in the closed loop
+            t2 = time.perf_counter()
+            closed_cal = calibrate(model, held, H, inner_loop=inner, stride=max(1, stride // 2))
+            closed_cal_s = time.perf_counter() - t2
         for name, (_, rec) in records.items():
             hp = predict_closed_loop(model, rec, H, inner, starts=starts[name])
             r = {"vel": scaler.scale_outputs(model.scaler.unscale_outputs(hp.mean)),
@@ -365,10 +373,18 @@ def run(args: argparse.Namespace) -> int:
                  "pose": hp.pose, "pose_true": hp.pose_truth}
             if hp.has_variance:
                 raw = predict_closed_loop(model, rec, H, inner, starts=starts[name], calibrated=False)
-                r["var"], r["var_raw"] = hp.var * ratio, raw.var * ratio
-                vp = pooled_variance(model, predict_closed_loop, rec, H, inner, starts=starts[name])
-                if vp is not None:
-                    r["var_pooled"] = vp * ratio
+                r["var_open"], r["var_raw"] = hp.var * ratio, raw.var * ratio
+                if closed_cal is not None:
+                    model.calibration["naive"] = closed_cal
+                    try:
+                        r["var"] = predict_closed_loop(model, rec, H, inner, starts=starts[name]).var * ratio
+                        vp = pooled_variance(model, predict_closed_loop, rec, H, inner, starts=starts[name])
+                    finally:
+                        model.calibration["naive"] = open_cal
+                    if vp is not None:
+                        r["var_pooled"] = vp * ratio
+                else:
+                    r["var"] = r["var_open"]
             per[name] = r
         predict_s = time.perf_counter() - t1
         open_runs = []
@@ -399,6 +415,9 @@ def run(args: argparse.Namespace) -> int:
             "rollout_256x24_seconds": rollout_seconds(model, records["depth_steps"][1].dataset.states[20], 24),
             "calibration_regime_edges_deg_s": None if cal is None or cal.regimes is None
             else np.degrees(cal.regimes.edges).tolist(),
+            "closed_loop_calibration_seconds": closed_cal_s if closed_cal is not None else None,
+            "closed_loop_calibration_regime_edges_deg_s": None if closed_cal is None or closed_cal.regimes is None
+            else np.degrees(closed_cal.regimes.edges).tolist(),
             **summarise(per, groups, horizons), "open_loop_12s": open_loop}
         log_model(kind)
         p = result["models"][kind]["pooled"].get("12s") or next(iter(result["models"][kind]["pooled"].values()))

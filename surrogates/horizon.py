@@ -205,7 +205,8 @@ def split_for_calibration(datasets: Sequence[Dataset], fraction: float = 0.2,
 
 def calibrate(model: Any, records: Sequence[Dataset], horizon: int = 24, propagation: str = "naive",
               stride: int = 1, particles: int = 32, seed: int = 0,
-              regimes: "Sequence[float] | None" = REGIME_LEVELS) -> HorizonCalibration:
+              regimes: "Sequence[float] | None" = REGIME_LEVELS,
+              inner_loop: "Callable[[np.ndarray], np.ndarray] | None" = None) -> HorizonCalibration:
     """Measure the horizon calibration of ``model`` on held-out ``records`` and return it
     (the caller stores it: ``model.set_calibration(cal)``; :func:`surrogates.training.train` does).
 
@@ -219,6 +220,10 @@ def calibrate(model: Any, records: Sequence[Dataset], horizon: int = 24, propaga
     :param regimes: quantile levels of the predicted |r| that split the runs into regimes, one
         factor table each (:class:`surrogates.calibration.Regimes`); None or () or a model without
         a yaw-rate output: the pooled table only
+    :param inner_loop: calibrate the closed-loop predictions under this state feedback instead
+        (:func:`predict_closed_loop`): each record's commands become its outer sequence
+        (:func:`outer_of`) and the record is flown again through the loop by the true simulator
+        (:func:`fly_closed_loop`; the records are training records, so this is still training data)
     :raises ValueError: no record long enough for the lags and the horizon, or a model without variance
     """
     horizon = int(horizon)
@@ -227,9 +232,16 @@ def calibrate(model: Any, records: Sequence[Dataset], horizon: int = 24, propaga
     z_parts, raw, means = [], [], []
     used = []
     for d in records:
-        if len(d) < model.narx.max_lag + horizon + 1:
+        if inner_loop is not None:
+            flown = fly_closed_loop(d.name, d.states[0], outer_of(d, inner_loop), inner_loop, d.sample_time)
+            if len(flown.dataset) < CLOSED_LOOP_FIRST + horizon:
+                continue
+            hp = predict_closed_loop(model, flown, horizon, inner_loop, propagation, stride=stride,
+                                     particles=particles, seed=seed, calibrated=False)
+        elif len(d) < model.narx.max_lag + horizon + 1:
             continue
-        hp = predict_ahead(model, d, horizon, propagation, stride, particles, seed, calibrated=False)
+        else:
+            hp = predict_ahead(model, d, horizon, propagation, stride, particles, seed, calibrated=False)
         if not hp.has_variance:
             raise ValueError(f"{model.kind} has no predictive variance to calibrate")
         ok = ~hp.diverged

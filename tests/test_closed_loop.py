@@ -27,6 +27,7 @@ from surrogates import registry, training
 from surrogates.calibration import HorizonCalibration, Regimes
 from surrogates.greybox import nominal_from_spec
 from surrogates.horizon import (
+    calibrate,
     closed_loop_starts,
     fly_closed_loop,
     outer_of,
@@ -136,6 +137,11 @@ def test_a_trained_models_regime_calibration_is_in_its_file_and_applied(records,
     ratio = np.sqrt(cald.var / raw.var)
     expect = np.stack([got.tables[got.index(cald.mean[:, h]), h] for h in range(6)], axis=1)
     np.testing.assert_allclose(ratio, expect, rtol=1e-6)
+    # calibrated in the closed loop instead: the held-out records flown through the same loop
+    held = [d.subset(60, 120, "held") for d in records]
+    closed = calibrate(loaded, held, 6, inner_loop=K)
+    assert closed.table.shape == (6, 6) and closed.runs == 3 * (60 - 16 - 6 + 1)
+    assert not np.allclose(closed.table, cal.table)
 
 
 def test_bad_input_gets_one_clear_error_each(records, network, flown) -> None:
