@@ -105,6 +105,8 @@ positive_int = int_at_least(1)
 seed = int_at_least(0, MAX_SEED)
 #: ``type=`` for Monte Carlo particles (a variance needs two)
 particles = int_at_least(2, 1_000_000)
+#: ``type=`` for the members of a deep ensemble (one member has no spread)
+ensemble_size = int_at_least(2, 1_000)
 
 
 def fraction(text: str) -> float:

@@ -8,10 +8,10 @@
     remus collect --list
     remus train --model KIND --data FILE.. --out DIR [--split F|1] [--lags N | --output-lags N
                 [--input-lags N]] [--layout all|own] [--target absolute|delta] [--attitude none|sin]
-                [--restarts N] [--max-iter N] [--max-iter-independent N] [--inducing M] [--epochs N]
+                [--restarts N] [--max-iter N] [--max-iter-independent N] [--inducing M] [--epochs N] [--members K]
                 [--calibrate H [--calibration-fraction F]] [--seed S] [--device cpu|cuda]
                 (KIND: a name of surrogates.registry.KINDS: mogp, independent_gp, mogp_pitc,
-                 mogp_fitc, greybox, rnn1, rnn2, gru, or of its PRESETS: greybox_fixed,
+                 mogp_fitc, greybox, rnn1, rnn2, gru, rnn1_ensemble, gru_ensemble, or of its PRESETS: greybox_fixed,
                  greybox_structural, greybox_added_mass)
     remus train --model greybox --data DIR/control_s0_*.npz --split 1 --out DIR
                 [--nominal SET|FILE.json|perturbed:REL:SEED|added_mass:REL:SEED|structural:REL:SEED]
@@ -121,7 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
 TRAIN_SETTINGS = {"restarts": "--restarts", "max_iter": "--max-iter", "max_iter_independent": "--max-iter-independent",
                   "num_inducing": "--inducing", "epochs": "--epochs", "nominal": "--nominal",
                   "inference": "--inference", "coupled": "--coupled/--independent",
-                  "identify": "--identify/--no-identify"}
+                  "identify": "--identify/--no-identify", "members": "--members"}
 #: the two-way switches among them: setting -> (option when true, option when false)
 SWITCHES = {"coupled": ("--coupled", "--independent"), "identify": ("--identify", "--no-identify")}
 #: the grey-box kind (named in the help texts of its options)
@@ -140,9 +140,9 @@ def add_train_parser(sub: "argparse._SubParsersAction[RemusArgumentParser]") -> 
     p = sub.add_parser("train", help="train a surrogate on the training split of datasets (needs torch)",
                        description="Fit a model on the first part (--split) of each dataset (or on whole "
                                    "records, --split 1) and write a model directory (model.json + tensors.pt) "
-                                   "that load() and the surrogate env accept. With --calibrate H (the GP kinds) "
-                                   "part of the training records is held out and the model's predictive std is "
-                                   "calibrated over H-step predictions on it (stored in the model).")
+                                   "that load() and the surrogate env accept. With --calibrate H (the GP kinds, "
+                                   "the ensembles) part of the training records is held out and the model's predictive "
+                                   "std is calibrated over H-step predictions on it (stored in the model).")
     p.add_argument("--model", required=True, metavar="KIND", choices=_LazyChoices("remus train", _kind_names),
                    help="model kind or preset (a named variant, e.g. greybox_added_mass): %(choices)s")
     argtypes.renamed(p, "--kind", "--model")
@@ -176,6 +176,8 @@ def add_train_parser(sub: "argparse._SubParsersAction[RemusArgumentParser]") -> 
                    help=f"inducing points of the sparse GPs and of {GREYBOX} (default: the model's)")
     p.add_argument("--epochs", type=argtypes.positive_int, default=None,
                    help="training epochs of the networks (default: the model's)")
+    p.add_argument("--members", type=argtypes.ensemble_size, metavar="K", default=None,
+                   help="members of the deep ensembles (rnn1_ensemble, gru_ensemble), >= 2 (default: the model's, 5)")
     p.add_argument("--nominal", default=None, metavar="SPEC",
                    help=f"{GREYBOX}: its nominal parameter set: a set name (remus_env.params.PARAMETER_SETS), a "
                         "JSON file of overrides such as {\"set\": \"prestero_appendixB\", \"Xuu\": -2.0}, or "
@@ -374,7 +376,7 @@ def _calibration_options(kind: Any, args: argparse.Namespace) -> "tuple[int, flo
         return None
     if not kind.has_variance:
         raise UsageError(f"{who}: --calibrate does not apply to {kind.name}: it has no predictive variance to "
-                         f"calibrate (only the GP kinds have)")
+                         f"calibrate (only the GP kinds and the ensembles have)")
     if args.calibrate > MAX_HORIZON:
         raise UsageError(f"{who}: --calibrate {args.calibrate}: the horizon must be in 1..{MAX_HORIZON}")
     fraction = CALIBRATION_FRACTION if args.calibration_fraction is None else args.calibration_fraction
@@ -503,7 +505,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
         write_json(out / "metrics.json", doc)
         title = f"{kind.name} on {ds.name}: free run, {args.propagation} propagation"
         plot_freerun(run, out / f"freerun_{args.propagation}.png", title, args.train_fraction)
-        if kind.has_variance:
+        if kind.has_variance and kind.stepping == "gaussian":  # a one-step prediction of NARX regressors
             plot_one_step(model, ds, out / "one_step.png", f"{kind.name} on {ds.name}: one-step-ahead",
                           args.train_fraction)
     m = result["metrics"]

@@ -116,6 +116,9 @@ SPACES: dict[str, dict[str, Any]] = {
     "rnn1": {**_COMMON, "hidden": [5, 10, 20, 40], "layers": [1, 2], "seed": _SEED},
     "rnn2": {"output_lags": _LAGS, "input_lags": _LAGS, "hidden": [10, 20, 40, 80], "seed": _SEED},
     "gru": {"output_lags": _LAGS, "input_lags": _LAGS, "hidden": [16, 32, 64, 128], "seed": _SEED},
+    "rnn1_ensemble": {**_COMMON, "hidden": [10, 20, 40], "members": [3, 5], "seed": _SEED},
+    "gru_ensemble": {"output_lags": _LAGS, "input_lags": _LAGS, "hidden": [16, 32, 64], "members": [3, 5],
+                     "seed": _SEED},
 }
 # ----------------------------------------------------------------------------- configurations
 def allowed_keys(kind: str) -> tuple[str, ...]:

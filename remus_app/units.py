@@ -270,7 +270,7 @@ def _train_and_evaluate(unit: Unit, folder: Path) -> dict[str, Any]:
     atomic_write(folder / "freerun.npz", lambda f: np.savez(f, **arrays))  # type: ignore[arg-type]
     plot_freerun(run, folder / "freerun_naive.png", f"{kind.name} on {ds.name}: free run (naive)", unit.train_fraction)
     written = ["freerun.npz", "freerun_naive.png"] + (["freerun_taylor.png"] if unit.taylor else [])
-    if kind.has_variance:
+    if kind.has_variance and kind.stepping == "gaussian":  # a one-step prediction of NARX regressors
         plot_one_step(model, ds, folder / "one_step.png",
                       f"{kind.name} on {ds.name}: training fit and validation (one step ahead)", unit.train_fraction)
         written.append("one_step.png")

@@ -14,6 +14,13 @@ nothing probes a model's attributes to find out what it can do:
 - :class:`RecurrentStepModel` (``stepping="recurrent"``): a hidden state carried between
   steps, started from a window of true velocities: RNN2 and the GRU.
 
+A kind whose registry entry says ``ensemble=True`` (the deep ensembles of the networks,
+:mod:`surrogates.networks.ensemble`) also implements :class:`EnsembleStepModel`: K members,
+each a Gaussian; it has a predictive variance whatever its stepping (``"gaussian"``: the RNN1
+ensemble, whose ``predict`` gives the members' mixture; ``"recurrent"``: the GRU ensemble, whose
+hidden state holds every member's and whose ``step_members`` gives their Gaussians), and Monte
+Carlo propagation draws one member per particle.
+
 A Gaussian kind whose registry entry says ``physics=True`` (the grey-box) also implements
 :class:`PhysicsStepModel` (``nominal_pose``), with which the propagator corrects the pose.
 
@@ -163,6 +170,36 @@ class PhysicsStepModel(GaussianStepModel, Protocol):
     def nominal_pose(self, X: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(scaled nominal velocities (B, 6), nominal pose (B, 6) at the end of the interval) from
         the state [velocities of X, ``pose``] under the command of X (physical pose units)."""
+        ...
+
+
+class EnsembleStepModel(Surrogate, Protocol):
+    """A deep ensemble (registry ``ensemble=True``): K members with Gaussian heads.
+
+    A ``"gaussian"`` ensemble (RNN1's) also has :class:`GaussianStepModel`'s ``predict`` and
+    ``predict_mean`` (the members' mixture; no ``noise_variance``: each member's variance depends
+    on the input and is part of what ``predict`` reports) and ``predict_members``; a
+    ``"recurrent"`` one (the GRU's) has :class:`RecurrentStepModel`'s API (``step_hidden``: the
+    mixture mean) and ``step_members``.
+    """
+
+    #: horizon calibrations by propagation (:mod:`surrogates.calibration`; empty: uncalibrated)
+    calibration: "dict[str, HorizonCalibration]"
+
+    @property
+    def members(self) -> int:
+        """K, the number of members (>= 2)."""
+        ...
+
+    def predict_members(self, X: "np.ndarray | torch.Tensor") -> tuple[torch.Tensor, torch.Tensor]:
+        """(``"gaussian"`` ensembles) every member's (means, variances) (K, B, D) at regressors (B, p)."""
+        ...
+
+    def step_members(self, hidden: np.ndarray, command: np.ndarray,
+                     previous: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(``"recurrent"`` ensembles) one step of every member: (means (K, B, D), variances
+        (K, B, D), new hidden (B, H)) from the hidden states (B, H), the input (B, n_in) and the
+        previous outputs (B, D)."""
         ...
 
 

@@ -14,7 +14,8 @@ Decisions:
   float64 on every device: their Cholesky factors of K_y at paper size (n = 3984, noise at its
   1e-6 floor) lose positive definiteness in float32. RNN1 and RNN2 are float64 too
   (Levenberg-Marquardt solves normal equations of condition ~1e10); the GRU is float32 (Adam,
-  as ``torch.nn`` trains it) on every device. A device never changes a dtype.
+  as ``torch.nn`` trains it) on every device; their ensembles keep their network's dtype. A
+  device never changes a dtype.
 - **Random numbers** are drawn on the CPU (training starts, Monte Carlo particles, the GRU's
   batches) from CPU ``torch.Generator`` s and moved to the device, so a seed gives the same
   draws on every device.

@@ -36,6 +36,14 @@ Models: any kind of :mod:`surrogates.registry`, stepped through the protocol its
 naive only, zero covariance) or ``"recurrent"`` (RNN2, GRU: a hidden state started from the
 last ``init_window`` true velocities by ``initial_hidden`` and advanced by ``step_hidden``;
 naive only, zero covariance; the command window is empty since they carry their own memory).
+Ensembles (registry ``ensemble=True``, :mod:`surrogates.networks.ensemble`) step through the
+protocol of their network (``"gaussian"``: the RNN1 ensemble, ``predict`` giving the members'
+mixture; ``"recurrent"``: the GRU ensemble, whose hidden state holds every member's) and have a
+variance: naive propagation reports the mixture's covariance at the mean-fed input; Monte
+Carlo draws one member per particle at its start and keeps it for the whole run (trajectory
+sampling TS-infinity, as in PETS): with ``feedback="latent"`` a particle feeds back its member's
+mean and the report adds the members' (input-dependent) variances; with ``"noisy"`` it feeds
+back a draw from its member's Gaussian.
 Divergence (non-finite or
 |scaled value| > :data:`DIVERGENCE_BOUND`) is reported per run in ``Step.diverged``; a diverged
 run's windows are left at their last finite values so it never poisons the others.
@@ -83,6 +91,7 @@ import numpy as np
 import torch
 
 from .narx import VELOCITY_NAMES, NARXConfig, attitude_regressors
+from .networks.ensemble import mixture
 from .registry import PROPAGATIONS, ModelKind, kind_of
 
 __all__ = ["PROPAGATIONS", "FEEDBACKS", "DIVERGENCE_BOUND", "Propagator", "Step", "diverged_rows", "known_pose"]
@@ -160,6 +169,8 @@ class Propagator:
         self.model = model
         self.variance = self.spec.has_variance
         self.recurrent = self.spec.stepping == "recurrent"
+        #: a deep ensemble: Monte Carlo draws one member per particle
+        self.ensemble = self.spec.ensemble
         self.spec.check_propagation(propagation)  # ValueError listing the kind's propagations
         if propagation == "mc" and int(particles) < 2:
             raise ValueError(f"Monte Carlo needs at least 2 particles, got {particles}")
@@ -178,14 +189,17 @@ class Propagator:
         self.key = "cov_f" if feedback == "latent" else "cov_y"
         #: outputs and inputs of the model (REMUS: 6 velocities, 3 commands)
         self.D, self.n_in = narx.n_outputs, narx.n_inputs
-        self.noise = np.diag(model.noise_variance) if self.variance and feedback == "latent" \
+        self.noise = np.diag(model.noise_variance) if self.variance and feedback == "latent" and not self.ensemble \
             else np.zeros((self.D, self.D))
         self.hidden: "np.ndarray | None" = None
+        self.particle_hidden: "np.ndarray | None" = None
         ns = self.ny * self.D
         self.mean_window = np.zeros((self.B, ns))  # [v_{k-1}, ..., v_{k-ny}] (means)
         self.cmd_window = np.zeros((self.B, (self.nu - 1) * self.n_in))  # [c_{k-o-1}, ..., c_{k-o-nu+1}]
         if propagation == "mc":
             self.particle_windows = np.zeros((self.B, self.particles, ns))
+            #: each particle's ensemble member (drawn at its run's start; 0 for other kinds)
+            self.member = np.zeros((self.B, self.particles), dtype=np.int64)
         if propagation == "taylor":
             self.window_cov = np.zeros((self.B, ns, ns))
         scaler = model.scaler
@@ -249,12 +263,19 @@ class Propagator:
         if self.propagation == "mc":
             self.particle_pose[rows] = eta[:, None, :]
         if self.recurrent:
-            h = self.model.initial_hidden(np.ascontiguousarray(v[:, ::-1]))  # oldest row first
+            h = self.model.initial_hidden(v[:, ::-1].copy())  # oldest row first (a copy: positive strides)
             if self.hidden is None:
                 self.hidden = np.zeros((self.B, h.shape[1]))
             self.hidden[rows] = h
+            if self.propagation == "mc":
+                if self.particle_hidden is None:
+                    self.particle_hidden = np.zeros((self.B, self.particles, h.shape[1]))
+                self.particle_hidden[rows] = h[:, None, :]
         if self.propagation == "mc":
             self.particle_windows[rows] = v.reshape(k, 1, -1)
+            if self.ensemble:  # trajectory sampling: one member per particle for the whole run
+                self.member[rows] = torch.randint(self.model.members, (k, self.particles),
+                                                  generator=self.generator, device=self.generator.device).cpu().numpy()
         if self.propagation == "taylor":
             self.window_cov[rows] = 0.0
 
@@ -273,7 +294,7 @@ class Propagator:
             cmd_part = np.concatenate([cmd_part, attitude_regressors(self.pose[:, 3], self.pose[:, 4])], axis=1)
         previous = self.mean_window[:, :self.D].copy()
         if self.recurrent:
-            out = self._step_recurrent(c, need_cov)
+            out = self._step_recurrent_mc(c) if self.propagation == "mc" else self._step_recurrent(c, need_cov)
         elif self.propagation == "mc":
             out = self._step_mc(cmd_part)
         elif self.propagation == "taylor":
@@ -325,11 +346,42 @@ class Propagator:
         if self.hidden is None:
             raise RuntimeError("Propagator.start() must set the windows before the first step")
         W = self.mean_window
-        mu, h = self.model.step_hidden(self.hidden, c, W[:, :self.D])
+        cov = np.zeros((self.B, self.D, self.D)) if need_cov else None
+        if self.variance:  # an ensemble: the members' mixture, every member fed the mixture mean
+            means, variances, h = self.model.step_members(self.hidden, c, W[:, :self.D])
+            mean_t, _, cov_t = mixture(torch.from_numpy(means), torch.from_numpy(variances))
+            mu, cov = mean_t.numpy(), (cov_t.numpy() if need_cov else None)
+        else:
+            mu, h = self.model.step_hidden(self.hidden, c, W[:, :self.D])
         bad = diverged_rows(mu)
         self.mean_window = np.where(bad[:, None], W, self._shift(W, mu))
         self.hidden = np.where(bad[:, None], self.hidden, h)
-        return Step(mu, np.zeros((self.B, self.D, self.D)) if need_cov else None, bad, None)
+        return Step(mu, cov, bad, None)
+
+    def _draw_members(self, means: np.ndarray, variances: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each particle's member's prediction: (fed-back values (N, D), variance left to report
+        (N, D)) from every member's (means, variances) (K, N, D), N = B * particles (see the
+        module docstring: latent feeds back the member mean, noisy a draw of its Gaussian)."""
+        rows = np.arange(means.shape[1])
+        idx = self.member.reshape(-1)
+        m, s2 = means[idx, rows], np.clip(variances[idx, rows], 0.0, None)
+        if self.feedback == "latent":
+            return m, s2
+        xi = torch.randn(m.shape, generator=self.generator, dtype=torch.float64,
+                         device=self.generator.device).cpu().numpy()
+        return m + np.sqrt(s2) * xi, np.zeros_like(s2)
+
+    def _step_recurrent_mc(self, c: np.ndarray) -> Step:
+        if self.particle_hidden is None:
+            raise RuntimeError("Propagator.start() must set the windows before the first step")
+        B, P = self.B, self.particles
+        W = self.particle_windows
+        hidden = self.particle_hidden.reshape(B * P, -1)
+        means, variances, h = self.model.step_members(hidden, np.repeat(c, P, axis=0), W[:, :, :self.D].reshape(B * P, -1))
+        v, left = self._draw_members(means, variances)
+        out = self._mc_finish(W, v.reshape(B, P, self.D), None, left.reshape(B, P, self.D).mean(axis=1))
+        self.particle_hidden = np.where(out.diverged[:, None, None], self.particle_hidden, h.reshape(B, P, -1))
+        return out
 
     def _absolute_mean(self, x: np.ndarray, window: np.ndarray) -> np.ndarray:
         """Predicted mean velocities (B, 6) at regressors ``x`` (deltas added back)."""
@@ -363,6 +415,11 @@ class Propagator:
         if self.attitude:  # each particle's own attitude
             parts.append(attitude_regressors(self.particle_pose[..., 3], self.particle_pose[..., 4]))
         x = np.concatenate(parts, axis=2)
+        if self.ensemble:
+            means, variances = self.model.predict_members(x.reshape(B * P, -1))
+            v, left = self._draw_members(means.cpu().numpy(), variances.cpu().numpy())
+            v = v.reshape(B, P, self.D) + (W[:, :, :self.D] if self.delta else 0.0)
+            return self._mc_finish(W, v, x, left.reshape(B, P, self.D).mean(axis=1))
         pred = self.model.predict(x.reshape(B * P, -1))
         Sig = pred[self.key]
         Sig = 0.5 * (Sig + Sig.transpose(1, 2)) + 1e-12 * torch.eye(self.D, dtype=torch.float64, device=Sig.device)
@@ -376,9 +433,17 @@ class Propagator:
         v = (pred["mean"] + (chol @ xi)[:, :, 0]).cpu().numpy().reshape(B, P, self.D)
         if self.delta:
             v = v + W[:, :, :self.D]
+        return self._mc_finish(W, v, x, None)
+
+    def _mc_finish(self, W: np.ndarray, v: np.ndarray, x: "np.ndarray | None", left: "np.ndarray | None") -> Step:
+        """The particles' new values ``v`` (B, P, D) reported (mean, sample covariance plus the
+        noise, or the variance ``left`` (B, D) by the ensemble draw) and fed back into the windows
+        ``W`` and the particles' poses; ``x`` the regressors (B, P, p) where there are."""
+        P = self.particles
         mean = v.mean(axis=1)
         dev = v - mean[:, None, :]
-        cov = np.einsum("bpi,bpj->bij", dev, dev) / (P - 1) + self.noise
+        extra = self.noise if left is None else np.einsum("bi,ij->bij", left, np.eye(self.D))
+        cov = np.einsum("bpi,bpj->bij", dev, dev) / (P - 1) + extra
         bad = diverged_rows(v)
         self.particle_windows = np.where(bad[:, None, None], W, self._shift(W, v))
         if not self.kinematics:

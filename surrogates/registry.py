@@ -31,7 +31,7 @@ from .device import DeviceLike, resolve_device
 from .greybox import GreyBox, GreyBoxConfig, nominal_from_spec
 from .mogp import MOGP, MOGPConfig
 from .narx import NARXConfig
-from .networks import GRU, RNN1, RNN2, _Network
+from .networks import GRU, RNN1, RNN2, GRUEnsemble, RNN1Ensemble, _Network
 from .persistence import ModelFileError, load_model_files
 
 #: what a model kind's ``stepping`` may be (one protocol of :mod:`surrogates.contract` each)
@@ -93,6 +93,9 @@ class ModelKind:
     :param leave_one_out: the model has closed-form leave-one-out (``press_loo``)
     :param physics: the model has a nominal physics step (``nominal_pose``, the grey-box): the
         propagator corrects the pose integration with it
+    :param ensemble: the model is a deep ensemble of K members with Gaussian heads
+        (:class:`surrogates.contract.EnsembleStepModel`): it has a predictive variance whatever
+        its stepping, and Monte Carlo draws one member per particle
     :param description: one line for ``--help``
     """
 
@@ -113,6 +116,7 @@ class ModelKind:
     taylor: bool = False
     leave_one_out: bool = False
     physics: bool = False
+    ensemble: bool = False
     description: str = ""
 
     def narx(self, preset: str = "default", **changes: Any) -> NARXConfig:
@@ -146,8 +150,9 @@ class ModelKind:
 
     @property
     def has_variance(self) -> bool:
-        """True for kinds with a predictive distribution (naive, Monte Carlo, Taylor propagation)."""
-        return self.stepping == "gaussian"
+        """True for kinds with a predictive distribution (naive, Monte Carlo, Taylor propagation):
+        the Gaussian kinds and the ensembles."""
+        return self.stepping == "gaussian" or self.ensemble
 
     @property
     def propagations(self) -> tuple[str, ...]:
@@ -224,6 +229,8 @@ _BUDGET_SETTINGS = frozenset({"restarts", "max_iter", "max_iter_independent"})
 _GP_SETTINGS = _BUDGET_SETTINGS | {"hyperprior"}
 _SPARSE_SETTINGS = _GP_SETTINGS | {"num_inducing"}
 _NET_SETTINGS = frozenset({"restarts", "epochs", "hidden"})
+#: the ensembles': K members (>= 2), their epochs and size, bootstrap resampling
+_ENSEMBLE_SETTINGS = frozenset({"members", "epochs", "hidden", "bootstrap"})
 _GREYBOX_SETTINGS = _BUDGET_SETTINGS | {"num_inducing", "nominal", "inference", "coupled", "identify"}
 
 #: the paper's regressors (3 lags of each), and the planners' (one lag of each and the attitude)
@@ -251,6 +258,11 @@ _EXACT_BUDGETS: dict[str, dict[str, Any]] = {"quick": {}, "full": {}, "loop": {}
 #: the networks: Levenberg-Marquardt epochs over 24 000 rows are minutes each
 _NET_FULL = {"restarts": 1, "epochs": 20}
 _NET_BUDGETS = {"quick": {"restarts": 1, "epochs": 10}, "full": _NET_FULL, "loop": _NET_FULL, "sweep": _NET_FULL}
+#: the ensembles: five members each; Adam epochs over all rows (RNN1) or of 4 window batches (GRU)
+_RNN1_ENSEMBLE_BUDGETS = {"quick": {"members": 5, "epochs": 60}, "full": {"members": 5, "epochs": 100},
+                          "loop": {"members": 5, "epochs": 100}, "sweep": {"members": 5, "epochs": 60}}
+_GRU_ENSEMBLE_BUDGETS = {"quick": {"members": 5, "epochs": 150}, "full": {"members": 5, "epochs": 300},
+                         "loop": {"members": 5, "epochs": 300}, "sweep": {"members": 5, "epochs": 80}}
 #: float64 (N x N) matrices of the kernel over N = training samples x outputs a GP holds at its
 #: peak (exact MOGP measured: about 10 to 15; e.g. 1.57 GB peak at N = 4002, the paper's size,
 #: against 2.6 GB estimated)
@@ -283,6 +295,14 @@ KINDS: dict[str, ModelKind] = {k.name: k for k in (
               {**_NET_BUDGETS, "sweep": {"restarts": 1, "epochs": 40}}, Cost(40.0, 1.0, ("epochs", 300.0)),
               refused=_RECURRENT_REFUSED, seeded=True,
               description="GRU, Adam with truncated backpropagation through time"),
+    ModelKind("rnn1_ensemble", "RNN1 ensemble", "network", "gaussian", RNN1Ensemble, _network(RNN1Ensemble),
+              _ENSEMBLE_SETTINGS | {"layers"}, _REGRESSORS, _RNN1_ENSEMBLE_BUDGETS, Cost(25.0, 1.0, ("epochs", 100.0)),
+              seeded=True, ensemble=True,
+              description="deep ensemble of RNN1 MLPs with Gaussian heads (PETS): a predictive variance"),
+    ModelKind("gru_ensemble", "GRU ensemble", "network", "recurrent", GRUEnsemble, _network(GRUEnsemble),
+              _ENSEMBLE_SETTINGS, _REGRESSORS, _GRU_ENSEMBLE_BUDGETS, Cost(120.0, 0.0, ("epochs", 300.0)),
+              refused=_RECURRENT_REFUSED, seeded=True, ensemble=True,
+              description="deep ensemble of GRUs with Gaussian heads (PETS): a predictive variance"),
 )}
 
 

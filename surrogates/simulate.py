@@ -159,7 +159,7 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
     diverged_at = None
     # naive: the variance does not feed back, so run the means first and evaluate all
     # covariances afterwards at the same (mean-fed) regressors in one batched (BLAS-3) pass
-    batched_cov = propagation == "naive" and prop.variance
+    batched_cov = propagation == "naive" and prop.variance and not prop.recurrent
     inputs = []
     for k in range(L, n):
         step = prop.step(cmds[k - first][None], need_cov=not batched_cov)

@@ -66,6 +66,8 @@ CASES: list[tuple[str, str]] = [
     ("train --model rnn1 --data {data} --out {tmp}/t --split nan", "--split"),
     ("train --model rnn1 --data {data} --out {tmp}/t --lags 0", "--lags"),
     ("train --model rnn1 --data {data} --out {tmp}/t --epochs -5", "--epochs"),
+    ("train --model rnn1_ensemble --data {data} --out {tmp}/t --members 1", "--members"),
+    ("train --model rnn1 --data {data} --out {tmp}/t --members 3", "does not apply"),
     ("train --model mogp_pitc --data {data} --out {tmp}/t --inducing -10", "--inducing"),
     ("train --model mogp --data {data} --out {tmp}/t --max-iter -1", "--max-iter"),
     ("train --model rnn1 --data {data} --out {tmp}/t --restarts 0", "--restarts"),

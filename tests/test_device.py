@@ -60,7 +60,8 @@ SPARSE = {**GP, "num_inducing": 20}
 #: tiny budgets per kind: registry settings for the GPs, configurations for the networks
 SETTINGS: dict[str, dict[str, Any]] = {
     "mogp": GP, "independent_gp": GP, "mogp_pitc": SPARSE, "mogp_fitc": SPARSE,
-    "greybox": {**SPARSE, "inference": "exact", "identify": False}}
+    "greybox": {**SPARSE, "inference": "exact", "identify": False},
+    "rnn1_ensemble": {"members": 2, "epochs": 3, "hidden": 8}, "gru_ensemble": {"members": 2, "epochs": 3, "hidden": 8}}
 NETWORKS = {"rnn1": {"lm": LMConfig(epochs=5)}, "rnn2": {"lm": LMConfig(epochs=3)}, "gru": {"epochs": 3}}
 NO_CUDA = "--device cuda: no CUDA device is available (torch.cuda.is_available() is False)"
 
@@ -152,7 +153,7 @@ def test_every_kind_on_explicit_cpu_equals_the_default(kind: str, record, train)
     tensors = _all_tensors(explicit)
     assert tensors and all(t.device.type == "cpu" for t in tensors)
     gp_dtypes = {t.dtype for t in tensors}
-    if kind_family(explicit) == "gp" or kind in ("rnn1", "rnn2"):
+    if kind_family(explicit) == "gp" or kind in ("rnn1", "rnn2", "rnn1_ensemble"):
         assert gp_dtypes == {torch.float64}  # the dtype policy of surrogates.device
     else:
         assert gp_dtypes == {torch.float32}

@@ -88,7 +88,9 @@ def models(record, tmp_path_factory):
 def saved_kind(models):
     """``saved_kind(kind)``: directory of a tiny trained model of any registered kind (made once)."""
     budgets = {"independent_gp": GP_SETTINGS, "mogp_pitc": SPARSE_SETTINGS, "mogp_fitc": SPARSE_SETTINGS,
-               "greybox": {**SPARSE_SETTINGS, "inference": "exact"}}
+               "greybox": {**SPARSE_SETTINGS, "inference": "exact"},
+               "rnn1_ensemble": {"members": 2, "epochs": 5, "hidden": 8},
+               "gru_ensemble": {"members": 2, "epochs": 5, "hidden": 8}}
 
     def get(kind: str) -> str:
         if kind not in models:

@@ -58,13 +58,16 @@ are chains of small operations: a GPU pays mainly for RNN1's batched Jacobians a
 batches of free runs (the planners' candidates), not for one free run.
 
 One module per network: :mod:`~surrogates.networks.rnn1`, :mod:`~surrogates.networks.rnn2`,
-:mod:`~surrogates.networks.gru`, on :mod:`~surrogates.networks.base`.
+:mod:`~surrogates.networks.gru`, on :mod:`~surrogates.networks.base`; their deep ensembles
+(K members with Gaussian heads, a predictive variance) in :mod:`~surrogates.networks.ensemble`.
 """
 
 from .base import F32, F64, ParamLayout, _LMNetwork, _Network, one_thread
+from .ensemble import GRUEnsemble, GRUEnsembleConfig, RNN1Ensemble, RNN1EnsembleConfig
 from .gru import GRU, GRUConfig
 from .rnn1 import RNN1, RNN1Config, mlp
 from .rnn2 import RNN2, RNN2Config
 
-__all__ = ["F32", "F64", "GRU", "GRUConfig", "RNN1", "RNN1Config", "RNN2", "RNN2Config", "ParamLayout", "_LMNetwork",
+__all__ = ["F32", "F64", "GRU", "GRUConfig", "GRUEnsemble", "GRUEnsembleConfig", "RNN1Ensemble",
+           "RNN1EnsembleConfig", "RNN1", "RNN1Config", "RNN2", "RNN2Config", "ParamLayout", "_LMNetwork",
            "_Network", "mlp", "one_thread"]

@@ -191,6 +191,8 @@ class _Network(SavedModel):
     kind = ""
     config_cls: Any = None
     description = ""
+    #: the NARX regressors may hold the attitude (RNN1 and its ensemble; not the recurrent networks)
+    narx_attitude = False
 
     def __init__(self, config: Any = None, device: DeviceLike = "cpu") -> None:
         self.config = config or self.config_cls()
@@ -381,7 +383,7 @@ class _Network(SavedModel):
         (RNN1 with ``attitude="sin"``): the validation free run, which only ranks the restarts,
         takes the recorded attitude instead of integrating a pose (:mod:`surrogates.propagation`
         does that for every real free run)."""
-        if self.narx.n_attitude == 0 or self.kind != "rnn1":
+        if self.narx.n_attitude == 0 or not self.narx_attitude:
             return None
         st = rec.dataset.states
         return torch.as_tensor(attitude_regressors(st[:, PHI], st[:, THETA]), dtype=F64, device=self.device)

@@ -238,7 +238,7 @@ class GRU(_Network):
             for _ in range(cfg.batches_per_epoch):
                 idx = torch.randint(len(starts), (cfg.batch_size,), generator=gen, device=gen.device)
                 c, w, y = self._batch(records, starts, T, idx)
-                loss = torch.mean((net(c, w) - y) ** 2)
+                loss = self._loss(net, c, w, y)
                 opt.zero_grad()
                 loss.backward()
                 nn.utils.clip_grad_norm_(net.parameters(), cfg.clip)
@@ -256,6 +256,10 @@ class GRU(_Network):
             best = (math.inf, state, 0)
         net.load_state_dict(state)
         return net, {"epochs": cfg.epochs, "history": history, "best_epoch": best[2], "stop_reason": "epochs"}
+
+    def _loss(self, net: Any, c: torch.Tensor, w: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """The training loss of a batch of free-run windows: the mean squared error."""
+        return torch.mean((net(c, w) - y) ** 2)
 
     def _keep_best(self, net: _GRUNet, records: Sequence[_Record], epoch: int, best: _Best) -> _Best:
         score = self._validation_score(net, records)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Callable, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
 import torch
@@ -54,14 +54,20 @@ class RNN1Config(_ConfigIO):
     narx: NARXConfig = field(default_factory=NARXConfig)
 
     def __post_init__(self) -> None:
-        if isinstance(self.hidden, (str, bytes)) or not all(_is_int(h) for h in self.hidden):
-            raise ValueError(f"hidden must be one or more integer sizes, got {self.hidden!r}")
-        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
-        if not self.hidden or min(self.hidden) < 1:
-            raise ValueError(f"hidden must be one or more positive sizes, got {self.hidden}")
-        if self.narx.layout != "all":
-            raise ValueError("RNN1 uses the full NARX regressor: narx.layout must be 'all'")
+        check_mlp(self, "RNN1")
         _check_common(self)
+
+
+def check_mlp(config: Any, who: str) -> None:
+    """The MLP fields of a configuration: ``hidden`` one or more positive integer sizes (stored as
+    a tuple of int), the full NARX regressor (``layout="all"``); ``ValueError`` otherwise."""
+    if isinstance(config.hidden, (str, bytes)) or not all(_is_int(h) for h in config.hidden):
+        raise ValueError(f"hidden must be one or more integer sizes, got {config.hidden!r}")
+    object.__setattr__(config, "hidden", tuple(int(h) for h in config.hidden))
+    if not config.hidden or min(config.hidden) < 1:
+        raise ValueError(f"hidden must be one or more positive sizes, got {config.hidden}")
+    if config.narx.layout != "all":
+        raise ValueError(f"{who} uses the full NARX regressor: narx.layout must be 'all'")
 
 
 # ----------------------------------------------------------------------------- RNN1
@@ -82,6 +88,7 @@ class RNN1(_LMNetwork):
 
     kind = "rnn1"
     config_cls = RNN1Config
+    narx_attitude = True
     description = ("NARX MLP: input [v_{k-1..k-ny}, c lags] (27), logistic-sigmoid hidden layers, linear output; "
                    "Levenberg-Marquardt, series-parallel; free-run evaluation")
 
@@ -99,6 +106,10 @@ class RNN1(_LMNetwork):
     def forward(self, theta: torch.Tensor, X: torch.Tensor) -> torch.Tensor:
         """Network output (B, 6) for scaled full regressors X (B, 27) with parameters theta."""
         return mlp(self.layout.unflatten(theta), X, self.n_layers)
+
+    def _output(self, params: dict[str, torch.Tensor], X: torch.Tensor) -> torch.Tensor:
+        """The network's (mean) output (B, D) at regressors (B, p) for the named weights ``params``."""
+        return mlp(params, X, self.n_layers)
 
     def one_step(self, X: np.ndarray) -> np.ndarray:
         """One-step-ahead predictions (B, 6) of the scaled velocities from regressors (B, 27)."""
@@ -177,7 +188,7 @@ class RNN1(_LMNetwork):
             if attitude is not None:
                 parts.append(attitude[k - 1])
             x = torch.cat(parts)[None]
-            y = mlp(params, x, self.n_layers)[0]
+            y = self._output(params, x)[0]
             if delta:
                 y = y + window[0]
             out[k] = y
