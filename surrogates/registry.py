@@ -261,8 +261,8 @@ _NET_BUDGETS = {"quick": {"restarts": 1, "epochs": 10}, "full": _NET_FULL, "loop
 #: the ensembles: five members each; Adam epochs over all rows (RNN1) or of 4 window batches (GRU)
 _RNN1_ENSEMBLE_BUDGETS = {"quick": {"members": 5, "epochs": 60}, "full": {"members": 5, "epochs": 100},
                           "loop": {"members": 5, "epochs": 100}, "sweep": {"members": 5, "epochs": 60}}
-_GRU_ENSEMBLE_BUDGETS = {"quick": {"members": 5, "epochs": 150}, "full": {"members": 5, "epochs": 300},
-                         "loop": {"members": 5, "epochs": 300}, "sweep": {"members": 5, "epochs": 80}}
+_GRU_ENSEMBLE_BUDGETS = {"quick": {"members": 5, "epochs": 40}, "full": {"members": 5, "epochs": 80},
+                         "loop": {"members": 5, "epochs": 80}, "sweep": {"members": 5, "epochs": 40}}
 #: float64 (N x N) matrices of the kernel over N = training samples x outputs a GP holds at its
 #: peak (exact MOGP measured: about 10 to 15; e.g. 1.57 GB peak at N = 4002, the paper's size,
 #: against 2.6 GB estimated)
