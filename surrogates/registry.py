@@ -259,6 +259,8 @@ _EXACT_BUDGETS: dict[str, dict[str, Any]] = {"quick": {}, "full": {}, "loop": {}
 _NET_FULL = {"restarts": 1, "epochs": 20}
 _NET_BUDGETS = {"quick": {"restarts": 1, "epochs": 10}, "full": _NET_FULL, "loop": _NET_FULL, "sweep": _NET_FULL}
 #: the ensembles: five members each; Adam epochs over all rows (RNN1) or of 4 window batches (GRU)
+#: (their costs: ``benchmarks/bench_ensemble.py`` on 2 400 samples, 5 members, RNN1's 60 epochs 26.5 s, the
+#: GRU's 40 epochs 158 s on two busy cores, scaled to 667 samples and the default epochs: upper bounds)
 _RNN1_ENSEMBLE_BUDGETS = {"quick": {"members": 5, "epochs": 60}, "full": {"members": 5, "epochs": 100},
                           "loop": {"members": 5, "epochs": 100}, "sweep": {"members": 5, "epochs": 60}}
 _GRU_ENSEMBLE_BUDGETS = {"quick": {"members": 5, "epochs": 40}, "full": {"members": 5, "epochs": 80},
@@ -296,11 +298,11 @@ KINDS: dict[str, ModelKind] = {k.name: k for k in (
               refused=_RECURRENT_REFUSED, seeded=True,
               description="GRU, Adam with truncated backpropagation through time"),
     ModelKind("rnn1_ensemble", "RNN1 ensemble", "network", "gaussian", RNN1Ensemble, _network(RNN1Ensemble),
-              _ENSEMBLE_SETTINGS | {"layers"}, _REGRESSORS, _RNN1_ENSEMBLE_BUDGETS, Cost(25.0, 1.0, ("epochs", 100.0)),
+              _ENSEMBLE_SETTINGS | {"layers"}, _REGRESSORS, _RNN1_ENSEMBLE_BUDGETS, Cost(12.0, 1.0, ("epochs", 100.0)),
               seeded=True, ensemble=True,
               description="deep ensemble of RNN1 MLPs with Gaussian heads (PETS): a predictive variance"),
     ModelKind("gru_ensemble", "GRU ensemble", "network", "recurrent", GRUEnsemble, _network(GRUEnsemble),
-              _ENSEMBLE_SETTINGS, _REGRESSORS, _GRU_ENSEMBLE_BUDGETS, Cost(120.0, 0.0, ("epochs", 300.0)),
+              _ENSEMBLE_SETTINGS, _REGRESSORS, _GRU_ENSEMBLE_BUDGETS, Cost(330.0, 1.0, ("epochs", 300.0)),
               refused=_RECURRENT_REFUSED, seeded=True, ensemble=True,
               description="deep ensemble of GRUs with Gaussian heads (PETS): a predictive variance"),
 )}
