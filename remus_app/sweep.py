@@ -119,6 +119,7 @@ SPACES: dict[str, dict[str, Any]] = {
     "rnn1_ensemble": {**_COMMON, "hidden": [10, 20, 40], "members": [3, 5], "seed": _SEED},
     "gru_ensemble": {"output_lags": _LAGS, "input_lags": _LAGS, "hidden": [16, 32, 64], "members": [3, 5],
                      "seed": _SEED},
+    "gpytorch_lmc": {**_COMMON, "num_inducing": _INDUCING, "seed": _SEED},
 }
 # ----------------------------------------------------------------------------- configurations
 def allowed_keys(kind: str) -> tuple[str, ...]:

@@ -60,7 +60,7 @@ SPARSE = {**GP, "num_inducing": 20}
 #: tiny budgets per kind: registry settings for the GPs, configurations for the networks
 SETTINGS: dict[str, dict[str, Any]] = {
     "mogp": GP, "independent_gp": GP, "mogp_pitc": SPARSE, "mogp_fitc": SPARSE,
-    "greybox": {**SPARSE, "inference": "exact", "identify": False},
+    "greybox": {**SPARSE, "inference": "exact", "identify": False}, "gpytorch_lmc": {"max_iter": 3},
     "rnn1_ensemble": {"members": 2, "epochs": 3, "hidden": 8}, "gru_ensemble": {"members": 2, "epochs": 3, "hidden": 8}}
 NETWORKS = {"rnn1": {"lm": LMConfig(epochs=5)}, "rnn2": {"lm": LMConfig(epochs=3)}, "gru": {"epochs": 3}}
 NO_CUDA = "--device cuda: no CUDA device is available (torch.cuda.is_available() is False)"
@@ -93,6 +93,8 @@ def _all_tensors(model: Any) -> list[torch.Tensor]:
     """The model's saved tensors and, for the GPs, its training set and cached factors."""
     out = list(model.state()[1].values())
     gp = model.residual if model.kind == "greybox" else model  # the grey-box holds its GP as .residual
+    if model.kind == "gpytorch_lmc":  # GPyTorch's modules (saved as the state) and the cached factor
+        return [t for t in out + [model._blocks.L, model._blocks.alpha] if isinstance(t, torch.Tensor)]
     if kind_family(model) == "gp":
         out += [gp.data.X_full, gp.data.X, gp.data.Y, *gp.hyper.__dict__.values()]
         factors = gp.inference.factors
@@ -127,7 +129,9 @@ def test_resolve_device_and_its_errors(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 # ----------------------------------------------------------------------------- every kind
-@pytest.mark.parametrize("kind", list(registry.KINDS))
+#: GPyTorch's per-call overhead makes the anchor's four free runs here about a minute and a half
+@pytest.mark.parametrize("kind", [pytest.param(k, marks=pytest.mark.slow) if k == "gpytorch_lmc" else k
+                                  for k in registry.KINDS])
 def test_every_kind_on_explicit_cpu_equals_the_default(kind: str, record, train) -> None:
     default = make(kind).fit([train])
     with torch.device("meta"):  # no tensor may fall back to the ambient default device
