@@ -1,86 +1,83 @@
-"""Planning benchmark: model-based control of ``Remus100-v0`` on every model kind; prints one JSON object.
+"""Planning benchmark: model-based control of ``Remus100-v0`` against the PID, on seeded random
+set-point schedules never tuned on and on named cases where the water matters; prints one JSON object.
 
-Run: ``python benchmarks/bench_planning.py [--quick] [--out DIR] [--kinds greybox rnn1 mogp_fitc]
-[--schedules depth_heading speed_heading current | quick] [--planner cem|mppi] ...``. Progress
-(one line per trained model and per episode) goes to stderr; stdout holds only the JSON.
+Run: ``python benchmarks/bench_planning.py [--quick] [--out DIR] [--kinds greybox greybox_added_mass rnn1]
+[--reporting 20] [--tuning 3] [--named depth_heading speed_heading vertical_current gauss_markov_current]
+[--candidates 256 --horizon 24 --iterations 3 --time-budget 0.25] [--workers 2]``. Progress (one line
+per trained model and per episode) goes to stderr; stdout holds only the JSON.
 
 Training data
     :func:`remus_env.control_data.collect_control` episodes at 0.5 s (closed loop, random
     depth / heading / rpm set-point schedules with fin and propeller perturbations): full size
     ``--episodes`` 12 x ``--record-seconds`` 600 s, ``--quick`` 4 x 300 s, seed ``--seed``.
     The calibration records are held out as ``bench_horizon.py`` holds them out
-    (:func:`surrogates.horizon.split_for_calibration`, 20 %: every 5th episode, or the tail of
-    each record with fewer than 5, a larger share where 20 % of a short record is under 40
-    samples: ``data.calibration_fraction``); every kind of ``--kinds`` (default ``greybox rnn1 mogp_fitc``)
-    is trained on the rest by :func:`surrogates.training.train` as ``bench_horizon.py`` trains it
-    (the kind's ``planning`` regressors, its ``quick`` or ``full`` budget, and its horizon
-    calibration on the held-out records). The grey-box's nominal physics is the budget's
-    :data:`surrogates.registry.PLANNING_NOMINAL` (``perturbed:0.3:1``): the 22 hydrodynamic and
-    fin coefficients off by +/-30 %, which the grey-box identifies from the data.
-    Reported (``data``): records, training and calibration samples, minutes of vehicle data;
-    (``models``) per kind its training and calibration seconds.
+    (:func:`surrogates.horizon.split_for_calibration`, 20 %, a larger share where 20 % of a short
+    record is under 40 samples); every kind of ``--kinds`` (registry kinds or presets; default
+    ``greybox``, ``greybox_added_mass`` -- the structurally wrong grey-box, its added masses off
+    by +/-30 % and not identified -- and ``rnn1``) is trained on the rest by
+    :func:`surrogates.training.train` with the kind's ``planning`` regressors, its ``quick`` or
+    ``full`` budget and its horizon calibration on the held-out records (kinds with a variance).
+    The models are saved under ``OUT/models/KIND``.
+
+Schedules (``schedules``, each with its ``split``)
+    - ``tuning``: :func:`remus_control.schedules.random_schedule` of seeds ``--tuning-seed0`` ..
+      (``--tuning`` of them, default 3): where the best learned kind is chosen (``tuning``);
+    - ``reporting``: seeds ``--reporting-seed0`` .. (``--reporting``, default 20), disjoint from
+      the tuning seeds (refused otherwise): every headline number is over these;
+    - ``named``: :func:`remus_control.schedules.standard_schedules` (``depth_heading``,
+      ``speed_heading``, ``vertical_current``, ``gauss_markov_current``; 360 s each) or ``quick``.
+    Random schedules have ``--legs`` legs of ``--leg-seconds`` (default 3 x 60 s = 180 s) over
+    the envelope (depth 3-95 m with near-surface starts, heading changes up to 180 deg, speed
+    1.3-2.0 m/s, combined dive-and-turn legs); every schedule is checked against the envelope
+    (:func:`~remus_control.schedules.check_envelope`).
 
 Controllers, each run on every schedule by :func:`remus_control.episode.run_episode` at dt = 0.5 s
-    - ``pid``: :class:`remus_control.autopilot.PIDAutopilot` (the cascaded PID baseline);
+    - ``pid``: :class:`remus_control.autopilot.PIDAutopilot`;
     - ``mpc-true``: :func:`remus_control.mpc.make_mpc` on :class:`remus_control.backends.TrueModel`
-      (the first-principles model that is the plant, knowing the schedule's current: the upper
-      bound of model-based control);
-    - ``mpc-KIND`` per trained kind: ``make_mpc`` on :class:`remus_control.backends.SurrogateModel`
-      (naive propagation, means only: ``variance=False``).
+      (the plant's first-principles model, given the schedule's mean current: the upper bound);
+    - ``mpc-KIND``: ``make_mpc`` on :class:`remus_control.backends.SurrogateModel`, naive
+      propagation, with the (horizon-calibrated) std where the kind has one. A kind without a
+      variance (``rnn1``) plans without the variance penalty and with its constraints on the
+      mean: skipped by design here (``MPC`` itself refuses a variance penalty on it).
+    Every MPC: CEM (iCEM: coloured noise ``--noise-beta``, kept elites) with ``--candidates`` x
+    ``--horizon`` x ``--iterations``, a per-step ``--time-budget`` after which no further
+    iteration starts, the rate-damping inner loop, the objective's fin-rate term
+    (``--fin-rate-weight`` per degree beyond 1 deg per step), the variance penalty
+    (``--variance-weight``), the chance constraints (pitch 25 deg, depth 0.5-99 m, at 2 sigma) and
+    the training-range constraint, with the PID as the fallback of a step whose every candidate
+    violates a constraint (``fallbacks``: the steps and reasons).
 
-    Every MPC plans with ``--planner`` (cem or mppi, default cem), ``--candidates`` (256)
-    sequences over ``--horizon`` (24 steps = 12 s), ``--iterations`` (3) planner iterations per
-    control step, planner seed ``--seed``, the default :class:`~remus_control.objective.TrackingObjective`
-    and rate-damping inner loop. Slow kinds plan with fewer iterations: each kind's 256 x
-    ``--horizon`` means-only ``backend.predict`` (with the inner loop, as the MPC calls it) is
-    timed once (:func:`timing.median_time`, 3 repeats after a warm-up; ``models.KIND.rollout_seconds_256``),
-    and a kind above 0.05 s plans with ``min(--iterations, --fast-iterations)`` (default 1)
-    iterations (``models.KIND.iterations``; ``models.KIND.fast``). A fresh controller is built for
-    each episode, so runs are independent of their order.
+Metrics (``controllers.CTRL.schedules.SCHED``): :func:`remus_control.metrics.tracking_metrics`
+    (per channel the mean and p90 |error| over every segment's second half, settle times, fin
+    rate and effort, termination, return), ``wall_seconds``, ``fallbacks`` and ``episode_file``.
 
-Schedules (``--schedules``): :func:`remus_control.schedules.standard_schedules` (default: all of
-    ``depth_heading``, ``speed_heading``, ``current``; 360 s each), or ``quick``
-    (:func:`~remus_control.schedules.quick_schedule`, 60 s: for tests).
+Report (``report.CTRL``), over the reporting schedules: per channel (depth m, heading deg,
+    speed m/s) the median and worst of the mean |error|, the median p90 and settle time; the
+    median fin rate, fin effort, plan seconds per step and return (a secondary column);
+    terminations; fallback steps. ``gap_closed.CHANNEL``: the share of the PID -> true-model-MPC
+    gap closed on the median, (median_pid - median_ctrl) / (median_pid - median_true) (1: as
+    good as the true model, 0: as the PID, negative: worse than the PID), and the median of
+    that share per schedule (``per_schedule_median``). ``named.SCHED.CTRL``: the same channels
+    per named case.
 
-Metrics (``controllers.CTRL.schedules.SCHED``): :func:`remus_control.metrics.tracking_metrics` of the
-    episode (its per-segment list included), plus ``wall_seconds`` (the episode's wall time) and
-    ``episode_file``; ``controllers.CTRL.summary``: :func:`remus_control.metrics.summary` over the
-    schedules (means of the floats, sums of the counts); ``controllers.CTRL.plan_seconds_median``:
-    the median ``act`` wall time over every step of every schedule; ``controllers.CTRL.iterations``.
+Bars (``bars``), for the best learned kind (``tuning.best_kind``: the lowest median of
+    depth / PID depth + heading / PID heading error over the tuning schedules, among those with
+    no termination there) and for ``greybox_added_mass`` (when trained): ``completes`` (no
+    termination on any reporting schedule), ``below_pid`` (median depth and heading errors
+    below the PID's), ``gap_half`` (>= 0.5 of the gap closed on depth and heading),
+    ``fin_rate`` (median <= 1 deg per step), ``plan_time`` (median <= 0.25 s per step; the
+    machine's load is the reader's to judge, ``machine``).
 
-Bars (``bars``), computed from those numbers, each with the numbers it compares. "Mean |error|" is
-    the metrics' ``depth_abs_error_m`` / ``heading_abs_error_deg``: the mean over segments of
-    the mean |error| over each segment's second half (after settling); a missing value (a run
-    that terminated before it) fails its bar.
+Outputs (``--out``, default ``bench-out/planning``): ``planning.json`` (the JSON printed);
+    ``planning_SCHED.png`` for each named case and for the reporting schedule where each bar's
+    kind has its worst depth and its worst heading error (rows sharing t: depth, set-point
+    dashed, y down; heading; rudder (solid) and stern plane (dotted); propeller; one colour per
+    controller); ``episodes/CTRL_SCHED.json`` per episode (:meth:`remus_control.episode.Episode.to_dict`)
+    and ``episodes/CTRL_SCHED.metrics.json`` (its metrics, written as each episode ends).
+    Files are written atomically and as strict JSON (:func:`remus_env.files.write_json`).
 
-    - ``true_mpc_beats_pid``: per schedule, mpc-true's mean |depth error| and mean |heading error|
-      both below the PID's (``schedules.SCHED.{depth,heading}`` with both values and ``passed``);
-      ``passed``: on every schedule.
-    - ``surrogates.KIND``: per schedule, (a) ``return_within_10pct``: |return - mpc-true's return|
-      <= 0.1 |mpc-true's return| (the return is the sum of the depth-heading task rewards, each
-      at most 1, so a terminated run also scores low); (b) ``depth_ok``: mean |depth error| <= 0.3 m;
-      (c) ``heading_ok``: mean |heading error| <= 3 deg; ``passed`` per schedule (all three) and
-      over all schedules.
-    - ``plan_time``: ``limit_seconds`` 0.1 (real time at 0.5 s with margin for the plant), per
-      controller the median plan seconds per step (``median_seconds``), and per kind whether it is
-      within the limit (``within_limit``).
-    - ``best_kind``: the kind with the highest mean return over the schedules (``best_return``;
-      ``mean_return`` per kind).
-    - ``passed``: true_mpc_beats_pid and the best kind's bars and plan time (the targets are
-      those of the best surrogate; every kind's own are beside it); ``thresholds``: the
-      numbers above.
-
-Outputs (``--out``, default ``bench-out/planning``)
-    ``planning.json`` (the JSON printed: config, machine, data, models, schedules, controllers,
-    bars, files, wall seconds); ``planning_SCHED.png`` per schedule (rows sharing t: depth with
-    the set-point dashed, y down; heading [deg] with its set-point dashed; rudder (solid) and
-    stern plane (dotted) [deg]; propeller [rpm]; one colour per controller); ``episodes/CTRL_SCHED.json``
-    per episode (:meth:`remus_control.episode.Episode.to_dict`, so figures can be redrawn:
-    :func:`figure` takes the episodes). Every file is written atomically (temporary file and
-    rename) and strict JSON (NaN / inf become null, :func:`remus_env.files.write_json`), so a rerun over an
-    existing folder replaces it file by file, and an interrupted one leaves whole files.
-
-Other options: ``--threads`` (torch threads), ``--progress`` (a tqdm bar per episode on stderr).
+Other options: ``--threads`` (torch threads per process), ``--workers`` (episode processes),
+``--progress`` (a tqdm bar per episode on stderr).
 """
 
 from __future__ import annotations
@@ -97,17 +94,19 @@ import numpy as np
 from remus_env.files import dumps, write_json
 from remus_env.timing import median_time
 
-#: a kind whose 256-candidate means-only predict takes longer than this [s] plans with --fast-iterations
-FAST_THRESHOLD_S = 0.05
-#: the bars
-RETURN_TOLERANCE = 0.10
-DEPTH_BAR_M = 0.3
-HEADING_BAR_DEG = 3.0
-PLAN_LIMIT_S = 0.1
 SAMPLE_TIME = 0.5
 #: the least samples of a held-out calibration tail (as surrogates.horizon.split_for_calibration)
 CALIBRATION_SAMPLES = 40
-DEFAULT_KINDS = ("greybox", "rnn1", "mogp_fitc")
+DEFAULT_KINDS = ("greybox", "greybox_added_mass", "rnn1")
+STRUCTURALLY_WRONG = "greybox_added_mass"
+#: the bars' thresholds
+GAP_SHARE = 0.5
+FIN_RATE_DEG = 1.0
+PLAN_LIMIT_S = 0.25
+#: the channels: (name, key of the mean |error|, key of the p90, key of the settle time)
+CHANNELS = (("depth", "depth_abs_error_m", "depth_p90_error_m", "depth_settle_s"),
+            ("heading", "heading_abs_error_deg", "heading_p90_error_deg", "heading_settle_s"),
+            ("speed", "speed_abs_error_mps", "speed_p90_error_mps", "speed_settle_s"))
 
 
 def fmt(value: "float | None", spec: str) -> str:
@@ -119,8 +118,8 @@ def log(msg: str) -> None:
     print(f"[bench_planning {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
-def schedules_for(names: Sequence[str]) -> dict[str, Any]:
-    """The schedules named (``quick`` or those of :func:`standard_schedules`), by name."""
+def named_schedules(names: Sequence[str]) -> dict[str, Any]:
+    """The named schedules (``quick`` or those of :func:`standard_schedules`), by name."""
     from remus_control.schedules import quick_schedule, standard_schedules
 
     standard = standard_schedules()
@@ -163,7 +162,7 @@ def predict_seconds(backend: Any, schedule: Any, horizon: int, candidates: int =
     return median_time(lambda: backend.predict(history, actions, RATE_DAMPING), repeats=3)
 
 
-def figure(path: Path, episodes: Sequence[Any], schedule: Any) -> None:
+def figure(path: Path, episodes: Sequence[Any], schedule: Any, title: str = "") -> None:
     """Depth, heading, fins and rpm over time of ``episodes`` (one colour each) on ``schedule``."""
     import matplotlib
 
@@ -194,111 +193,242 @@ def figure(path: Path, episodes: Sequence[Any], schedule: Any) -> None:
     axes[0].legend(fontsize=8, loc="best")
     axes[2].legend(fontsize=6, ncol=2, loc="best")
     axes[-1].set_xlabel("time [s]")
-    fig.suptitle(f"planning benchmark: schedule {schedule.name!r}", fontsize=10)
+    fig.suptitle(f"planning benchmark: schedule {schedule.name!r}{' -- ' + title if title else ''}", fontsize=10)
     fig.tight_layout()
     save_figure(fig, path, dpi=90)
     plt.close(fig)
 
 
-def _below(a: "float | None", b: "float | None") -> bool:
-    return a is not None and b is not None and a < b
+# ----------------------------------------------------------------------------- the controllers
+def build_controller(name: str, schedule: Any, cfg: dict[str, Any]) -> Any:
+    """A fresh controller ``name`` (``pid``, ``mpc-true`` or ``mpc-KIND``) for ``schedule`` from the
+    benchmark's configuration ``cfg`` (the JSON's ``config`` plus ``model_dirs``)."""
+    from remus_control.autopilot import PIDAutopilot
+    from remus_control.backends import SurrogateModel, TrueModel
+    from remus_control.mpc import make_mpc
+    from remus_control.objective import TrackingObjective
+
+    if name == "pid":
+        return PIDAutopilot(SAMPLE_TIME)
+    if name == "mpc-true":
+        backend: Any = TrueModel(SAMPLE_TIME, current=schedule.mean_current)
+    else:
+        backend = SurrogateModel(cfg["model_dirs"][name[len("mpc-"):]], variance=True)
+    objective = TrackingObjective(fin_rate_weight=cfg["fin_rate_weight"],
+                                  uncertainty_weight=cfg["variance_weight"] if backend.has_variance else 0.0)
+    mpc = make_mpc(backend, horizon=cfg["horizon"], candidates=cfg["candidates"], iterations=cfg["iterations"],
+                   seed=cfg["seed"], objective=objective, name=name, time_budget=cfg["time_budget"],
+                   noise_beta=cfg["noise_beta"])
+    return mpc
 
 
-def _at_most(a: "float | None", limit: float) -> bool:
-    return a is not None and a <= limit
+def run_job(job: tuple[str, dict[str, Any], dict[str, Any], str]) -> tuple[str, str, dict[str, Any], dict[str, Any]]:
+    """Fly controller ``job[0]`` through the schedule ``job[1]`` (its dict) with the configuration
+    ``job[2]``, writing the episode to ``job[3]``: (controller, schedule name, metrics, episode dict)."""
+    import torch
+
+    from remus_control.episode import run_episode
+    from remus_control.metrics import tracking_metrics
+    from remus_control.schedules import Schedule
+
+    name, sched_dict, cfg, episode_path = job
+    torch.set_num_threads(cfg["threads"])
+    schedule = Schedule.from_dict(sched_dict)
+    controller = build_controller(name, schedule, cfg)
+    t0 = time.perf_counter()
+    ep = run_episode(controller, schedule, SAMPLE_TIME)
+    wall = time.perf_counter() - t0
+    m = tracking_metrics(ep, schedule)
+    fallbacks = list(getattr(controller, "fallbacks", []))
+    m.update({"wall_seconds": wall, "episode_file": episode_path, "fallback_steps": len(fallbacks),
+              "fallbacks": [[int(k), str(r)] for k, r in fallbacks[:50]]})
+    d = ep.to_dict()
+    write_json(Path(episode_path), d)
+    write_json(Path(episode_path).with_suffix(".metrics.json"), m)
+    return name, schedule.name, m, d
 
 
-def bars(controllers: dict[str, Any], kinds: Sequence[str], schedules: Sequence[str]) -> dict[str, Any]:
-    """The ``bars`` section (module docstring) from the per-controller results."""
-    pid, true = controllers["pid"]["schedules"], controllers["mpc-true"]["schedules"]
-    beats: dict[str, Any] = {"schedules": {}}
-    for s in schedules:
-        row = {}
-        for name, key in (("depth", "depth_abs_error_m"), ("heading", "heading_abs_error_deg")):
-            row[name] = {"key": key, "mpc-true": true[s][key], "pid": pid[s][key],
-                         "passed": _below(true[s][key], pid[s][key])}
-        row["passed"] = all(row[n]["passed"] for n in ("depth", "heading"))
-        beats["schedules"][s] = row
-    beats["passed"] = all(r["passed"] for r in beats["schedules"].values())
+# ----------------------------------------------------------------------------- the report
+def _median(values: Sequence["float | None"]) -> "float | None":
+    v = [float(x) for x in values if x is not None]
+    return statistics.median(v) if v else None
 
-    surrogates: dict[str, Any] = {}
+
+def _worst(values: Sequence["float | None"]) -> "float | None":
+    """The largest value; None where any run has none (it ended before the window: worst of all)."""
+    if not values or any(x is None for x in values):
+        return None
+    return float(max(values))  # type: ignore[type-var]
+
+
+def gap_share(ctrl: "float | None", pid: "float | None", true: "float | None") -> "float | None":
+    """(pid - ctrl) / (pid - true): the share of the PID -> true-model gap closed (None where a
+    value is missing or the true model is no better than the PID)."""
+    if ctrl is None or pid is None or true is None or pid - true <= 1e-12:
+        return None
+    return (pid - ctrl) / (pid - true)
+
+
+def report(controllers: dict[str, Any], names: Sequence[str]) -> dict[str, Any]:
+    """Per controller: the aggregates over the schedules ``names`` (module docstring)."""
+    out: dict[str, Any] = {}
+    for ctrl, entry in controllers.items():
+        runs = [entry["schedules"][n] for n in names if n in entry["schedules"]]
+        row: dict[str, Any] = {"runs": len(runs), "terminations": sum(bool(m["termination"]) for m in runs),
+                               "terminated": [m["schedule"] for m in runs if m["termination"]],
+                               "fallback_steps": sum(m.get("fallback_steps", 0) for m in runs)}
+        for channel, key, p90, settle in CHANNELS:
+            values = [m[key] for m in runs]
+            row[channel] = {"median": _median(values), "worst": _worst(values),
+                            "p90_median": _median([m[p90] for m in runs]),
+                            "settle_s_median": _median([m[settle] for m in runs]),
+                            "unsettled": sum(m[channel + "_unsettled"] for m in runs)}
+        for key in ("fin_rate_deg", "fin_effort_deg2", "plan_seconds_median", "return", "max_abs_pitch_deg"):
+            row[key + "_median"] = _median([m[key] for m in runs])
+        row["max_abs_pitch_deg_worst"] = _worst([m["max_abs_pitch_deg"] for m in runs])
+        out[ctrl] = row
+    if "pid" in out and "mpc-true" in out:
+        for ctrl, row in out.items():
+            row["gap_closed"] = {}
+            for channel, key, _, _ in CHANNELS:
+                per = [gap_share(controllers[ctrl]["schedules"][n][key], controllers["pid"]["schedules"][n][key],
+                                 controllers["mpc-true"]["schedules"][n][key]) for n in names]
+                row["gap_closed"][channel] = {
+                    "of_medians": gap_share(row[channel]["median"], out["pid"][channel]["median"],
+                                            out["mpc-true"][channel]["median"]),
+                    "per_schedule_median": _median(per)}
+    return out
+
+
+def tuning_choice(controllers: dict[str, Any], kinds: Sequence[str], names: Sequence[str]) -> dict[str, Any]:
+    """The best learned kind on the tuning schedules (module docstring)."""
+    scores: dict[str, Any] = {}
     for kind in kinds:
-        runs = controllers[f"mpc-{kind}"]["schedules"]
-        per = {}
-        for s in schedules:
-            m, r_true = runs[s], true[s]["return"]
-            row = {"return": m["return"], "true_return": r_true,
-                   "return_gap": m["return"] - r_true,
-                   "return_within_10pct": bool(abs(m["return"] - r_true) <= RETURN_TOLERANCE * abs(r_true)),
-                   "depth_abs_error_m": m["depth_abs_error_m"], "depth_ok": _at_most(m["depth_abs_error_m"], DEPTH_BAR_M),
-                   "heading_abs_error_deg": m["heading_abs_error_deg"],
-                   "heading_ok": _at_most(m["heading_abs_error_deg"], HEADING_BAR_DEG),
-                   "termination": m["termination"]}
-            row["passed"] = bool(row["return_within_10pct"] and row["depth_ok"] and row["heading_ok"])
-            per[s] = row
-        surrogates[kind] = {"schedules": per, "passed": all(r["passed"] for r in per.values())}
-
-    median = {name: c["plan_seconds_median"] for name, c in controllers.items()}
-    plan = {"limit_seconds": PLAN_LIMIT_S, "median_seconds": median,
-            "within_limit": {kind: _at_most(median[f"mpc-{kind}"], PLAN_LIMIT_S) for kind in kinds}}
-    mean_return = {kind: controllers[f"mpc-{kind}"]["summary"]["return"] for kind in kinds}
-    best = max(kinds, key=lambda k: mean_return[k]) if kinds else None
-    return {"true_mpc_beats_pid": beats,
-            "surrogates": surrogates, "plan_time": plan,
-            "thresholds": {"return_tolerance": RETURN_TOLERANCE, "depth_abs_error_m": DEPTH_BAR_M,
-                           "heading_abs_error_deg": HEADING_BAR_DEG, "plan_seconds": PLAN_LIMIT_S},
-            "mean_return": mean_return, "best_kind": best,
-            "best_return": None if best is None else mean_return[best],
-            "passed": bool(beats["passed"] and best is not None and surrogates[best]["passed"]
-                           and plan["within_limit"][best])}
+        runs = [controllers[f"mpc-{kind}"]["schedules"][n] for n in names]
+        pid = [controllers["pid"]["schedules"][n] for n in names]
+        terminated = sum(bool(m["termination"]) for m in runs)
+        ratios = []
+        for m, p in zip(runs, pid):
+            if m["depth_abs_error_m"] is None or m["heading_abs_error_deg"] is None:
+                ratios.append(float("inf"))
+            else:
+                ratios.append(m["depth_abs_error_m"] / max(p["depth_abs_error_m"], 1e-6)
+                              + m["heading_abs_error_deg"] / max(p["heading_abs_error_deg"], 1e-6))
+        scores[kind] = {"terminations": terminated, "score": float(np.median(ratios)) if ratios else None}
+    ok = [k for k in kinds if scores[k]["terminations"] == 0 and scores[k]["score"] is not None]
+    pool = ok or list(kinds)
+    best = min(pool, key=lambda k: (scores[k]["score"] if scores[k]["score"] is not None else float("inf")))
+    return {"schedules": list(names), "scores": scores, "best_kind": best,
+            "rule": "lowest median of depth/PID depth + heading/PID heading error, among kinds with no termination"}
 
 
+def bars(rep: dict[str, Any], kinds: Sequence[str]) -> dict[str, Any]:
+    """The ``bars`` section (module docstring) from the reporting schedules' report."""
+    out: dict[str, Any] = {"thresholds": {"gap_share": GAP_SHARE, "fin_rate_deg": FIN_RATE_DEG,
+                                          "plan_seconds": PLAN_LIMIT_S}}
+    for kind in kinds:
+        row, pid = rep[f"mpc-{kind}"], rep["pid"]
+        b: dict[str, Any] = {"completes": row["terminations"] == 0, "terminations": row["terminations"]}
+        below = {}
+        gap = {}
+        for channel in ("depth", "heading"):
+            mine, theirs = row[channel]["median"], pid[channel]["median"]
+            below[channel] = {"mpc": mine, "pid": theirs, "passed": mine is not None and theirs is not None
+                              and mine < theirs}
+            share = row["gap_closed"][channel]["of_medians"]
+            gap[channel] = {"share": share, "passed": share is not None and share >= GAP_SHARE}
+        b["below_pid"] = {**below, "passed": all(v["passed"] for v in below.values())}
+        b["gap_half"] = {**gap, "passed": all(v["passed"] for v in gap.values())}
+        fr = row["fin_rate_deg_median"]
+        b["fin_rate"] = {"median_deg": fr, "passed": fr is not None and fr <= FIN_RATE_DEG}
+        pt = row["plan_seconds_median_median"]
+        b["plan_time"] = {"median_seconds": pt, "passed": pt is not None and pt <= PLAN_LIMIT_S}
+        b["passed"] = bool(b["completes"] and b["below_pid"]["passed"] and b["gap_half"]["passed"]
+                           and b["fin_rate"]["passed"] and b["plan_time"]["passed"])
+        out[kind] = b
+    return out
+
+
+# ----------------------------------------------------------------------------- main
 def main(argv: "list[str] | None" = None) -> int:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="4 x 300 s of training data and quick training settings")
     ap.add_argument("--out", default="bench-out/planning", help="output folder (default bench-out/planning)")
     ap.add_argument("--kinds", nargs="+", default=list(DEFAULT_KINDS))
-    ap.add_argument("--schedules", nargs="+", default=None,
-                    help="names of standard_schedules() (default: all), or quick")
+    ap.add_argument("--named", "--schedules", dest="named", nargs="*", default=None,
+                    help="named schedules: of standard_schedules() (default: all), or quick")
+    ap.add_argument("--reporting", type=int, default=20, help="reporting random schedules (default 20)")
+    ap.add_argument("--reporting-seed0", type=int, default=0, help="their first seed (default 0)")
+    ap.add_argument("--tuning", type=int, default=3, help="tuning random schedules (default 3)")
+    ap.add_argument("--tuning-seed0", type=int, default=1000, help="their first seed (default 1000)")
+    ap.add_argument("--legs", type=int, default=3, help="legs of a random schedule (default 3)")
+    ap.add_argument("--leg-seconds", type=float, default=60.0, help="length of each [s] (default 60)")
     ap.add_argument("--episodes", type=int, default=None, help="training episodes (default 12, quick 4)")
     ap.add_argument("--record-seconds", type=float, default=None, help="length of each (default 600, quick 300)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--planner", choices=("cem", "mppi"), default="cem")
     ap.add_argument("--candidates", type=int, default=256)
     ap.add_argument("--horizon", type=int, default=24)
     ap.add_argument("--iterations", type=int, default=3)
-    ap.add_argument("--fast-iterations", type=int, default=1,
-                    help=f"iterations of kinds whose 256 x horizon predict takes > {FAST_THRESHOLD_S} s (default 1)")
-    ap.add_argument("--threads", type=int, default=None, help="torch threads")
-    ap.add_argument("--progress", action="store_true", help="a tqdm bar per episode on stderr")
+    ap.add_argument("--time-budget", type=float, default=0.25, help="planning seconds per step (default 0.25)")
+    ap.add_argument("--noise-beta", type=float, default=2.0, help="iCEM's coloured-noise exponent (default 2)")
+    ap.add_argument("--fin-rate-weight", type=float, default=1.0,
+                    help="cost per deg of fin change per step beyond 1 deg (default 1)")
+    ap.add_argument("--variance-weight", type=float, default=0.5,
+                    help="the variance penalty of kinds with a variance (default 0.5)")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads per process (default 1)")
+    ap.add_argument("--workers", type=int, default=1, help="episode processes (default 1)")
     args = ap.parse_args(argv)
-    for key in ("candidates", "horizon", "iterations", "fast_iterations"):
+    for key in ("candidates", "horizon", "iterations", "workers", "threads", "legs"):
         if getattr(args, key) < 1:
             ap.error(f"--{key.replace('_', '-')} must be >= 1")
+    if args.reporting < 0 or args.tuning < 0:
+        ap.error("--reporting and --tuning must be >= 0")
+    tuning_seeds = list(range(args.tuning_seed0, args.tuning_seed0 + args.tuning))
+    reporting_seeds = list(range(args.reporting_seed0, args.reporting_seed0 + args.reporting))
+    shared = sorted(set(tuning_seeds) & set(reporting_seeds))
+    if shared:
+        raise SystemExit(f"bench_planning: tuning and reporting seeds must be disjoint; both hold {shared}")
 
     import torch
 
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    from remus_control.autopilot import PIDAutopilot
-    from remus_control.backends import SurrogateModel, TrueModel
-    from remus_control.episode import run_episode
-    from remus_control.metrics import summary, tracking_metrics
-    from remus_control.mpc import RATE_DAMPING, make_mpc
+    torch.set_num_threads(args.threads)
+    from remus_control.mpc import RATE_DAMPING
     from remus_control.objective import TrackingObjective
-    from remus_control.schedules import standard_schedules
+    from remus_control.schedules import check_envelope, random_schedule, standard_schedules
     from remus_env.control_data import collect_control
     from remus_env.files import machine_info
-    from surrogates.registry import PLANNING_NOMINAL
+    from surrogates.registry import resolve
     from surrogates.training import Calibrate
     from surrogates.training import train as train_model
 
+    for kind in args.kinds:
+        try:
+            resolve(kind)
+        except ValueError as e:
+            raise SystemExit(f"bench_planning: {e}") from None
     t_start = time.perf_counter()
-    schedules = schedules_for(args.schedules or list(standard_schedules()))
+    split: dict[str, str] = {}
+    schedules: dict[str, Any] = {}
+    try:
+        for seed in tuning_seeds:
+            s = random_schedule(seed, legs=args.legs, leg_seconds=args.leg_seconds)
+            schedules[s.name], split[s.name] = s, "tuning"
+        for seed in reporting_seeds:
+            s = random_schedule(seed, legs=args.legs, leg_seconds=args.leg_seconds)
+            schedules[s.name], split[s.name] = s, "reporting"
+    except ValueError as e:
+        raise SystemExit(f"bench_planning: {e}") from None
+    for name, s in named_schedules(list(standard_schedules()) if args.named is None else args.named).items():
+        schedules[name], split[name] = s, "named"
+    for s in schedules.values():
+        try:
+            check_envelope(s)
+        except ValueError as e:
+            raise SystemExit(f"bench_planning: {e}") from None
     episodes = args.episodes or (4 if args.quick else 12)
     seconds = args.record_seconds or (300.0 if args.quick else 600.0)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    (out / "episodes").mkdir(parents=True, exist_ok=True)
 
     t0 = time.perf_counter()
     data = collect_control(episodes, sample_time=SAMPLE_TIME, record_seconds=seconds, seed=args.seed)
@@ -307,101 +437,108 @@ def main(argv: "list[str] | None" = None) -> int:
     collect_s = time.perf_counter() - t0
     log(f"data: {episodes} episodes of {seconds:g} s -> {len(train)} training + {len(held)} calibration records, "
         f"{n_train} training samples ({collect_s:.1f} s)")
-
+    cfg: dict[str, Any] = {
+        "episodes": episodes, "record_seconds": seconds, "sample_time": SAMPLE_TIME, "seed": args.seed,
+        "kinds": list(args.kinds), "tuning_seeds": tuning_seeds, "reporting_seeds": reporting_seeds,
+        "legs": args.legs, "leg_seconds": args.leg_seconds, "planner": "cem", "candidates": args.candidates,
+        "horizon": args.horizon, "horizon_seconds": args.horizon * SAMPLE_TIME, "iterations": args.iterations,
+        "time_budget": args.time_budget, "noise_beta": args.noise_beta, "fin_rate_weight": args.fin_rate_weight,
+        "variance_weight": args.variance_weight, "threads": args.threads, "workers": args.workers,
+        "objective": TrackingObjective(fin_rate_weight=args.fin_rate_weight).to_dict(),
+        "inner_loop": RATE_DAMPING.to_dict()}
     doc: dict[str, Any] = {
-        "benchmark": "planning", "quick": args.quick,
-        "config": {"episodes": episodes, "record_seconds": seconds, "sample_time": SAMPLE_TIME, "seed": args.seed,
-                   "kinds": list(args.kinds), "schedules": list(schedules), "planner": args.planner,
-                   "candidates": args.candidates, "horizon": args.horizon, "horizon_seconds": args.horizon * SAMPLE_TIME,
-                   "iterations": args.iterations, "fast_iterations": min(args.iterations, args.fast_iterations),
-                   "fast_threshold_seconds": FAST_THRESHOLD_S, "threads": torch.get_num_threads(),
-                   "objective": TrackingObjective().to_dict(), "inner_loop": RATE_DAMPING.to_dict(),
-                   "nominal": {"spec": PLANNING_NOMINAL,
-                               "what": "every hydrodynamic and fin coefficient off by +/-30 % (the grey-box's "
-                                       "nominal physics; it identifies them)"}},
-        "machine": machine_info(),
+        "benchmark": "planning", "quick": args.quick, "config": cfg, "machine": machine_info(),
         "data": {"records": len(data), "calibration_fraction": fraction, "training_records": len(train),
-                 "calibration_records": len(held),
-                 "training_samples": int(n_train), "calibration_samples": int(n_held),
-                 "training_minutes": n_train * SAMPLE_TIME / 60.0,
+                 "calibration_records": len(held), "training_samples": int(n_train),
+                 "calibration_samples": int(n_held), "training_minutes": n_train * SAMPLE_TIME / 60.0,
                  "vehicle_minutes": (n_train + n_held) * SAMPLE_TIME / 60.0, "collect_seconds": collect_s},
         "models": {},
-        "schedules": {name: s.to_dict() for name, s in schedules.items()},
+        "schedules": {name: {**s.to_dict(), "split": split[name]} for name, s in schedules.items()},
         "controllers": {},
     }
 
+    from remus_control.backends import SurrogateModel
+
     probe = next(iter(schedules.values()))
-    trained: dict[str, Any] = {}
+    model_dirs: dict[str, str] = {}
     for kind in args.kinds:
         log(f"training {kind} ...")
         model = train_model(kind, train, narx="planning", budget="quick" if args.quick else "full", seed=args.seed,
                             calibrate=Calibrate(args.horizon, held=held, if_variance=True))
-        train_s, cal_s = model.provenance["train_seconds"], model.provenance.get("calibration_seconds", 0.0)
-        roll_s = predict_seconds(SurrogateModel(model), probe, args.horizon)
-        fast = roll_s > FAST_THRESHOLD_S
-        iters = min(args.iterations, args.fast_iterations) if fast else args.iterations
-        trained[kind] = (model, iters)
-        doc["models"][kind] = {"train_seconds": train_s, "calibration_seconds": cal_s, "rollout_seconds_256": roll_s,
-                               "fast": fast, "iterations": iters}
-        log(f"{kind}: trained in {train_s:.1f} s (+{cal_s:.1f} s calibration); 256 x {args.horizon} predict "
-            f"{roll_s * 1e3:.1f} ms -> {iters} iteration(s) per step")
+        path = out / "models" / kind
+        model.save(path)
+        model_dirs[kind] = str(path)
+        backend = SurrogateModel(model, variance=True)
+        roll_s = predict_seconds(backend, probe, args.horizon, args.candidates)
+        doc["models"][kind] = {"train_seconds": model.provenance["train_seconds"],
+                               "calibration_seconds": model.provenance.get("calibration_seconds", 0.0),
+                               "has_variance": backend.has_variance, "calibrated": backend.calibration is not None,
+                               "rollout_seconds": roll_s, "directory": str(path)}
+        log(f"{kind}: trained; variance {backend.has_variance}, calibrated {backend.calibration is not None}; "
+            f"{args.candidates} x {args.horizon} predict {roll_s * 1e3:.1f} ms")
+    cfg["model_dirs"] = model_dirs
 
-    def factories() -> list[tuple[str, int, Any]]:
-        """(name, planner iterations, schedule -> fresh controller) of every controller."""
-        common = {"planner": args.planner, "horizon": args.horizon, "candidates": args.candidates, "seed": args.seed}
-        rows: list[tuple[str, int, Any]] = [
-            ("pid", 0, lambda s: PIDAutopilot(SAMPLE_TIME)),
-            ("mpc-true", args.iterations, lambda s: make_mpc(TrueModel(SAMPLE_TIME, current=s.current),
-                                                             iterations=args.iterations, **common))]
-        for kind, (model, iters) in trained.items():
-            rows.append((f"mpc-{kind}", iters,
-                         lambda s, m=model, i=iters, k=kind: make_mpc(SurrogateModel(m), iterations=i,
-                                                                       name=f"mpc-{k}", **common)))
-        return rows
+    names = ["pid", "mpc-true", *(f"mpc-{k}" for k in args.kinds)]
+    jobs = [(name, s.to_dict(), cfg, str(out / "episodes" / f"{name}_{sname}.json"))
+            for sname, s in schedules.items() for name in names]
+    results = []
+    if args.workers == 1:
+        iterator: Any = map(run_job, jobs)
+    else:
+        import multiprocessing
 
-    episodes_dir = out / "episodes"
-    episodes_dir.mkdir(parents=True, exist_ok=True)
-    recorded: dict[str, list[Any]] = {name: [] for name in schedules}
-    files: dict[str, Any] = {"json": str(out / "planning.json"), "figures": [], "episodes": []}
-    for name, iters, make in factories():
-        entry: dict[str, Any] = {"iterations": iters, "schedules": {}}
-        plan_all: list[float] = []
-        for sname, schedule in schedules.items():
-            controller = make(schedule)
-            controller.name = name
-            t0 = time.perf_counter()
-            ep = run_episode(controller, schedule, SAMPLE_TIME, progress=args.progress)
-            wall = time.perf_counter() - t0
-            m = tracking_metrics(ep, schedule)
-            path = episodes_dir / f"{name}_{sname}.json"
-            write_json(path, ep.to_dict())
-            files["episodes"].append(str(path))
-            m["wall_seconds"] = wall
-            m["episode_file"] = str(path)
-            entry["schedules"][sname] = m
-            plan_all.extend(np.asarray(ep.plan_seconds, dtype=float).tolist())
-            recorded[sname].append(ep)
-            log(f"{name} on {sname}: return {m['return']:.1f}, |depth err| {fmt(m['depth_abs_error_m'], '.3f')} m, "
-                f"|heading err| {fmt(m['heading_abs_error_deg'], '.2f')} deg, plan {m['plan_seconds_median'] * 1e3:.1f} ms"
-                f"/step{', ' + ep.termination if ep.termination else ''} ({wall:.1f} s)")
-        entry["summary"] = summary([{k: v for k, v in m.items() if k != "episode_file"}
-                                    for m in entry["schedules"].values()])
-        entry["plan_seconds_median"] = statistics.median(plan_all) if plan_all else None
-        doc["controllers"][name] = entry
+        pool = multiprocessing.get_context("spawn").Pool(args.workers)
+        iterator = pool.imap(run_job, jobs)
+    try:
+        for name, sname, m, d in iterator:
+            results.append((name, sname, m, d))
+            log(f"{name} on {sname}: |depth| {fmt(m['depth_abs_error_m'], '.3f')} m, |heading| "
+                f"{fmt(m['heading_abs_error_deg'], '.2f')} deg, fin rate {fmt(m['fin_rate_deg'], '.2f')} deg, plan "
+                f"{m['plan_seconds_median'] * 1e3:.1f} ms/step, fallbacks {m['fallback_steps']}"
+                f"{', ' + m['termination'] if m['termination'] else ''} ({m['wall_seconds']:.1f} s)")
+    finally:
+        if args.workers != 1:
+            pool.close()
+            pool.join()
+    from remus_control.episode import Episode
 
-    for sname, schedule in schedules.items():
+    recorded: dict[str, dict[str, Any]] = {sname: {} for sname in schedules}
+    for name, sname, m, d in results:
+        doc["controllers"].setdefault(name, {"schedules": {}})["schedules"][sname] = m
+        recorded[sname][name] = Episode.from_dict(d)
+    doc["config"] = {k: v for k, v in cfg.items() if k != "model_dirs"}
+    by_split = {key: [n for n in schedules if split[n] == key] for key in ("tuning", "reporting", "named")}
+    learned = list(args.kinds)
+    doc["tuning"] = tuning_choice(doc["controllers"], learned, by_split["tuning"]) if by_split["tuning"] else None
+    doc["report"] = report(doc["controllers"], by_split["reporting"]) if by_split["reporting"] else None
+    doc["named"] = {n: report(doc["controllers"], [n]) for n in by_split["named"]}
+    bar_kinds = []
+    if doc["tuning"] is not None:
+        bar_kinds.append(doc["tuning"]["best_kind"])
+    if STRUCTURALLY_WRONG in learned and STRUCTURALLY_WRONG not in bar_kinds:
+        bar_kinds.append(STRUCTURALLY_WRONG)
+    doc["bars"] = bars(doc["report"], bar_kinds) if doc["report"] is not None else None
+
+    files: dict[str, Any] = {"json": str(out / "planning.json"), "figures": [],
+                             "episodes": [str(out / "episodes" / f"{n}_{s}.json") for s in schedules for n in names]}
+    figures = {n: "" for n in by_split["named"]}
+    for kind in bar_kinds:
+        for channel, key, _, _ in CHANNELS[:2]:
+            runs = doc["controllers"][f"mpc-{kind}"]["schedules"]
+            worst = max(by_split["reporting"], key=lambda n: float("inf") if runs[n][key] is None else runs[n][key])
+            figures.setdefault(worst, f"worst {channel} of mpc-{kind}")
+    for sname, title in figures.items():
         path = out / f"planning_{sname}.png"
-        figure(path, recorded[sname], schedule)
+        figure(path, [recorded[sname][n] for n in names], schedules[sname], title)
         files["figures"].append(str(path))
-    doc["bars"] = bars(doc["controllers"], list(trained), list(schedules))
     doc["files"] = files
     doc["wall_seconds"] = time.perf_counter() - t_start
     write_json(out / "planning.json", doc)
     sys.stdout.write(dumps(doc))
     sys.stdout.flush()
-    b = doc["bars"]
-    log(f"done in {doc['wall_seconds']:.0f} s: true MPC beats PID {b['true_mpc_beats_pid']['passed']}, "
-        f"surrogates {({k: v['passed'] for k, v in b['surrogates'].items()})}, best kind {b['best_kind']}")
+    if doc["bars"]:
+        passed = {k: v["passed"] for k, v in doc["bars"].items() if k != "thresholds"}
+        log(f"done in {doc['wall_seconds']:.0f} s: bars {passed}")
     return 0
 
 

@@ -44,12 +44,16 @@ class Prediction:
     :param actions: (C, H, 3) the normalised actions applied: the candidates plus the inner
         loop's feedback, clipped to [-1, 1]
     :param std_scaled: (C, H, 6) predicted velocity std in the model's scaled units, or None
+    :param std: (C, H, 6) the same std in physical units, calibrated over the horizon where the
+        model carries a horizon calibration of its propagation (:mod:`surrogates.calibration`),
+        or None
     """
 
     states: np.ndarray
     alive: np.ndarray
     actions: np.ndarray
     std_scaled: "np.ndarray | None" = None
+    std: "np.ndarray | None" = None
 
 
 @dataclass
@@ -92,6 +96,8 @@ class Backend(Protocol):
     dt: float
     #: name for reports
     name: str
+    #: whether predictions carry a std (:attr:`Prediction.std`)
+    has_variance: bool
 
     def predict(self, history: History, actions: np.ndarray, inner_loop: "InnerLoop | None" = None) -> Prediction:
         """Trajectories of the candidates ``actions`` (C, H, 3) from the newest state of ``history``;
@@ -99,6 +105,9 @@ class Backend(Protocol):
 
     def command_box(self) -> "tuple[np.ndarray, np.ndarray]":
         """(low, high) physical commands [rpm, delta_r, delta_s] the model may be asked about."""
+
+    def velocity_box(self) -> "tuple[np.ndarray, np.ndarray] | None":
+        """(low, high) velocities the model may be trusted on (None: everywhere)."""
 
 
 def _check_actions(actions: np.ndarray) -> np.ndarray:
@@ -118,6 +127,8 @@ class TrueModel:
     """
 
     name = "true"
+    #: the first-principles model predicts no std
+    has_variance = False
 
     def __init__(self, dt: float, params: Any = None, current: Any = None, integration_step: float = 0.02) -> None:
         self.dt = float(dt)
@@ -131,6 +142,10 @@ class TrueModel:
         """The actuators' whole range: [0, max_rpm] rpm and +/- max_fin on both fins."""
         p = resolve_params(self.params)
         return np.array([0.0, -p.max_fin, -p.max_fin]), np.array([p.max_rpm, p.max_fin, p.max_fin])
+
+    def velocity_box(self) -> None:
+        """None: the first-principles model holds everywhere (no training range)."""
+        return None
 
     def _sim(self, n: int) -> Remus100Simulator:
         sim = self._sims.get(n)
@@ -181,6 +196,12 @@ class SurrogateModel:
         self.name = self.prepared.spec.name
         self.propagation = propagation
         self.variance = bool(variance) and self.prepared.has_variance
+        #: whether predictions carry a std (the model has one and ``variance`` asked for it)
+        self.has_variance = self.variance
+        model = self.prepared.model
+        table = getattr(model, "calibration", {}).get(propagation) if hasattr(model, "calibration") else None
+        #: the horizon calibration applied to the std (None: the raw std)
+        self.calibration = table
         self.particles = particles
         probe = SurrogateBatch(self.prepared, 1, propagation, particles)
         self.lags = (max(probe.ny, 1), probe.nu - 1)  # state rows and command rows of the lag window
@@ -193,6 +214,13 @@ class SurrogateModel:
             raise RuntimeError(f"the {self.name} model is not trained (no scaler)")
         return np.asarray(scaler.lo[6:], dtype=float), np.asarray(scaler.hi[6:], dtype=float)
 
+    def velocity_box(self) -> "tuple[np.ndarray, np.ndarray]":
+        """The (low, high) velocities [u v w p q r] of the model's training data."""
+        scaler = self.prepared.model.scaler
+        if scaler is None:
+            raise RuntimeError(f"the {self.name} model is not trained (no scaler)")
+        return np.asarray(scaler.lo[:6], dtype=float), np.asarray(scaler.hi[:6], dtype=float)
+
     def predict(self, history: History, actions: np.ndarray, inner_loop: "InnerLoop | None" = None) -> Prediction:
         from surrogates.rollout import rollout
 
@@ -204,4 +232,11 @@ class SurrogateModel:
                       particles=self.particles, seed=self._calls, variance=self.variance, inner_loop=inner_loop)
         H = a.shape[1]
         alive = np.arange(H)[None, :] < res.termination_step[:, None]
-        return Prediction(res.states[:, 1:], alive, res.actions, res.std_scaled if self.variance else None)
+        if not self.variance or res.variances is None:
+            return Prediction(res.states[:, 1:], alive, res.actions)
+        std = np.sqrt(np.clip(res.variances, 0.0, None))
+        std_scaled = res.std_scaled
+        if self.calibration is not None:
+            factors = self.calibration.factors(np.arange(1, H + 1))[None]  # (1, H, 6)
+            std, std_scaled = std * factors, std_scaled * factors
+        return Prediction(res.states[:, 1:], alive, res.actions, std_scaled, std)

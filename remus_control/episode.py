@@ -111,21 +111,31 @@ def run_episode(controller: Controller, schedule: Schedule, dt: float = 0.5, *, 
     :param env_kwargs: further ``gym.make`` arguments (``sensor_noise``, ``actuator_lag``,
         ``integration_step``, ...); not ``dt``, ``task``, ``current`` or ``params``
     :param progress: show a tqdm progress bar over the steps
-    :raises ValueError: when ``env_kwargs`` repeats an argument this function sets
+    :raises ValueError: when ``env_kwargs`` repeats an argument this function sets, or when the
+        controller plans at another sample time (its ``dt``) than ``dt``
     """
+    controller_dt = getattr(controller, "dt", None)
+    if controller_dt is not None and abs(float(controller_dt) - float(dt)) > 1e-9:
+        raise ValueError(f"{controller.name} plans at a sample time of {float(controller_dt):g} s (its model's), "
+                         f"the episode steps at {float(dt):g} s: run it at dt={float(controller_dt):g}")
     kwargs = dict(env_kwargs or {})
     clash = {"dt", "task", "current", "params", "max_episode_steps"} & set(kwargs)
     if clash:
         raise ValueError(f"env_kwargs must not set {sorted(clash)}: run_episode sets them")
     env = gym.make("Remus100-v0", dt=dt, task="depth_heading", max_episode_steps=-1,
-                   current=None if schedule.current is None else list(schedule.current), params=params, **kwargs)
+                   current=(None if schedule.current is None else dict(schedule.current)
+                            if isinstance(schedule.current, Mapping) else list(schedule.current)),
+                   params=params, **kwargs)
     base = env.unwrapped
     assert isinstance(base, Remus100Env)
     steps = int(round(schedule.duration / dt))
     task = DepthHeadingTask()
     sp0 = schedule(0.0)
-    obs, info = env.reset(options={"state": schedule.start_state(params), "command": schedule.start_command,
-                                   "depth_setpoint": float(sp0[0]), "heading_setpoint": float(sp0[1])})
+    options: dict[str, Any] = {"state": schedule.start_state(params), "command": schedule.start_command,
+                               "depth_setpoint": float(sp0[0]), "heading_setpoint": float(sp0[1])}
+    if isinstance(schedule.current, Mapping):
+        options["current_seed"] = schedule.current_seed
+    obs, info = env.reset(options=options)
     controller.reset(obs, info)
     states = [base.state]  # the exact state (a float64 copy)
     commands = [np.asarray(info["command"], dtype=float)]

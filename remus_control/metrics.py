@@ -25,6 +25,7 @@ Over the whole run:
 - ``*_settle_s``: the mean settling time over the stepped segments that settled, None if none
   did; ``*_unsettled``: the number of stepped segments that did not settle
 - ``*_abs_error_*``: the mean over segments of their second-half means
+- ``*_p90_error_*``: the 90th percentile of |error| over the samples of every segment's second half
 - ``last_quarter_*``: the mean |error| (against ``episode.setpoints``) over the samples of the
   last quarter of the recorded run, t >= 0.75 t_end
 - ``max_abs_pitch_deg``: max |theta| over the run
@@ -116,6 +117,7 @@ def tracking_metrics(episode: Episode, schedule: Schedule, *, depth_band: float 
     t_last = float(t[-1])
     previous = np.array([s[0, Z], s[0, PSI], s[0, U]])  # the start
     segments = []
+    second_halves: list[np.ndarray] = []
     for (t0, t1), sp in zip(schedule.segments(), schedule.values):
         mask = (t >= t0 - _EPS) & (t <= t1 + _EPS)
         e = _errors(s[mask], np.broadcast_to(sp, (int(mask.sum()), 3)))
@@ -132,6 +134,7 @@ def tracking_metrics(episode: Episode, schedule: Schedule, *, depth_band: float 
             seg[f"{name}_settle_s"] = settle_time(ts, e[:, j], bands[j]) if complete else None
             seg[f"{name}_abs_error_{unit}"] = _mean(np.abs(e[second, j]))
         segments.append(seg)
+        second_halves.append(np.abs(e[second]))
         previous = sp
     e_all = _errors(s, np.asarray(episode.setpoints, dtype=float))
     tail = t >= 0.75 * t_last - _EPS
@@ -148,6 +151,8 @@ def tracking_metrics(episode: Episode, schedule: Schedule, *, depth_band: float 
         means = [seg[f"{name}_abs_error_{unit}"] for seg in segments if seg[f"{name}_abs_error_{unit}"] is not None]
         out[f"{name}_abs_error_{unit}"] = float(np.mean(means)) if means else None
         out[f"last_quarter_{name}_abs_error_{unit}"] = _mean(np.abs(e_all[tail, j]))
+        pooled = np.concatenate([h[:, j] for h in second_halves]) if second_halves else np.empty(0)
+        out[f"{name}_p90_error_{unit}"] = float(np.percentile(pooled, 90)) if len(pooled) else None
     out.update({
         "max_abs_pitch_deg": float(np.degrees(np.abs(s[:, THETA]).max())),
         "fin_effort_deg2": _mean((fins[1:] ** 2).sum(axis=1)),

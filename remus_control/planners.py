@@ -14,6 +14,7 @@ from the remainder of this one's solution; :meth:`Planner.reset` forgets it (new
 
 from __future__ import annotations
 
+import time
 from abc import ABC, abstractmethod
 from typing import Callable
 
@@ -120,7 +121,14 @@ class Planner(ABC):
         self.rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
         self.last_return = float("nan")
         self.evaluations = 0
+        #: a ``time.perf_counter()`` time after which :meth:`plan` starts no further iteration (the
+        #: first always runs); None: every iteration runs. Set by the caller before each plan
+        self.deadline: "float | None" = None
         self.reset(nominal)
+
+    def _out_of_time(self) -> bool:
+        """Whether :attr:`deadline` has passed."""
+        return self.deadline is not None and time.perf_counter() >= self.deadline
 
     def reset(self, nominal: npt.ArrayLike | None = None) -> None:
         """Forget the warm start (new episode): the mean plan becomes the nominal action repeated.
@@ -189,7 +197,7 @@ class CEM(Planner):
     :param low: lower action bound, scalar or (A,)
     :param high: upper action bound, scalar or (A,)
     :param elites: K, sequences refitting the distribution (1 <= K <= N)
-    :param iterations: CEM iterations per call (>= 1)
+    :param iterations: CEM iterations per call (>= 1; fewer when :attr:`Planner.deadline` passes)
     :param init_std: sigma_init, the sampling std at the start of each call (> 0)
     :param min_std: floor of sigma (> 0)
     :param alpha: momentum of the mean / std updates, 0 <= alpha < 1
@@ -239,7 +247,9 @@ class CEM(Planner):
         std = np.full_like(mu, self.init_std)  # sigma_t = sigma_init (iCEM Alg. 1)
         kept = self._kept
         best, best_return = mu, -np.inf
-        for _ in range(self.iterations):
+        for i in range(self.iterations):
+            if i and self._out_of_time():
+                break
             carried = np.empty((0, self.horizon, self.action_dim)) if kept is None else kept[: self.n_keep]
             n_fresh = self.candidates - 1 - len(carried)
             noise = colored_noise(self.noise_beta, (n_fresh, self.horizon, self.action_dim), self.rng)
@@ -275,7 +285,7 @@ class MPPI(Planner):
     :param candidates: K, sampled sequences per iteration
     :param low: lower action bound, scalar or (A,)
     :param high: upper action bound, scalar or (A,)
-    :param iterations: updates per call (>= 1)
+    :param iterations: updates per call (>= 1; fewer when :attr:`Planner.deadline` passes)
     :param noise_std: std of the perturbations eps (> 0)
     :param noise_beta: exponent of the colored perturbations along time (0: white)
     :param temperature: lambda (> 0); relative to the returns' std if ``relative_temperature``
@@ -313,7 +323,9 @@ class MPPI(Planner):
         self.evaluations = 0
         u = self.mean
         shape = (self.candidates, self.horizon, self.action_dim)
-        for _ in range(self.iterations):
+        for i in range(self.iterations):
+            if i and self._out_of_time():
+                break
             eps = self.noise_std * colored_noise(self.noise_beta, shape, self.rng)
             eps[0] = 0.0  # the unperturbed plan is a candidate
             seqs = np.clip(u + eps, self.low, self.high)

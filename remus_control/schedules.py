@@ -20,13 +20,24 @@ been made by every controller:
     t = 0: 20 m, 0 deg, 1.9 m/s (a speed step at constant depth and heading); t = 90: 20 m,
     60 deg, 1.9 m/s (a turn at speed); t = 180: 28 m, 60 deg, 1.35 m/s (slowing down while
     diving 8 m); t = 270: 20 m, 0 deg, 1.54 m/s (back to cruise: an 8 m climb and a 60 deg turn).
-``"current"``
-    ``"depth_heading"``'s set-points with a 0.3 m/s current towards the east, NED (0, 0.3, 0):
-    across the initial (northward) track. The current is uniform and constant and the states'
-    velocities are through the water, so it changes only the position (x, y): a controller
-    that uses only depth, attitude and velocities through the water (the PID baseline) flies
-    exactly the run of ``"depth_heading"``, carried 0.3 m/s east. It tests what models and
-    controllers do with the position and ground velocity.
+``"vertical_current"``
+    ``"depth_heading"``'s set-points in a constant current with a vertical component,
+    :data:`VERTICAL_CURRENT`. The states' velocities are through the water and the current
+    moves the position (:mod:`remus_env.dynamics`), so a horizontal current changes only the
+    track (x, y) and not depth or heading tracking; the 0.08 m/s down-welling carries the
+    vehicle down, and every controller must climb through the water to hold depth (an integral
+    action, or a model that knows the water).
+``"gauss_markov_current"``
+    ``"depth_heading"``'s set-points in a time-varying Gauss-Markov current,
+    :data:`GAUSS_MARKOV_CURRENT` (realisation seed ``current_seed`` 0): its vertical angle
+    wanders, so the depth disturbance changes sign and size along the run. The true-model MPC
+    knows the current's mean only (:attr:`Schedule.mean_current`).
+
+Path following in a cross current (where a horizontal current matters) is
+``benchmarks/bench_path_following.py``'s.
+
+:func:`random_schedule` draws seeded schedules over :data:`ENVELOPE` (depth 3-95 m, near-surface
+starts included, heading changes up to 180 deg, speeds 1.3-2.0 m/s, combined dive-and-turn legs).
 
 Why the slow leg runs at 1.35 m/s, not slower: on Prestero's Appendix B model the vehicle is
 7 N positively buoyant and needs about -9 deg of stern plane at 1500 rpm (1.48 m/s trimmed) to
@@ -49,12 +60,15 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from remus_env.currents import gauss_markov_spec, ned_velocity
 from remus_env.numbers import finite_real
 from remus_env.params import resolve_params
 from remus_env.simulator import cruise_speed, default_state
 from remus_env.state import PSI, U
+from remus_env.tasks import wrap_angle
 
-__all__ = ["Schedule", "standard_schedules", "quick_schedule", "DEPTH_RANGE", "SPEED_RANGE", "MAX_RPM_RANGE"]
+__all__ = ["Schedule", "standard_schedules", "quick_schedule", "random_schedule", "random_schedules", "check_envelope",
+           "ENVELOPE", "DEPTH_RANGE", "SPEED_RANGE", "MAX_RPM_RANGE"]
 
 #: accepted depth set-points [m]: the depth-heading task's set-point range, 2 m clear of the
 #: surface (z < 0 terminates) and of the 100 m rating (z > 100 m terminates)
@@ -112,7 +126,9 @@ class Schedule:
     :param heading: heading set-points [rad] (any finite value; the controllers wrap errors)
     :param speed: surge speed set-points [m/s, through the water], each in :data:`SPEED_RANGE`
     :param duration: episode length [s], after the last change time
-    :param current: constant NED ocean current [m/s] given to the env, or None (still water)
+    :param current: the ocean current given to the env: 3 constant NED components [m/s], a
+        Gauss-Markov current ``{"model": "gauss_markov", ...}`` (:mod:`remus_env.currents`; its
+        realisation seeded with ``current_seed``), or None (still water)
     :param start_depth: the start's depth [m], in :data:`DEPTH_RANGE`
     :param start_heading: the start's heading [rad]
     :param start_rpm: the propeller speed held before the start [rpm], in [0, 2000]; the start
@@ -126,10 +142,11 @@ class Schedule:
     heading: tuple[float, ...]
     speed: tuple[float, ...]
     duration: float
-    current: "tuple[float, float, float] | None" = None
+    current: "tuple[float, float, float] | Mapping[str, Any] | None" = None
     start_depth: float = 20.0
     start_heading: float = 0.0
     start_rpm: float = 1500.0
+    current_seed: int = 0
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -154,11 +171,17 @@ class Schedule:
         duration = _float("duration", self.duration)
         if duration <= times[-1]:
             raise ValueError(f"duration must be longer than the last change time {times[-1]:g} s, got {duration:g}")
-        current = None
-        if self.current is not None:
+        current: Any = None
+        if isinstance(self.current, Mapping):
+            current = gauss_markov_spec(self.current).to_dict()  # checked, every key spelt out
+        elif self.current is not None:
             current = _floats("current", self.current)
             if len(current) != 3:
-                raise ValueError(f"current must be 3 numbers [north, east, down] m/s or None, got {self.current!r}")
+                raise ValueError(f"current must be 3 numbers [north, east, down] m/s, a Gauss-Markov "
+                                 f"dict or None, got {self.current!r}"[:300])
+        if isinstance(self.current_seed, bool) or not isinstance(self.current_seed, (int, np.integer)) \
+                or self.current_seed < 0:
+            raise ValueError(f"current_seed must be an integer >= 0, got {self.current_seed!r}")
         start_depth = _float("start_depth", self.start_depth)
         if not DEPTH_RANGE[0] <= start_depth <= DEPTH_RANGE[1]:
             raise ValueError(f"start_depth must be in [{DEPTH_RANGE[0]:g}, {DEPTH_RANGE[1]:g}] m, got {start_depth:g}")
@@ -167,7 +190,8 @@ class Schedule:
         if not MAX_RPM_RANGE[0] <= start_rpm <= MAX_RPM_RANGE[1]:
             raise ValueError(f"start_rpm must be in [{MAX_RPM_RANGE[0]:g}, {MAX_RPM_RANGE[1]:g}] rpm, got {start_rpm:g}")
         for key, value in {**fields, "duration": duration, "current": current, "start_depth": start_depth,
-                           "start_heading": start_heading, "start_rpm": start_rpm}.items():
+                           "start_heading": start_heading, "start_rpm": start_rpm,
+                           "current_seed": int(self.current_seed)}.items():
             object.__setattr__(self, key, value)  # normalised: tuples of floats, floats
 
     # ------------------------------------------------------------------ set-points
@@ -213,6 +237,18 @@ class Schedule:
         return s
 
     @property
+    def mean_current(self) -> "tuple[float, float, float] | None":
+        """The current's NED mean [m/s] (a constant current itself; a Gauss-Markov current's
+        stationary means of speed, direction and vertical angle as a vector; None in still water):
+        what a model that knows the water but not its realisation assumes."""
+        if self.current is None or not isinstance(self.current, Mapping):
+            return self.current
+        c = self.current
+        x = np.array([[c["mean_speed"], c["direction"], c["vertical_angle"]]], dtype=float)
+        v = ned_velocity(x)[0]
+        return (float(v[0]), float(v[1]), float(v[2]))
+
+    @property
     def start_command(self) -> list[float]:
         """The actuators held before the start ``[start_rpm, 0, 0]`` (the env's ``options["command"]``)."""
         return [self.start_rpm, 0.0, 0.0]
@@ -222,8 +258,10 @@ class Schedule:
         """The schedule as JSON-ready Python values (lists and floats)."""
         return {"name": self.name, "times": list(self.times), "depth": list(self.depth),
                 "heading": list(self.heading), "speed": list(self.speed), "duration": self.duration,
-                "current": None if self.current is None else list(self.current),
-                "start_depth": self.start_depth, "start_heading": self.start_heading, "start_rpm": self.start_rpm}
+                "current": (None if self.current is None else dict(self.current) if isinstance(self.current, Mapping)
+                            else list(self.current)),
+                "start_depth": self.start_depth, "start_heading": self.start_heading, "start_rpm": self.start_rpm,
+                "current_seed": self.current_seed}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "Schedule":
@@ -240,7 +278,9 @@ class Schedule:
         if missing:
             raise ValueError(f"missing schedule keys {sorted(missing)}")
         current = d.get("current")
-        return cls(**{**d, "current": None if current is None else tuple(current)})
+        if current is not None and not isinstance(current, Mapping):
+            current = tuple(current)
+        return cls(**{**d, "current": current})
 
 
 # ----------------------------------------------------------------------------- the benchmark
@@ -248,16 +288,25 @@ DEG = math.pi / 180.0
 CRUISE = 1.54  # m/s: cruise at 1500 rpm, 1.5436 m/s untrimmed
 TIMES = (0.0, 90.0, 180.0, 270.0)
 DURATION = 360.0
-#: the ``"current"`` schedule's current [m/s, NED]: 0.3 m/s towards the east
-CROSS_CURRENT = (0.0, 0.3, 0.0)
+
+
+#: the ``"vertical_current"`` schedule's current [m/s, NED]: 0.2 m/s across the start track and
+#: 0.08 m/s downwards (a down-welling: the vehicle must climb through the water to hold depth)
+VERTICAL_CURRENT = (0.0, 0.2, 0.08)
+#: the ``"gauss_markov_current"`` schedule's current: 0.3 m/s mean towards the east, its speed,
+#: direction and vertical angle wandering with time constants of 50 s (sigma 0.1 m/s, 0.5 rad,
+#: 0.2 rad: a vertical component of about +/-0.06 m/s)
+GAUSS_MARKOV_CURRENT = {"model": "gauss_markov", "mean_speed": 0.3, "mu": 0.02, "sigma": 0.1,
+                        "speed_range": [0.0, 0.8], "direction": math.pi / 2, "direction_sigma": 0.5,
+                        "vertical_sigma": 0.2, "vertical_range": [-0.6, 0.6]}
 
 
 def standard_schedules() -> dict[str, Schedule]:
-    """The planning benchmark's schedules by name (see the module docstring)."""
-    def depth_heading(name: str, current: "tuple[float, float, float] | None" = None) -> Schedule:
+    """The planning benchmark's named schedules (see the module docstring)."""
+    def depth_heading(name: str, current: Any = None) -> Schedule:
         """The depth and heading steps at 1.54 m/s, named ``name``, in ``current``.
 
-        :param name: the schedule's name; :param current: the NED current [m/s] or None
+        :param name: the schedule's name; :param current: the current (as :class:`Schedule` takes it)
         """
         return Schedule(name, times=TIMES, depth=(30.0, 30.0, 15.0, 22.0), heading=(0.0, 45 * DEG, 45 * DEG, -30 * DEG),
                         speed=(CRUISE,) * 4, duration=DURATION, current=current)
@@ -267,8 +316,111 @@ def standard_schedules() -> dict[str, Schedule]:
         "speed_heading": Schedule("speed_heading", times=TIMES, depth=(20.0, 20.0, 28.0, 20.0),
                                   heading=(0.0, 60 * DEG, 60 * DEG, 0.0), speed=(1.9, 1.9, 1.35, CRUISE),
                                   duration=DURATION),
-        "current": depth_heading("current", CROSS_CURRENT),
+        "vertical_current": depth_heading("vertical_current", VERTICAL_CURRENT),
+        "gauss_markov_current": depth_heading("gauss_markov_current", GAUSS_MARKOV_CURRENT),
     }
+
+
+# ----------------------------------------------------------------------------- random schedules
+#: the envelope the random schedules (and the benchmark's schedules) stay in: depth set-points
+#: [m], the largest heading change of one leg [deg], speed set-points [m/s] (above the 1.25 m/s
+#: below which no level trim exists, below the propeller's 2.03 m/s)
+ENVELOPE: dict[str, Any] = {"depth": (3.0, 95.0), "heading_change_deg": 180.0, "speed": (1.3, 2.0)}
+#: the kinds of leg a random schedule draws, with their weights
+LEG_KINDS = {"dive_turn": 0.45, "dive": 0.2, "turn": 0.2, "speed": 0.15}
+
+
+def check_envelope(schedule: Schedule) -> None:
+    """Refuse a schedule whose set-points leave :data:`ENVELOPE` (``ValueError`` naming the first).
+
+    :param schedule: the schedule
+    """
+    lo, hi = (float(v) for v in ENVELOPE["depth"])
+    for z in (schedule.start_depth, *schedule.depth):
+        if not lo <= z <= hi:
+            raise ValueError(f"schedule {schedule.name!r}: depth {z:g} m is outside the envelope [{lo:g}, {hi:g}] m")
+    lo, hi = (float(v) for v in ENVELOPE["speed"])
+    for u in schedule.speed:
+        if not lo - 1e-9 <= u <= hi + 1e-9:
+            raise ValueError(f"schedule {schedule.name!r}: speed {u:g} m/s is outside the envelope [{lo:g}, {hi:g}] m/s")
+
+
+def random_schedule(seed: int, *, legs: int = 3, leg_seconds: float = 60.0, near_surface: float = 0.25,
+                    depth_rate: float = 0.2) -> Schedule:
+    """A seeded random set-point schedule inside :data:`ENVELOPE`, named ``"random_SEED"``.
+
+    The start: depth uniform over the envelope's depths, or with probability ``near_surface``
+    uniform in 3-8 m; heading uniform in [-180, 180) deg; 1500 rpm. Each of ``legs`` legs of
+    ``leg_seconds`` is a kind of :data:`LEG_KINDS` (drawn by weight): a depth change (``dive``,
+    both signs) of 3 m up to ``depth_rate * leg_seconds`` m (so the change is made in the first
+    half of the leg at the 20 deg pitch limit's 0.4-0.5 m/s), reflected into the envelope; a
+    heading change of 20-180 deg either way (``turn``); both at once (``dive_turn``); or a speed
+    set-point uniform in the envelope's speeds (``speed``). Other channels hold.
+
+    :param seed: the generator's seed (>= 0)
+    :param legs: number of legs (>= 1)
+    :param leg_seconds: length of each [s] (>= 20)
+    :param near_surface: probability of a near-surface start, in [0, 1]
+    :param depth_rate: largest depth change per second of leg [m/s], in (0, 0.5]
+    :raises ValueError: for an argument out of its range
+    """
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    if isinstance(legs, bool) or not isinstance(legs, (int, np.integer)) or legs < 1:
+        raise ValueError(f"legs must be an integer >= 1, got {legs!r}")
+    leg_seconds = _float("leg_seconds", leg_seconds)
+    if leg_seconds < 20.0:
+        raise ValueError(f"leg_seconds must be >= 20 s, got {leg_seconds:g}")
+    near_surface = _float("near_surface", near_surface)
+    if not 0.0 <= near_surface <= 1.0:
+        raise ValueError(f"near_surface must be in [0, 1], got {near_surface:g}")
+    depth_rate = _float("depth_rate", depth_rate)
+    if not 0.0 < depth_rate <= 0.5:
+        raise ValueError(f"depth_rate must be in (0, 0.5] m/s, got {depth_rate:g}")
+    rng = np.random.default_rng(int(seed))
+    z_lo, z_hi = (float(v) for v in ENVELOPE["depth"])
+    u_lo, u_hi = (float(v) for v in ENVELOPE["speed"])
+    z = float(rng.uniform(z_lo, 8.0) if rng.random() < near_surface else rng.uniform(z_lo, z_hi))
+    psi = float(rng.uniform(-math.pi, math.pi))
+    start_depth, start_heading, u = z, psi, CRUISE
+    kinds, weights = list(LEG_KINDS), np.array(list(LEG_KINDS.values()))
+    depth, heading, speed = [], [], []
+    max_dz = max(3.0, depth_rate * leg_seconds)
+    for _ in range(int(legs)):
+        kind = kinds[int(rng.choice(len(kinds), p=weights / weights.sum()))]
+        if "dive" in kind:
+            dz = float(rng.uniform(3.0, max_dz)) * (1.0 if rng.random() < 0.5 else -1.0)
+            z = z + dz
+            if not z_lo <= z <= z_hi:  # reflected into the envelope
+                z = z - 2.0 * dz
+            z = min(max(z, z_lo), z_hi)
+        if "turn" in kind:
+            dpsi = math.radians(float(rng.uniform(20.0, ENVELOPE["heading_change_deg"])))
+            psi = float(wrap_angle(np.asarray(psi + (dpsi if rng.random() < 0.5 else -dpsi))))
+        if kind == "speed":
+            u = float(rng.uniform(u_lo, u_hi))
+        depth.append(z)
+        heading.append(psi)
+        speed.append(u)
+    times = tuple(i * leg_seconds for i in range(int(legs)))
+    return Schedule(f"random_{int(seed)}", times=times, depth=tuple(depth), heading=tuple(heading),
+                    speed=tuple(speed), duration=float(legs) * leg_seconds, start_depth=start_depth,
+                    start_heading=start_heading)
+
+
+def random_schedules(seeds: Sequence[int], **kwargs: Any) -> dict[str, Schedule]:
+    """:func:`random_schedule` of every seed, by name (``kwargs`` as it takes them).
+
+    :param seeds: distinct seeds
+    :raises ValueError: for a repeated seed
+    """
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"seeds must be distinct, got {list(seeds)}")
+    out = {}
+    for seed in seeds:
+        schedule = random_schedule(seed, **kwargs)
+        out[schedule.name] = schedule
+    return out
 
 
 def quick_schedule() -> Schedule:

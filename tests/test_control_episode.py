@@ -111,7 +111,7 @@ def test_schedule_round_trips_through_json() -> None:
 
 def test_standard_schedules_are_valid_benchmarks() -> None:
     schedules = standard_schedules()
-    assert {"depth_heading", "speed_heading", "current"} <= set(schedules)
+    assert {"depth_heading", "speed_heading", "vertical_current", "gauss_markov_current"} <= set(schedules)
     p = resolve_params(None)
     for name, s in schedules.items():
         assert s.name == name
@@ -127,8 +127,10 @@ def test_standard_schedules_are_valid_benchmarks() -> None:
         assert start.shape == (12,) and np.isfinite(start).all()
         assert start[Z] == s.start_depth and start[PSI] == s.start_heading
         assert start[U] == pytest.approx(cruise_speed(p, s.start_rpm))
-    assert schedules["current"].current == (0.0, 0.3, 0.0)
-    assert schedules["current"].times == schedules["depth_heading"].times
+    assert schedules["vertical_current"].current == (0.0, 0.2, 0.08)
+    assert schedules["gauss_markov_current"].current["model"] == "gauss_markov"
+    for name in ("vertical_current", "gauss_markov_current"):
+        assert schedules[name].times == schedules["depth_heading"].times
     assert max(schedules["speed_heading"].speed) - min(schedules["speed_heading"].speed) > 0.5
     q = quick_schedule()
     assert q.duration == 60.0 and q.times == (0.0,)
@@ -189,6 +191,11 @@ def test_run_episode_refuses_clashing_env_kwargs() -> None:
         run_episode(ConstantController(), quick_schedule(), env_kwargs={"dt": 0.1})
 
 
+def test_run_episode_refuses_a_controller_of_another_sample_time() -> None:
+    with pytest.raises(ValueError, match="plans at a sample time of 0.5 s"):
+        run_episode(PIDAutopilot(0.5), quick_schedule(), dt=0.25)
+
+
 def test_the_env_gets_the_schedules_current() -> None:
     """A uniform current moves the vehicle with the water (0.3 m/s east: 1.2 m in 4 s) and leaves
     the motion through the water unchanged."""
@@ -202,10 +209,63 @@ def test_the_env_gets_the_schedules_current() -> None:
     # the PID autopilot sees only motion through the water: the same run, carried 0.3 m/s east
     standard = standard_schedules()
     pid_still = run_episode(PIDAutopilot(0.5), simple(duration=30.0), dt=0.5)
-    pid_drift = run_episode(PIDAutopilot(0.5), simple(duration=30.0, current=standard["current"].current), dt=0.5)
+    pid_drift = run_episode(PIDAutopilot(0.5), simple(duration=30.0, current=(0.0, 0.3, 0.0)), dt=0.5)
     assert pid_still.termination == pid_drift.termination == ""
     assert pid_drift.states[-1, Y] - pid_still.states[-1, Y] == pytest.approx(9.0, abs=1e-6)
     np.testing.assert_allclose(pid_drift.states[:, Z], pid_still.states[:, Z], atol=1e-9)
+    # the named water cases do change the depth run: a down-welling and a wandering vertical angle
+    for name in ("vertical_current", "gauss_markov_current"):
+        wet = run_episode(PIDAutopilot(0.5), simple(duration=30.0, current=standard[name].current), dt=0.5)
+        assert wet.termination == ""
+        assert np.abs(wet.states[:, Z] - pid_still.states[:, Z]).max() > 0.05, name
+
+
+def test_gauss_markov_schedule_is_reproducible_and_seeded() -> None:
+    current = standard_schedules()["gauss_markov_current"].current
+    runs = [run_episode(PIDAutopilot(0.5), simple(duration=12.0, current=current, current_seed=seed), dt=0.5)
+            for seed in (0, 0, 1)]
+    np.testing.assert_array_equal(runs[0].states, runs[1].states)
+    assert not np.array_equal(runs[0].states[:, Y], runs[2].states[:, Y])
+    s = simple(current=current, current_seed=3)
+    assert Schedule.from_dict(s.to_dict()) == s
+    assert s.mean_current == pytest.approx((0.0, 0.3, 0.0), abs=1e-12)
+    with pytest.raises(ValueError, match="current_seed must be an integer"):
+        simple(current=current, current_seed=-1)
+    with pytest.raises(ValueError, match="mean_speed"):
+        simple(current={"model": "gauss_markov"})
+
+
+def test_random_schedules_cover_the_envelope_and_refuse_bad_input() -> None:
+    from remus_control.schedules import ENVELOPE, check_envelope, random_schedule, random_schedules
+
+    schedules = random_schedules(range(40))
+    assert len(schedules) == 40 and random_schedule(7) == schedules["random_7"]
+    depths = np.array([[s.start_depth, *s.depth] for s in schedules.values()])
+    assert depths.min() >= ENVELOPE["depth"][0] and depths.max() <= ENVELOPE["depth"][1]
+    assert depths.min() < 8.0 and depths.max() > 60.0  # near-surface and deep work
+    turns = np.concatenate([np.degrees(np.abs(np.diff(np.unwrap([s.start_heading, *s.heading]))))
+                            for s in schedules.values()])
+    assert turns.max() <= 180.0 + 1e-9 and turns.max() > 150.0
+    speeds = np.concatenate([s.speed for s in schedules.values()])
+    assert speeds.min() >= 1.3 and speeds.max() <= 2.0 and np.ptp(speeds) > 0.4
+    both = sum(bool(np.any((np.abs(np.diff([s.start_depth, *s.depth])) > 1.0) & (turns_of(s) > 1.0)))
+               for s in schedules.values())
+    assert both > 10  # combined dive-and-turn legs
+    for s in schedules.values():
+        check_envelope(s)
+    with pytest.raises(ValueError, match="outside the envelope"):
+        check_envelope(simple(depth=(20.0, 97.0)))
+    with pytest.raises(ValueError, match="outside the envelope"):
+        check_envelope(simple(speed=(1.5, 1.0)))
+    with pytest.raises(ValueError, match="seeds must be distinct"):
+        random_schedules([1, 1])
+    with pytest.raises(ValueError, match="leg_seconds"):
+        random_schedule(0, leg_seconds=5.0)
+
+
+def turns_of(s: Schedule) -> np.ndarray:
+    """|heading change| [deg] of each leg of ``s``."""
+    return np.degrees(np.abs(np.diff(np.unwrap([s.start_heading, *s.heading]))))
 
 
 # ----------------------------------------------------------------------------- the PID baseline

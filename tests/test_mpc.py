@@ -798,3 +798,85 @@ def test_mpc_refuses_non_finite_observations_and_setpoints() -> None:
     with pytest.raises(ValueError, match="obs must be 12 finite numbers"):
         mpc.act(bad, {"command": [1500.0, 0.0, 0.0]}, np.array([20.0, 0.0, 1.5]))
     assert mpc.act(start, {"command": [1500.0, 0.0, 0.0]}, np.array([20.0, 0.0, 1.5])).shape == (3,)
+
+
+# ============================================================================= 7. robustness
+def test_fin_rate_term_costs_degrees_beyond_the_target() -> None:
+    obj = only(fin_rate_weight=2.0, fin_rate_target_deg=1.0, fin_range_deg=10.0)
+    states, alive = level(1, 2), np.ones((1, 2), dtype=bool)
+    actions = np.zeros((1, 2, 3))
+    actions[0, 0] = [0.9, 0.05, -0.3]  # from previous 0: rudder 0.5 deg (free), stern 3 deg (2 beyond)
+    actions[0, 1] = [0.0, 0.05, -0.3]  # no fin change (the propeller's is not a fin's)
+    cost = obj.step_costs(states, alive, actions, np.zeros(3), SP)
+    np.testing.assert_allclose(cost, [[2.0 * 2.0, 0.0]])
+
+
+def test_constraints_use_the_std_at_the_chance_margin() -> None:
+    obj = TrackingObjective(pitch_max=25 * DEG, chance_sigmas=2.0, chance_steps=8)
+    states = level(3, 4)
+    states[..., THETA] = 20 * DEG
+    alive = np.ones((3, 4), dtype=bool)
+    std = np.zeros((3, 4, 6))
+    std[1, :, 4] = 0.2  # q std 0.2 rad/s: sigma_theta = 0.5 sqrt(k 0.04) = 0.1 rad at the first step
+    v = obj.violations(states, alive, DT, std)
+    assert v["pitch"].tolist() == [False, True, False]
+    theta, z = obj.chance_sigmas_of(states, std, DT)
+    np.testing.assert_allclose(theta[1], DT * np.sqrt(np.arange(1, 5) * 0.04))
+    assert (z[1] > 0).all() and (z[0] == 0).all()
+    # the margin applies over chance_steps only: beyond, the limit holds on the mean
+    assert not TrackingObjective(chance_steps=0).violations(states, alive, DT, std)["pitch"].any()
+    shallow = level(1, 2)
+    shallow[..., Z] = 0.4
+    assert obj.violations(shallow, np.ones((1, 2), dtype=bool), DT)["depth"].tolist() == [True]
+    box = (np.full(6, -0.1), np.full(6, 0.1))  # u = 1.5 m/s is far outside
+    assert obj.violations(states, alive, DT, None, box)["data_range"].all()
+    dead = alive.copy()
+    dead[2, 2:] = False
+    assert obj.violations(states, dead, DT)["envelope"].tolist() == [False, False, True]
+
+
+def test_mpc_refuses_a_variance_penalty_on_a_model_without_variance() -> None:
+    with pytest.raises(ValueError, match="variance penalty .* needs a model with a predictive variance"):
+        make_mpc(TrueModel(DT), candidates=8, horizon=4, objective=TrackingObjective(uncertainty_weight=0.5))
+
+
+def test_mpc_falls_back_to_the_pid_with_a_reason_when_every_candidate_violates() -> None:
+    from remus_control.autopilot import PIDAutopilot
+
+    strict = TrackingObjective(pitch_max=0.01 * DEG)  # no plan keeps the pitch this close to level
+    mpc = make_mpc(TrueModel(DT), candidates=16, horizon=6, iterations=1, objective=strict)
+    pid = PIDAutopilot(DT)
+    env = gym.make("Remus100-v0", dt=DT, task="depth_heading")
+    obs, info = env.reset(options={"state": default_state(P, depth=20.0), "command": CRUISE})
+    mpc.reset(obs, info)
+    pid.reset(obs, info)
+    sp = np.array([25.0, 20 * DEG, 1.5])
+    for _ in range(3):
+        action = mpc.act(obs, info, sp)
+        np.testing.assert_allclose(action, pid.act(obs, info, sp), atol=1e-6)
+        obs, *_, info = env.step(action)
+    assert [k for k, _ in mpc.fallbacks] == [0, 1, 2]
+    assert all("pitch" in reason for _, reason in mpc.fallbacks)
+    # unconstrained, the same MPC flies its plan
+    free = make_mpc(TrueModel(DT), candidates=16, horizon=6, iterations=1, objective=strict, constrained=False)
+    free.reset(obs, info)
+    free.act(obs, info, sp)
+    assert free.fallbacks == []
+
+
+def test_time_budget_stops_further_iterations() -> None:
+    cem = CEM(4, 16, iterations=5, elites=4)
+    cem.deadline = 0.0  # long past: only the first iteration runs
+    cem.plan(lambda a: -np.abs(a).sum(axis=(1, 2)))
+    assert cem.evaluations == 16
+    cem.deadline = None
+    cem.plan(lambda a: -np.abs(a).sum(axis=(1, 2)))
+    assert cem.evaluations == 5 * 16
+    mpc = make_mpc(TrueModel(DT), candidates=8, horizon=4, iterations=4, time_budget=1e-9)
+    env = gym.make("Remus100-v0", dt=DT, task="depth_heading")
+    obs, info = env.reset(options={"state": default_state(P, depth=20.0), "command": CRUISE})
+    mpc.reset(obs, info)
+    mpc.act(obs, info, np.array([20.0, 0.0, 1.5]))
+    assert mpc.planner.evaluations == 8
+    with pytest.raises(ValueError, match="time_budget"):
+        make_mpc(TrueModel(DT), time_budget=0.0)
