@@ -76,8 +76,16 @@ Outputs (``--out``, default ``bench-out/planning``): ``planning.json`` (the JSON
     and ``episodes/CTRL_SCHED.metrics.json`` (its metrics, written as each episode ends).
     Files are written atomically and as strict JSON (:func:`remus_env.files.write_json`).
 
+The vehicle (``--params``, default the nominal Appendix B set): a parameter set of
+    :data:`remus_env.params.PARAMETER_SETS` (e.g. ``payload``: heavier, 9 N heavy in water,
+    30 % more axial drag, the rudder at 60 % of its effectiveness) is the plant of every episode,
+    the vehicle of the training data and the true-model MPC's model; the PID (and the MPC's
+    fallback) stay tuned for the nominal vehicle. ``--episodes 2 --record-seconds 300`` keeps the
+    data to 10 minutes of the vehicle.
+
 Other options: ``--threads`` (torch threads per process), ``--workers`` (episode processes),
-``--progress`` (a tqdm bar per episode on stderr).
+``--resume`` (an interrupted run goes on: the episodes whose files exist are read back, not flown again;
+the caller keeps the command the same).
 """
 
 from __future__ import annotations
@@ -211,7 +219,7 @@ def build_controller(name: str, schedule: Any, cfg: dict[str, Any]) -> Any:
     if name == "pid":
         return PIDAutopilot(SAMPLE_TIME)
     if name == "mpc-true":
-        backend: Any = TrueModel(SAMPLE_TIME, current=schedule.mean_current)
+        backend: Any = TrueModel(SAMPLE_TIME, params=cfg["params"], current=schedule.mean_current)
     else:
         backend = SurrogateModel(cfg["model_dirs"][name[len("mpc-"):]], variance=True)
     objective = TrackingObjective(fin_rate_weight=cfg["fin_rate_weight"],
@@ -236,7 +244,7 @@ def run_job(job: tuple[str, dict[str, Any], dict[str, Any], str]) -> tuple[str, 
     schedule = Schedule.from_dict(sched_dict)
     controller = build_controller(name, schedule, cfg)
     t0 = time.perf_counter()
-    ep = run_episode(controller, schedule, SAMPLE_TIME)
+    ep = run_episode(controller, schedule, SAMPLE_TIME, params=cfg["params"])
     wall = time.perf_counter() - t0
     m = tracking_metrics(ep, schedule)
     fallbacks = list(getattr(controller, "fallbacks", []))
@@ -377,6 +385,11 @@ def main(argv: "list[str] | None" = None) -> int:
                     help="the variance penalty of kinds with a variance (default 0.5)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads per process (default 1)")
     ap.add_argument("--workers", type=int, default=1, help="episode processes (default 1)")
+    ap.add_argument("--params", default=None,
+                    help="parameter set of the vehicle (the data's and the plant's; e.g. payload); the PID stays "
+                         "tuned for the nominal vehicle")
+    ap.add_argument("--resume", action="store_true",
+                    help="reuse the episodes (and their metrics) already in OUT/episodes from the same command")
     args = ap.parse_args(argv)
     for key in ("candidates", "horizon", "iterations", "workers", "threads", "legs"):
         if getattr(args, key) < 1:
@@ -397,15 +410,17 @@ def main(argv: "list[str] | None" = None) -> int:
     from remus_control.schedules import check_envelope, random_schedule, standard_schedules
     from remus_env.control_data import collect_control
     from remus_env.files import machine_info
+    from remus_env.params import resolve_params
     from surrogates.registry import resolve
     from surrogates.training import Calibrate
     from surrogates.training import train as train_model
 
-    for kind in args.kinds:
-        try:
+    try:
+        for kind in args.kinds:
             resolve(kind)
-        except ValueError as e:
-            raise SystemExit(f"bench_planning: {e}") from None
+        resolve_params(args.params)
+    except ValueError as e:
+        raise SystemExit(f"bench_planning: {e}") from None
     t_start = time.perf_counter()
     split: dict[str, str] = {}
     schedules: dict[str, Any] = {}
@@ -431,7 +446,8 @@ def main(argv: "list[str] | None" = None) -> int:
     (out / "episodes").mkdir(parents=True, exist_ok=True)
 
     t0 = time.perf_counter()
-    data = collect_control(episodes, sample_time=SAMPLE_TIME, record_seconds=seconds, seed=args.seed)
+    data = collect_control(episodes, sample_time=SAMPLE_TIME, record_seconds=seconds, seed=args.seed,
+                           params=args.params)
     train, held, fraction = calibration_split(data)
     n_train, n_held = sum(len(d) for d in train), sum(len(d) for d in held)
     collect_s = time.perf_counter() - t0
@@ -444,6 +460,7 @@ def main(argv: "list[str] | None" = None) -> int:
         "horizon": args.horizon, "horizon_seconds": args.horizon * SAMPLE_TIME, "iterations": args.iterations,
         "time_budget": args.time_budget, "noise_beta": args.noise_beta, "fin_rate_weight": args.fin_rate_weight,
         "variance_weight": args.variance_weight, "threads": args.threads, "workers": args.workers,
+        "params": args.params,
         "objective": TrackingObjective(fin_rate_weight=args.fin_rate_weight).to_dict(),
         "inner_loop": RATE_DAMPING.to_dict()}
     doc: dict[str, Any] = {
@@ -482,6 +499,19 @@ def main(argv: "list[str] | None" = None) -> int:
     jobs = [(name, s.to_dict(), cfg, str(out / "episodes" / f"{name}_{sname}.json"))
             for sname, s in schedules.items() for name in names]
     results = []
+    if args.resume:  # the episodes a previous run of the same command finished
+        import json
+
+        todo = []
+        for job in jobs:
+            episode, metrics = Path(job[3]), Path(job[3]).with_suffix(".metrics.json")
+            if episode.exists() and metrics.exists():
+                m = json.loads(metrics.read_text())
+                results.append((job[0], m["schedule"], m, json.loads(episode.read_text())))
+            else:
+                todo.append(job)
+        log(f"resuming: {len(results)} episodes recorded, {len(todo)} to run")
+        jobs = todo
     if args.workers == 1:
         iterator: Any = map(run_job, jobs)
     else:

@@ -349,6 +349,15 @@ PARAMETER_SETS: dict[str, ParameterSet] = {
         "Appendix B with B = W = 299 N (neutrally buoyant, as in Ariza's Simulink copy and "
         "Prestero's rudder-step figures).",
     ),
+    "payload": ParameterSet(
+        "payload",
+        _APPENDIX_B.replace(W=329.0, B=320.0, Xuu=-1.62 * 1.3, Yuudr=9.64 * 0.6, Nuudr=-6.15 * 0.6,
+                            name="payload"),
+        "Appendix B carrying a payload section: W = 329 N (+3.1 kg), B = 320 N (its 1.4 L of "
+        "displacement: 9 N heavy in water instead of 7 N buoyant), axial drag Xuu x 1.3 (-2.11 kg/m), "
+        "and the rudder's effectiveness Yuudr, Nuudr x 0.6 (a fouled or damaged rudder); inertias "
+        "and added masses as Appendix B.",
+    ),
 }
 
 

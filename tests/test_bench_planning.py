@@ -6,7 +6,8 @@ leg and the 60 s ``quick`` named schedule, with a small planner (16 candidates x
 iteration): the JSON printed is the JSON written, every documented key is there, the PID flies
 every schedule to the end, the report's medians and gap shares are those of the per-schedule
 numbers, the bars are booleans beside the numbers they compare, and the figures and the
-episode files exist (and the episodes load back). Bad input gets one clear error each.
+episode files exist (and the episodes load back); a resumed run reports the same from the
+recorded episodes. Bad input gets one clear error each.
 """
 
 from __future__ import annotations
@@ -79,6 +80,10 @@ def test_bench_planning_tiny(tmp_path, capsys) -> None:
     assert set(doc["named"]["quick"]) == CONTROLLERS
     assert (out / "planning_quick.png").stat().st_size > 10_000
     assert all(Path(p).exists() for p in doc["files"]["figures"])
+    # a resumed run reads the recorded episodes back instead of flying them again
+    assert load_script("benchmarks/bench_planning.py").main(ARGS + ["--out", str(out), "--resume"]) == 0
+    again = json.loads((out / "planning.json").read_text())
+    assert again["controllers"] == doc["controllers"] and again["report"] == doc["report"]
 
 
 @pytest.mark.parametrize("args, message", [
