@@ -133,7 +133,7 @@ import numpy as np
 
 from .currents import seeds_option
 from .numbers import finite_real
-from .simulator import Remus100Simulator, default_state
+from .simulator import Remus100Simulator
 from .vehicle_env import (
     OBS_BOUND,
     STATE_OPTIONS,
@@ -179,7 +179,7 @@ def start_states(sim: Remus100Simulator, rng: np.random.Generator, k: int,
     s = state_option(k, options)
     if s is not None:
         return s
-    s = np.tile(default_state(sim.params), (k, 1))
+    s = np.tile(sim.start_state, (k, 1))
     if noise_scale > 0:
         s += noise_scale * RESET_NOISE * rng.normal(size=(k, 12))
     return s

@@ -320,25 +320,55 @@ def line_elements(waypoints: np.ndarray) -> tuple[np.ndarray, ...]:
     """The elements of k sharp-cornered paths at once (one straight element per leg): from
     waypoints (k, m, 3) (checked finite and within :data:`MAX_COORDINATE` by the caller),
     ``(point, shape, length, start, depth, slope, knot_s)`` shaped (k, m-1, 2), (k, m-1, 2),
-    (k, m-1) x 4 and (k, m) as the :class:`Path3D` fields of the same names.
+    (k, m-1) x 4 and (k, m) as the :class:`Path3D` fields of the same names (the numbers of
+    :meth:`PathTracker.set_lines`: both are :func:`_line_legs`).
 
     :raises ValueError: naming the waypoint within :data:`MIN_LEG` of the previous one
     """
-    xy = waypoints[:, :, :2]
-    legs = np.diff(xy, axis=1)
-    leg_len = np.hypot(legs[..., 0], legs[..., 1])
-    if leg_len.min(initial=MIN_LEG) < MIN_LEG:
-        short = np.argwhere(leg_len < MIN_LEG)
-        k, i = int(short[0, 0]), int(short[0, 1]) + 1
+    w = np.ascontiguousarray(waypoints, dtype=np.float64)
+    k, m = w.shape[:2]
+    elements = np.empty((k, m - 1, _ELEMENT_FIELDS))
+    knot_s = np.empty((k, m))
+    _check_legs(waypoints, _line_legs(w, elements, knot_s))
+    return (elements[:, :, 0:2], elements[:, :, 2:4], elements[:, :, 4], elements[:, :, 5], elements[:, :, 6],
+            elements[:, :, 7], knot_s)
+
+
+def _check_legs(waypoints: np.ndarray, bad: int) -> None:
+    """The error of :func:`_line_legs`'s ``bad`` (-1: none): path ``bad // m``, leg ``bad % m``."""
+    if bad >= 0:
+        m = waypoints.shape[1]
+        k, i = bad // m, bad % m + 1
         raise ValueError(f"path waypoint {i} {waypoints[k, i].tolist()} is within {MIN_LEG} m (horizontally) of "
                          f"waypoint {i - 1}: legs must have a horizontal length")
-    shape = legs / leg_len[..., None]
-    knot_s = np.zeros(waypoints.shape[:2])
-    np.cumsum(leg_len, axis=1, out=knot_s[:, 1:])
-    start = knot_s[:, :-1].copy()
-    depth = waypoints[:, :-1, 2].copy()  # the depth is linear in s between the waypoints
-    slope = (waypoints[:, 1:, 2] - depth) / leg_len
-    return xy[:, :-1].copy(), shape, leg_len, start, depth, slope, knot_s
+
+
+@numba.njit(cache=True)
+def _line_legs(w: np.ndarray, elements: np.ndarray, knot_s: np.ndarray) -> int:  # pragma: no cover  (compiled)
+    """The straight elements of k paths through waypoints ``w`` (k, m, 3) into ``elements[i, leg]``
+    ([point (2), unit tangent (2), length, start, depth, slope], :data:`_ELEMENT_FIELDS`) and
+    the along-track distance of each waypoint into ``knot_s`` (k, m). Returns -1, or (writing
+    nothing) ``i * m + leg`` of the first leg shorter than :data:`MIN_LEG` (horizontally)."""
+    k, m = w.shape[0], w.shape[1]
+    for i in range(k):
+        for leg in range(m - 1):
+            if math.hypot(w[i, leg + 1, 0] - w[i, leg, 0], w[i, leg + 1, 1] - w[i, leg, 1]) < MIN_LEG:
+                return i * m + leg
+    for i in range(k):
+        s = 0.0
+        knot_s[i, 0] = 0.0
+        for leg in range(m - 1):
+            dx, dy = w[i, leg + 1, 0] - w[i, leg, 0], w[i, leg + 1, 1] - w[i, leg, 1]
+            length = math.hypot(dx, dy)
+            e = elements[i, leg]
+            e[0], e[1] = w[i, leg, 0], w[i, leg, 1]
+            e[2], e[3] = dx / length, dy / length
+            e[4], e[5] = length, s
+            e[6] = w[i, leg, 2]
+            e[7] = (w[i, leg + 1, 2] - w[i, leg, 2]) / length
+            s += length
+            knot_s[i, leg + 1] = s
+    return -1
 
 
 # ----------------------------------------------------------------------------- batch projection
@@ -458,21 +488,15 @@ class PathTracker:
             or a leg shorter than :data:`MIN_LEG`
         """
         rows = np.asarray(rows, dtype=np.int64)
-        if not np.isfinite(waypoints).all() or np.abs(waypoints).max(initial=0.0) > MAX_COORDINATE:
-            raise ValueError(f"path waypoints must be finite and within {MAX_COORDINATE:g} m, got "
-                             f"{waypoints.tolist()}"[:300])
-        point, shape, length, start, depth, slope, _ = line_elements(waypoints)
-        e = length.shape[1]
+        w = np.ascontiguousarray(waypoints, dtype=np.float64)
+        e = w.shape[1] - 1
         if e > self.width:
             self._alloc(e)
-        self.kind[rows, :e] = LINE
-        for name, value in (("point", point), ("shape", shape), ("length", length), ("start", start),
-                            ("depth", depth), ("slope", slope)):
-            getattr(self, name)[rows, :e] = value
-        self.count[rows] = e
-        self.total[rows] = start[:, -1] + length[:, -1]
-        self.radius[rows] = 1.0
-        self.element[rows] = 0
+        bad = _pack_lines(w, rows, self.kind, self.elements, self.count, self.lengths, self.element)
+        if bad == -2:
+            raise ValueError(f"path waypoints must be finite and within {MAX_COORDINATE:g} m, got "
+                             f"{waypoints.tolist()}"[:300])
+        _check_legs(w, bad)
         for i, w in zip(rows.tolist(), waypoints):
             self._paths[i] = None
             self._waypoints[i] = w
@@ -489,6 +513,37 @@ class PathTracker:
         _project(pos, rows, self.kind, self.elements, self.count, self.lengths, self.element, self.switch_distance, out)
         element = self.element.copy() if rows is self._all else self.element[rows]
         return PathErrors(out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], element)
+
+
+@numba.njit(cache=True)
+def _pack_lines(w: np.ndarray, rows: np.ndarray, kind: np.ndarray, elements: np.ndarray, count: np.ndarray,
+                lengths: np.ndarray, element: np.ndarray) -> int:  # pragma: no cover  (compiled)
+    """:meth:`PathTracker.set_lines` in one pass: the legs of the k paths ``w`` (k, m, 3)
+    (:func:`_line_legs`, straight into the padded arrays of vehicles ``rows``), their count,
+    total length and radius 1, each vehicle put on its first element. Returns what
+    :func:`_line_legs` does (-1, or the short leg), or -2 for a coordinate that is not finite
+    or beyond :data:`MAX_COORDINATE`; nothing is written then."""
+    k, m = w.shape[0], w.shape[1]
+    for j in range(k):
+        for q in range(m):
+            for c in range(3):
+                if not abs(w[j, q, c]) <= MAX_COORDINATE:  # NaN fails it too
+                    return -2
+    knot_s = np.empty((k, m))
+    packed = np.empty((k, m - 1, elements.shape[2]))
+    bad = _line_legs(w, packed, knot_s)
+    if bad >= 0:
+        return bad
+    for j in range(k):
+        r = rows[j]
+        for leg in range(m - 1):
+            kind[r, leg] = LINE
+            elements[r, leg, :] = packed[j, leg, :]
+        count[r] = m - 1
+        lengths[r, 0] = knot_s[j, m - 1]
+        lengths[r, 1] = 1.0
+        element[r] = 0
+    return -1
 
 
 @numba.njit(cache=True, inline="always")
@@ -514,32 +569,39 @@ def _project(pos: np.ndarray, rows: np.ndarray, kind: np.ndarray, elements: np.n
     [point, shape, length, start, depth, slope], ``lengths`` (n, 2) [total, radius]): out[:, j] =
     [s, y_e, z_e, pi_h, pi_v, kappa, z_p, length] of vehicle rows[j]; ``element`` advanced in place."""
     for j in range(rows.shape[0]):
-        i = rows[j]
-        x, y, z = pos[j, 0], pos[j, 1], pos[j, 2]
-        k = element[i]
-        r = lengths[i, 1]
-        e = elements[i]
-        a, ye, az, kap = _local(x, y, kind[i, k], e[k, 0], e[k, 1], e[k, 2], e[k, 3], r)
-        while k < count[i] - 1:
-            end = e[k, 4]
-            if switch_distance > 0.0 and kind[i, k] == LINE and kind[i, k + 1] == LINE:
-                end -= switch_distance
-            a2, ye2, az2, kap2 = _local(x, y, kind[i, k + 1], e[k + 1, 0], e[k + 1, 1], e[k + 1, 2], e[k + 1, 3], r)
-            if a > end or (a2 >= 0.0 and abs(ye2) < abs(ye)):
-                k += 1
-                a, ye, az, kap = a2, ye2, az2, kap2
-            else:
-                break
-        element[i] = k
-        zp = e[k, 6] + e[k, 7] * a
-        out[0, j] = e[k, 5] + a
-        out[1, j] = ye
-        out[2, j] = z - zp
-        out[3, j] = az
-        out[4, j] = -math.atan(e[k, 7])
-        out[5, j] = kap
-        out[6, j] = zp
-        out[7, j] = lengths[i, 0]
+        _project_one(rows[j], pos[j, 0], pos[j, 1], pos[j, 2], kind, elements, count, lengths, element,
+                     switch_distance, out, j)
+
+
+@numba.njit(cache=True, inline="always")
+def _project_one(i: int, x: float, y: float, z: float, kind: np.ndarray, elements: np.ndarray, count: np.ndarray,
+                 lengths: np.ndarray, element: np.ndarray, switch_distance: float, out: np.ndarray,
+                 j: int) -> None:  # pragma: no cover  (compiled)
+    """Vehicle ``i`` at (x, y, z) projected (:func:`_project`) into ``out[:8, j]``."""
+    k = element[i]
+    r = lengths[i, 1]
+    e = elements[i]
+    a, ye, az, kap = _local(x, y, kind[i, k], e[k, 0], e[k, 1], e[k, 2], e[k, 3], r)
+    while k < count[i] - 1:
+        end = e[k, 4]
+        if switch_distance > 0.0 and kind[i, k] == LINE and kind[i, k + 1] == LINE:
+            end -= switch_distance
+        a2, ye2, az2, kap2 = _local(x, y, kind[i, k + 1], e[k + 1, 0], e[k + 1, 1], e[k + 1, 2], e[k + 1, 3], r)
+        if a > end or (a2 >= 0.0 and abs(ye2) < abs(ye)):
+            k += 1
+            a, ye, az, kap = a2, ye2, az2, kap2
+        else:
+            break
+    element[i] = k
+    zp = e[k, 6] + e[k, 7] * a
+    out[0, j] = e[k, 5] + a
+    out[1, j] = ye
+    out[2, j] = z - zp
+    out[3, j] = az
+    out[4, j] = -math.atan(e[k, 7])
+    out[5, j] = kap
+    out[6, j] = zp
+    out[7, j] = lengths[i, 0]
 
 
 # ----------------------------------------------------------------------------- path makers
@@ -626,17 +688,25 @@ def random_waypoints(rng: np.random.Generator, starts: np.ndarray, headings: np.
     u = rng.random((k, 3 * legs - 1))  # as rng.uniform(low, high) draws: low + (high - low) * u
     low, width = _draw_bounds(legs, float(leg_range[0]), float(leg_range[1]), float(max_turn),
                               float(max_depth_change))
-    draws = low + width * u
     out = np.empty((k, legs + 1, 3))
-    for i in range(k):
-        x, y, z = float(starts[i, 0]), float(starts[i, 1]), float(starts[i, 2])
-        out[i, 0] = x, y, z
-        course = float(headings[i])
-        for j in range(legs):
-            if j:
-                course += float(draws[i, 3 * j - 1])
-            length = float(draws[i, 3 * j])
-            z = min(max(z + float(draws[i, 3 * j + 1]), depth_range[0]), depth_range[1])
-            x, y = x + length * math.cos(course), y + length * math.sin(course)
-            out[i, j + 1] = x, y, z
+    _waypoints(u, low, width, np.asarray(starts, dtype=np.float64), np.asarray(headings, dtype=np.float64),
+               float(depth_range[0]), float(depth_range[1]), out)
     return out
+
+
+@numba.njit(cache=True)
+def _waypoints(u: np.ndarray, low: np.ndarray, width: np.ndarray, starts: np.ndarray, headings: np.ndarray,
+               shallowest: float, deepest: float, out: np.ndarray) -> None:  # pragma: no cover  (compiled)
+    """The waypoints of :func:`random_waypoints` into ``out`` (k, legs + 1, 3) from its uniform
+    draws ``u`` (k, 3 legs - 1), scaled to ``low + width * u``."""
+    for i in range(out.shape[0]):
+        x, y, z = starts[i, 0], starts[i, 1], starts[i, 2]
+        out[i, 0, 0], out[i, 0, 1], out[i, 0, 2] = x, y, z
+        course = headings[i]
+        for j in range(out.shape[1] - 1):
+            if j:
+                course += low[3 * j - 1] + width[3 * j - 1] * u[i, 3 * j - 1]
+            length = low[3 * j] + width[3 * j] * u[i, 3 * j]
+            z = min(max(z + (low[3 * j + 1] + width[3 * j + 1] * u[i, 3 * j + 1]), shallowest), deepest)
+            x, y = x + length * math.cos(course), y + length * math.sin(course)
+            out[i, j + 1, 0], out[i, j + 1, 1], out[i, j + 1, 2] = x, y, z

@@ -131,28 +131,50 @@ def blown_up(s, before, out):
     return any_bad
 
 
+#: floats per vehicle of the simulator's block (:func:`_views`): actions 3, state 12, actuators 3,
+#: command 3, time 1, [max_rpm, max_fin] 2, the RK4 work rows
+_PER_VEHICLE = 24 + WORK_ROWS * 15
+#: the block's trailing constants: [RK4 step, dt, the 3 actuator time constants, RK4 sub-steps]
+_CONSTS = 6
+
+
+@numba.njit(cache=True, inline="always")
+def _views(block, n):
+    """The arrays of ``n`` vehicles in the simulator's one float64 block (each C-contiguous, a
+    view): actions (n, 3), state (n, 12), actuators (n, 3), command (n, 3), time (n,), ranges
+    (n, 2) [max_rpm, max_fin], RK4 work (n, WORK_ROWS, 15) and the :data:`_CONSTS` constants.
+    One block, so that the fused step takes one argument for all of them."""
+    return (block[0:3 * n].reshape((n, 3)), block[3 * n:15 * n].reshape((n, 12)),
+            block[15 * n:18 * n].reshape((n, 3)), block[18 * n:21 * n].reshape((n, 3)), block[21 * n:22 * n],
+            block[22 * n:24 * n].reshape((n, 2)), block[24 * n:_PER_VEHICLE * n].reshape((n, WORK_ROWS, 15)),
+            block[_PER_VEHICLE * n:])
+
+
 @numba.njit(cache=True, inline="always", fastmath=_FASTMATH, error_model="numpy")
 def _step_one(i, a, ranges, cmd, state, act, coef, Minv, pidx, Vc, consts, n_sub, work, time, blown):
     """One vehicle's whole period: action to command, RK4 (:func:`~remus_env.dynamics.rk4_vehicle`,
     inlined with the integrators' fast-math flags), time, blow-up test against the state before
     (kept in ``work[i, 6]``). The action mapping and the blow-up test are called, not inlined,
     so that they keep their strict arithmetic. ``ranges`` (n, 2) is [max_rpm, max_fin] per
-    vehicle, ``consts`` [RK4 step, dt, the 3 actuator time constants]."""
+    vehicle, ``consts`` [RK4 step, dt, the 3 actuator time constants, ...]."""
     _clip_to_command(a, i, ranges[i, 0], ranges[i, 1], cmd)
     before = work[i, 6]
     for j in range(12):
         before[j] = state[i, j]
-    rk4_vehicle(i, state, act, cmd, coef, Minv, pidx, Vc, consts[2:], consts[0], n_sub, work)
+    rk4_vehicle(i, state, act, cmd, coef, Minv, pidx, Vc, consts[2:5], consts[0], n_sub, work)
     time[i] += consts[1]
     blown[i] = _blown_row(state, i, before)
 
 
 @numba.njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
-def _step_serial(a, ranges, cmd, state, act, coef, Minv, pidx, Vc, consts, n_sub, work, time, blown):
-    """The fused period of every vehicle (:func:`_step_one`): -1, touching nothing, if any action
-    is NaN or inf, else the number of vehicles that blew up (``blown`` (n,) their mask)."""
+def _step_serial(block, coef, Minv, pidx, Vc, blown):
+    """The fused period of every vehicle (:func:`_step_one`) of the simulator's ``block``
+    (:func:`_views`): -1, touching nothing, if any action is NaN or inf, else the number of
+    vehicles that blew up (``blown`` (n,) their mask)."""
+    a, state, act, cmd, time, ranges, work, consts = _views(block, pidx.shape[0])
     if not _all_finite(a):
         return -1
+    n_sub = int(consts[5])
     count = 0
     for i in range(state.shape[0]):
         _step_one(i, a, ranges, cmd, state, act, coef, Minv, pidx, Vc, consts, n_sub, work, time, blown)
@@ -161,10 +183,12 @@ def _step_serial(a, ranges, cmd, state, act, coef, Minv, pidx, Vc, consts, n_sub
 
 
 @numba.njit(cache=True, fastmath=_FASTMATH, error_model="numpy", parallel=True)
-def _step_parallel(a, ranges, cmd, state, act, coef, Minv, pidx, Vc, consts, n_sub, work, time, blown):
+def _step_parallel(block, coef, Minv, pidx, Vc, blown):
     """:func:`_step_serial` over threads (large batches)."""
+    a, state, act, cmd, time, ranges, work, consts = _views(block, pidx.shape[0])
     if not _all_finite(a):
         return -1
+    n_sub = int(consts[5])
     count = 0
     for i in numba.prange(state.shape[0]):
         _step_one(i, a, ranges, cmd, state, act, coef, Minv, pidx, Vc, consts, n_sub, work, time, blown)
@@ -353,30 +377,29 @@ class Remus100Simulator:
             self.current = self.current_process.vel  # updated in place by the process
         else:
             self.current = _current_vector(current, self.n)
+        # one float block holds the fused step's arrays (:func:`_views`); the attributes are its views,
+        # updated in place, never replaced. The actions buffer is valid until the next step.
+        self._block = np.zeros(_PER_VEHICLE * self.n + _CONSTS)
+        (self._actions, self.state, self.act, self.command, self.time, self._ranges, self._work,
+         self._consts) = _views(self._block, self.n)
         self.set_params([resolve_params(params)])
-        self.state = np.tile(default_state(self.params), (self.n, 1))
-        self.act = np.tile([CRUISE_RPM, 0.0, 0.0], (self.n, 1))
-        self.command = self.act.copy()
-        self.time = np.zeros(self.n)
-        self._work = np.empty((self.n, WORK_ROWS, 15))
+        self.state[:] = self.start_state
+        self.act[:] = [CRUISE_RPM, 0.0, 0.0]
+        self.command[:] = self.act
+        self._consts[:] = [self._h, self.dt, *self.lag, self._n_sub]
         self._before = np.empty((self.n, N_STATE))
-        # the fused step's buffers: the actions (valid until the next step) and the blow-up mask
-        self._actions = np.empty((self.n, N_ACT))
         self._action_shape = (N_ACT,) if self.n == 1 else (self.n, N_ACT)
+        #: the blow-up mask of the last step
         self.blown = np.zeros(self.n, dtype=np.bool_)
         self._step_kernel = _step_parallel if self.n >= PARALLEL_THRESHOLD else _step_serial
         self._bind()
 
     def _bind(self) -> None:
-        """The fused step's arguments after the actions, gathered once (again whenever
-        :meth:`set_params` or :meth:`set_current` replaces an array): the state arrays are
-        updated in place, never replaced."""
+        """The fused step's arguments after the block, gathered once (again whenever
+        :meth:`set_params` or :meth:`set_current` replaces an array)."""
         if not hasattr(self, "blown"):  # set_params during __init__: bound at its end
             return
-        ranges = np.ascontiguousarray(np.stack([self.max_rpm, self.max_fin], axis=1))
-        consts = np.array([self._h, self.dt, *self.lag])
-        self._step_args = (ranges, self.command, self.state, self.act, self._coef, self._Minv, self._pidx,
-                           self.current, consts, self._n_sub, self._work, self.time, self.blown)
+        self._step_args = (self._coef, self._Minv, self._pidx, self.current, self.blown)
 
     # ------------------------------------------------------------------ parameters
     def set_params(self, params_list: "Sequence[Any]", index: "np.ndarray | None" = None) -> None:
@@ -390,6 +413,8 @@ class Remus100Simulator:
             raise ValueError("params_list is empty")
         self.params_list = plist
         self.params = plist[0]
+        #: the default start (:func:`default_state`) of the first parameter set
+        self.start_state = default_state(self.params)
         self._coef, self._Minv = pack_params(plist)
         idx = np.arange(self.n) % len(plist) if index is None else np.asarray(index, dtype=np.int64)
         if idx.shape != (self.n,) or idx.min() < 0 or idx.max() >= len(plist):
@@ -397,6 +422,8 @@ class Remus100Simulator:
         self._pidx = np.ascontiguousarray(idx, dtype=np.int64)
         self.max_fin = np.array([p.max_fin for p in plist])[self._pidx]
         self.max_rpm = np.array([p.max_rpm for p in plist])[self._pidx]
+        self._ranges[:, 0] = self.max_rpm
+        self._ranges[:, 1] = self.max_fin
         self._bind()
 
     def set_current(self, current: Any) -> None:
@@ -505,15 +532,22 @@ class Remus100Simulator:
         return buf
 
     def advance_actions(self, actions: np.ndarray) -> int:
-        """One period of normalised float64 ``actions`` (n, 3), clipped in place to [-1, 1], in
-        one compiled pass (action check and mapping, RK4, time, blow-up test); returns how many
-        vehicles blew up (their mask is :attr:`blown`, valid until the next step).
+        """One period of normalised float64 ``actions`` (n, 3) (best: :meth:`take_actions`'s buffer,
+        else copied into it), clipped in place to [-1, 1], in one compiled pass (action check and
+        mapping, RK4, time, blow-up test); returns how many vehicles blew up (their mask is
+        :attr:`blown`, valid until the next step).
 
         :raises ValueError: if any action is NaN or inf (nothing is stepped)
         """
-        count = self._step_kernel(actions, *self._step_args)
+        buf = self._actions
+        given = actions is not buf
+        if given:
+            buf[...] = actions
+        count = self._step_kernel(self._block, *self._step_args)
         if count < 0:
-            raise _non_finite(actions)
+            raise _non_finite(buf)
+        if given:
+            actions[...] = buf
         if self.current_process is not None:
             self.current_process.advance()
         return count

@@ -123,12 +123,13 @@ vehicle is on is such state (:class:`PathFollowingState`), restarted with the ve
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping
+import operator
+from typing import Any, Iterator, Mapping
 
 import numba
 import numpy as np
 
-from .paths import Path3D, PathErrors, PathTracker, _project, parse_paths, random_path, random_waypoints
+from .paths import Path3D, PathErrors, PathTracker, _project_one, parse_paths, random_path, random_waypoints
 from .state import POSITION, PSI, THETA, Z
 
 MAX_DEPTH = 100.0
@@ -170,7 +171,7 @@ class Task:
         return np.zeros((states.shape[0], 0))
 
     def reward(self, states: np.ndarray, actions: np.ndarray,
-               setpoints: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+               setpoints: np.ndarray) -> tuple[np.ndarray, Mapping[str, np.ndarray]]:
         """Rewards (n,) and the reward terms / task quantities for ``info`` (each (n,))."""
         return np.zeros(states.shape[0]), {}
 
@@ -183,7 +184,7 @@ class Task:
         return np.zeros((states.shape[0], 0), dtype=np.float32)
 
     def score(self, states: np.ndarray, actions: np.ndarray, setpoints: np.ndarray,
-              task_state: "TaskState | None" = None) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
+              task_state: "TaskState | None" = None) -> tuple[np.ndarray, Mapping[str, np.ndarray], np.ndarray]:
         """One step's scoring of n vehicles now at ``states`` (n, 12) after ``actions`` (n, 3):
         the task state updated (a stateful task), then (rewards (n,), ``info`` terms, reasons
         (n,)) as :meth:`reward` and :meth:`termination` give them. A task may do all three in
@@ -285,6 +286,11 @@ class DepthHeadingTask(Task):
 class PathFollowingState(TaskState):
     """The path task's state: every vehicle's path, the element it is on and its last projection.
 
+    The last step's numbers are one (:data:`_SCORE_ROWS`, n) block (:func:`_path_score`'s
+    output): the projection, the progress, the reward terms and the element; a new block every
+    step and start (the info of earlier steps may hold the old one), its :class:`PathErrors`
+    and ``info`` terms views of it, made when asked for.
+
     :param task: the task (its random-path settings)
     :param n: number of vehicles
     :param dt: their control period [s] (the progress term's time)
@@ -295,16 +301,9 @@ class PathFollowingState(TaskState):
         self.n = int(n)
         self.dt = float(dt)
         self.tracker = PathTracker(self.n)
-        zeros = np.zeros(self.n)
-        #: the last :meth:`score`'s output block and elements (its :class:`PathErrors` made when asked for)
-        self._block: "np.ndarray | None" = None
-        self._element = np.zeros(self.n, dtype=np.int64)
+        self._block = np.zeros((_SCORE_ROWS, self.n))
         self._errors: "PathErrors | None" = None
-        self._s = zeros
-        self.errors = PathErrors(zeros.copy(), zeros.copy(), zeros.copy(), zeros.copy(), zeros.copy(), zeros.copy(),
-                                 zeros.copy(), zeros.copy(), np.zeros(self.n, dtype=np.int64))
-        #: (n,) along-track progress over the last step [m]
-        self.progress = zeros.copy()
+        self._code = np.zeros(self.n, dtype=np.int64)
         #: the task's settings as :func:`_path_score` reads them
         self._consts = np.array([task.speed * self.dt, task.closeness_scale, task.effort_weight, task.corridor[0],
                                  task.corridor[1], MAX_PITCH, MAX_DEPTH, self.tracker.switch_distance])
@@ -319,54 +318,49 @@ class PathFollowingState(TaskState):
         """Every vehicle's last projection."""
         if self._errors is None:
             o = self._block
-            assert o is not None
-            self._errors = PathErrors(o[0], o[1], o[2], o[3], o[4], o[5], o[6], o[7], self._element)
+            self._errors = PathErrors(o[0], o[1], o[2], o[3], o[4], o[5], o[6], o[7], o[12].astype(np.int64))
         return self._errors
 
-    @errors.setter
-    def errors(self, e: PathErrors) -> None:
-        self._errors = e
-        self._s = e.s
+    @property
+    def progress(self) -> np.ndarray:
+        """(n,) along-track progress over the last step [m]."""
+        return self._block[8]
 
     def start(self, rows: np.ndarray, rng: np.random.Generator, states: np.ndarray,
               options: "Mapping[str, Any] | None") -> None:
         """Paths for vehicles ``rows`` (from ``options["path"]`` or drawn, :meth:`PathFollowingTask.draw_path`),
         each put on its first element and projected from its start state (progress 0)."""
         rows = np.asarray(rows, dtype=np.int64)
+        tr = self.tracker
         if options and options.get("path") is not None:
-            self.tracker.set_paths(rows, parse_paths(options["path"], rows, self.n))
+            tr.set_paths(rows, parse_paths(options["path"], rows, self.n))
         elif self.task.radius == 0.0:  # sharp corners: every path of the batch drawn and packed at once
-            self.tracker.set_lines(rows, self.task.draw_waypoints(rng, states))
+            tr.set_lines(rows, self.task.draw_waypoints(rng, states))
         else:
-            self.tracker.set_paths(rows, [self.task.draw_path(rng, s) for s in states])
-        e = self.tracker.update(states[:, POSITION], rows)
-        fresh = {}
-        for name, value in vars(e).items():  # new arrays: the info of earlier steps may hold the old ones
-            fresh[name] = getattr(self.errors, name).copy()
-            fresh[name][rows] = value
-        self.errors = PathErrors(**fresh)
-        self.progress = self.progress.copy()
-        self.progress[rows] = 0.0
+            tr.set_paths(rows, [self.task.draw_path(rng, s) for s in states])
+        block = self._block.copy()
+        _path_start(np.ascontiguousarray(states[:, POSITION]), rows, tr.kind, tr.elements, tr.count, tr.lengths,
+                    tr.element, tr.switch_distance, block)
+        self._block, self._errors = block, None
 
     def update(self, states: np.ndarray) -> None:
         """Project every vehicle's new position, recording the along-track progress since the last one."""
         e = self.tracker.update(states[:, POSITION])
-        self.progress = e.s - self.errors.s
-        self.errors = e
+        block = self._block.copy()
+        block[8] = e.s - block[0]
+        block[:8] = e.s, e.cross_track, e.vertical_track, e.azimuth, e.elevation, e.curvature, e.depth, e.length
+        block[12] = e.element
+        self._block, self._errors = block, e
 
-    def score(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
+    def score(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, "TermBlock", np.ndarray]:
         """:meth:`update`, :meth:`PathFollowingTask.reward` and :meth:`PathFollowingTask.termination`
         of every vehicle in one compiled pass (the same numbers); returns (rewards, terms, reasons)."""
-        tr, n = self.tracker, self.n
-        out = np.empty((_SCORE_ROWS, n))  # new arrays every step: the info of earlier steps may hold the old ones
-        code = np.empty(n, dtype=np.int64)
-        ended = _path_score(states, actions, self._s, tr._all, tr.kind, tr.elements, tr.count, tr.lengths,
-                            tr.element, self._consts, out, code)
-        self._block, self._errors, self._element = out, None, tr.element.copy()
-        self._s = s = out[0]
-        self.progress = out[8]
-        terms = _path_terms(s, out[1], out[2], out[7], out[3], out[4], out[6], out[9], out[10])
-        return out[11], terms, _PATH_REASONS[code] if ended else no_reasons(n)
+        tr = self.tracker
+        out = np.empty((_SCORE_ROWS, self.n))
+        ended = _path_score(states, actions, self._block, tr.kind, tr.elements, tr.count, tr.lengths, tr.element,
+                            self._consts, out, self._code)
+        self._block, self._errors = out, None
+        return out[11], TermBlock(out, _PATH_TERMS), _PATH_REASONS[self._code] if ended else no_reasons(self.n)
 
 
 class PathFollowingTask(Task):
@@ -421,7 +415,7 @@ class PathFollowingTask(Task):
         return random_waypoints(rng, states[:, POSITION], states[:, PSI], legs=self.legs)
 
     def score(self, states: np.ndarray, actions: np.ndarray, setpoints: np.ndarray,
-              task_state: "TaskState | None" = None) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
+              task_state: "TaskState | None" = None) -> tuple[np.ndarray, Mapping[str, np.ndarray], np.ndarray]:
         """The batch's :meth:`PathFollowingState.score`: projection, reward and termination in one compiled pass."""
         return self._state(task_state).score(states, actions)
 
@@ -433,20 +427,17 @@ class PathFollowingTask(Task):
         return task_state
 
     def reward(self, states: np.ndarray, actions: np.ndarray, setpoints: np.ndarray,
-               task_state: "TaskState | None" = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+               task_state: "TaskState | None" = None) -> tuple[np.ndarray, Mapping[str, np.ndarray]]:
         """The rewards (n,) and ``info`` terms of the vehicles' last step (module docstring).
 
         :param task_state: the batch's :class:`PathFollowingState` (required)
         """
         st = self._state(task_state)
-        e = st.errors
-        r_path = np.empty(states.shape[0])
-        r_effort = np.empty(states.shape[0])
-        _path_reward(st.progress, e.cross_track, e.vertical_track, actions,
-                     self.speed * st.dt, self.closeness_scale, self.effort_weight, r_path, r_effort)
-        terms = _path_terms(e.s, e.cross_track, e.vertical_track, e.length, e.azimuth, e.elevation, e.depth,
-                            r_path, r_effort)
-        return r_path + r_effort, terms
+        out = st._block.copy()
+        _path_reward(out[8], out[1], out[2], actions, self.speed * st.dt, self.closeness_scale, self.effort_weight,
+                     out[9], out[10])
+        np.add(out[9], out[10], out=out[11])
+        return out[11], TermBlock(out, _PATH_TERMS)
 
     def termination(self, states: np.ndarray, task_state: "TaskState | None" = None) -> np.ndarray:
         """(n,) reasons: ``"left corridor"``, ``"path complete"``, then the envelope's (later ones win)."""
@@ -468,13 +459,35 @@ class PathFollowingTask(Task):
                          np.cos(d_psi), e.elevation, 10.0 * e.curvature, left], axis=1).astype(np.float32)
 
 
-def _path_terms(s: np.ndarray, cross: np.ndarray, vertical: np.ndarray, length: np.ndarray, azimuth: np.ndarray,
-                elevation: np.ndarray, depth: np.ndarray, r_path: np.ndarray, r_effort: np.ndarray) -> dict[str, np.ndarray]:
-    """The path task's ``info`` terms. The task state's arrays are replaced, never written,
-    after a step: no copies needed."""
-    return {"cross_track_error": cross, "vertical_track_error": vertical, "along_track": s, "path_length": length,
-            "path_azimuth": azimuth, "path_elevation": elevation, "path_depth": depth, "reward_path": r_path,
-            "reward_effort": r_effort}
+class TermBlock(Mapping[str, np.ndarray]):
+    """A task's ``info`` terms, ``{key: (n,) array}``, as rows of one (rows, n) block: a
+    read-only mapping whose values are views of the block, made when read, and whose
+    :meth:`at` gives one vehicle's terms as Python floats in one pass (what the single env
+    reports).
+
+    :param block: the (rows, n) block
+    :param layout: ``(keys, rows)``: each key's row of the block
+    """
+
+    __slots__ = ("block", "_keys", "_rows", "_pick")
+
+    def __init__(self, block: np.ndarray, layout: "tuple[tuple[str, ...], tuple[int, ...]]") -> None:
+        self.block = block
+        self._keys, self._rows = layout
+        self._pick = operator.itemgetter(*self._rows)
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        return self.block[self._rows[self._keys.index(key)]]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._keys)
+
+    def __len__(self) -> int:
+        return len(self._keys)
+
+    def at(self, i: int) -> "zip[tuple[str, float]]":
+        """(key, value) of vehicle ``i``, the values Python floats."""
+        return zip(self._keys, self._pick(self.block[:, i].tolist()))
 
 
 #: the path task's reasons by code (``_path_termination``), later ones winning as in "depth_heading"
@@ -517,22 +530,44 @@ def _path_termination(cross: np.ndarray, vertical: np.ndarray, s: np.ndarray, le
     return ended
 
 
-#: rows of :func:`_path_score`'s output: the 8 of the projection (:meth:`PathTracker.update`),
-#: progress, reward_path, reward_effort, reward
-_SCORE_ROWS = 12
+#: rows of a path-task block (:class:`PathFollowingState`, :func:`_path_score`'s output): the 8 of
+#: the projection (:meth:`PathTracker.update`), progress, reward_path, reward_effort, reward and
+#: the element (as a float)
+_SCORE_ROWS = 13
+
+#: the path task's ``info`` terms: their rows of the block
+_PATH_TERMS = (("cross_track_error", "vertical_track_error", "along_track", "path_length", "path_azimuth",
+                "path_elevation", "path_depth", "reward_path", "reward_effort"), (1, 2, 0, 7, 3, 4, 6, 9, 10))
 
 
 @numba.njit(cache=True)
-def _path_score(states: np.ndarray, actions: np.ndarray, last_s: np.ndarray, rows: np.ndarray, kind: np.ndarray,
-                elements: np.ndarray, count: np.ndarray, lengths: np.ndarray, element: np.ndarray, consts: np.ndarray,
+def _path_start(pos: np.ndarray, rows: np.ndarray, kind: np.ndarray, elements: np.ndarray, count: np.ndarray,
+                lengths: np.ndarray, element: np.ndarray, switch_distance: float,
+                block: np.ndarray) -> None:  # pragma: no cover  (compiled)
+    """Vehicles ``rows`` started at ``pos`` (k, 3): their columns of ``block`` (:data:`_SCORE_ROWS`,
+    n) hold their projection, progress 0 and their element."""
+    for j in range(rows.shape[0]):
+        i = rows[j]
+        _project_one(i, pos[j, 0], pos[j, 1], pos[j, 2], kind, elements, count, lengths, element, switch_distance,
+                     block, i)
+        block[8, i] = 0.0
+        block[12, i] = element[i]
+
+
+@numba.njit(cache=True)
+def _path_score(states: np.ndarray, actions: np.ndarray, last: np.ndarray, kind: np.ndarray, elements: np.ndarray,
+                count: np.ndarray, lengths: np.ndarray, element: np.ndarray, consts: np.ndarray,
                 out: np.ndarray, code: np.ndarray) -> int:  # pragma: no cover  (compiled)
-    """One step of the path task for every vehicle: the projection (``paths._project``), the
-    progress since ``last_s``, :func:`_path_reward` and :func:`_path_termination`, into ``out``
-    (:data:`_SCORE_ROWS`, n) and ``code``; returns how many ended. ``consts``: [U dt, closeness
-    scale, effort weight, corridor h, corridor v, max pitch, max depth, switch distance]."""
-    _project(states[:, 6:9], rows, kind, elements, count, lengths, element, consts[7], out[:8])
+    """One step of the path task for every vehicle: the projection (``paths._project_one``), the
+    progress since the last block's ``s`` (``last[0]``), :func:`_path_reward` and
+    :func:`_path_termination`, into ``out`` (:data:`_SCORE_ROWS`, n) and ``code``; returns how
+    many ended. ``consts``: [U dt, closeness scale, effort weight, corridor h, corridor v, max
+    pitch, max depth, switch distance]."""
     for i in range(out.shape[1]):
-        out[8, i] = out[0, i] - last_s[i]
+        _project_one(i, states[i, 6], states[i, 7], states[i, 8], kind, elements, count, lengths, element,
+                     consts[7], out, i)
+        out[8, i] = out[0, i] - last[0, i]
+        out[12, i] = element[i]
     _path_reward(out[8], out[1], out[2], actions, consts[0], consts[1], consts[2], out[9], out[10])
     for i in range(out.shape[1]):
         out[11, i] = out[9, i] + out[10, i]

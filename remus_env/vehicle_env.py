@@ -38,7 +38,7 @@ from gymnasium.vector.utils import batch_space
 
 from .simulator import COMMAND_NAMES, OBSERVATION_NAMES, Remus100Simulator
 from .state import POSE
-from .tasks import Task, make_task, no_reasons
+from .tasks import Task, TermBlock, make_task, no_reasons
 
 #: observation bound: the whole float32 range. The state is unbounded in principle (position,
 #: continuous heading); a finite bound instead of inf keeps both env checkers free of warnings.
@@ -286,7 +286,7 @@ class Outcome:
     step: VehicleStep
     rewards: np.ndarray
     raw_rewards: np.ndarray
-    terms: dict
+    terms: Mapping[str, np.ndarray]
     reasons: np.ndarray
     restart: "np.ndarray | None"
 
@@ -373,6 +373,9 @@ class TaskBatch:
                 own = {**own, "raw_reward": outcome.raw_rewards}
         if row is not None and restart is None:
             one = {"command": v.command[row].copy(), "time": v.time.item(row), "termination": reasons.item(row)}
+            if type(terms) is TermBlock:
+                one.update(terms.at(row))
+                terms = {}
             for part in (terms, own):
                 for key, value in part.items():
                     one[key] = value.item(row) if value.ndim == 1 else value[row].copy()
@@ -392,6 +395,8 @@ class TaskBatch:
 # ----------------------------------------------------------------------------- envs
 def _refuse_non_finite_start(obs: np.ndarray, rows: np.ndarray) -> None:
     """``reset`` cannot terminate: a non-finite start observation of vehicles ``rows`` is an error."""
+    if _all_rows_finite(obs):
+        return
     bad = np.flatnonzero(~np.isfinite(obs[rows]).all(axis=1))
     if bad.size:
         row = obs[rows[bad[0]]]
