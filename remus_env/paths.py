@@ -346,7 +346,8 @@ def _check_legs(waypoints: np.ndarray, bad: int) -> None:
 @numba.njit(cache=True)
 def _line_legs(w: np.ndarray, elements: np.ndarray, knot_s: np.ndarray) -> int:  # pragma: no cover  (compiled)
     """The straight elements of k paths through waypoints ``w`` (k, m, 3) into ``elements[i, leg]``
-    ([point (2), unit tangent (2), length, start, depth, slope], :data:`_ELEMENT_FIELDS`) and
+    ([point (2), unit tangent (2), length, start, depth, slope, azimuth, elevation],
+    :data:`_ELEMENT_FIELDS`) and
     the along-track distance of each waypoint into ``knot_s`` (k, m). Returns -1, or (writing
     nothing) ``i * m + leg`` of the first leg shorter than :data:`MIN_LEG` (horizontally)."""
     k, m = w.shape[0], w.shape[1]
@@ -366,14 +367,17 @@ def _line_legs(w: np.ndarray, elements: np.ndarray, knot_s: np.ndarray) -> int: 
             e[4], e[5] = length, s
             e[6] = w[i, leg, 2]
             e[7] = (w[i, leg + 1, 2] - w[i, leg, 2]) / length
+            e[8] = math.atan2(e[3], e[2])
+            e[9] = -math.atan(e[7])
             s += length
             knot_s[i, leg + 1] = s
     return -1
 
 
 # ----------------------------------------------------------------------------- batch projection
-#: floats per packed element (:attr:`PathTracker.elements`): point (2), shape (2), length, start, depth, slope
-_ELEMENT_FIELDS = 8
+#: floats per packed element (:attr:`PathTracker.elements`): point (2), shape (2), length, start, depth, slope,
+#: and, computed once when packed, a line's azimuth pi_h and every element's elevation pi_v
+_ELEMENT_FIELDS = 10
 
 @dataclass
 class PathErrors:
@@ -414,7 +418,8 @@ class PathTracker:
         self._waypoints: list["np.ndarray | None"] = [None] * self.n
         self.width = 0
         #: (n, width) padded element arrays: the Path3D fields of the same names; the float ones
-        #: are views of one (n, width, 8) block, :attr:`elements` (what the compiled projection reads)
+        #: are views of one (n, width, :data:`_ELEMENT_FIELDS`) block, :attr:`elements` (what the
+        #: compiled projection reads)
         self.elements: np.ndarray
         self.kind: np.ndarray
         self.point: np.ndarray
@@ -477,6 +482,7 @@ class PathTracker:
             self.count[i] = p.elements
             self.total[i] = p.total_length
             self.radius[i] = p.radius if p.radius > 0 else 1.0
+        _angles(rows, self.kind, self.elements, self.count)
         self.element[rows] = 0
 
     def set_lines(self, rows: np.ndarray, waypoints: np.ndarray) -> None:
@@ -546,14 +552,27 @@ def _pack_lines(w: np.ndarray, rows: np.ndarray, kind: np.ndarray, elements: np.
     return -1
 
 
+@numba.njit(cache=True)
+def _angles(rows: np.ndarray, kind: np.ndarray, elements: np.ndarray,
+            count: np.ndarray) -> None:  # pragma: no cover  (compiled)
+    """The packed elements' angles of vehicles ``rows``: a line's azimuth from its tangent,
+    every element's elevation from its slope (what :func:`_line_legs` computes for lines)."""
+    for i in rows:
+        for k in range(count[i]):
+            e = elements[i, k]
+            if kind[i, k] == LINE:
+                e[8] = math.atan2(e[3], e[2])
+            e[9] = -math.atan(e[7])
+
+
 @numba.njit(cache=True, inline="always")
-def _local(x: float, y: float, kind: int, px: float, py: float, s0: float, s1: float,
+def _local(x: float, y: float, kind: int, px: float, py: float, s0: float, s1: float, azimuth: float,
            radius: float) -> tuple[float, float, float, float]:
-    """(a, y_e, pi_h, kappa) of (x, y) on one element (a line: point p, tangent (s0, s1); an
-    arc: centre p, (phi_0, sigma))."""
+    """(a, y_e, pi_h, kappa) of (x, y) on one element (a line: point p, tangent (s0, s1), its
+    azimuth; an arc: centre p, (phi_0, sigma))."""
     dx, dy = x - px, y - py
     if kind == LINE:
-        return dx * s0 + dy * s1, -dx * s1 + dy * s0, math.atan2(s1, s0), 0.0
+        return dx * s0 + dy * s1, -dx * s1 + dy * s0, azimuth, 0.0
     phi = math.atan2(dy, dx)
     sigma = s1
     wrapped = (phi - s0 + math.pi) % (2.0 * math.pi) - math.pi
@@ -565,8 +584,9 @@ def _local(x: float, y: float, kind: int, px: float, py: float, s0: float, s1: f
 def _project(pos: np.ndarray, rows: np.ndarray, kind: np.ndarray, elements: np.ndarray, count: np.ndarray,
              lengths: np.ndarray, element: np.ndarray, switch_distance: float,
              out: np.ndarray) -> None:  # pragma: no cover  (compiled; tested through PathTracker.update)
-    """The batch projection of :meth:`PathTracker.update` (its arrays: ``elements`` (n, width, 8)
-    [point, shape, length, start, depth, slope], ``lengths`` (n, 2) [total, radius]): out[:, j] =
+    """The batch projection of :meth:`PathTracker.update` (its arrays: ``elements`` (n, width,
+    :data:`_ELEMENT_FIELDS`) [point, shape, length, start, depth, slope, azimuth, elevation],
+    ``lengths`` (n, 2) [total, radius]): out[:, j] =
     [s, y_e, z_e, pi_h, pi_v, kappa, z_p, length] of vehicle rows[j]; ``element`` advanced in place."""
     for j in range(rows.shape[0]):
         _project_one(rows[j], pos[j, 0], pos[j, 1], pos[j, 2], kind, elements, count, lengths, element,
@@ -581,12 +601,13 @@ def _project_one(i: int, x: float, y: float, z: float, kind: np.ndarray, element
     k = element[i]
     r = lengths[i, 1]
     e = elements[i]
-    a, ye, az, kap = _local(x, y, kind[i, k], e[k, 0], e[k, 1], e[k, 2], e[k, 3], r)
+    a, ye, az, kap = _local(x, y, kind[i, k], e[k, 0], e[k, 1], e[k, 2], e[k, 3], e[k, 8], r)
     while k < count[i] - 1:
         end = e[k, 4]
         if switch_distance > 0.0 and kind[i, k] == LINE and kind[i, k + 1] == LINE:
             end -= switch_distance
-        a2, ye2, az2, kap2 = _local(x, y, kind[i, k + 1], e[k + 1, 0], e[k + 1, 1], e[k + 1, 2], e[k + 1, 3], r)
+        a2, ye2, az2, kap2 = _local(x, y, kind[i, k + 1], e[k + 1, 0], e[k + 1, 1], e[k + 1, 2], e[k + 1, 3],
+                                    e[k + 1, 8], r)
         if a > end or (a2 >= 0.0 and abs(ye2) < abs(ye)):
             k += 1
             a, ye, az, kap = a2, ye2, az2, kap2
@@ -598,7 +619,7 @@ def _project_one(i: int, x: float, y: float, z: float, kind: np.ndarray, element
     out[1, j] = ye
     out[2, j] = z - zp
     out[3, j] = az
-    out[4, j] = -math.atan(e[k, 7])
+    out[4, j] = e[k, 9]
     out[5, j] = kap
     out[6, j] = zp
     out[7, j] = lengths[i, 0]

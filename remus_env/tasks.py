@@ -124,7 +124,7 @@ from __future__ import annotations
 
 import math
 import operator
-from typing import Any, Iterator, Mapping
+from typing import Any, Callable, Iterator, Mapping
 
 import numba
 import numpy as np
@@ -417,6 +417,8 @@ class PathFollowingTask(Task):
     def score(self, states: np.ndarray, actions: np.ndarray, setpoints: np.ndarray,
               task_state: "TaskState | None" = None) -> tuple[np.ndarray, Mapping[str, np.ndarray], np.ndarray]:
         """The batch's :meth:`PathFollowingState.score`: projection, reward and termination in one compiled pass."""
+        if type(task_state) is PathFollowingState:
+            return task_state.score(states, actions)
         return self._state(task_state).score(states, actions)
 
     @staticmethod
@@ -459,6 +461,17 @@ class PathFollowingTask(Task):
                          np.cos(d_psi), e.elevation, 10.0 * e.curvature, left], axis=1).astype(np.float32)
 
 
+#: a :class:`TermBlock`'s layout: keys, their rows, and a getter of those rows from a list
+TermLayout = tuple[tuple[str, ...], tuple[int, ...], Callable[[list], tuple]]
+
+
+def term_layout(rows: "Mapping[str, int]") -> TermLayout:
+    """The layout of a :class:`TermBlock` with ``{key: row of the block}`` (in ``info`` order)."""
+    index = tuple(rows.values())
+    pick = operator.itemgetter(*index)
+    return tuple(rows), index, (pick if len(index) > 1 else lambda values: (pick(values),))
+
+
 class TermBlock(Mapping[str, np.ndarray]):
     """A task's ``info`` terms, ``{key: (n,) array}``, as rows of one (rows, n) block: a
     read-only mapping whose values are views of the block, made when read, and whose
@@ -466,18 +479,20 @@ class TermBlock(Mapping[str, np.ndarray]):
     reports).
 
     :param block: the (rows, n) block
-    :param layout: ``(keys, rows)``: each key's row of the block
+    :param layout: each key's row of the block (:func:`term_layout`)
     """
 
     __slots__ = ("block", "_keys", "_rows", "_pick")
 
-    def __init__(self, block: np.ndarray, layout: "tuple[tuple[str, ...], tuple[int, ...]]") -> None:
+    def __init__(self, block: np.ndarray, layout: "TermLayout") -> None:
         self.block = block
-        self._keys, self._rows = layout
-        self._pick = operator.itemgetter(*self._rows)
+        self._keys, self._rows, self._pick = layout
 
     def __getitem__(self, key: str) -> np.ndarray:
-        return self.block[self._rows[self._keys.index(key)]]
+        try:
+            return self.block[self._rows[self._keys.index(key)]]
+        except ValueError:
+            raise KeyError(key) from None
 
     def __iter__(self) -> Iterator[str]:
         return iter(self._keys)
@@ -536,8 +551,9 @@ def _path_termination(cross: np.ndarray, vertical: np.ndarray, s: np.ndarray, le
 _SCORE_ROWS = 13
 
 #: the path task's ``info`` terms: their rows of the block
-_PATH_TERMS = (("cross_track_error", "vertical_track_error", "along_track", "path_length", "path_azimuth",
-                "path_elevation", "path_depth", "reward_path", "reward_effort"), (1, 2, 0, 7, 3, 4, 6, 9, 10))
+_PATH_TERMS = term_layout({"cross_track_error": 1, "vertical_track_error": 2, "along_track": 0, "path_length": 7,
+                           "path_azimuth": 3, "path_elevation": 4, "path_depth": 6, "reward_path": 9,
+                           "reward_effort": 10})
 
 
 @numba.njit(cache=True)

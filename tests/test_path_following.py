@@ -26,7 +26,7 @@ from remus_control.path_autopilot import PathAutopilot, path_start_state, run_pa
 from remus_env.env import Remus100Env
 from remus_env.paths import Path3D, lawnmower_path
 from remus_env.state import PSI, X, Y, Z
-from remus_env.tasks import PathFollowingTask, make_task
+from remus_env.tasks import PathFollowingTask, TermBlock, make_task, term_layout
 from remus_env.vector_env import Remus100VectorEnv
 
 KEYS = ("cross_track_error", "vertical_track_error", "along_track", "path_length", "path_azimuth",
@@ -72,6 +72,21 @@ def test_info_keys_and_values_at_reset_and_every_step() -> None:
         _, _, terminated, _, info = env.step(CRUISE)
         assert set(info) == keys and not terminated
 
+
+
+def test_info_terms_are_one_block_read_as_a_mapping_or_one_vehicle_at_once() -> None:
+    vec = Remus100VectorEnv(3, task="path_following")
+    vec.reset(seed=1)
+    _, _, _, _, info = vec.step(np.tile(CRUISE, (3, 1)))
+    terms = vec.task.score(vec.vehicles.state, np.zeros((3, 3)), vec.setpoints, **vec._state_kw)[1]
+    assert isinstance(terms, TermBlock) and list(terms) == [k for k in info if k in terms]
+    for i in range(3):
+        one = dict(terms.at(i))
+        assert one == {key: terms[key][i] for key in terms} and all(type(v) is float for v in one.values())
+    block = TermBlock(np.arange(6.0).reshape(3, 2), term_layout({"b": 2}))
+    assert dict(block.at(1)) == {"b": 5.0} and "b" in block and "a" not in block and block.get("a") is None
+    with pytest.raises(KeyError):
+        block["a"]
 
 def test_reward_is_progress_times_closeness_minus_effort() -> None:
     env = gym.make("Remus100-v0", task="path_following")

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from remus_env.paths import ARC, LINE, Path3D, PathTracker, lawnmower_path, parse_paths, random_path
+from remus_env.paths import ARC, LINE, Path3D, PathTracker, lawnmower_path, parse_paths, random_path, random_waypoints
 
 
 def project(path: Path3D, points, switch_distance: float = 0.0):
@@ -166,3 +166,23 @@ def test_parse_paths_forms() -> None:
     with pytest.raises(ValueError, match=r"options\['path'\]: a path dict has keys"):
         parse_paths({"points": one}, rows, 3)
     assert Path3D.from_option(Path3D(one).to_dict()).total_length == pytest.approx(50.0)
+
+
+def test_packed_lines_equal_packed_paths_and_bad_waypoints_change_nothing() -> None:
+    rng = np.random.default_rng(4)
+    w = random_waypoints(rng, np.tile([0.0, 0.0, 10.0], (3, 1)), np.array([0.0, 1.0, -2.0]))
+    lines, paths = PathTracker(3), PathTracker(3)
+    lines.set_lines(np.arange(3), w)
+    paths.set_paths(np.arange(3), [Path3D(x) for x in w])
+    for name in ("elements", "kind", "count", "lengths", "element"):
+        assert np.array_equal(getattr(lines, name), getattr(paths, name)), name
+    before = lines.elements.copy()
+    bad = w.copy()
+    bad[1, 2, 0] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        lines.set_lines(np.arange(3), bad)
+    short = w.copy()
+    short[2, 3, :2] = short[2, 2, :2]
+    with pytest.raises(ValueError, match="waypoint 3 .* within"):
+        lines.set_lines(np.arange(3), short)
+    assert np.array_equal(lines.elements, before)
