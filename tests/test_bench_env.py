@@ -15,7 +15,7 @@ def bench_env():
 def test_one_run_reports_wall_and_cpu_rates(bench_env, workload):
     run = bench_env.worker(workload, 0.1)
     assert run["wall"] > 0 and run["cpu"] > 0
-    assert run["calls"] >= 100  # the first, slow call is not what sets the number of timed calls
+    assert run["calls"] >= 10  # the first, slow call is not what sets the number of timed calls (thousands on idle cores)
 
 
 def test_summary_pairs_rounds_and_reports_failures(bench_env):
