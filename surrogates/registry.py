@@ -33,6 +33,7 @@ from .mogp import MOGP, MOGPConfig
 from .narx import NARXConfig
 from .networks import GRU, RNN1, RNN2, _Network
 from .persistence import ModelFileError, load_model_files
+from .svgp import SVGP, SVGPConfig
 
 #: what a model kind's ``stepping`` may be (one protocol of :mod:`surrogates.contract` each)
 STEPPINGS = ("gaussian", "deterministic", "recurrent")
@@ -198,6 +199,10 @@ def _gp(coupled: bool, inference: str) -> Callable[[NARXConfig, int, Mapping[str
     return build
 
 
+def _svgp(narx: NARXConfig, seed: int, settings: Mapping[str, Any]) -> SVGP:
+    return SVGP(SVGPConfig(narx=narx, seed=seed, **settings))
+
+
 def _greybox(narx: NARXConfig, seed: int, settings: Mapping[str, Any]) -> GreyBox:
     """Builder of a grey-box model; a NARX configuration without attitude gets ``attitude="sin"``
     (the nominal physics starts from roll and pitch); a ``nominal`` spelled as a preset
@@ -257,6 +262,10 @@ _NET_BUDGETS = {"quick": {"restarts": 1, "epochs": 10}, "full": _NET_FULL, "loop
 _GP_MATRICES = 16
 _GP_COST = Cost(100.0, 2.5, ("max_iter", 40.0), _GP_MATRICES)
 
+#: the variational MOGP: minibatch epochs (about 1 s each per 24 000 rows at the defaults)
+_SVGP_SETTINGS = frozenset({"Q", "num_inducing", "batch_size", "epochs", "lr"})
+_SVGP_BUDGETS = {"quick": {"epochs": 20}, "full": {"epochs": 30}, "loop": {"epochs": 20}, "sweep": {"epochs": 10}}
+
 #: every model kind, in the order tables list them
 KINDS: dict[str, ModelKind] = {k.name: k for k in (
     ModelKind("mogp", "MOGP", "gp", "gaussian", MOGP, _gp(True, "exact"), _GP_SETTINGS, _REGRESSORS,
@@ -269,6 +278,9 @@ KINDS: dict[str, ModelKind] = {k.name: k for k in (
               _SPARSE_BUDGETS, _GP_COST, likelihood=True, description="sparse MOGP, PITC (predictions PIC)"),
     ModelKind("mogp_fitc", "MOGP FITC", "gp", "gaussian", MOGP, _gp(True, "fitc"), _SPARSE_SETTINGS, _REGRESSORS,
               _SPARSE_BUDGETS, _GP_COST, likelihood=True, description="sparse MOGP, FITC"),
+    ModelKind("mogp_svgp", "MOGP SVGP", "gp", "gaussian", SVGP, _svgp, _SVGP_SETTINGS, _REGRESSORS, _SVGP_BUDGETS,
+              Cost(3.0, 1.0, ("epochs", 30.0)), seeded=True,
+              description="variational convolved MOGP: minibatches, natural gradients, Q latent processes"),
     ModelKind("greybox", "grey-box", "gp", "gaussian", GreyBox, _greybox, _GREYBOX_SETTINGS, _GREYBOX_REGRESSORS,
               {**{k: {**v, "nominal": PLANNING_NOMINAL} for k, v in _SPARSE_BUDGETS.items() if k != "sweep"},
                "sweep": _SPARSE_SWEEP}, _GP_COST, fixed=_GREYBOX_FIXED, likelihood=True,
