@@ -93,9 +93,9 @@ class SVGPConfig:
     narx: NARXConfig = field(default_factory=NARXConfig)
     Q: int = 2
     num_inducing: int = 64
-    batch_size: int = 256
+    batch_size: int = 512
     epochs: int = 30
-    lr: float = 0.01
+    lr: float = 0.03
     ngd_step: float = 0.1
     learn_inducing: bool = True
     noise_floor: float = 1e-6
@@ -166,6 +166,36 @@ def expected_log_lik(K: Tensor, y: Tensor, kdiag: Tensor, noise: Tensor, beta: T
     return -0.5 * (LOG_2PI * y.numel() + torch.log(noise).sum() + (((y - mu) ** 2 + var) / noise).sum())
 
 
+def data_term_backward(K: Tensor, y: Tensor, kdiag: Tensor, noise: Tensor, beta: Tensor, P: Tensor, G: Tensor,
+                       scale: float) -> float:
+    """-scale x :func:`expected_log_lik` with its gradient sent back by hand into K (D B, QM),
+    beta, P, kdiag and noise (those that require it); returns the value.
+
+    Written out because autograd spends two more (D B x QM x QM) products on it: with
+    r = y - mu, g_mu = -scale r / sigma^2 and g_var = scale / (2 sigma^2),
+
+        dK = g_mu beta^T - 2 g_var (K P),   dbeta = K^T g_mu,   dP = -K^T diag(g_var) K = -scale/2 G,
+
+    where K P is the forward pass's own product and G = K^T diag(1/sigma^2) K the one the
+    natural-gradient step forms anyway: two such products a step instead of four.
+    """
+    with torch.no_grad():
+        Kd, bd, nd = K.detach(), beta.detach(), noise.detach()
+        KP = Kd @ P.detach()
+        r = y - Kd @ bd
+        e = r * r + kdiag.detach() - (KP * Kd).sum(1)
+        loss = 0.5 * scale * (LOG_2PI * y.numel() + torch.log(nd).sum() + (e / nd).sum())
+        g_mu = -scale * r / nd
+        g_var = 0.5 * scale / nd
+        grads = {"K": (K, g_mu[:, None] * bd[None, :] - 2.0 * g_var[:, None] * KP), "beta": (beta, Kd.T @ g_mu),
+                 "P": (P, -0.5 * scale * G), "kdiag": (kdiag, g_var),
+                 "noise": (noise, 0.5 * scale * (1.0 / nd - e / (nd * nd)))}
+    live = [(t, g) for t, g in grads.values() if t.requires_grad]
+    if live:
+        torch.autograd.backward([t for t, _ in live], [g for _, g in live])
+    return float(loss)
+
+
 def kl_whitened(v: "Variational") -> Tensor:
     """KL(N(m, R R^T) || N(0, I)) = 1/2 (tr(R R^T) + m^T m - QM - log|R R^T|)."""
     R = v.q_sqrt
@@ -185,14 +215,19 @@ class NaturalParameters:
         self.lam = torch.eye(size, dtype=like.dtype, device=like.device)
 
     @staticmethod
-    def optimum(K: Tensor, Li: Tensor, y: Tensor, noise: Tensor, scale: float) -> tuple[Tensor, Tensor]:
-        """(theta, Lam) of the optimal q(v) for the rows of K_fu (D B, QM), A = K_fu L^-T,
-        scaled by ``scale`` (N / b on a minibatch): (scale A^T y / sigma^2, I + scale A^T A / sigma^2)."""
+    def statistics(K: Tensor, y: Tensor, noise: Tensor) -> tuple[Tensor, Tensor]:
+        """(K^T y / sigma^2, G = K^T diag(1/sigma^2) K) of the rows of K_fu (D B, QM)."""
         Kw = K / noise[:, None]
-        lam = scale * (Li @ (K.T @ Kw) @ Li.T)
+        return Kw.T @ y, K.T @ Kw
+
+    @staticmethod
+    def optimum(Ky: Tensor, G: Tensor, Li: Tensor, scale: float) -> tuple[Tensor, Tensor]:
+        """(theta, Lam) of the optimal q(v) for rows of :meth:`statistics` (Ky, G), A = K_fu L^-T,
+        scaled by ``scale`` (N / b on a minibatch): (scale A^T y / sigma^2, I + scale A^T A / sigma^2)."""
+        lam = scale * (Li @ G @ Li.T)
         lam = 0.5 * (lam + lam.T)
         lam.diagonal().add_(1.0)
-        return scale * (Li @ (Kw.T @ y)), lam
+        return scale * (Li @ Ky), lam
 
     def step(self, theta: Tensor, lam: Tensor, rho: float) -> None:
         """Move a share ``rho`` towards (theta, Lam): the natural-gradient step of a Gaussian likelihood."""
@@ -391,15 +426,13 @@ class SVGP(SavedModel):
                 with torch.no_grad():
                     Li = torch.linalg.solve_triangular(L.detach(), torch.eye(L.shape[0], dtype=L.dtype,
                                                                              device=L.device), upper=False)
-                    nat.step(*NaturalParameters.optimum(K.detach(), Li, y, noise.detach(), scale),
-                             max(c.ngd_step, 1.0 / (step + 1)))
+                    Ky, G = NaturalParameters.statistics(K.detach(), y, noise.detach())
+                    nat.step(*NaturalParameters.optimum(Ky, G, Li, scale), max(c.ngd_step, 1.0 / (step + 1)))
                     q = nat.distribution()
                 _, beta, P = projections(L, q)
-                loss = -scale * expected_log_lik(K, y, kdiag, noise, beta, P)
                 opt.zero_grad()
-                loss.backward()
+                total += data_term_backward(K, y, kdiag, noise, beta, P, G, scale) + float(kl_whitened(q))
                 opt.step()
-                total += float(loss.detach()) + float(kl_whitened(q))
                 step += 1
             self.history.append(total / batches / N)
             if callback is not None:
@@ -429,7 +462,7 @@ class SVGP(SavedModel):
         blocks = [torch.arange(s, min(N, s + PASS_ROWS), device=self.device) for s in range(0, N, PASS_ROWS)]
         for idx in blocks:
             K, y, _, noise = self._batch(data, idx, h, Z)
-            t, lm = NaturalParameters.optimum(K, Li, y, noise, 1.0)
+            t, lm = NaturalParameters.optimum(*NaturalParameters.statistics(K, y, noise), Li, 1.0)
             lm.diagonal().sub_(1.0)
             theta, lam = theta + t, lam + lm
         nat.step(theta, lam, 1.0)

@@ -165,3 +165,35 @@ def test_bad_sizes_are_refused(records, setting: str, value: int, match: str) ->
 def test_bad_settings_are_refused(bad) -> None:
     with pytest.raises(ValueError, match=next(iter(bad))):
         SVGPConfig(narx=NARX, **bad)
+
+
+def test_hand_gradient_of_the_data_term_equals_autograd(fitted, records) -> None:
+    """The minibatch step's hand-written backward (two products) against autograd through expected_log_lik."""
+    from surrogates.kernels import Hyper
+    from surrogates.svgp import NaturalParameters, data_term_backward, expected_log_lik, projections, whitening
+
+    m = fitted[2]
+    X, Y = regressors(records[0], m.narx, m.scaler)
+    Xs, y = m.inputs(X[:50]), torch.as_tensor(Y[:50]).T.reshape(-1)
+    grads = []
+    for hand in (True, False):
+        h0 = m.hyper
+        leaves = [h0.ell.clone().requires_grad_(), h0.S.clone().requires_grad_(), h0.noise.clone().requires_grad_(),
+                  h0.ell_u.clone().requires_grad_()]
+        Z = m.Z.clone().requires_grad_()
+        h = Hyper(*leaves)
+        K = Kfu(Xs, h, Z)
+        kdiag = prior_cov(components(h)).diagonal().repeat_interleave(50)
+        noise = h.noise.repeat_interleave(50)
+        _, beta, P = projections(whitening(h, Z), m.q)
+        if hand:
+            G = NaturalParameters.statistics(K.detach(), y, noise.detach())[1]
+            value = data_term_backward(K, y, kdiag, noise, beta, P, G, 3.0)
+        else:
+            loss = -3.0 * expected_log_lik(K, y, kdiag, noise, beta, P)
+            loss.backward()
+            value = float(loss.detach())
+        grads.append((value, [t.grad.clone() for t in leaves + [Z]]))
+    assert grads[0][0] == pytest.approx(grads[1][0], rel=1e-12)
+    for a, b in zip(grads[0][1], grads[1][1]):
+        assert torch.allclose(a, b, rtol=1e-8, atol=1e-10)
