@@ -487,18 +487,18 @@ class SVGP(SavedModel):
         self._cache = (beta, P, prior_cov(components(h)))
 
     def _cross(self, X: "np.ndarray | Tensor") -> Tensor:
-        """K_*u per point (B, D, QM)."""
+        """K_*u (D, B, QM), as :func:`surrogates.sparse_gp.Kfu` lays it out (contiguous)."""
         h, Z, _ = self._trained()
         Xs = self.inputs(X)
         D, B, _ = Xs.shape
-        return Kfu(Xs, h, Z).reshape(D, B, -1).transpose(0, 1)
+        return Kfu(Xs, h, Z).reshape(D, B, -1)
 
     @torch.no_grad()
     def predict_mean(self, X: "np.ndarray | Tensor") -> Tensor:
         """(B, D) predictive mean K_*u beta."""
         K = self._cross(X)
         assert self._cache is not None
-        return K @ self._cache[0]
+        return (K @ self._cache[0]).T
 
     @torch.no_grad()
     def predict(self, X: "np.ndarray | Tensor", full_cov: bool = True) -> dict[str, Tensor]:
@@ -508,10 +508,10 @@ class SVGP(SavedModel):
         K = self._cross(X)
         assert self._cache is not None
         beta, P, kss = self._cache
-        B, D, M = K.shape
-        T = (K.reshape(B * D, M) @ P).reshape(B, D, M)
-        cov_f = kss[None] - torch.bmm(T, K.transpose(1, 2))
-        return package(K @ beta, cov_f, h.noise, full_cov)
+        D, B, M = K.shape
+        T = (K.reshape(D * B, M) @ P).reshape(D, B, M)  # the one (D B x QM x QM) product of a prediction
+        cov_f = kss[None] - torch.bmm(T.transpose(0, 1), K.permute(1, 2, 0))
+        return package((K @ beta).T, cov_f, h.noise, full_cov)
 
     def to(self, device: DeviceLike) -> "SVGP":
         """Move the model to ``device`` in place (its tensors and cached factors); returns the model."""
