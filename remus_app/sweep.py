@@ -111,6 +111,7 @@ SPACES: dict[str, dict[str, Any]] = {
     "independent_gp": dict(_COMMON),
     "mogp_pitc": {**_COMMON, "num_inducing": _INDUCING, "seed": _SEED},
     "mogp_fitc": {**_COMMON, "num_inducing": _INDUCING, "seed": _SEED},
+    "mogp_svgp": {**_COMMON, "Q": [1, 2, 3], "num_inducing": [32, 64, 128], "seed": _SEED},
     "greybox": {"output_lags": [1, 2], "input_lags": [1, 2], "num_inducing": _INDUCING,
                 "inference": ["fitc", "pitc"], "coupled": [False, True], "seed": _SEED},
     "rnn1": {**_COMMON, "hidden": [5, 10, 20, 40], "layers": [1, 2], "seed": _SEED},

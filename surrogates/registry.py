@@ -262,10 +262,9 @@ _NET_BUDGETS = {"quick": {"restarts": 1, "epochs": 10}, "full": _NET_FULL, "loop
 _GP_MATRICES = 16
 _GP_COST = Cost(100.0, 2.5, ("max_iter", 40.0), _GP_MATRICES)
 
-#: the variational MOGP: minibatch epochs over the training rows (smaller minibatches, more steps, on small sets)
+#: the variational MOGP: epochs over the training rows (its minibatch follows the rows: svgp.default_batch)
 _SVGP_SETTINGS = frozenset({"Q", "num_inducing", "batch_size", "epochs", "lr"})
-_SVGP_SMALL = {"epochs": 20, "batch_size": 256}
-_SVGP_BUDGETS = {"quick": _SVGP_SMALL, "full": {"epochs": 30}, "loop": _SVGP_SMALL, "sweep": {**_SVGP_SMALL, "epochs": 10}}
+_SVGP_BUDGETS = {"quick": {"epochs": 20}, "full": {"epochs": 30}, "loop": {"epochs": 20}, "sweep": {"epochs": 10}}
 
 #: every model kind, in the order tables list them
 KINDS: dict[str, ModelKind] = {k.name: k for k in (

@@ -81,7 +81,8 @@ class SVGPConfig:
     :param Q: latent processes (each with its own smoothing kernel per output and its own
         inducing points)
     :param num_inducing: inducing points per latent process (at most the training rows)
-    :param batch_size: regressor rows per minibatch (at most the training rows)
+    :param batch_size: regressor rows per minibatch (at most the training rows); None:
+        :func:`default_batch` of the training rows
     :param epochs: passes over the training rows
     :param lr: Adam's step on the hyperparameters and inducing inputs
     :param ngd_step: the smallest natural-gradient step rho on q(v) (in (0, 1])
@@ -93,7 +94,7 @@ class SVGPConfig:
     narx: NARXConfig = field(default_factory=NARXConfig)
     Q: int = 2
     num_inducing: int = 64
-    batch_size: int = 512
+    batch_size: "int | None" = None
     epochs: int = 30
     lr: float = 0.03
     ngd_step: float = 0.1
@@ -106,6 +107,8 @@ class SVGPConfig:
             raise ValueError(f"narx must be a NARXConfig, got {type(self.narx).__name__}")
         for name, least in (("Q", 1), ("num_inducing", 1), ("batch_size", 1), ("epochs", 0), ("seed", 0)):
             value = getattr(self, name)
+            if name == "batch_size" and value is None:
+                continue
             if not isinstance(value, (int, np.integer)) or isinstance(value, (bool, np.bool_)) or value < least:
                 raise ValueError(f"{name} must be an integer >= {least}, got {value!r}")
             setattr(self, name, int(value))
@@ -128,6 +131,13 @@ class SVGPConfig:
         d = dict(d)
         d["narx"] = NARXConfig(**d["narx"])
         return cls(**d)
+
+
+def default_batch(rows: int) -> int:
+    """The minibatch of ``rows`` training rows when none is given: N / 16 rows (16 steps an
+    epoch) within [64, 512], at most N. Above 512 rows a step's fixed cost (the QM x QM
+    factorisations) is small beside its rows' (measured: 170 us a row at 1 024, 340-430 us at 256)."""
+    return min(rows, 512, max(64, rows // 16))
 
 
 @dataclass(frozen=True)
@@ -278,7 +288,8 @@ class SVGP(SavedModel):
         self.trained_on: list[str] = []
         self.calibration: dict[str, HorizonCalibration] = {}
         self._cols = torch.as_tensor(self.narx.columns(), device=self.device)
-        self._cache: "tuple[Tensor, Tensor, Tensor] | None" = None  # beta, P, k_**
+        #: the prediction factors (beta (QM,), P (QM, QM), k_** (D, D)), cached by training and loading
+        self.factors: "tuple[Tensor, Tensor, Tensor] | None" = None
 
     # ------------------------------------------------------------------ registry
     @property
@@ -354,7 +365,7 @@ class SVGP(SavedModel):
         X, Y = np.asarray(X, float), np.asarray(Y, float)
         c = self.config
         N = int(X.shape[0]) if X.ndim == 2 else 0
-        if c.batch_size > N:
+        if c.batch_size is not None and c.batch_size > N:
             raise ValueError(f"batch_size {c.batch_size} is larger than the {N} training rows: give at most {N}")
         if c.num_inducing > N:
             raise ValueError(f"num_inducing {c.num_inducing} is more inducing points than the {N} training rows: "
@@ -411,11 +422,11 @@ class SVGP(SavedModel):
 
         nat = NaturalParameters(c.Q * Z.shape[1], Z)
         opt = torch.optim.Adam(leaves, lr=c.lr)
-        b = c.batch_size
+        b = c.batch_size or default_batch(N)
         scale = N / b
         step = 0
         for epoch in range(c.epochs):
-            perm = torch.randperm(N, generator=gen).to(self.device)
+            perm = torch.randperm(N, generator=gen, device="cpu").to(self.device)
             total = 0.0
             batches = N // b  # whole minibatches only: each the same size, each step unbiased
             for k in range(batches):
@@ -484,7 +495,7 @@ class SVGP(SavedModel):
         """beta = L^-T m, P = L^-T (I - R R^T) L^-1 and k_** (module docstring)."""
         h, Z, q = self._trained()
         _, beta, P = projections(whitening(h, Z), q)
-        self._cache = (beta, P, prior_cov(components(h)))
+        self.factors = (beta, P, prior_cov(components(h)))
 
     def _cross(self, X: "np.ndarray | Tensor") -> Tensor:
         """K_*u (D, B, QM), as :func:`surrogates.sparse_gp.Kfu` lays it out (contiguous)."""
@@ -497,8 +508,8 @@ class SVGP(SavedModel):
     def predict_mean(self, X: "np.ndarray | Tensor") -> Tensor:
         """(B, D) predictive mean K_*u beta."""
         K = self._cross(X)
-        assert self._cache is not None
-        return (K @ self._cache[0]).T
+        assert self.factors is not None
+        return (K @ self.factors[0]).T
 
     @torch.no_grad()
     def predict(self, X: "np.ndarray | Tensor", full_cov: bool = True) -> dict[str, Tensor]:
@@ -506,8 +517,8 @@ class SVGP(SavedModel):
         ``mean`` (B, D), ``var_f``/``var_y`` (B, D) and with ``full_cov`` ``cov_f``/``cov_y`` (B, D, D)."""
         h, _, _ = self._trained()
         K = self._cross(X)
-        assert self._cache is not None
-        beta, P, kss = self._cache
+        assert self.factors is not None
+        beta, P, kss = self.factors
         D, B, M = K.shape
         T = (K.reshape(D * B, M) @ P).reshape(D, B, M)  # the one (D B x QM x QM) product of a prediction
         cov_f = kss[None] - torch.bmm(T.transpose(0, 1), K.permute(1, 2, 0))

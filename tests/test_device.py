@@ -60,7 +60,7 @@ SPARSE = {**GP, "num_inducing": 20}
 #: tiny budgets per kind: registry settings for the GPs, configurations for the networks
 SETTINGS: dict[str, dict[str, Any]] = {
     "mogp": GP, "independent_gp": GP, "mogp_pitc": SPARSE, "mogp_fitc": SPARSE,
-    "greybox": {**SPARSE, "inference": "exact", "identify": False}}
+    "greybox": {**SPARSE, "inference": "exact", "identify": False}, "mogp_svgp": {"num_inducing": 16, "epochs": 3}}
 NETWORKS = {"rnn1": {"lm": LMConfig(epochs=5)}, "rnn2": {"lm": LMConfig(epochs=3)}, "gru": {"epochs": 3}}
 NO_CUDA = "--device cuda: no CUDA device is available (torch.cuda.is_available() is False)"
 
@@ -92,7 +92,9 @@ def _all_tensors(model: Any) -> list[torch.Tensor]:
     """The model's saved tensors and, for the GPs, its training set and cached factors."""
     out = list(model.state()[1].values())
     gp = model.residual if model.kind == "greybox" else model  # the grey-box holds its GP as .residual
-    if kind_family(model) == "gp":
+    if model.kind == "mogp_svgp":  # keeps no training set: its hyperparameters and prediction factors
+        out += [*model.hyper.__dict__.values(), *model.factors]
+    elif kind_family(model) == "gp":
         out += [gp.data.X_full, gp.data.X, gp.data.Y, *gp.hyper.__dict__.values()]
         factors = gp.inference.factors
         out += [v for v in factors.__dict__.values() if isinstance(v, torch.Tensor)]

@@ -88,7 +88,8 @@ def models(record, tmp_path_factory):
 def saved_kind(models):
     """``saved_kind(kind)``: directory of a tiny trained model of any registered kind (made once)."""
     budgets = {"independent_gp": GP_SETTINGS, "mogp_pitc": SPARSE_SETTINGS, "mogp_fitc": SPARSE_SETTINGS,
-               "greybox": {**SPARSE_SETTINGS, "inference": "exact"}}
+               "greybox": {**SPARSE_SETTINGS, "inference": "exact"},
+               "mogp_svgp": {"num_inducing": 16, "epochs": 3}}
 
     def get(kind: str) -> str:
         if kind not in models:
