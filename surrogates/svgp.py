@@ -33,7 +33,7 @@ Written by hand, not on GPyTorch's ``VariationalStrategy``: the kernel's K_fu an
 already here (:func:`surrogates.sparse_gp.Kfu`, :func:`~surrogates.sparse_gp.Kuu`), the ELBO and
 the natural-gradient step of a Gaussian likelihood are closed-form, and prediction needs the
 D x D covariance of each point only. Measured against a plain GPyTorch SVGP on augmented
-inputs [x, index] (RBF kernel, 384 inducing points, 11 + 1 inputs, one torch thread, shared
+inputs [x, index] (RBF kernel, 384 inducing points, 13 + 1 inputs, one torch thread, shared
 cores): the one-point 6 x 6 covariance took 3.6 ms there against 0.5 ms by matrix products, a
 batch of 256 points 537 ms against 42 ms (GPyTorch forms the joint covariance of every point).
 
@@ -364,13 +364,15 @@ class SVGP(SavedModel):
             self.sample_time = common_sample_time(records)
         X, Y = np.asarray(X, float), np.asarray(Y, float)
         c = self.config
-        N = int(X.shape[0]) if X.ndim == 2 else 0
+        data_t = TrainingData.from_arrays(self.narx, X, Y, self.device)  # shapes, NaN and inf checked
+        N = data_t.N
+        if N < 2:
+            raise ValueError(f"too little data: {N} regressor rows")
         if c.batch_size is not None and c.batch_size > N:
             raise ValueError(f"batch_size {c.batch_size} is larger than the {N} training rows: give at most {N}")
         if c.num_inducing > N:
             raise ValueError(f"num_inducing {c.num_inducing} is more inducing points than the {N} training rows: "
                              f"give at most {N}")
-        data_t = TrainingData.from_arrays(self.narx, X, Y, self.device)  # shapes, NaN and inf checked
         rng = np.random.default_rng(c.seed)
         gen = torch.Generator().manual_seed(c.seed)
         self.history = []
