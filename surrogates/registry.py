@@ -265,6 +265,8 @@ _GP_COST = Cost(100.0, 2.5, ("max_iter", 40.0), _GP_MATRICES)
 #: the variational MOGP: epochs over the training rows (its minibatch follows the rows: svgp.default_batch)
 _SVGP_SETTINGS = frozenset({"Q", "num_inducing", "batch_size", "epochs", "lr"})
 _SVGP_BUDGETS = {"quick": {"epochs": 20}, "full": {"epochs": 30}, "loop": {"epochs": 20}, "sweep": {"epochs": 10}}
+#: linear in the rows and the epochs (measured on shared cores: 428 s for 24 000 samples and 30 epochs)
+_SVGP_COST = Cost(15.0, 1.0, ("epochs", 30.0))
 
 #: every model kind, in the order tables list them
 KINDS: dict[str, ModelKind] = {k.name: k for k in (
@@ -279,7 +281,7 @@ KINDS: dict[str, ModelKind] = {k.name: k for k in (
     ModelKind("mogp_fitc", "MOGP FITC", "gp", "gaussian", MOGP, _gp(True, "fitc"), _SPARSE_SETTINGS, _REGRESSORS,
               _SPARSE_BUDGETS, _GP_COST, likelihood=True, description="sparse MOGP, FITC"),
     ModelKind("mogp_svgp", "MOGP SVGP", "gp", "gaussian", SVGP, _svgp, _SVGP_SETTINGS, _REGRESSORS, _SVGP_BUDGETS,
-              Cost(3.0, 1.0, ("epochs", 30.0)), seeded=True,
+              _SVGP_COST, seeded=True,
               description="variational convolved MOGP: minibatches, natural gradients, Q latent processes"),
     ModelKind("greybox", "grey-box", "gp", "gaussian", GreyBox, _greybox, _GREYBOX_SETTINGS, _GREYBOX_REGRESSORS,
               {**{k: {**v, "nominal": PLANNING_NOMINAL} for k, v in _SPARSE_BUDGETS.items() if k != "sweep"},
