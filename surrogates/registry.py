@@ -36,6 +36,7 @@ from .mogp import MOGP, MOGPConfig
 from .narx import NARXConfig
 from .networks import GRU, RNN1, RNN2, GRUEnsemble, RNN1Ensemble, _Network
 from .persistence import ModelFileError, load_model_files
+from .svgp import SVGP, SVGPConfig
 
 #: what a model kind's ``stepping`` may be (one protocol of :mod:`surrogates.contract` each)
 STEPPINGS = ("gaussian", "deterministic", "recurrent")
@@ -206,6 +207,10 @@ def _gp(coupled: bool, inference: str) -> Callable[[NARXConfig, int, Mapping[str
     return build
 
 
+def _svgp(narx: NARXConfig, seed: int, settings: Mapping[str, Any]) -> SVGP:
+    return SVGP(SVGPConfig(narx=narx, seed=seed, **settings))
+
+
 def _greybox(narx: NARXConfig, seed: int, settings: Mapping[str, Any]) -> GreyBox:
     """Builder of a grey-box model; a NARX configuration without attitude gets ``attitude="sin"``
     (the nominal physics starts from roll and pitch); a ``nominal`` spelled as a preset
@@ -281,6 +286,11 @@ _ANCHOR_SETTINGS = frozenset({"max_iter", "num_inducing", "epochs", "minibatch",
 _ANCHOR_QUICK = {"num_inducing": 96, "epochs": 10}
 _ANCHOR_BUDGETS = {"quick": _ANCHOR_QUICK, "full": {"num_inducing": 192, "epochs": 8}, "loop": _ANCHOR_QUICK,
                    "sweep": {"max_iter": 20, "epochs": 20}}
+#: the variational MOGP: epochs over the training rows (its minibatch follows the rows: svgp.default_batch)
+_SVGP_SETTINGS = frozenset({"Q", "num_inducing", "batch_size", "epochs", "lr"})
+_SVGP_BUDGETS = {"quick": {"epochs": 20}, "full": {"epochs": 30}, "loop": {"epochs": 20}, "sweep": {"epochs": 10}}
+#: linear in the rows and the epochs (measured on shared cores: 428 s for 24 000 samples and 30 epochs)
+_SVGP_COST = Cost(15.0, 1.0, ("epochs", 30.0))
 
 #: every model kind, in the order tables list them
 KINDS: dict[str, ModelKind] = {k.name: k for k in (
@@ -294,6 +304,9 @@ KINDS: dict[str, ModelKind] = {k.name: k for k in (
               _SPARSE_BUDGETS, _GP_COST, likelihood=True, description="sparse MOGP, PITC (predictions PIC)"),
     ModelKind("mogp_fitc", "MOGP FITC", "gp", "gaussian", MOGP, _gp(True, "fitc"), _SPARSE_SETTINGS, _REGRESSORS,
               _SPARSE_BUDGETS, _GP_COST, likelihood=True, description="sparse MOGP, FITC"),
+    ModelKind("mogp_svgp", "MOGP SVGP", "gp", "gaussian", SVGP, _svgp, _SVGP_SETTINGS, _REGRESSORS, _SVGP_BUDGETS,
+              _SVGP_COST, seeded=True,
+              description="variational convolved MOGP: minibatches, natural gradients, Q latent processes"),
     ModelKind("greybox", "grey-box", "gp", "gaussian", GreyBox, _greybox, _GREYBOX_SETTINGS, _GREYBOX_REGRESSORS,
               {**{k: {**v, "nominal": PLANNING_NOMINAL} for k, v in _SPARSE_BUDGETS.items() if k != "sweep"},
                "sweep": _SPARSE_SWEEP}, _GP_COST, fixed=_GREYBOX_FIXED, likelihood=True,

@@ -61,7 +61,8 @@ SPARSE = {**GP, "num_inducing": 20}
 SETTINGS: dict[str, dict[str, Any]] = {
     "mogp": GP, "independent_gp": GP, "mogp_pitc": SPARSE, "mogp_fitc": SPARSE,
     "greybox": {**SPARSE, "inference": "exact", "identify": False}, "gpytorch_lmc": {"max_iter": 3},
-    "rnn1_ensemble": {"members": 2, "epochs": 3, "hidden": 8}, "gru_ensemble": {"members": 2, "epochs": 3, "hidden": 8}}
+    "rnn1_ensemble": {"members": 2, "epochs": 3, "hidden": 8}, "gru_ensemble": {"members": 2, "epochs": 3, "hidden": 8},
+    "mogp_svgp": {"num_inducing": 16, "epochs": 3}}
 NETWORKS = {"rnn1": {"lm": LMConfig(epochs=5)}, "rnn2": {"lm": LMConfig(epochs=3)}, "gru": {"epochs": 3}}
 NO_CUDA = "--device cuda: no CUDA device is available (torch.cuda.is_available() is False)"
 
@@ -95,7 +96,9 @@ def _all_tensors(model: Any) -> list[torch.Tensor]:
     gp = model.residual if model.kind == "greybox" else model  # the grey-box holds its GP as .residual
     if model.kind == "gpytorch_lmc":  # GPyTorch's modules (saved as the state) and the cached factor
         return [t for t in out + [model._blocks.L, model._blocks.alpha] if isinstance(t, torch.Tensor)]
-    if kind_family(model) == "gp":
+    if model.kind == "mogp_svgp":  # keeps no training set: its hyperparameters and prediction factors
+        out += [*model.hyper.__dict__.values(), *model.factors]
+    elif kind_family(model) == "gp":
         out += [gp.data.X_full, gp.data.X, gp.data.Y, *gp.hyper.__dict__.values()]
         factors = gp.inference.factors
         out += [v for v in factors.__dict__.values() if isinstance(v, torch.Tensor)]

@@ -90,7 +90,8 @@ def saved_kind(models):
     budgets = {"independent_gp": GP_SETTINGS, "mogp_pitc": SPARSE_SETTINGS, "mogp_fitc": SPARSE_SETTINGS,
                "greybox": {**SPARSE_SETTINGS, "inference": "exact"}, "gpytorch_lmc": {"max_iter": 3},
                "rnn1_ensemble": {"members": 2, "epochs": 5, "hidden": 8},
-               "gru_ensemble": {"members": 2, "epochs": 5, "hidden": 8}}
+               "gru_ensemble": {"members": 2, "epochs": 5, "hidden": 8},
+               "mogp_svgp": {"num_inducing": 16, "epochs": 3}}
 
     def get(kind: str) -> str:
         if kind not in models:
