@@ -53,7 +53,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -423,6 +423,9 @@ class GreyBox(SavedModel):
                                                                   self.config.identify_rows)
         self.nominal = NominalStep(self.params, self.narx, scaler, dt, self.config.integration_step)
         R = Y - self.nominal(X)
+        rc = self.residual.config
+        if rc.inference != "exact" and rc.num_inducing > len(X):  # at most one per row (the MOGP refuses more)
+            self.residual.config = replace(rc, num_inducing=len(X))
         self.residual.fit((X, R), scaler, callback=callback)
         self.residual.sample_time = dt
         self.trained_on = [d.name for d in datasets]

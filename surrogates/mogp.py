@@ -56,10 +56,19 @@ from .narx import NARXConfig, Scaler, check_model_channels, common_sample_time, 
 from .persistence import ModelFileError, SavedModel, checked_tensor, read_training
 from .sparse_gp import FITCInference, PITCInference
 
-__all__ = ["MOGP", "MOGPConfig", "INFERENCE", "make_inference", "CholeskyError", "robust_cholesky", "LOG_2PI"]
+__all__ = ["MOGP", "MOGPConfig", "INFERENCE", "make_inference", "CholeskyError", "robust_cholesky", "LOG_2PI",
+           "AUTO_Q", "AUTO_NOISE_FLOORS", "VALIDATION_SHARE"]
 
 #: the inference classes by ``MOGPConfig.inference``
 INFERENCE: dict[str, type[Inference]] = {"exact": ExactInference, "pitc": PITCInference, "fitc": FITCInference}
+#: the numbers of latent processes ``Q="auto"`` chooses among (held-out NLPD, :meth:`MOGP.fit`)
+AUTO_Q = (1, 2, 3, 4)
+#: the noise floors (scaled units) ``noise_floor="auto"`` chooses among (held-out NLPD)
+AUTO_NOISE_FLOORS = (1e-6, 1e-5, 1e-4, 1e-3, 1e-2)
+#: the share of the training rows (the last ones: a temporal hold-out) an ``"auto"`` choice is scored on
+VALIDATION_SHARE = 0.2
+#: the value of ``MOGPConfig.Q`` / ``noise_floor`` that asks for a choice by validation
+AUTO = "auto"
 
 
 # ----------------------------------------------------------------------------- parameters
@@ -83,19 +92,25 @@ class MOGPConfig:
     """Structure and training settings of a :class:`MOGP` (stored with the model).
 
     :param narx: NARX lags and layout
-    :param Q: number of latent functions
+    :param Q: number of latent processes u_q (each output a sum over them, each smoothed by its
+        own kernel per output; ``docs/mogp-math.md`` section 4), or ``"auto"``: chosen among
+        :data:`AUTO_Q` by the one-step NLPD on the last :data:`VALIDATION_SHARE` of the training
+        rows (:meth:`MOGP.fit`; the trained model's configuration then holds the number chosen)
     :param ard: one width per output and input dimension (True) or one per output (False)
     :param coupled: False gives the independent-GP baseline (no cross-covariances)
     :param independent_term: add a per-output independent SE term (multigp ``includeInd``)
     :param inference: ``"exact"``, ``"pitc"`` or ``"fitc"``
-    :param num_inducing: inducing points for sparse inference
+    :param num_inducing: inducing points per latent process for sparse inference (at most the
+        training rows: more is an error at :meth:`MOGP.fit`)
     :param restarts: starts of the uncoupled stage, the best kept: the first from the data
         (median heuristic), the others perturbed at random. Default 1 [ours]: at paper size each
         extra start costs 20-30 s of training; ``remus reproduce`` uses one
     :param max_iter: L-BFGS-B iterations of the coupled stage
     :param max_iter_independent: L-BFGS-B iterations per restart of the uncoupled stage (exact
         and PITC; 0 skips it for PITC)
-    :param noise_floor: lower bound of the noise variances (scaled units)
+    :param noise_floor: lower bound of the noise variances (scaled units), or ``"auto"``: chosen
+        among :data:`AUTO_NOISE_FLOORS` by the held-out NLPD (as ``Q``; the band's width then
+        comes from the model's own likelihood, not only from a post-hoc calibration factor)
     :param seed: seed of the restarts and the inducing-point selection
     :param hyperprior: ``"none"`` (ML-II, the default and the paper's protocol) or a MAP prior
         on the hyperparameters centred on the data set's heuristic start, e.g.
@@ -103,7 +118,7 @@ class MOGPConfig:
     """
 
     narx: NARXConfig = field(default_factory=NARXConfig)
-    Q: int = 1
+    Q: "int | str" = 1
     ard: bool = True
     coupled: bool = True
     independent_term: bool = False
@@ -112,7 +127,7 @@ class MOGPConfig:
     restarts: int = 1
     max_iter: int = 40
     max_iter_independent: int = 100
-    noise_floor: float = 1e-6
+    noise_floor: "float | str" = 1e-6
     seed: int = 0
     hyperprior: str = "none"
 
@@ -121,7 +136,12 @@ class MOGPConfig:
             raise ValueError(f"narx must be a NARXConfig, got {type(self.narx).__name__}")
         if not isinstance(self.inference, str) or self.inference not in INFERENCE:
             raise ValueError(f"inference must be 'exact', 'pitc' or 'fitc', got {self.inference!r}")
-        for name, least in (("Q", 1), ("num_inducing", 1), ("restarts", 0), ("max_iter", 0),
+        if self.Q != AUTO:
+            Q = self.Q
+            if not isinstance(Q, (int, np.integer)) or isinstance(Q, (bool, np.bool_)) or Q < 1:
+                raise ValueError(f"Q (latent processes) must be an integer >= 1 or 'auto', got {Q!r}")
+            self.Q = int(Q)
+        for name, least in (("num_inducing", 1), ("restarts", 0), ("max_iter", 0),
                             ("max_iter_independent", 0), ("seed", 0)):
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or isinstance(value, (bool, np.bool_)) or value < least:
@@ -131,9 +151,15 @@ class MOGPConfig:
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         floor = self.noise_floor
-        if isinstance(floor, bool) or not isinstance(floor, (int, float)) or not (0 < floor < math.inf):
-            raise ValueError(f"noise_floor must be a positive number, got {floor!r}")
+        if floor != AUTO and (isinstance(floor, bool) or not isinstance(floor, (int, float))
+                              or not (0 < floor < math.inf)):
+            raise ValueError(f"noise_floor must be a positive number or 'auto', got {floor!r}")
         HyperPrior.parse(self.hyperprior)  # ValueError naming the problem
+
+    @property
+    def auto(self) -> bool:
+        """Whether ``Q`` or ``noise_floor`` is left to the validation of :meth:`MOGP.fit`."""
+        return self.Q == AUTO or self.noise_floor == AUTO
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -155,8 +181,10 @@ def make_inference(config: MOGPConfig, data: TrainingData) -> Inference:
     """
     if config.inference == "exact":
         return ExactInference(data, config.coupled)
+    if config.auto:
+        raise ValueError("an 'auto' Q or noise floor is chosen by MOGP.fit before the inference is made")
     sparse = PITCInference if config.inference == "pitc" else FITCInference
-    return sparse(data, config.coupled, config.num_inducing, config.Q)
+    return sparse(data, config.coupled, config.num_inducing, int(config.Q))
 
 
 class MOGP(SavedModel):
@@ -197,6 +225,8 @@ class MOGP(SavedModel):
         self._prior: "tuple[HyperPrior, Hyper] | None" = None
         #: the centre of the last fit's hyperprior (its heuristic start; None without one; not saved)
         self.prior_centre: "Hyper | None" = None
+        #: how an ``"auto"`` Q / noise floor was chosen (held-out NLPD per candidate; saved), or None
+        self.selection: "dict[str, Any] | None" = None
 
     @property
     def kind(self) -> str:
@@ -209,7 +239,7 @@ class MOGP(SavedModel):
         """The registry settings of this model's configuration (training budget)."""
         c = self.config
         return {"restarts": c.restarts, "max_iter": c.max_iter, "max_iter_independent": c.max_iter_independent,
-                "num_inducing": c.num_inducing, "hyperprior": c.hyperprior}
+                "num_inducing": c.num_inducing, "hyperprior": c.hyperprior, "Q": c.Q, "noise_floor": c.noise_floor}
 
     def training_steps(self) -> tuple[int, str]:
         """(steps ``fit``'s callback counts up to, their unit): likelihood evaluations of both stages."""
@@ -264,12 +294,13 @@ class MOGP(SavedModel):
         """The blocks of the flat parameter vector for hyperparameters shaped like ``init``, with
         bounds: widths within x100 of their start, S in [-10, 10], noise in [noise_floor, 10]."""
         c = self.config
-        D, Q, p = self._data().D, c.Q, init.ell.shape[-1]
+        D, Q, p = self._data().D, int(c.Q), init.ell.shape[-1]
         w = p if c.ard else 1
         ell0 = np.log(init.ell.detach().cpu().numpy())
         specs = [ParamSpec("ell", (Q, D, w), True, ell0[..., :w] - math.log(100.0), ell0[..., :w] + math.log(100.0)),
                  ParamSpec("S", (Q, D), False, np.full((Q, D), -10.0), np.full((Q, D), 10.0)),
-                 ParamSpec("noise", (D,), True, np.full(D, math.log(c.noise_floor)), np.full(D, math.log(10.0)))]
+                 ParamSpec("noise", (D,), True, np.full(D, math.log(float(c.noise_floor))),
+                           np.full(D, math.log(10.0)))]
         if init.ell_u is not None:
             lu0 = np.log(init.ell_u.detach().cpu().numpy())
             specs.append(ParamSpec("ell_u", (Q, w), True, lu0[..., :w] - math.log(100.0), lu0[..., :w] + math.log(100.0)))
@@ -314,6 +345,7 @@ class MOGP(SavedModel):
         :param perturb: log-normal spread of random perturbations of widths and noise (restarts)
         """
         c = self.config
+        Q = int(c.Q)
         data = self._data()
         D, N, p = data.X.shape
         Xs = data.X[0].cpu().numpy()
@@ -323,11 +355,11 @@ class MOGP(SavedModel):
         med = np.where(med > 1e-6, med, 1.0)
         ell_eff = med * math.sqrt(p)
         if not self._inference().latent:
-            ell = np.tile(ell_eff / math.sqrt(2.0), (c.Q, D, 1))  # ggwhite: l_d^2 = l_eff^2 / 2
+            ell = np.tile(ell_eff / math.sqrt(2.0), (Q, D, 1))  # ggwhite: l_d^2 = l_eff^2 / 2
             ell_u = None
         else:  # gg: split the effective width between smoothing kernel and latent
-            ell = np.tile(ell_eff / 2.0, (c.Q, D, 1))
-            ell_u = np.tile(ell_eff / math.sqrt(2.0), (c.Q, 1))
+            ell = np.tile(ell_eff / 2.0, (Q, D, 1))
+            ell_u = np.tile(ell_eff / math.sqrt(2.0), (Q, 1))
         if not c.ard:
             ell[:] = np.exp(np.log(ell).mean(axis=-1, keepdims=True))
             if ell_u is not None:
@@ -336,11 +368,11 @@ class MOGP(SavedModel):
         var = Y.var(axis=0)
         lam, vec = np.linalg.eigh(np.cov(Y.T))
         v1 = vec[:, -1] * np.sign(vec[:, -1].sum() or 1.0)
-        S = np.zeros((c.Q, D))
+        S = np.zeros((Q, D))
         S[0] = np.sign(np.where(v1 == 0, 1.0, v1)) * np.sqrt(var)
-        for q in range(1, c.Q):
+        for q in range(1, Q):
             S[q] = 0.3 * np.sqrt(var) * rng.choice([-1.0, 1.0], size=D)
-        noise = np.maximum(0.01 * var, 10 * c.noise_floor)
+        noise = np.maximum(0.01 * var, 10 * float(c.noise_floor))
         if perturb > 0:
             ell = ell * np.exp(perturb * rng.normal(size=ell.shape))
             noise = noise * np.exp(perturb * rng.normal(size=noise.shape))
@@ -377,10 +409,18 @@ class MOGP(SavedModel):
             X, Y, self.scaler = training_data(data, self.narx, scaler)
             self.trained_on = [d.name for d in data]
             self.sample_time = common_sample_time(data)  # training_data checked they agree
-        self._set_data(np.asarray(X, float), np.asarray(Y, float))
-        rows = self._data().N
+        X, Y = np.asarray(X, float), np.asarray(Y, float)
+        self.data = TrainingData.from_arrays(self.narx, X, Y, self.device)  # checked (the inference follows)
+        rows = self.data.N
         if rows < 2 * self.narx.n_regressors // 3 + 2:
             raise ValueError(f"too little data: {rows} regressor rows for {self.narx.n_regressors} inputs")
+        if self.config.inference != "exact" and self.config.num_inducing > rows:
+            raise ValueError(f"num_inducing {self.config.num_inducing} is more inducing points than the {rows} "
+                             f"training rows: give at most {rows}")
+        self.selection = None
+        if self.config.auto:
+            self._choose_by_validation(X, Y)
+        self.inference = make_inference(self.config, self.data)
         c, inference = self.config, self._inference()
         rng = np.random.default_rng(c.seed)
         self.history = []
@@ -410,6 +450,55 @@ class MOGP(SavedModel):
         self.train_seconds = time.perf_counter() - t0
         self.trained_device = str(self.device)
         return self
+
+    def _choose_by_validation(self, X: np.ndarray, Y: np.ndarray) -> None:
+        """Resolve an ``"auto"`` Q and / or noise floor (``docs/models.md``, MOGP section).
+
+        The last :data:`VALIDATION_SHARE` of the rows (a temporal hold-out: for records, the end
+        of the last ones) is held out; a model of each candidate Q in :data:`AUTO_Q` (the given Q
+        if it is not ``"auto"``) is trained on the rest with the configuration's budget, prior and
+        seed and scored by its one-step NLPD on the held-out rows (``var_y``, per output, mean over
+        rows and outputs); the lowest wins. Then each noise floor of :data:`AUTO_NOISE_FLOORS`
+        (when ``"auto"``) is scored on the winner without retraining (noise variances raised to at
+        least the floor, the factors rebuilt). The final model trains on every row with the
+        chosen values, which replace the ``"auto"`` in its configuration; the scores are kept in
+        :attr:`selection` (and the model file)."""
+        c = self.config
+        n_val = max(1, int(round(VALIDATION_SHARE * len(X))))
+        Xa, Ya, Xv, Yv = X[:-n_val], Y[:-n_val], X[-n_val:], Y[-n_val:]
+        candidates = AUTO_Q if c.Q == AUTO else (int(c.Q),)
+        floor = AUTO_NOISE_FLOORS[0] if c.noise_floor == AUTO else float(c.noise_floor)
+        q_scores: dict[str, float] = {}
+        best: "tuple[float, int, MOGP] | None" = None
+        for q in candidates:
+            sub_config = dataclasses.replace(c, Q=q, noise_floor=floor, num_inducing=min(c.num_inducing, len(Xa)))
+            sub = MOGP(sub_config, self.device).fit((Xa, Ya), self.scaler)
+            score = sub.nlpd(Xv, Yv)
+            q_scores[str(q)] = score
+            if best is None or score < best[0]:
+                best = (score, q, sub)
+        assert best is not None
+        _, q_best, winner = best
+        floor_scores: dict[str, float] = {}
+        if c.noise_floor == AUTO:
+            h = winner._trained()[1]
+            for f in AUTO_NOISE_FLOORS:
+                winner.hyper = dataclasses.replace(h, noise=h.noise.clamp_min(f))
+                winner._precompute()
+                floor_scores[repr(f)] = winner.nlpd(Xv, Yv)
+            floor = float(min(floor_scores, key=lambda k: floor_scores[k]))
+        self.selection = {"validation_rows": n_val, "criterion": "one-step NLPD on the last rows",
+                          "Q": q_scores, "noise_floor": floor_scores, "chosen": {"Q": q_best, "noise_floor": floor}}
+        self.config = dataclasses.replace(c, Q=q_best, noise_floor=floor)
+
+    @torch.no_grad()
+    def nlpd(self, X: np.ndarray, Y: np.ndarray) -> float:
+        """One-step negative log predictive density of targets ``Y`` (N, D) at regressors ``X``
+        (both scaled), per output with ``var_y``, averaged over rows and outputs."""
+        pred = self.predict(X, full_cov=False)
+        var = pred["var_y"].cpu().numpy()
+        err = Y - pred["mean"].cpu().numpy()
+        return float(np.mean(0.5 * (LOG_2PI + np.log(var) + err ** 2 / var)))
 
     def to(self, device: DeviceLike) -> "MOGP":
         """Move the model to ``device`` (in place, like ``torch.nn.Module.to``; returns the model):
@@ -578,7 +667,8 @@ class MOGP(SavedModel):
                              "sample_time": self.sample_time,
                              **({} if self.trained_device is None else {"device": self.trained_device})},
                 "predictive_variance": "var_y/cov_y include the noise variance; var_f/cov_f are latent",
-                "calibration": {k: v.to_dict() for k, v in self.calibration.items()}}
+                "calibration": {k: v.to_dict() for k, v in self.calibration.items()},
+                **({} if self.selection is None else {"selection": self.selection})}
         return meta, tensors
 
 
@@ -615,6 +705,8 @@ class MOGP(SavedModel):
         except (KeyError, ValueError) as e:
             raise ModelFileError(f"{where}: tensors do not fit the configuration ({e})") from None
         model.restore_training(training)
+        selection = meta.get("selection")
+        model.selection = selection if isinstance(selection, dict) else None
         try:
             model._precompute()
         except CholeskyError as e:
@@ -640,7 +732,7 @@ class MOGP(SavedModel):
         X, Y = checked_tensor(tensors, "X"), checked_tensor(tensors, "Y")
         assert X is not None and Y is not None
         self._set_data(X.to(torch.float64).cpu().numpy(), Y.to(torch.float64).cpu().numpy())
-        Q, D, p = c.Q, self._data().D, self._data().p
+        Q, D, p = int(c.Q), self._data().D, self._data().p
         inference = self._inference()
         ell = checked_tensor(tensors, "ell", (Q, D, p), positive=True)
         S = checked_tensor(tensors, "S", (Q, D))

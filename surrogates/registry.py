@@ -220,8 +220,9 @@ def _network(cls: type[_Network]) -> Callable[[NARXConfig, int, Mapping[str, Any
 
 
 _BUDGET_SETTINGS = frozenset({"restarts", "max_iter", "max_iter_independent"})
-#: the MOGP's: its budget and its hyperprior (``"none"``: ML-II; :mod:`surrogates.hyperprior`)
-_GP_SETTINGS = _BUDGET_SETTINGS | {"hyperprior"}
+#: the MOGP's: its budget, its hyperprior (``"none"``: ML-II; :mod:`surrogates.hyperprior`), its
+#: latent processes and noise floor (a number or ``"auto"``: chosen by held-out NLPD)
+_GP_SETTINGS = _BUDGET_SETTINGS | {"hyperprior", "Q", "noise_floor"}
 _SPARSE_SETTINGS = _GP_SETTINGS | {"num_inducing"}
 _NET_SETTINGS = frozenset({"restarts", "epochs", "hidden"})
 _GREYBOX_SETTINGS = _BUDGET_SETTINGS | {"num_inducing", "nominal", "inference", "coupled", "identify"}
@@ -303,6 +304,8 @@ class Preset:
     description: str = ""
 
 
+#: the hyperprior of the MAP presets: std 0.5 on the log of each width, sensitivity and noise
+MOGP_PRIOR = "ell=0.5,S=0.5,noise=0.5"
 #: the grey-box's variants: the nominal set of each has every hydrodynamic and fin coefficient
 #: off by +/-30 % (signs drawn with seed 1, :data:`PLANNING_NOMINAL`), and one of them more
 #: (:data:`surrogates.greybox.NOMINAL_PRESETS`)
@@ -313,6 +316,12 @@ PRESETS: dict[str, Preset] = {p.name: p for p in (
            "grey-box whose nominal propeller law ignores the rpm (an error no coefficient can fix)"),
     Preset("greybox_added_mass", "greybox", {"nominal": f"added_mass:{_PLANNING_ERROR}"},
            "grey-box whose added masses and inertias are off by +/-30 % too (not identified)"),
+    Preset("mogp_fitc_auto", "mogp_fitc", {"Q": "auto", "noise_floor": "auto"},
+           "sparse MOGP, FITC, its latent processes (1-4) and noise floor chosen by held-out NLPD"),
+    Preset("mogp_fitc_map", "mogp_fitc", {"hyperprior": MOGP_PRIOR},
+           "sparse MOGP, FITC, trained by MAP (log-normal hyperpriors at the data's heuristic start)"),
+    Preset("mogp_fitc_auto_map", "mogp_fitc", {"Q": "auto", "noise_floor": "auto", "hyperprior": MOGP_PRIOR},
+           "mogp_fitc_auto trained by MAP"),
 )}
 
 
