@@ -461,8 +461,9 @@ class MOGP(SavedModel):
         rows and outputs); the lowest wins. Then each noise floor of :data:`AUTO_NOISE_FLOORS`
         (when ``"auto"``) is scored on the winner without retraining (noise variances raised to at
         least the floor, the factors rebuilt). The final model trains on every row with the
-        chosen values, which replace the ``"auto"`` in its configuration; the scores are kept in
-        :attr:`selection` (and the model file)."""
+        chosen values, which replace the ``"auto"`` in its configuration; the scores (and the
+        held-out one-step +-2 sigma coverage of the winner as trained and at each floor) are kept
+        in :attr:`selection` (and the model file)."""
         c = self.config
         n_val = max(1, int(round(VALIDATION_SHARE * len(X))))
         Xa, Ya, Xv, Yv = X[:-n_val], Y[:-n_val], X[-n_val:], Y[-n_val:]
@@ -480,15 +481,18 @@ class MOGP(SavedModel):
         assert best is not None
         _, q_best, winner = best
         floor_scores: dict[str, float] = {}
+        coverage = {"trained": winner.coverage(Xv, Yv)}
         if c.noise_floor == AUTO:
             h = winner._trained()[1]
             for f in AUTO_NOISE_FLOORS:
                 winner.hyper = dataclasses.replace(h, noise=h.noise.clamp_min(f))
                 winner._precompute()
                 floor_scores[repr(f)] = winner.nlpd(Xv, Yv)
+                coverage[repr(f)] = winner.coverage(Xv, Yv)
             floor = float(min(floor_scores, key=lambda k: floor_scores[k]))
         self.selection = {"validation_rows": n_val, "criterion": "one-step NLPD on the last rows",
-                          "Q": q_scores, "noise_floor": floor_scores, "chosen": {"Q": q_best, "noise_floor": floor}}
+                          "Q": q_scores, "noise_floor": floor_scores, "chosen": {"Q": q_best, "noise_floor": floor},
+                          "coverage_2sigma": coverage}
         self.config = dataclasses.replace(c, Q=q_best, noise_floor=floor)
 
     @torch.no_grad()
@@ -499,6 +503,13 @@ class MOGP(SavedModel):
         var = pred["var_y"].cpu().numpy()
         err = Y - pred["mean"].cpu().numpy()
         return float(np.mean(0.5 * (LOG_2PI + np.log(var) + err ** 2 / var)))
+
+    @torch.no_grad()
+    def coverage(self, X: np.ndarray, Y: np.ndarray) -> list[float]:
+        """One-step +-2 sigma coverage (``var_y``) of targets ``Y`` (N, D) at regressors ``X``, per output."""
+        pred = self.predict(X, full_cov=False)
+        z = np.abs(Y - pred["mean"].cpu().numpy()) / np.sqrt(pred["var_y"].cpu().numpy())
+        return [float(v) for v in (z <= 2.0).mean(0)]
 
     def to(self, device: DeviceLike) -> "MOGP":
         """Move the model to ``device`` (in place, like ``torch.nn.Module.to``; returns the model):
