@@ -67,6 +67,9 @@ AUTO_Q = (1, 2, 3, 4)
 AUTO_NOISE_FLOORS = (1e-6, 1e-5, 1e-4, 1e-3, 1e-2)
 #: the share of the training rows (the last ones: a temporal hold-out) an ``"auto"`` choice is scored on
 VALIDATION_SHARE = 0.2
+#: ``MOGPConfig.num_inducing``'s default: with fewer training rows, one per row (a number set
+#: above the rows otherwise is an error)
+DEFAULT_INDUCING = 200
 #: the value of ``MOGPConfig.Q`` / ``noise_floor`` that asks for a choice by validation
 AUTO = "auto"
 
@@ -100,8 +103,9 @@ class MOGPConfig:
     :param coupled: False gives the independent-GP baseline (no cross-covariances)
     :param independent_term: add a per-output independent SE term (multigp ``includeInd``)
     :param inference: ``"exact"``, ``"pitc"`` or ``"fitc"``
-    :param num_inducing: inducing points per latent process for sparse inference (at most the
-        training rows: more is an error at :meth:`MOGP.fit`)
+    :param num_inducing: inducing points per latent process for sparse inference, at most the
+        training rows: more is an error at :meth:`MOGP.fit`, except for the default
+        (:data:`DEFAULT_INDUCING`), which then takes one per row
     :param restarts: starts of the uncoupled stage, the best kept: the first from the data
         (median heuristic), the others perturbed at random. Default 1 [ours]: at paper size each
         extra start costs 20-30 s of training; ``remus reproduce`` uses one
@@ -123,7 +127,7 @@ class MOGPConfig:
     coupled: bool = True
     independent_term: bool = False
     inference: str = "exact"
-    num_inducing: int = 200
+    num_inducing: int = DEFAULT_INDUCING
     restarts: int = 1
     max_iter: int = 40
     max_iter_independent: int = 100
@@ -414,9 +418,10 @@ class MOGP(SavedModel):
         rows = self.data.N
         if rows < 2 * self.narx.n_regressors // 3 + 2:
             raise ValueError(f"too little data: {rows} regressor rows for {self.narx.n_regressors} inputs")
-        if self.config.inference != "exact" and self.config.num_inducing > rows:
-            raise ValueError(f"num_inducing {self.config.num_inducing} is more inducing points than the {rows} "
-                             f"training rows: give at most {rows}")
+        c = self.config  # the default number of inducing points takes one per row where the rows are fewer
+        if c.inference != "exact" and c.num_inducing > rows and c.num_inducing != DEFAULT_INDUCING:
+            raise ValueError(f"num_inducing {c.num_inducing} is more inducing points than the {rows} training rows: "
+                             f"give at most {rows}")
         self.selection = None
         if self.config.auto:
             self._choose_by_validation(X, Y)
