@@ -68,8 +68,7 @@ from typing import Any
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_horizon import (  # noqa: E402
+from surrogates.horizon_report import (
     figure,
     outside_training,
     pooled,

@@ -11,8 +11,9 @@
                 [--restarts N] [--max-iter N] [--max-iter-independent N] [--inducing M] [--epochs N] [--members K]
                 [--calibrate H [--calibration-fraction F]] [--seed S] [--device cpu|cuda]
                 (KIND: a name of surrogates.registry.KINDS: mogp, independent_gp, mogp_pitc,
-                 mogp_fitc, mogp_svgp, greybox, rnn1, rnn2, gru, rnn1_ensemble, gru_ensemble, gpytorch_lmc, or of its PRESETS: greybox_fixed,
-                 greybox_structural, greybox_added_mass)
+                 mogp_fitc, mogp_svgp, greybox, rnn1, rnn2, gru, rnn1_ensemble, gru_ensemble,
+                 gpytorch_lmc, or of its PRESETS: greybox_fixed, greybox_structural, greybox_added_mass,
+                 mogp_fitc_auto, mogp_fitc_map, mogp_fitc_auto_map)
     remus train --model greybox --data DIR/control_s0_*.npz --split 1 --out DIR
                 [--nominal SET|FILE.json|perturbed:REL:SEED|added_mass:REL:SEED|structural:REL:SEED]
                 [--inference exact|fitc|pitc]

@@ -199,7 +199,7 @@ class SurrogateModel:
         #: whether predictions carry a std (the model has one and ``variance`` asked for it)
         self.has_variance = self.variance
         model = self.prepared.model
-        table = getattr(model, "calibration", {}).get(propagation) if hasattr(model, "calibration") else None
+        table = model.calibration.get(propagation) if self.variance else None  # every kind with a variance has one
         #: the horizon calibration applied to the std (None: the raw std)
         self.calibration = table
         self.particles = particles
