@@ -76,6 +76,8 @@ from bench_horizon import (  # noqa: E402
     rollout_seconds,
     scores,
     track_of,
+    variant_scores,
+    variant_variances,
     write_result,
 )
 
@@ -188,45 +190,30 @@ def score_horizons(runs: list[dict[str, np.ndarray]], horizons: "tuple[int, ...]
 
 
 def with_pooled(sc: dict[str, Any], r: dict[str, np.ndarray]) -> dict[str, Any]:
-    """``sc`` plus the coverage and NLPD under one factor per step and output for every state
-    (``var_pooled``: the calibration without its regimes), where the runs carry them."""
-    from surrogates.calibration import coverage, nlpd
-
-    for key, tag in (("var_pooled", "calibrated_pooled"), ("var_open", "calibrated_open_loop")):
-        if r.get(key) is not None:
-            v = np.maximum(r[key], 1e-30)
-            sc[f"coverage_{tag}"] = coverage(r["vel"] - r["vel_true"], np.sqrt(v)).tolist()
-            sc[f"nlpd_{tag}"] = nlpd(r["vel"] - r["vel_true"], v)
-    return sc
-
-
-def pooled_variance(model: Any, predict: Any, *args: Any, **kwargs: Any) -> "np.ndarray | None":
-    """The variances ``predict(model, *args, **kwargs)`` reports under the model's calibration without its regimes
-    (None: a calibration without regimes)."""
-    import dataclasses
-
-    cal = getattr(model, "calibration", {}).get("naive")
-    if cal is None or cal.regimes is None:
-        return None
-    model.calibration["naive"] = dataclasses.replace(cal, regimes=None)
-    try:
-        return np.asarray(predict(model, *args, **kwargs).var)
-    finally:
-        model.calibration["naive"] = cal
+    """``sc`` plus the scores of the calibration variants the runs carry
+    (:func:`bench_horizon.variant_scores`)."""
+    return variant_scores(sc, r)
 
 
 def summarise(per_record: dict[str, dict[str, np.ndarray]], groups: dict[str, str],
               horizons: "tuple[int, ...]") -> dict[str, Any]:
     """Per record, per group and pooled scores at every horizon."""
+    from surrogates.calibration import common_scale
+
     by_group: dict[str, list[str]] = {"standard": [], "random": [], "new": [],
                                       "turns": [n for n in TURNS if n in per_record],
                                       "straight": [n for n in STRAIGHT if n in per_record]}
     for name, group in groups.items():
         by_group[group].append(name)
-    return {"pooled": score_horizons(list(per_record.values()), horizons),
-            "groups": {g: score_horizons([per_record[n] for n in names], horizons)
-                       for g, names in by_group.items() if names},
-            "records": {n: score_horizons([r], horizons) for n, r in per_record.items()}}
+    records = {n: score_horizons([r], horizons) for n, r in per_record.items()}
+    groups_out = {g: score_horizons([per_record[n] for n in names], horizons) for g, names in by_group.items() if names}
+    for g, names in by_group.items():  # [max lo, min hi] over the group's records: lo > hi, no one factor fits all
+        for h, sc in groups_out.get(g, {}).items():
+            parts = [records[n][h].get("scale_90_98_calibrated") for n in names]
+            if parts and all(p is not None for p in parts):
+                sc["common_scale_90_98_calibrated"] = common_scale([np.asarray(p) for p in parts]).tolist()
+    return {"pooled": score_horizons(list(per_record.values()), horizons), "groups": groups_out,
+            "records": records}
 
 
 def tracks(model: Any, records: dict[str, tuple[str, Any]], inner: Any, horizon: int = 24) -> dict[str, Any]:
@@ -378,11 +365,11 @@ def run(args: argparse.Namespace) -> int:
                     model.calibration["naive"] = closed_cal
                     try:
                         r["var"] = predict_closed_loop(model, rec, H, inner, starts=starts[name]).var * ratio
-                        vp = pooled_variance(model, predict_closed_loop, rec, H, inner, starts=starts[name])
+                        vp = variant_variances(model, predict_closed_loop, "naive", rec, H, inner,
+                                               starts=starts[name])
                     finally:
                         model.calibration["naive"] = open_cal
-                    if vp is not None:
-                        r["var_pooled"] = vp * ratio
+                    r.update({k: v * ratio for k, v in vp.items()})
                 else:
                     r["var"] = r["var_open"]
             per[name] = r
@@ -396,9 +383,7 @@ def run(args: argparse.Namespace) -> int:
             if hp.has_variance:
                 r["var"] = hp.var * ratio
                 r["var_raw"] = predict_ahead(model, ds, 24, calibrated=False).var * ratio
-                vp = pooled_variance(model, predict_ahead, ds, 24)
-                if vp is not None:
-                    r["var_pooled"] = vp * ratio
+                r.update({k: v * ratio for k, v in variant_variances(model, predict_ahead, "naive", ds, 24).items()})
             open_runs.append(r)
         open_groups = {"turns": [r for ds, r in zip(standard, open_runs) if ds.name in TURNS],
                        "straight": [r for ds, r in zip(standard, open_runs) if ds.name in STRAIGHT]}

@@ -88,7 +88,7 @@ def scores(vel: np.ndarray, vel_true: np.ndarray, pose: np.ndarray, pose_true: n
            var: "np.ndarray | None", var_raw: "np.ndarray | None") -> dict[str, Any]:
     """The benchmark's numbers for runs (B, H, .): velocities scaled, poses physical."""
     from remus_env.tasks import wrap_angle
-    from surrogates.calibration import coverage, nlpd
+    from surrogates.calibration import coverage, nlpd, scale_interval
 
     err = vel - vel_true
     dz = np.abs(pose[:, -1, 2] - pose_true[:, -1, 2])
@@ -107,6 +107,48 @@ def scores(vel: np.ndarray, vel_true: np.ndarray, pose: np.ndarray, pose_true: n
         out[f"coverage_{tag}"] = coverage(err, np.sqrt(v)).tolist()
         out[f"nlpd_{tag}"] = nlpd(err, v)
         out[f"std_growth_{tag}"] = float(np.sqrt(v[:, -1]).mean() / np.sqrt(v[:, 0]).mean())
+        # the multipliers of this band that would put these runs at 90-98 % (an oracle's room)
+        out[f"scale_90_98_{tag}"] = scale_interval(err, np.sqrt(v)).tolist()
+    return out
+
+
+#: the calibration variants scored beside the stored one: (run key, score tag, what is stripped)
+VARIANTS = (("var_regimes", "calibrated_regimes", ("spread",)), ("var_pooled", "calibrated_pooled", ("spread", "regimes")),
+            ("var_open", "calibrated_open_loop", ()))
+
+
+def variant_scores(sc: dict[str, Any], r: dict[str, np.ndarray]) -> dict[str, Any]:
+    """``sc`` plus the coverage, NLPD and 90-98 % multiplier interval of the calibration variants
+    (:data:`VARIANTS`) that the runs ``r`` carry."""
+    from surrogates.calibration import coverage, nlpd, scale_interval
+
+    for key, tag, _ in VARIANTS:
+        if r.get(key) is not None:
+            v = np.maximum(r[key], 1e-30)
+            err = r["vel"] - r["vel_true"]
+            sc[f"coverage_{tag}"] = coverage(err, np.sqrt(v)).tolist()
+            sc[f"nlpd_{tag}"] = nlpd(err, v)
+            sc[f"scale_90_98_{tag}"] = scale_interval(err, np.sqrt(v)).tolist()
+    return sc
+
+
+def variant_variances(model: Any, predict: Any, propagation: str, *args: Any, **kwargs: Any) -> dict[str, np.ndarray]:
+    """The variances ``predict(model, *args, **kwargs)`` reports under the model's ``propagation``
+    calibration with its spread bins stripped (``var_regimes``: the turn-rate regimes) and with
+    the regimes stripped too (``var_pooled``: one factor per step and output), where it has them."""
+    import dataclasses
+
+    cal = getattr(model, "calibration", {}).get(propagation)
+    out: dict[str, np.ndarray] = {}
+    if cal is None:
+        return out
+    try:
+        for key, _, strip in VARIANTS[:2]:
+            if any(getattr(cal, f) is not None for f in strip):
+                model.calibration[propagation] = dataclasses.replace(cal, **{f: None for f in strip})
+                out[key] = np.asarray(predict(model, *args, **kwargs).var)
+    finally:
+        model.calibration[propagation] = cal
     return out
 
 
@@ -202,6 +244,7 @@ def main(argv: "list[str] | None" = None) -> int:
     from remus_env.control_data import collect_control
     from remus_env.manoeuvres import standard_manoeuvres
     from remus_env.params import resolve_params
+    from surrogates.calibration import common_scale
     from surrogates.greybox import nominal_from_spec
     from surrogates.horizon import physics_ahead, predict_ahead, split_for_calibration
     from surrogates.narx import Scaler
@@ -236,12 +279,17 @@ def main(argv: "list[str] | None" = None) -> int:
     }
 
     def evaluate(name: str, runs: list[dict[str, np.ndarray]], extra: dict[str, Any]) -> None:
-        per = {ds.name: scores(r["vel"], r["vel_true"], r["pose"], r["pose_true"], r.get("var"), r.get("var_raw"))
+        per = {ds.name: variant_scores(scores(r["vel"], r["vel_true"], r["pose"], r["pose_true"], r.get("var"),
+                                              r.get("var_raw")), r)
                for ds, r in zip(tests, runs)}
         allr = pooled(runs)
-        result["models"][name] = {**extra, "pooled": scores(allr["vel"], allr["vel_true"], allr["pose"],
-                                                           allr["pose_true"], allr.get("var"), allr.get("var_raw")),
+        result["models"][name] = {**extra, "pooled": variant_scores(scores(
+            allr["vel"], allr["vel_true"], allr["pose"], allr["pose_true"], allr.get("var"), allr.get("var_raw")), allr),
                                   "manoeuvres": per}
+        if per and all("scale_90_98_calibrated" in sc for sc in per.values()):
+            # [max lo, min hi] over the manoeuvres: lo > hi where no one factor serves them all
+            result["models"][name]["common_scale_90_98_calibrated"] = common_scale(
+                [np.asarray(sc["scale_90_98_calibrated"]) for sc in per.values()]).tolist()
         p = result["models"][name]["pooled"]
         log(f"{name}: vel RMSE {p['velocity_rmse']:.3f}, depth {p['depth_error_median']:.3f}/{p['depth_error_p90']:.3f} m, "
             f"heading {p['heading_error_median_deg']:.2f}/{p['heading_error_p90_deg']:.2f} deg, "
@@ -272,6 +320,9 @@ def main(argv: "list[str] | None" = None) -> int:
             if hp.has_variance:
                 ratio = (scaler.a[:6] / model.scaler.a[:6]) ** 2
                 r["var"], r["var_raw"] = hp.var * ratio, raw.var * ratio
+                for key, v in variant_variances(model, predict_ahead, args.propagation, ds, H,
+                                                args.propagation).items():
+                    r[key] = v * ratio
             runs.append(r)
         start = tests[0].states[10]
         roll_s = rollout_seconds(model, start, H)

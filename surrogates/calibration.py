@@ -43,14 +43,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from .narx import MAX_CHANNELS, VELOCITY_NAMES
 
-__all__ = ["COVERAGE", "MAX_HORIZON", "MAX_REGIMES", "MIN_REGIME_RUNS", "REGIME_LEVELS", "HorizonCalibration",
-           "Regimes", "coverage", "nlpd", "tables_from_dict"]
+__all__ = ["COVERAGE", "MAX_HORIZON", "MAX_REGIMES", "MIN_REGIME_RUNS", "REGIME_LEVELS", "SPREAD_LEVELS",
+           "HorizonCalibration", "Regimes", "SpreadRegimes", "common_scale", "coverage", "nlpd", "scale_interval",
+           "tables_from_dict"]
 
 #: the share of held-out errors the calibrated ±2 sigma band is to cover
 COVERAGE = 0.95
@@ -58,6 +59,8 @@ COVERAGE = 0.95
 MAX_HORIZON = 10_000
 #: quantile levels of the held-out predicted |r| at which the regime edges are put
 REGIME_LEVELS = (1.0 / 3.0, 2.0 / 3.0)
+#: quantile levels of the held-out raw standard deviation (per step and output) at which the spread edges are put
+SPREAD_LEVELS = (1.0 / 3.0, 2.0 / 3.0)
 #: the least held-out runs a (regime, step) cell needs for its own factor
 MIN_REGIME_RUNS = 30
 #: the most regimes a calibration may hold
@@ -117,6 +120,55 @@ class Regimes:
 
 
 @dataclass(frozen=True)
+class SpreadRegimes:
+    """Regimes by the model's own raw predictive spread: per step h and output d, bins of the raw
+    (uncalibrated, scaled) standard deviation sigma_{h,d} at the held-out runs' quantiles.
+
+    :param edges: (H, D, K - 1) ascending edges of the raw scaled std per step and output
+    :param tables: (K, H, D) factors per bin, step and output
+    """
+
+    edges: np.ndarray
+    tables: np.ndarray
+
+    def index(self, row: np.ndarray, std: np.ndarray) -> np.ndarray:
+        """(B, D) bins of runs at table rows ``row`` (B,) whose raw scaled stds are ``std`` (B, D)."""
+        e = self.edges[row]  # (B, D, K - 1)
+        s = np.nan_to_num(np.asarray(std, dtype=np.float64), nan=np.inf)
+        return (s[:, :, None] >= e).sum(axis=2)
+
+    def factors(self, row: np.ndarray, std: np.ndarray) -> np.ndarray:
+        """(B, D) the factors of those runs."""
+        k = self.index(row, std)
+        return np.take_along_axis(self.tables[:, row, :], k[None], axis=0)[0]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"edges": self.edges.tolist(), "tables": self.tables.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: Any, shape: tuple[int, int]) -> "SpreadRegimes":
+        """The spread regimes of :meth:`to_dict`, checked against the pooled table's ``shape`` (H, D)."""
+        if not isinstance(d, Mapping):
+            raise ValueError("calibration spread regimes must be an object")
+        try:
+            edges = np.asarray(d.get("edges"), dtype=np.float64)
+            tables = np.asarray(d.get("tables"), dtype=np.float64)
+        except (TypeError, ValueError, OverflowError):
+            raise ValueError("calibration spread regimes: edges and tables must be numbers") from None
+        if edges.ndim != 3 or edges.shape[:2] != shape or not 1 <= edges.shape[2] + 1 <= MAX_REGIMES:
+            raise ValueError(f"calibration spread regimes: edges must have shape ({shape[0]}, {shape[1]}, K - 1) "
+                             f"(at most {MAX_REGIMES} regimes), got {edges.shape}")
+        if not (np.isfinite(edges).all() and (edges >= 0).all() and (np.diff(edges, axis=2) >= 0).all()):
+            raise ValueError("calibration spread regimes: edges must be finite, >= 0 and ascending")
+        if tables.shape != (edges.shape[2] + 1, *shape):
+            raise ValueError(f"calibration spread regimes: tables must have shape ({edges.shape[2] + 1}, {shape[0]}, "
+                             f"{shape[1]}), got {tables.shape}")
+        if not (np.isfinite(tables).all() and (tables > 0).all()):
+            raise ValueError("calibration spread factors must be finite and > 0")
+        return cls(edges, tables)
+
+
+@dataclass(frozen=True)
 class HorizonCalibration:
     """Per-step, per-output standard-deviation factors of one propagation.
 
@@ -127,6 +179,8 @@ class HorizonCalibration:
     :param runs: number of H-step runs measured
     :param outputs: the names of the D outputs (the model's)
     :param regimes: state-adaptive factors (:class:`Regimes`; None: the pooled table for every state)
+    :param spread: factors by the model's own raw spread (:class:`SpreadRegimes`), used where the
+        raw standard deviation is given; None: not measured (older files)
     """
 
     propagation: str
@@ -136,19 +190,25 @@ class HorizonCalibration:
     runs: int = 0
     outputs: tuple[str, ...] = VELOCITY_NAMES
     regimes: "Regimes | None" = None
+    spread: "SpreadRegimes | None" = None
 
     @property
     def horizon(self) -> int:
         return int(self.table.shape[0])
 
-    def factors(self, age: np.ndarray, mean: "np.ndarray | None" = None) -> np.ndarray:
+    def factors(self, age: np.ndarray, mean: "np.ndarray | None" = None,
+                std: "np.ndarray | None" = None) -> np.ndarray:
         """(B, D) factors for runs ``age`` (B,) steps after their start (>= 1) whose predicted
-        (scaled) means at that step are ``mean`` (B, D): the regime's factors where the calibration
-        has regimes and ``mean`` is given, else the pooled ones."""
+        (scaled) means at that step are ``mean`` (B, D) and raw (scaled) standard deviations
+        ``std`` (B, D): the spread bin's factors where the calibration has them and ``std`` is
+        given, else the turn-rate regime's where it has regimes and ``mean`` is given, else the
+        pooled ones."""
         age = np.maximum(np.asarray(age, dtype=np.int64), 1)
         H = self.horizon
         row = np.minimum(age, H) - 1
-        if self.regimes is not None and mean is not None:
+        if self.spread is not None and std is not None:
+            s = self.spread.factors(row, std)
+        elif self.regimes is not None and mean is not None:
             s = self.regimes.tables[self.regimes.index(mean), row]
         else:
             s = self.table[row]
@@ -161,6 +221,8 @@ class HorizonCalibration:
                "outputs": list(self.outputs)}
         if self.regimes is not None:
             out["regimes"] = self.regimes.to_dict(self.outputs)
+        if self.spread is not None:
+            out["spread"] = self.spread.to_dict()
         return out
 
     @classmethod
@@ -195,7 +257,9 @@ class HorizonCalibration:
         if isinstance(runs, bool) or not isinstance(runs, int) or runs < 0:
             raise ValueError("calibration runs must be an integer >= 0")
         regimes = None if d.get("regimes") is None else Regimes.from_dict(d["regimes"], tuple(outputs), table.shape)
-        return cls(str(prop), table, tuple(records), tuple(float(c) for c in cov), runs, tuple(outputs), regimes)
+        spread = None if d.get("spread") is None else SpreadRegimes.from_dict(d["spread"], table.shape)
+        return cls(str(prop), table, tuple(records), tuple(float(c) for c in cov), runs, tuple(outputs), regimes,
+                   spread)
 
 
 def tables_from_dict(d: Any, where: str, outputs: "tuple[str, ...] | None" = None) -> "dict[str, HorizonCalibration]":
@@ -226,6 +290,24 @@ def coverage(err: np.ndarray, std: np.ndarray) -> np.ndarray:
     e = np.abs(err).reshape(-1, err.shape[-1])
     s = std.reshape(-1, std.shape[-1])
     return (e <= 2.0 * s).mean(axis=0)
+
+
+def scale_interval(err: np.ndarray, std: np.ndarray, low: float = 0.90, high: float = 0.98) -> np.ndarray:
+    """(D, 2) the multipliers c of a band ``std`` for which ±2 c std covers between ``low`` and
+    ``high`` of the errors ``err`` (..., D): [quantile_low(z) / 2, quantile_high(z) / 2] with
+    z = |err| / std. On one record it is what an oracle factor for that record may be; the
+    intersection over records (:func:`common_scale`) says whether one factor can serve them all."""
+    if not 0.0 < low <= high < 1.0:
+        raise ValueError(f"coverage levels must satisfy 0 < low <= high < 1, got {low!r}, {high!r}")
+    z = (np.abs(err) / np.maximum(std, 1e-300)).reshape(-1, err.shape[-1])
+    return np.stack([np.quantile(z, low, axis=0), np.quantile(z, high, axis=0)], axis=1) / 2.0
+
+
+def common_scale(intervals: "Sequence[np.ndarray]") -> np.ndarray:
+    """(D, 2) the intersection [max lo, min hi] of the (D, 2) :func:`scale_interval` of several
+    records: where lo > hi no single multiplier of the band puts every record within the levels."""
+    a = np.stack([np.asarray(i, dtype=np.float64) for i in intervals])
+    return np.stack([a[:, :, 0].max(axis=0), a[:, :, 1].min(axis=0)], axis=1)
 
 
 def nlpd(err: np.ndarray, var: np.ndarray) -> float:

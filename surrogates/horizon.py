@@ -45,15 +45,18 @@ from .calibration import (
     MAX_REGIMES,
     MIN_REGIME_RUNS,
     REGIME_LEVELS,
+    SPREAD_LEVELS,
     HorizonCalibration,
     Regimes,
+    SpreadRegimes,
     coverage,
 )
 from .narx import check_dataset, check_sample_time, record_sample_time
 from .propagation import Propagator, known_pose
 
 __all__ = ["FlownRecord", "HorizonPrediction", "calibrate", "closed_loop_starts", "fly_closed_loop", "outer_of",
-           "physics_ahead", "predict_ahead", "predict_closed_loop", "regime_factors", "split_for_calibration"]
+           "physics_ahead", "predict_ahead", "predict_closed_loop", "regime_factors", "split_for_calibration",
+           "spread_factors"]
 
 #: the first start of closed-loop runs: room for any lag window the planning backend keeps
 #: (:class:`remus_control.backends.History` keeps 16 samples)
@@ -206,7 +209,8 @@ def split_for_calibration(datasets: Sequence[Dataset], fraction: float = 0.2,
 def calibrate(model: Any, records: Sequence[Dataset], horizon: int = 24, propagation: str = "naive",
               stride: int = 1, particles: int = 32, seed: int = 0,
               regimes: "Sequence[float] | None" = REGIME_LEVELS,
-              inner_loop: "Callable[[np.ndarray], np.ndarray] | None" = None) -> HorizonCalibration:
+              inner_loop: "Callable[[np.ndarray], np.ndarray] | None" = None,
+              spread: "Sequence[float] | None" = SPREAD_LEVELS) -> HorizonCalibration:
     """Measure the horizon calibration of ``model`` on held-out ``records`` and return it
     (the caller stores it: ``model.set_calibration(cal)``; :func:`surrogates.training.train` does).
 
@@ -224,6 +228,9 @@ def calibrate(model: Any, records: Sequence[Dataset], horizon: int = 24, propaga
         (:func:`predict_closed_loop`): each record's commands become its outer sequence
         (:func:`outer_of`) and the record is flown again through the loop by the true simulator
         (:func:`fly_closed_loop`; the records are training records, so this is still training data)
+    :param spread: quantile levels of the held-out raw standard deviation, per step and output,
+        that split the runs into spread bins, one factor table each
+        (:class:`surrogates.calibration.SpreadRegimes`); None or (): none
     :raises ValueError: no record long enough for the lags and the horizon, or a model without variance
     """
     horizon = int(horizon)
@@ -263,8 +270,32 @@ def calibrate(model: Any, records: Sequence[Dataset], horizon: int = 24, propaga
     regime_tables = None
     if regimes and "r" in outputs:
         regime_tables = regime_factors(z, np.concatenate(means), table, outputs.index("r"), model.scaler, regimes)
+    spread_tables = spread_factors(z, std, table, spread) if spread else None
     return HorizonCalibration(propagation, table, tuple(used), tuple(float(c) for c in cov_raw), int(len(z)),
-                              outputs, regime_tables)
+                              outputs, regime_tables, spread_tables)
+
+
+def spread_factors(z: np.ndarray, std: np.ndarray, pooled: np.ndarray, levels: Sequence[float]) -> SpreadRegimes:
+    """The spread factors of :mod:`surrogates.calibration` from the standardised held-out errors
+    ``z`` (runs, H, D) and the raw scaled standard deviations ``std`` (runs, H, D): per step and
+    output, the runs are binned at the ``levels`` quantiles of their std and each bin gets the
+    95 % quantile of its z over 2 (a bin of fewer than :data:`MIN_REGIME_RUNS` runs keeps
+    ``pooled``); kept non-decreasing in h within each bin."""
+    if not all(0.0 < float(q) < 1.0 for q in levels) or len(levels) + 1 > MAX_REGIMES:
+        raise ValueError(f"spread levels must lie in (0, 1), at most {MAX_REGIMES - 1}, got {list(levels)}")
+    edges = np.moveaxis(np.quantile(std, sorted(float(q) for q in levels), axis=0), 0, -1)  # (H, D, K - 1)
+    edges = np.maximum.accumulate(np.maximum(edges, 0.0), axis=2)
+    first = SpreadRegimes(edges, np.zeros((edges.shape[2] + 1,) + pooled.shape))
+    tables = np.repeat(pooled[None], edges.shape[2] + 1, axis=0)
+    for h in range(pooled.shape[0]):
+        which = first.index(np.full(len(z), h), std[:, h])  # (runs, D)
+        for k in range(edges.shape[2] + 1):
+            for d in range(pooled.shape[1]):
+                sel = which[:, d] == k
+                if sel.sum() >= MIN_REGIME_RUNS:
+                    tables[k, h, d] = max(float(np.quantile(z[sel, h, d], COVERAGE)) / 2.0, 1e-6)
+    tables = np.maximum.accumulate(tables, axis=1)
+    return SpreadRegimes(edges, tables)
 
 
 def regime_factors(z: np.ndarray, mean: np.ndarray, pooled: np.ndarray, output: int, scaler: Any,

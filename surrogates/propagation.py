@@ -310,7 +310,8 @@ class Propagator:
             out.pose = self.pose.copy()
         self.age += 1
         if self.calibration is not None and out.cov is not None:
-            s = self.calibration.factors(self.age, out.mean)  # (B, 6): by step and regime
+            raw = np.sqrt(np.clip(np.diagonal(out.cov, axis1=1, axis2=2), 0.0, None))
+            s = self.calibration.factors(self.age, out.mean, raw)  # (B, 6): by step and regime
             out.cov = out.cov * s[:, :, None] * s[:, None, :]
         return out
 

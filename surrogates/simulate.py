@@ -180,7 +180,8 @@ def simulate(model: Any, dataset: Dataset, propagation: str = "naive", particles
             j = min(i + 256, len(X))
             cov[L + i: L + j] = model.predict(X[i:j])["cov_y"].cpu().numpy()
         if prop.calibration is not None:  # the same calibration the propagator applies step by step
-            s = prop.calibration.factors(np.arange(1, len(X) + 1), mean[L: L + len(X)])
+            raw = np.sqrt(np.clip(np.diagonal(cov[L: L + len(X)], axis1=1, axis2=2), 0.0, None))
+            s = prop.calibration.factors(np.arange(1, len(X) + 1), mean[L: L + len(X)], raw)
             cov[L: L + len(X)] *= s[:, :, None] * s[:, None, :]
     if pose is not None:
         pose[L:, unknown] = np.nan  # columns the record does not know

@@ -24,7 +24,7 @@ from remus_env.control_data import collect_control
 from remus_env.manoeuvres import turning_circle, zigzag
 from remus_env.params import resolve_params
 from surrogates import registry, training
-from surrogates.calibration import HorizonCalibration, Regimes
+from surrogates.calibration import HorizonCalibration, Regimes, SpreadRegimes, common_scale, scale_interval
 from surrogates.greybox import nominal_from_spec
 from surrogates.horizon import (
     calibrate,
@@ -34,6 +34,7 @@ from surrogates.horizon import (
     physics_ahead,
     predict_closed_loop,
     regime_factors,
+    spread_factors,
 )
 from surrogates.narx import Scaler
 from surrogates.registry import PLANNING_NOMINAL
@@ -119,6 +120,43 @@ def test_the_calibration_chooses_factors_per_regime() -> None:
         HorizonCalibration.from_dict(bad)
 
 
+def test_the_spread_bins_choose_factors_where_the_errors_differ() -> None:
+    rng = np.random.default_rng(1)
+    runs, H, D = 3000, 3, 6
+    std = np.exp(rng.uniform(-2.0, 0.0, (runs, H, D)))  # the model's raw spread
+    wide = std > np.exp(-1.0)  # where it is wide it is honest; where narrow, over-confident 4x
+    z = np.abs(rng.standard_normal((runs, H, D))) * np.where(wide, 1.0, 4.0)
+    pooled = np.quantile(z, 0.95, axis=0) / 2.0
+    sp = spread_factors(z, std, pooled, (0.5,))
+    assert sp.edges.shape == (H, D, 1) and sp.tables.shape == (2, H, D)
+    np.testing.assert_allclose(sp.edges[..., 0], np.exp(-1.0), atol=0.05)
+    assert (sp.tables[0] > 3.0 * sp.tables[1]).all()  # the narrow bin gets about 4x the factor
+    cal = HorizonCalibration("naive", pooled, spread=sp)
+    f = cal.factors(np.array([2, 2]), std=np.array([[0.2] * D, [0.9] * D]))
+    np.testing.assert_array_equal(f, sp.tables[[0, 1], 1])
+    np.testing.assert_array_equal(cal.factors(np.array([2])), pooled[[1]])  # no spread given: pooled
+    # calibrated by bin, the two halves are covered alike; one factor for all is not
+    band = sp.factors(np.full(runs, H - 1), std[:, -1])
+    for sel in (wide[:, -1], ~wide[:, -1]):
+        assert 0.92 < (z[:, -1][sel] <= 2 * band[sel]).mean() < 0.98
+    assert (z[:, -1] <= 2 * pooled[-1])[wide[:, -1]].mean() > 0.99
+    back = HorizonCalibration.from_dict(json.loads(json.dumps(cal.to_dict())))
+    assert back.spread is not None
+    np.testing.assert_array_equal(back.spread.tables, sp.tables)
+    old = {k: v for k, v in cal.to_dict().items() if k != "spread"}  # a file written before the spread bins
+    assert HorizonCalibration.from_dict(old).spread is None
+    bad = cal.to_dict()
+    bad["spread"]["edges"] = bad["spread"]["edges"][:1]
+    with pytest.raises(ValueError, match="spread regimes: edges must have shape"):
+        HorizonCalibration.from_dict(bad)
+    # the room an oracle factor has per record, and whether one factor serves two records
+    err = rng.standard_normal((4000, 1, 1))
+    one, two = scale_interval(err, np.ones_like(err)), scale_interval(err, np.full_like(err, 0.25))
+    np.testing.assert_allclose(one[0], [1.645 / 2, 2.326 / 2], atol=0.05)
+    both = common_scale([one, two])
+    assert both[0, 0] > both[0, 1]  # 4x apart: no one factor puts both at 90-98 %
+
+
 def test_a_trained_models_regime_calibration_is_in_its_file_and_applied(records, tmp_path) -> None:
     model = training.train("mogp_fitc", records, narx="planning", settings=TINY_GP,
                            calibrate=training.Calibrate(6, fraction=0.5), seed=0)
@@ -135,7 +173,9 @@ def test_a_trained_models_regime_calibration_is_in_its_file_and_applied(records,
     cald = predict_closed_loop(loaded, flown, 6, K, starts=ks)
     raw = predict_closed_loop(loaded, flown, 6, K, starts=ks, calibrated=False)
     ratio = np.sqrt(cald.var / raw.var)
-    expect = np.stack([got.tables[got.index(cald.mean[:, h]), h] for h in range(6)], axis=1)
+    spread = loaded.calibration["naive"].spread
+    assert isinstance(spread, SpreadRegimes)  # the raw spread picks the factors where it is known
+    expect = np.stack([spread.factors(np.full(3, h), np.sqrt(raw.var[:, h])) for h in range(6)], axis=1)
     np.testing.assert_allclose(ratio, expect, rtol=1e-6)
     # calibrated in the closed loop instead: the held-out records flown through the same loop
     held = [d.subset(60, 120, "held") for d in records]
