@@ -34,6 +34,22 @@ widens beyond that through the model's own sigma (which grows away from the trai
 Regime factors are kept non-decreasing in h within each regime. Files without regimes (older
 ones) load and apply the pooled table.
 
+**Factors by the model's own spread.** The turn rate is one key for all outputs; what a band
+most often gets wrong is where the model's own spread is narrow although its errors are not
+(inputs away from the data the model has no sense of). :func:`surrogates.horizon.calibrate` also
+bins, per step h and output d, the held-out runs at the tertiles of their *raw* standard
+deviation sigma_{h,d} (:data:`SPREAD_LEVELS`) and stores one factor per bin
+(:class:`SpreadRegimes`)::
+
+    bin k of (h, d):  c_{k-1,h,d} <= sigma_{h,d} < c_{k,h,d}
+    s_{k,h,d} = quantile_{0.95}(z_{h,d} over the runs of bin k) / 2
+
+The factors so become a non-linear, per-output map sigma -> s(sigma) sigma; they are applied
+wherever the raw sigma is known (the propagators and free runs), and take precedence over the
+turn-rate regimes. Files without them (older ones) load and apply the regimes or the pooled
+table. :func:`scale_interval` and :func:`common_scale` measure how far a band is from 90-98 %
+on one record and whether one multiplier could serve several.
+
 :func:`surrogates.horizon.split_for_calibration` decides what is held out: with at least 5 records, every 5th
 record (whole episodes, so that the held-out errors are those of unseen manoeuvres); with
 fewer, the last ``fraction`` of every record.
