@@ -493,7 +493,7 @@ def test_calibrated_coverage_on_the_calibration_records(greybox, records, monkey
     the raw coverage is the one the calibration reports."""
     held = records[3:]
     H = 8
-    cal = calibrate(greybox, held, H, regimes=None)  # the pooled table (regimes: tests/test_closed_loop.py)
+    cal = calibrate(greybox, held, H, regimes=None, spread=None)  # the pooled table (tests/test_closed_loop.py)
     monkeypatch.setitem(greybox.calibration, "naive", cal)
     raw = [predict_ahead(greybox, d, H, calibrated=False) for d in held]
     hps = [predict_ahead(greybox, d, H) for d in held]
