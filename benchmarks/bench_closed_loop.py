@@ -401,6 +401,8 @@ def run(args: argparse.Namespace) -> int:
             "calibration_regime_edges_deg_s": None if cal is None or cal.regimes is None
             else np.degrees(cal.regimes.edges).tolist(),
             "closed_loop_calibration_seconds": closed_cal_s if closed_cal is not None else None,
+            "calibration_key": None if cal is None else cal.key,
+            "closed_loop_calibration_key": None if closed_cal is None else closed_cal.key,
             "closed_loop_calibration_regime_edges_deg_s": None if closed_cal is None or closed_cal.regimes is None
             else np.degrees(closed_cal.regimes.edges).tolist(),
             **summarise(per, groups, horizons), "open_loop_12s": open_loop}

@@ -112,9 +112,11 @@ def scores(vel: np.ndarray, vel_true: np.ndarray, pose: np.ndarray, pose_true: n
     return out
 
 
-#: the calibration variants scored beside the stored one: (run key, score tag, what is stripped)
-VARIANTS = (("var_regimes", "calibrated_regimes", ("spread",)), ("var_pooled", "calibrated_pooled", ("spread", "regimes")),
-            ("var_open", "calibrated_open_loop", ()))
+#: the calibration variants scored beside the stored one: (run key, score tag, what is replaced)
+VARIANTS = (("var_regimes", "calibrated_regimes", {"key": "regimes"}),
+            ("var_spread", "calibrated_spread", {"key": "spread"}),
+            ("var_pooled", "calibrated_pooled", {"regimes": None, "spread": None}),
+            ("var_open", "calibrated_open_loop", {}))
 
 
 def variant_scores(sc: dict[str, Any], r: dict[str, np.ndarray]) -> dict[str, Any]:
@@ -134,8 +136,9 @@ def variant_scores(sc: dict[str, Any], r: dict[str, np.ndarray]) -> dict[str, An
 
 def variant_variances(model: Any, predict: Any, propagation: str, *args: Any, **kwargs: Any) -> dict[str, np.ndarray]:
     """The variances ``predict(model, *args, **kwargs)`` reports under the model's ``propagation``
-    calibration with its spread bins stripped (``var_regimes``: the turn-rate regimes) and with
-    the regimes stripped too (``var_pooled``: one factor per step and output), where it has them."""
+    calibration keyed by the turn-rate regimes (``var_regimes``), by the raw spread
+    (``var_spread``) and with neither (``var_pooled``: one factor per step and output), where it
+    has them."""
     import dataclasses
 
     cal = getattr(model, "calibration", {}).get(propagation)
@@ -143,9 +146,10 @@ def variant_variances(model: Any, predict: Any, propagation: str, *args: Any, **
     if cal is None:
         return out
     try:
-        for key, _, strip in VARIANTS[:2]:
-            if any(getattr(cal, f) is not None for f in strip):
-                model.calibration[propagation] = dataclasses.replace(cal, **{f: None for f in strip})
+        has = {"var_regimes": cal.regimes, "var_spread": cal.spread, "var_pooled": cal.regimes or cal.spread}
+        for key, _, change in VARIANTS[:3]:
+            if has[key] is not None:
+                model.calibration[propagation] = dataclasses.replace(cal, **change)
                 out[key] = np.asarray(predict(model, *args, **kwargs).var)
     finally:
         model.calibration[propagation] = cal
@@ -330,6 +334,7 @@ def main(argv: "list[str] | None" = None) -> int:
         evaluate(kind, runs, {"learned": True, "train_seconds": train_s, "calibration_seconds": cal_s,
                               "rollout_256x24_seconds": roll_s,
                               "calibration_factor_at_horizon": None if cal is None else cal.table[-1].tolist(),
+                              "calibration_key": None if cal is None else cal.key,
                               "calibration_coverage_raw_held_out": None if cal is None else list(cal.coverage_raw)})
         p = result["models"][kind]["pooled"]
         tracks = tracks_for(model, tests, H, propagation=args.propagation) if args.out else None

@@ -45,8 +45,11 @@ deviation sigma_{h,d} (:data:`SPREAD_LEVELS`) and stores one factor per bin
     s_{k,h,d} = quantile_{0.95}(z_{h,d} over the runs of bin k) / 2
 
 The factors so become a non-linear, per-output map sigma -> s(sigma) sigma; they are applied
-wherever the raw sigma is known (the propagators and free runs), and take precedence over the
-turn-rate regimes. Files without them (older ones) load and apply the regimes or the pooled
+wherever the raw sigma is known (the propagators and free runs). Which of the two keys applies
+(:attr:`HorizonCalibration.key`) is chosen on the held-out records alone, leaving one record out
+at a time: each key's factors fitted on the others are scored on the one left out by how far its
+per-output coverage falls outside 90-98 %, summed; the lower total wins (a tie, or fewer than
+two held-out records: the turn-rate regimes). Files without them (older ones) load and apply the regimes or the pooled
 table. :func:`scale_interval` and :func:`common_scale` measure how far a band is from 90-98 %
 on one record and whether one multiplier could serve several.
 
@@ -65,7 +68,7 @@ import numpy as np
 
 from .narx import MAX_CHANNELS, VELOCITY_NAMES
 
-__all__ = ["COVERAGE", "MAX_HORIZON", "MAX_REGIMES", "MIN_REGIME_RUNS", "REGIME_LEVELS", "SPREAD_LEVELS",
+__all__ = ["COVERAGE", "KEYS", "MAX_HORIZON", "MAX_REGIMES", "MIN_REGIME_RUNS", "REGIME_LEVELS", "SPREAD_LEVELS",
            "HorizonCalibration", "Regimes", "SpreadRegimes", "common_scale", "coverage", "nlpd", "scale_interval",
            "tables_from_dict"]
 
@@ -77,6 +80,8 @@ MAX_HORIZON = 10_000
 REGIME_LEVELS = (1.0 / 3.0, 2.0 / 3.0)
 #: quantile levels of the held-out raw standard deviation (per step and output) at which the spread edges are put
 SPREAD_LEVELS = (1.0 / 3.0, 2.0 / 3.0)
+#: the state-adaptive keys a calibration may apply
+KEYS = ("regimes", "spread")
 #: the least held-out runs a (regime, step) cell needs for its own factor
 MIN_REGIME_RUNS = 30
 #: the most regimes a calibration may hold
@@ -195,8 +200,11 @@ class HorizonCalibration:
     :param runs: number of H-step runs measured
     :param outputs: the names of the D outputs (the model's)
     :param regimes: state-adaptive factors (:class:`Regimes`; None: the pooled table for every state)
-    :param spread: factors by the model's own raw spread (:class:`SpreadRegimes`), used where the
-        raw standard deviation is given; None: not measured (older files)
+    :param spread: factors by the model's own raw spread (:class:`SpreadRegimes`); None: not
+        measured (older files)
+    :param key: which state-adaptive factors apply: ``"regimes"`` (by the predicted turn rate) or
+        ``"spread"`` (by the raw spread, where it is given); chosen by
+        :func:`surrogates.horizon.calibrate` on the held-out records (older files: ``"regimes"``)
     """
 
     propagation: str
@@ -207,6 +215,7 @@ class HorizonCalibration:
     outputs: tuple[str, ...] = VELOCITY_NAMES
     regimes: "Regimes | None" = None
     spread: "SpreadRegimes | None" = None
+    key: str = "regimes"
 
     @property
     def horizon(self) -> int:
@@ -217,12 +226,12 @@ class HorizonCalibration:
         """(B, D) factors for runs ``age`` (B,) steps after their start (>= 1) whose predicted
         (scaled) means at that step are ``mean`` (B, D) and raw (scaled) standard deviations
         ``std`` (B, D): the spread bin's factors where the calibration has them and ``std`` is
-        given, else the turn-rate regime's where it has regimes and ``mean`` is given, else the
-        pooled ones."""
+        given and :attr:`key` is ``"spread"``, else the turn-rate regime's where it has regimes and
+        ``mean`` is given, else the pooled ones."""
         age = np.maximum(np.asarray(age, dtype=np.int64), 1)
         H = self.horizon
         row = np.minimum(age, H) - 1
-        if self.spread is not None and std is not None:
+        if self.key == "spread" and self.spread is not None and std is not None:
             s = self.spread.factors(row, std)
         elif self.regimes is not None and mean is not None:
             s = self.regimes.tables[self.regimes.index(mean), row]
@@ -239,6 +248,7 @@ class HorizonCalibration:
             out["regimes"] = self.regimes.to_dict(self.outputs)
         if self.spread is not None:
             out["spread"] = self.spread.to_dict()
+        out["key"] = self.key
         return out
 
     @classmethod
@@ -274,8 +284,11 @@ class HorizonCalibration:
             raise ValueError("calibration runs must be an integer >= 0")
         regimes = None if d.get("regimes") is None else Regimes.from_dict(d["regimes"], tuple(outputs), table.shape)
         spread = None if d.get("spread") is None else SpreadRegimes.from_dict(d["spread"], table.shape)
+        key = d.get("key", "regimes")
+        if key not in KEYS:
+            raise ValueError(f"calibration key must be one of {list(KEYS)}, got {str(key)[:40]!r}")
         return cls(str(prop), table, tuple(records), tuple(float(c) for c in cov), runs, tuple(outputs), regimes,
-                   spread)
+                   spread, str(key))
 
 
 def tables_from_dict(d: Any, where: str, outputs: "tuple[str, ...] | None" = None) -> "dict[str, HorizonCalibration]":

@@ -27,7 +27,7 @@ flown through the loop, give those commands back. :func:`physics_ahead` with ``o
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -56,7 +56,7 @@ from .propagation import Propagator, known_pose
 
 __all__ = ["FlownRecord", "HorizonPrediction", "calibrate", "closed_loop_starts", "fly_closed_loop", "outer_of",
            "physics_ahead", "predict_ahead", "predict_closed_loop", "regime_factors", "split_for_calibration",
-           "spread_factors"]
+           "spread_factors", "choose_key"]
 
 #: the first start of closed-loop runs: room for any lag window the planning backend keeps
 #: (:class:`remus_control.backends.History` keeps 16 samples)
@@ -271,8 +271,44 @@ def calibrate(model: Any, records: Sequence[Dataset], horizon: int = 24, propaga
     if regimes and "r" in outputs:
         regime_tables = regime_factors(z, np.concatenate(means), table, outputs.index("r"), model.scaler, regimes)
     spread_tables = spread_factors(z, std, table, spread) if spread else None
+    key = "regimes"
+    if regimes and spread and regime_tables is not None and spread_tables is not None:
+        key = choose_key(z_parts, [r[1] for r in raw], means, outputs.index("r"), model.scaler, regimes, spread)
     return HorizonCalibration(propagation, table, tuple(used), tuple(float(c) for c in cov_raw), int(len(z)),
-                              outputs, regime_tables, spread_tables)
+                              outputs, regime_tables, spread_tables, key)
+
+
+def choose_key(z: Sequence[np.ndarray], std: Sequence[np.ndarray], mean: Sequence[np.ndarray], output: int,
+               scaler: Any, regimes: Sequence[float], spread: Sequence[float], low: float = 0.90,
+               high: float = 0.98) -> str:
+    """``"regimes"`` or ``"spread"``: the state-adaptive key whose factors, fitted on all held-out
+    records but one, put the one left out closer to ``low``-``high`` coverage per output (the
+    shortfalls and excesses summed over records and outputs); the regimes on a tie or with fewer
+    than two records.
+
+    :param z: per record, the standardised errors (runs, H, D)
+    :param std: per record, the raw scaled standard deviations (runs, H, D)
+    :param mean: per record, the predicted scaled means (runs, H, D)
+    """
+    if sum(len(x) > 0 for x in z) < 2:
+        return "regimes"
+    miss = {"regimes": 0.0, "spread": 0.0}
+    for i in range(len(z)):
+        if not len(z[i]):
+            continue
+        rest = [j for j in range(len(z)) if j != i and len(z[j])]
+        zr, sr, mr = (np.concatenate([a[j] for j in rest]) for a in (z, std, mean))
+        pooled = np.maximum.accumulate(np.maximum(np.quantile(zr, COVERAGE, axis=0) / 2.0, 1e-6), axis=0)
+        cal = HorizonCalibration("naive", pooled, regimes=regime_factors(zr, mr, pooled, output, scaler, regimes),
+                                 spread=spread_factors(zr, sr, pooled, spread))
+        H = pooled.shape[0]
+        for key in miss:
+            use = replace(cal, key=key)
+            f = np.stack([use.factors(np.full(len(z[i]), h + 1), mean[i][:, h], std[i][:, h]) for h in range(H)],
+                         axis=1)
+            cov = (z[i] <= 2.0 * f).reshape(-1, f.shape[-1]).mean(axis=0)
+            miss[key] += float(np.sum(np.maximum(low - cov, 0.0) + np.maximum(cov - high, 0.0)))
+    return "spread" if miss["spread"] < miss["regimes"] else "regimes"
 
 
 def spread_factors(z: np.ndarray, std: np.ndarray, pooled: np.ndarray, levels: Sequence[float]) -> SpreadRegimes:

@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -28,6 +29,7 @@ from surrogates.calibration import HorizonCalibration, Regimes, SpreadRegimes, c
 from surrogates.greybox import nominal_from_spec
 from surrogates.horizon import (
     calibrate,
+    choose_key,
     closed_loop_starts,
     fly_closed_loop,
     outer_of,
@@ -131,7 +133,7 @@ def test_the_spread_bins_choose_factors_where_the_errors_differ() -> None:
     assert sp.edges.shape == (H, D, 1) and sp.tables.shape == (2, H, D)
     np.testing.assert_allclose(sp.edges[..., 0], np.exp(-1.0), atol=0.05)
     assert (sp.tables[0] > 3.0 * sp.tables[1]).all()  # the narrow bin gets about 4x the factor
-    cal = HorizonCalibration("naive", pooled, spread=sp)
+    cal = HorizonCalibration("naive", pooled, spread=sp, key="spread")
     f = cal.factors(np.array([2, 2]), std=np.array([[0.2] * D, [0.9] * D]))
     np.testing.assert_array_equal(f, sp.tables[[0, 1], 1])
     np.testing.assert_array_equal(cal.factors(np.array([2])), pooled[[1]])  # no spread given: pooled
@@ -143,12 +145,28 @@ def test_the_spread_bins_choose_factors_where_the_errors_differ() -> None:
     back = HorizonCalibration.from_dict(json.loads(json.dumps(cal.to_dict())))
     assert back.spread is not None
     np.testing.assert_array_equal(back.spread.tables, sp.tables)
-    old = {k: v for k, v in cal.to_dict().items() if k != "spread"}  # a file written before the spread bins
-    assert HorizonCalibration.from_dict(old).spread is None
+    old = {k: v for k, v in cal.to_dict().items() if k not in ("spread", "key")}  # written before the spread bins
+    assert HorizonCalibration.from_dict(old).spread is None and HorizonCalibration.from_dict(old).key == "regimes"
     bad = cal.to_dict()
     bad["spread"]["edges"] = bad["spread"]["edges"][:1]
     with pytest.raises(ValueError, match="spread regimes: edges must have shape"):
         HorizonCalibration.from_dict(bad)
+    # the key is chosen on the held-out records: the one whose factors carry over to a record left out
+    scaler = Scaler(np.full(9, -1.0), np.full(9, 1.0))
+    n = 600
+    narrow = [i < 2 for i in range(4)]  # records 0, 1: narrow spread (over-confident), 2, 3: wide
+    turning = [i % 2 == 1 for i in range(4)]  # records 1, 3 turn
+    sd = [np.exp(rng.uniform(-2.0, -1.2, (n, H, D)) if a else rng.uniform(-0.8, 0.0, (n, H, D))) for a in narrow]
+    mn = [np.zeros((n, H, D)) for _ in range(4)]
+    for m, t in zip(mn, turning):
+        m[:, :, 5] = rng.uniform(0.12, 0.2, (n, 1)) if t else rng.uniform(-0.05, 0.05, (n, 1))
+    by_spread = [np.abs(rng.standard_normal((n, H, D))) * (4.0 if a else 1.0) for a in narrow]
+    by_turn = [np.abs(rng.standard_normal((n, H, D))) * (4.0 if t else 1.0) for t in turning]
+    assert choose_key(by_spread, sd, mn, 5, scaler, (0.5,), (0.5,)) == "spread"
+    assert choose_key(by_turn, sd, mn, 5, scaler, (0.5,), (0.5,)) == "regimes"
+    keyed = HorizonCalibration("naive", pooled, spread=sp, key="spread")
+    assert HorizonCalibration.from_dict(json.loads(json.dumps(keyed.to_dict()))).key == "spread"
+    np.testing.assert_array_equal(keyed.factors(np.array([2]), std=np.array([[0.2] * D])), sp.tables[[0], 1])
     # the room an oracle factor has per record, and whether one factor serves two records
     err = rng.standard_normal((4000, 1, 1))
     one, two = scale_interval(err, np.ones_like(err)), scale_interval(err, np.full_like(err, 0.25))
@@ -174,9 +192,19 @@ def test_a_trained_models_regime_calibration_is_in_its_file_and_applied(records,
     raw = predict_closed_loop(loaded, flown, 6, K, starts=ks, calibrated=False)
     ratio = np.sqrt(cald.var / raw.var)
     spread = loaded.calibration["naive"].spread
-    assert isinstance(spread, SpreadRegimes)  # the raw spread picks the factors where it is known
-    expect = np.stack([spread.factors(np.full(3, h), np.sqrt(raw.var[:, h])) for h in range(6)], axis=1)
+    assert isinstance(spread, SpreadRegimes) and loaded.calibration["naive"].key == cal.key
+    if cal.key == "spread":  # the raw spread picks the factors where it is known
+        expect = np.stack([spread.factors(np.full(3, h), np.sqrt(raw.var[:, h])) for h in range(6)], axis=1)
+    else:
+        expect = np.stack([got.tables[got.index(cald.mean[:, h]), h] for h in range(6)], axis=1)
     np.testing.assert_allclose(ratio, expect, rtol=1e-6)
+    for key in ("regimes", "spread"):  # either key is applied where the calibrated variances are reported
+        loaded.calibration["naive"] = dataclasses.replace(cal, key=key)
+        ratio = np.sqrt(predict_closed_loop(loaded, flown, 6, K, starts=ks).var / raw.var)
+        f = [spread.factors(np.full(3, h), np.sqrt(raw.var[:, h])) if key == "spread"
+             else got.tables[got.index(cald.mean[:, h]), h] for h in range(6)]
+        np.testing.assert_allclose(ratio, np.stack(f, axis=1), rtol=1e-6)
+    loaded.calibration["naive"] = cal
     # calibrated in the closed loop instead: the held-out records flown through the same loop
     held = [d.subset(60, 120, "held") for d in records]
     closed = calibrate(loaded, held, 6, inner_loop=K)
