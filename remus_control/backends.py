@@ -200,7 +200,7 @@ class SurrogateModel:
         self.has_variance = self.variance
         model = self.prepared.model
         table = getattr(model, "calibration", {}).get(propagation) if hasattr(model, "calibration") else None
-        #: the horizon calibration applied to the std (None: the raw std)
+        #: the horizon calibration the rollout applies to the std (None: the raw std)
         self.calibration = table
         self.particles = particles
         probe = SurrogateBatch(self.prepared, 1, propagation, particles)
@@ -234,9 +234,5 @@ class SurrogateModel:
         alive = np.arange(H)[None, :] < res.termination_step[:, None]
         if not self.variance or res.variances is None:
             return Prediction(res.states[:, 1:], alive, res.actions)
-        std = np.sqrt(np.clip(res.variances, 0.0, None))
-        std_scaled = res.std_scaled
-        if self.calibration is not None:
-            factors = self.calibration.factors(np.arange(1, H + 1))[None]  # (1, H, 6)
-            std, std_scaled = std * factors, std_scaled * factors
-        return Prediction(res.states[:, 1:], alive, res.actions, std_scaled, std)
+        std = np.sqrt(np.clip(res.variances, 0.0, None))  # calibrated by the rollout's propagator, step by step
+        return Prediction(res.states[:, 1:], alive, res.actions, res.std_scaled, std)

@@ -205,6 +205,14 @@ def test_a_trained_models_regime_calibration_is_in_its_file_and_applied(records,
              else got.tables[got.index(cald.mean[:, h]), h] for h in range(6)]
         np.testing.assert_allclose(ratio, np.stack(f, axis=1), rtol=1e-6)
     loaded.calibration["naive"] = cal
+    # the planning backend reports the same calibrated band, applied once
+    d = flown.dataset
+    hist = History()
+    hist.start(d.states[0], d.commands[0])
+    for j in range(1, 40):
+        hist.append(d.states[j], d.commands[j - 1])
+    pred = SurrogateModel(loaded, variance=True).predict(hist, flown.outer[39: 45][None], inner_loop=K)
+    np.testing.assert_allclose(pred.std_scaled[0], np.sqrt(cald.var[1]), rtol=1e-6)
     # calibrated in the closed loop instead: the held-out records flown through the same loop
     held = [d.subset(60, 120, "held") for d in records]
     closed = calibrate(loaded, held, 6, inner_loop=K)
