@@ -56,7 +56,17 @@ from typing import Any
 import numpy as np
 import torch
 
-from surrogates.horizon_report import figure, outside_training, pooled, rollout_seconds, scores, tracks_for, write_result
+from surrogates.horizon_report import (
+    figure,
+    outside_training,
+    pooled,
+    rollout_seconds,
+    scores,
+    tracks_for,
+    variant_scores,
+    variant_variances,
+    write_result,
+)
 
 H_DEFAULT = 24
 
@@ -85,6 +95,7 @@ def main(argv: "list[str] | None" = None) -> int:
     from remus_env.control_data import collect_control
     from remus_env.manoeuvres import standard_manoeuvres
     from remus_env.params import resolve_params
+    from surrogates.calibration import common_scale
     from surrogates.greybox import nominal_from_spec
     from surrogates.horizon import physics_ahead, predict_ahead, split_for_calibration
     from surrogates.narx import Scaler
@@ -119,12 +130,17 @@ def main(argv: "list[str] | None" = None) -> int:
     }
 
     def evaluate(name: str, runs: list[dict[str, np.ndarray]], extra: dict[str, Any]) -> None:
-        per = {ds.name: scores(r["vel"], r["vel_true"], r["pose"], r["pose_true"], r.get("var"), r.get("var_raw"))
+        per = {ds.name: variant_scores(scores(r["vel"], r["vel_true"], r["pose"], r["pose_true"], r.get("var"),
+                                              r.get("var_raw")), r)
                for ds, r in zip(tests, runs)}
         allr = pooled(runs)
-        result["models"][name] = {**extra, "pooled": scores(allr["vel"], allr["vel_true"], allr["pose"],
-                                                           allr["pose_true"], allr.get("var"), allr.get("var_raw")),
+        result["models"][name] = {**extra, "pooled": variant_scores(scores(
+            allr["vel"], allr["vel_true"], allr["pose"], allr["pose_true"], allr.get("var"), allr.get("var_raw")), allr),
                                   "manoeuvres": per}
+        if per and all("scale_90_98_calibrated" in sc for sc in per.values()):
+            # [max lo, min hi] over the manoeuvres: lo > hi where no one factor serves them all
+            result["models"][name]["common_scale_90_98_calibrated"] = common_scale(
+                [np.asarray(sc["scale_90_98_calibrated"]) for sc in per.values()]).tolist()
         p = result["models"][name]["pooled"]
         log(f"{name}: vel RMSE {p['velocity_rmse']:.3f}, depth {p['depth_error_median']:.3f}/{p['depth_error_p90']:.3f} m, "
             f"heading {p['heading_error_median_deg']:.2f}/{p['heading_error_p90_deg']:.2f} deg, "
@@ -155,6 +171,9 @@ def main(argv: "list[str] | None" = None) -> int:
             if hp.has_variance:
                 ratio = (scaler.a[:6] / model.scaler.a[:6]) ** 2
                 r["var"], r["var_raw"] = hp.var * ratio, raw.var * ratio
+                for key, v in variant_variances(model, predict_ahead, args.propagation, ds, H,
+                                                args.propagation).items():
+                    r[key] = v * ratio
             runs.append(r)
         start = tests[0].states[10]
         roll_s = rollout_seconds(model, start, H)
@@ -162,6 +181,7 @@ def main(argv: "list[str] | None" = None) -> int:
         evaluate(kind, runs, {"learned": True, "train_seconds": train_s, "calibration_seconds": cal_s,
                               "rollout_256x24_seconds": roll_s,
                               "calibration_factor_at_horizon": None if cal is None else cal.table[-1].tolist(),
+                              "calibration_key": None if cal is None else cal.key,
                               "calibration_coverage_raw_held_out": None if cal is None else list(cal.coverage_raw)})
         p = result["models"][kind]["pooled"]
         tracks = tracks_for(model, tests, H, propagation=args.propagation) if args.out else None

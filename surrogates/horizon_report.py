@@ -20,8 +20,8 @@ import torch
 from remus_env.files import atomic_write
 from remus_env.timing import median_time
 
-__all__ = ["figure", "outside_training", "pooled", "rollout_seconds", "scores", "track_of", "tracks_for",
-           "write_result"]
+__all__ = ["VARIANTS", "figure", "outside_training", "pooled", "rollout_seconds", "scores", "track_of", "tracks_for",
+           "variant_scores", "variant_variances", "write_result"]
 
 
 def outside_training(train: list, test: Any) -> dict[str, float]:
@@ -46,7 +46,8 @@ def scores(vel: np.ndarray, vel_true: np.ndarray, pose: np.ndarray, pose_true: n
            var: "np.ndarray | None", var_raw: "np.ndarray | None") -> dict[str, Any]:
     """The benchmark's numbers for runs (B, H, .): velocities scaled, poses physical."""
     from remus_env.tasks import wrap_angle
-    from surrogates.calibration import coverage, nlpd
+
+    from .calibration import coverage, nlpd, scale_interval
 
     err = vel - vel_true
     dz = np.abs(pose[:, -1, 2] - pose_true[:, -1, 2])
@@ -65,6 +66,54 @@ def scores(vel: np.ndarray, vel_true: np.ndarray, pose: np.ndarray, pose_true: n
         out[f"coverage_{tag}"] = coverage(err, np.sqrt(v)).tolist()
         out[f"nlpd_{tag}"] = nlpd(err, v)
         out[f"std_growth_{tag}"] = float(np.sqrt(v[:, -1]).mean() / np.sqrt(v[:, 0]).mean())
+        # the multipliers of this band that would put these runs at 90-98 % (an oracle's room)
+        out[f"scale_90_98_{tag}"] = scale_interval(err, np.sqrt(v)).tolist()
+    return out
+
+
+#: the calibration variants scored beside the stored one: (run key, score tag, what is replaced)
+VARIANTS: tuple[tuple[str, str, dict[str, Any]], ...] = (("var_regimes", "calibrated_regimes", {"key": "regimes"}),
+            ("var_spread", "calibrated_spread", {"key": "spread"}),
+            ("var_pooled", "calibrated_pooled", {"regimes": None, "spread": None}),
+            ("var_open", "calibrated_open_loop", {}))
+
+
+def variant_scores(sc: dict[str, Any], r: dict[str, np.ndarray]) -> dict[str, Any]:
+    """``sc`` plus the coverage, NLPD and 90-98 % multiplier interval of the calibration variants
+    (:data:`VARIANTS`) that the runs ``r`` carry."""
+    from .calibration import coverage, nlpd, scale_interval
+
+    for key, tag, _ in VARIANTS:
+        if r.get(key) is not None:
+            v = np.maximum(r[key], 1e-30)
+            err = r["vel"] - r["vel_true"]
+            sc[f"coverage_{tag}"] = coverage(err, np.sqrt(v)).tolist()
+            sc[f"nlpd_{tag}"] = nlpd(err, v)
+            sc[f"scale_90_98_{tag}"] = scale_interval(err, np.sqrt(v)).tolist()
+    return sc
+
+
+def variant_variances(model: Any, predict: Any, propagation: str, *args: Any, **kwargs: Any) -> dict[str, np.ndarray]:
+    """The variances ``predict(model, *args, **kwargs)`` reports under the model's ``propagation``
+    calibration keyed by the turn-rate regimes (``var_regimes``), by the raw spread
+    (``var_spread``) and with neither (``var_pooled``: one factor per step and output), where it
+    has them."""
+    import dataclasses
+
+    from .registry import kind_of
+
+    cal = model.calibration.get(propagation) if kind_of(model).has_variance else None
+    out: dict[str, np.ndarray] = {}
+    if cal is None:
+        return out
+    try:
+        has = {"var_regimes": cal.regimes, "var_spread": cal.spread, "var_pooled": cal.regimes or cal.spread}
+        for key, _, change in VARIANTS[:3]:
+            if has[key] is not None:
+                model.calibration[propagation] = dataclasses.replace(cal, **change)
+                out[key] = np.asarray(predict(model, *args, **kwargs).var)
+    finally:
+        model.calibration[propagation] = cal
     return out
 
 
@@ -73,7 +122,7 @@ def pooled(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
 
 
 def rollout_seconds(model: Any, start: np.ndarray, horizon: int) -> float:
-    from surrogates.rollout import prepare_model, rollout
+    from .rollout import prepare_model, rollout
 
     prepared = prepare_model(model)
     actions = np.random.default_rng(0).uniform(-1, 1, (256, horizon, 3))
@@ -117,7 +166,7 @@ def figure(path: Path, tracks: dict[str, Any], title: str) -> None:
 
 def tracks_for(model: Any, tests: list, horizon: int, every: int = 24, propagation: str = "naive") -> dict[str, Any]:
     """Predicted and true depth, heading and yaw rate of runs started every ``every`` samples."""
-    from surrogates.horizon import predict_ahead
+    from .horizon import predict_ahead
 
     return {ds.name: track_of(ds, predict_ahead(model, ds, horizon, propagation), model.scaler, every)
             for ds in tests}
