@@ -41,8 +41,11 @@ Controllers, each run on every schedule by :func:`remus_control.episode.run_epis
       mean: skipped by design here (``MPC`` itself refuses a variance penalty on it).
     Every MPC: CEM (iCEM: coloured noise ``--noise-beta``, kept elites) with ``--candidates`` x
     ``--horizon`` x ``--iterations``, a per-step ``--time-budget`` after which no further
-    iteration starts, the rate-damping inner loop, the objective's fin-rate term
-    (``--fin-rate-weight`` per degree beyond 1 deg per step), the variance penalty
+    iteration starts, the rate-damping inner loop, the planner's rate limit on the fins
+    (``--fin-step-deg``, default 1.2 deg per step: the candidates are projected onto plans whose fin
+    offsets change by at most that per step), the objective's rate term on the applied actions
+    (``--rate-weight``, default 3) and fin-rate term (``--fin-rate-weight`` per degree beyond 1 deg
+    per step, default 0), the variance penalty
     (``--variance-weight``), the chance constraints (pitch 25 deg, depth 0.5-99 m, at 2 sigma) and
     the training-range constraint, with the PID as the fallback of a step whose every candidate
     violates a constraint (``fallbacks``: the steps and reasons).
@@ -222,11 +225,11 @@ def build_controller(name: str, schedule: Any, cfg: dict[str, Any]) -> Any:
         backend: Any = TrueModel(SAMPLE_TIME, params=cfg["params"], current=schedule.mean_current)
     else:
         backend = SurrogateModel(cfg["model_dirs"][name[len("mpc-"):]], variance=True)
-    objective = TrackingObjective(fin_rate_weight=cfg["fin_rate_weight"],
+    objective = TrackingObjective(fin_rate_weight=cfg["fin_rate_weight"], rate_weight=cfg.get("rate_weight", 0.3),
                                   uncertainty_weight=cfg["variance_weight"] if backend.has_variance else 0.0)
     mpc = make_mpc(backend, horizon=cfg["horizon"], candidates=cfg["candidates"], iterations=cfg["iterations"],
                    seed=cfg["seed"], objective=objective, name=name, time_budget=cfg["time_budget"],
-                   noise_beta=cfg["noise_beta"])
+                   noise_beta=cfg["noise_beta"], fin_step_deg=cfg.get("fin_step_deg"))
     return mpc
 
 
@@ -379,8 +382,12 @@ def main(argv: "list[str] | None" = None) -> int:
     ap.add_argument("--iterations", type=int, default=3)
     ap.add_argument("--time-budget", type=float, default=0.25, help="planning seconds per step (default 0.25)")
     ap.add_argument("--noise-beta", type=float, default=2.0, help="iCEM's coloured-noise exponent (default 2)")
-    ap.add_argument("--fin-rate-weight", type=float, default=1.0,
-                    help="cost per deg of fin change per step beyond 1 deg (default 1)")
+    ap.add_argument("--fin-rate-weight", type=float, default=0.0,
+                    help="cost per deg of fin change per step beyond 1 deg (default 0)")
+    ap.add_argument("--fin-step-deg", type=float, default=1.2,
+                    help="the planner's rate limit on the planned fins [deg per step] (default 1.2; 0: none)")
+    ap.add_argument("--rate-weight", type=float, default=3.0,
+                    help="weight of the squared change of the applied actions per step (default 3)")
     ap.add_argument("--variance-weight", type=float, default=0.5,
                     help="the variance penalty of kinds with a variance (default 0.5)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads per process (default 1)")
@@ -401,6 +408,8 @@ def main(argv: "list[str] | None" = None) -> int:
     shared = sorted(set(tuning_seeds) & set(reporting_seeds))
     if shared:
         raise SystemExit(f"bench_planning: tuning and reporting seeds must be disjoint; both hold {shared}")
+    if not (np.isfinite(args.fin_step_deg) and args.fin_step_deg >= 0):
+        raise SystemExit(f"bench_planning: --fin-step-deg must be >= 0 degrees (0: no limit), got {args.fin_step_deg}")
 
     import torch
 
@@ -459,9 +468,10 @@ def main(argv: "list[str] | None" = None) -> int:
         "legs": args.legs, "leg_seconds": args.leg_seconds, "planner": "cem", "candidates": args.candidates,
         "horizon": args.horizon, "horizon_seconds": args.horizon * SAMPLE_TIME, "iterations": args.iterations,
         "time_budget": args.time_budget, "noise_beta": args.noise_beta, "fin_rate_weight": args.fin_rate_weight,
+        "fin_step_deg": args.fin_step_deg or None, "rate_weight": args.rate_weight,
         "variance_weight": args.variance_weight, "threads": args.threads, "workers": args.workers,
         "params": args.params,
-        "objective": TrackingObjective(fin_rate_weight=args.fin_rate_weight).to_dict(),
+        "objective": TrackingObjective(fin_rate_weight=args.fin_rate_weight, rate_weight=args.rate_weight).to_dict(),
         "inner_loop": RATE_DAMPING.to_dict()}
     doc: dict[str, Any] = {
         "benchmark": "planning", "quick": args.quick, "config": cfg, "machine": machine_info(),
@@ -552,7 +562,7 @@ def main(argv: "list[str] | None" = None) -> int:
     files: dict[str, Any] = {"json": str(out / "planning.json"), "figures": [],
                              "episodes": [str(out / "episodes" / f"{n}_{s}.json") for s in schedules for n in names]}
     figures = {n: "" for n in by_split["named"]}
-    for kind in bar_kinds:
+    for kind in bar_kinds if by_split["reporting"] else ():
         for channel, key, _, _ in CHANNELS[:2]:
             runs = doc["controllers"][f"mpc-{kind}"]["schedules"]
             worst = max(by_split["reporting"], key=lambda n: float("inf") if runs[n][key] is None else runs[n][key])

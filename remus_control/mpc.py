@@ -173,7 +173,8 @@ PLANNERS = ("cem", "mppi")
 def make_mpc(backend: Backend, *, planner: str = "cem", horizon: int = 24, candidates: int = 256, iterations: int = 3,
              objective: "TrackingObjective | None" = None, seed: int = 0, params: Any = None,
              inner_loop: "InnerLoop | None" = RATE_DAMPING, name: "str | None" = None, fallback: Any = "pid",
-             constrained: bool = True, time_budget: "float | None" = None, **planner_kwargs: Any) -> MPC:
+             constrained: bool = True, time_budget: "float | None" = None, fin_step_deg: "float | None" = None,
+             **planner_kwargs: Any) -> MPC:
     """The benchmark's MPC on ``backend``: the planner over the backend's action box (its first
     plan starts from the command held at :meth:`MPC.reset`, cruise before that).
 
@@ -193,6 +194,9 @@ def make_mpc(backend: Backend, *, planner: str = "cem", horizon: int = 24, candi
     :param fallback: see :class:`MPC`
     :param constrained: see :class:`MPC`
     :param time_budget: see :class:`MPC`
+    :param fin_step_deg: the planner's rate limit on the fins [deg per step] (the planner's
+        ``max_step``, the propeller free; None: no limit): the planned fin offsets change by at most
+        this much per step, the applied fins by that plus the inner loop's change
     :param planner_kwargs: passed to the planner (e.g. ``elites``, default min(25, candidates / 4) for
         CEM; ``noise_beta``, ``temperature``)
     """
@@ -203,6 +207,11 @@ def make_mpc(backend: Backend, *, planner: str = "cem", horizon: int = 24, candi
     low, high = mapping.physical_to_action(lo).astype(float), mapping.physical_to_action(hi).astype(float)
     if planner == "cem":  # 25 elites of 256 (about 10 %), fewer for small populations
         planner_kwargs.setdefault("elites", max(1, min(25, candidates // 4)))
+    if fin_step_deg is not None:
+        if not (np.isfinite(fin_step_deg) and fin_step_deg > 0):
+            raise ValueError(f"fin_step_deg must be a number of degrees > 0 or None, got {fin_step_deg!r}")
+        fin = float(mapping.physical_to_action(np.array([0.0, np.radians(fin_step_deg), 0.0]))[1])
+        planner_kwargs["max_step"] = np.array([np.inf, fin, fin])
     cls = CEM if planner == "cem" else MPPI
     opt = cls(horizon, candidates, low, high, iterations=iterations, seed=seed,
               nominal=mapping.physical_to_action(np.array(CRUISE_COMMAND)).astype(float), **planner_kwargs)

@@ -10,6 +10,14 @@ Warm start (receding horizon): a planner keeps an internal mean plan (H, A), sta
 ``nominal`` action repeated (e.g. cruise ``[0.5, 0, 0]``). After each :meth:`Planner.plan`
 the mean is shifted by one step, its last step repeated, so the next control period starts
 from the remainder of this one's solution; :meth:`Planner.reset` forgets it (new episode).
+
+Rate limit (``max_step``, structural smoothness): every candidate is projected onto the plans
+whose action changes by at most ``max_step`` per step, from the first action of the previous
+plan (the one applied; after a reset, the nominal action) on:
+a_t <- a_{t-1} + clip(a_t - a_{t-1}, -max_step, max_step). Equivalent to planning in increments
+with bounded increments (the actions are the integral of the steps), so the plan's action rate is
+bounded whatever the sampling noise draws; the rate-limited plans form a convex set, so CEM's
+mean of elites and MPPI's weighted mean stay inside it. ``inf`` leaves a dimension free.
 """
 
 from __future__ import annotations
@@ -94,6 +102,8 @@ class Planner(ABC):
         non-scalar of ``low``, ``high``, ``nominal``, else :data:`DEFAULT_ACTION_DIM`
     :param nominal: (A,) action the first plan starts from, clipped to the box (default: the box centre)
     :param seed: seed or generator of the sampling noise (same seed, same plans)
+    :param max_step: the largest change of each action per step, scalar or (A,) (> 0, ``inf``:
+        free; None: no rate limit), see the module docstring
     """
 
     def __init__(
@@ -105,6 +115,7 @@ class Planner(ABC):
         *,
         nominal: npt.ArrayLike | None = None,
         seed: int | np.random.Generator = 0,
+        max_step: npt.ArrayLike | None = None,
     ) -> None:
         self.horizon = _check_int("horizon", horizon, 1)
         self.candidates = _check_int("candidates", candidates, 1)
@@ -124,7 +135,25 @@ class Planner(ABC):
         #: a ``time.perf_counter()`` time after which :meth:`plan` starts no further iteration (the
         #: first always runs); None: every iteration runs. Set by the caller before each plan
         self.deadline: "float | None" = None
+        self.max_step: "np.ndarray | None" = None
+        if max_step is not None:
+            step = np.asarray(max_step, dtype=float)
+            if step.shape not in ((), (self.action_dim,)) or np.any(np.isnan(step)) or np.any(step <= 0):
+                raise ValueError(f"max_step must be None or > 0 (inf: free), a scalar or ({self.action_dim},), "
+                                 f"got {max_step!r}")
+            self.max_step = np.broadcast_to(step, (self.action_dim,)).copy()
         self.reset(nominal)
+
+    def _limit(self, seqs: np.ndarray) -> np.ndarray:
+        """``seqs`` (..., H, A) projected onto the rate limit from :attr:`anchor` (unchanged without one)."""
+        if self.max_step is None:
+            return seqs
+        out = np.array(seqs, dtype=float, copy=True)
+        prev = np.broadcast_to(self.anchor, out[..., 0, :].shape)
+        for t in range(out.shape[-2]):  # a loop over time only, H steps
+            out[..., t, :] = prev + np.clip(out[..., t, :] - prev, -self.max_step, self.max_step)
+            prev = out[..., t, :]
+        return out
 
     def _out_of_time(self) -> bool:
         """Whether :attr:`deadline` has passed."""
@@ -146,6 +175,8 @@ class Planner(ABC):
         elif not hasattr(self, "nominal"):
             self.nominal = (self.low + self.high) / 2.0
         self.mean = np.tile(self.nominal, (self.horizon, 1))
+        #: the action the rate limit starts from: the first of the previous plan (the nominal after a reset)
+        self.anchor = self.nominal.copy()
 
     def _score(self, score: Score, seqs: np.ndarray, *, require_finite: bool = True) -> np.ndarray:
         """Returns of ``seqs`` (C, H, A) as (C,) floats, NaN -> -inf; counts the evaluations.
@@ -205,6 +236,7 @@ class CEM(Planner):
     :param keep_elites: xi, fraction of the elites carried to the next iteration / call (0..1)
     :param nominal: (A,) action of the first mean plan (default: box centre)
     :param seed: seed or generator
+    :param max_step: the rate limit of :class:`Planner` (None: none)
     """
 
     def __init__(
@@ -223,8 +255,9 @@ class CEM(Planner):
         keep_elites: float = 0.3,
         nominal: npt.ArrayLike | None = None,
         seed: int | np.random.Generator = 0,
+        max_step: npt.ArrayLike | None = None,
     ) -> None:
-        super().__init__(horizon, candidates, low, high, nominal=nominal, seed=seed)
+        super().__init__(horizon, candidates, low, high, nominal=nominal, seed=seed, max_step=max_step)
         self.elites = _check_int("elites", elites, 1)
         if self.elites > self.candidates:
             raise ValueError(f"elites must be <= candidates ({self.candidates}), got {elites!r}")
@@ -243,9 +276,9 @@ class CEM(Planner):
 
     def plan(self, score: Score) -> np.ndarray:
         self.evaluations = 0
-        mu = self.mean
+        mu = self._limit(self.mean)
         std = np.full_like(mu, self.init_std)  # sigma_t = sigma_init (iCEM Alg. 1)
-        kept = self._kept
+        kept = None if self._kept is None else self._limit(self._kept)
         best, best_return = mu, -np.inf
         for i in range(self.iterations):
             if i and self._out_of_time():
@@ -253,7 +286,7 @@ class CEM(Planner):
             carried = np.empty((0, self.horizon, self.action_dim)) if kept is None else kept[: self.n_keep]
             n_fresh = self.candidates - 1 - len(carried)
             noise = colored_noise(self.noise_beta, (n_fresh, self.horizon, self.action_dim), self.rng)
-            fresh = np.clip(mu + std * noise, self.low, self.high)  # a ~ clip(mu + C^beta sigma)
+            fresh = self._limit(np.clip(mu + std * noise, self.low, self.high))  # a ~ clip(mu + C^beta sigma)
             seqs = np.concatenate([mu[None], carried, fresh])
             returns = self._score(score, seqs)
             order = np.argsort(-returns, kind="stable")
@@ -266,6 +299,7 @@ class CEM(Planner):
         self.last_return = best_return
         self.mean = self._shift(mu)
         self._kept = None if kept is None or self.n_keep == 0 else self._shift(kept[: self.n_keep])
+        self.anchor = np.array(best[0], dtype=float)
         return np.array(best, dtype=float)
 
 
@@ -310,8 +344,9 @@ class MPPI(Planner):
         smoothing: float = 0.0,
         nominal: npt.ArrayLike | None = None,
         seed: int | np.random.Generator = 0,
+        max_step: npt.ArrayLike | None = None,
     ) -> None:
-        super().__init__(horizon, candidates, low, high, nominal=nominal, seed=seed)
+        super().__init__(horizon, candidates, low, high, nominal=nominal, seed=seed, max_step=max_step)
         self.iterations = _check_int("iterations", iterations, 1)
         self.noise_std = _check_float("noise_std", noise_std, 0.0, np.inf, open_low=True, open_high=True)
         self.noise_beta = _check_float("noise_beta", noise_beta, -np.inf, np.inf, open_low=True, open_high=True)
@@ -321,14 +356,14 @@ class MPPI(Planner):
 
     def plan(self, score: Score) -> np.ndarray:
         self.evaluations = 0
-        u = self.mean
+        u = self._limit(self.mean)
         shape = (self.candidates, self.horizon, self.action_dim)
         for i in range(self.iterations):
             if i and self._out_of_time():
                 break
             eps = self.noise_std * colored_noise(self.noise_beta, shape, self.rng)
             eps[0] = 0.0  # the unperturbed plan is a candidate
-            seqs = np.clip(u + eps, self.low, self.high)
+            seqs = self._limit(np.clip(u + eps, self.low, self.high))
             returns = self._score(score, seqs)
             finite = returns[np.isfinite(returns)]
             lam = self.temperature * (finite.std() + 1e-9) if self.relative_temperature else self.temperature
@@ -338,7 +373,8 @@ class MPPI(Planner):
             if self.smoothing > 0:
                 for t in range(1, self.horizon):  # a loop over time only, H steps
                     u[t] = self.smoothing * u[t - 1] + (1.0 - self.smoothing) * u[t]
-        u = np.clip(u, self.low, self.high)  # only rounding: u is a convex combination of in-box values
+        u = self._limit(np.clip(u, self.low, self.high))  # only rounding: u is a convex combination of in-box values
         self.last_return = float(self._score(score, u[None], require_finite=False)[0])
         self.mean = self._shift(u)
+        self.anchor = np.array(u[0], dtype=float)
         return np.array(u, dtype=float)

@@ -43,6 +43,7 @@ def test_bench_planning_tiny(tmp_path, capsys) -> None:
             "named", "bars", "files", "wall_seconds"} <= set(doc)
     cfg = doc["config"]
     assert cfg["tuning_seeds"] == [1000] and cfg["reporting_seeds"] == [0, 1]
+    assert cfg["fin_step_deg"] == 1.2 and cfg["rate_weight"] == cfg["objective"]["rate_weight"] == 3.0
     splits = {n: s["split"] for n, s in doc["schedules"].items()}
     assert splits == {"random_1000": "tuning", "random_0": "reporting", "random_1": "reporting", "quick": "named"}
     assert doc["models"]["greybox"]["rollout_seconds"] > 0
@@ -90,6 +91,7 @@ def test_bench_planning_tiny(tmp_path, capsys) -> None:
     (["--named", "nosuch"], "unknown schedule"),
     (["--tuning-seed0", "0", "--reporting-seed0", "0"], "must be disjoint"),
     (["--kinds", "nosuch"], "unknown model kind"),
+    (["--fin-step-deg", "-1"], "--fin-step-deg must be >= 0 degrees"),
 ])
 def test_bench_planning_rejects_bad_input(tmp_path, args, message) -> None:
     bench_planning = load_script("benchmarks/bench_planning.py")

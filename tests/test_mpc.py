@@ -880,3 +880,19 @@ def test_time_budget_stops_further_iterations() -> None:
     assert mpc.planner.evaluations == 8
     with pytest.raises(ValueError, match="time_budget"):
         make_mpc(TrueModel(DT), time_budget=0.0)
+
+
+def test_fin_step_limit_bounds_the_planned_fins() -> None:
+    """make_mpc(fin_step_deg=d): the planner's fin offsets change by at most d deg per step (the
+    propeller free); without the inner loop and the fallback that bounds the applied fins too."""
+    d = 0.5
+    mpc = make_mpc(TrueModel(DT), candidates=16, horizon=6, iterations=1, fin_step_deg=d, inner_loop=None,
+                   fallback=None)
+    assert mpc.planner.max_step[0] == np.inf
+    ep = run_episode(mpc, quick_schedule(), DT)
+    fins = np.degrees(np.asarray(ep.commands)[:, 1:])
+    assert np.abs(np.diff(fins, axis=0)).max() <= d + 1e-4
+    assert np.abs(fins).max() > 2 * d  # it did move the fins
+    for bad in (0.0, -1.0, float("inf")):
+        with pytest.raises(ValueError, match=r"fin_step_deg must be a number of degrees > 0 or None"):
+            make_mpc(TrueModel(DT), fin_step_deg=bad)

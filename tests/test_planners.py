@@ -306,3 +306,45 @@ def test_bad_score_outputs(cls):
         p.plan(lambda a: np.full(len(a), -np.inf))
     with pytest.raises(ValueError, match=r"score returned \+inf"):
         p.plan(lambda a: np.where(np.arange(len(a)) == 3, np.inf, 0.0))
+
+
+# ---------------------------------------------------------------------------------------------
+# the rate limit (max_step)
+
+
+@pytest.mark.parametrize("cls", [CEM, MPPI])
+def test_rate_limit_bounds_every_scored_and_returned_step(cls):
+    """Every candidate scored and every plan returned changes by at most max_step per step, from
+    the nominal at first and from the previous plan's first action after it; the free propeller
+    dimension (inf) reaches a far target at once."""
+    step = np.array([np.inf, 0.1, 0.05])
+    kwargs = dict(elites=4) if cls is CEM else {}
+    p = cls(H, candidates=32, iterations=2, seed=0, max_step=step, nominal=[0.0, 0.0, 0.0], **kwargs)
+    seen = []
+    target = np.tile([0.9, 0.9, -0.9], (H, 1))
+
+    def score(a):
+        seen.append(a.copy())
+        return quadratic(target)(a)
+
+    anchors = [np.zeros(3)]
+    for _ in range(3):
+        plan = p.plan(score)
+        anchors.append(plan[0])
+        for a in [plan[None], *seen]:
+            steps = np.diff(np.concatenate([np.broadcast_to(anchors[-2], (len(a), 1, 3)), a], axis=1), axis=1)
+            assert np.all(np.abs(steps[..., 1:]) <= step[1:] + 1e-12)
+        seen.clear()
+    assert abs(plan[0, 0] - 0.9) < 0.3  # the free dimension moves far in one step
+    assert np.all(np.abs(plan[:, 1:]) <= 0.1 * 4 * H)  # bounded: at most 4 plans' worth of steps
+    np.testing.assert_allclose(p.anchor, plan[0])
+    p.reset()
+    np.testing.assert_array_equal(p.anchor, p.nominal)
+
+
+def test_rate_limit_is_off_by_default_and_checked():
+    assert CEM(H).max_step is None and MPPI(H).max_step is None
+    np.testing.assert_array_equal(CEM(H, max_step=0.2).max_step, [0.2, 0.2, 0.2])
+    for bad in (0.0, -1.0, float("nan"), [0.1, 0.1]):
+        with pytest.raises(ValueError, match=r"max_step must be None or > 0"):
+            CEM(H, max_step=bad)
