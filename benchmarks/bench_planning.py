@@ -42,9 +42,10 @@ Controllers, each run on every schedule by :func:`remus_control.episode.run_epis
     Every MPC: CEM (iCEM: coloured noise ``--noise-beta``, kept elites) with ``--candidates`` x
     ``--horizon`` x ``--iterations``, a per-step ``--time-budget`` after which no further
     iteration starts, the rate-damping inner loop, the planner's rate limit on the fins
-    (``--fin-step-deg``, default 1.2 deg per step: the candidates are projected onto plans whose fin
+    (``--fin-step-deg``, default 1 deg per step: the candidates are projected onto plans whose fin
     offsets change by at most that per step), the objective's rate term on the applied actions
-    (``--rate-weight``, default 3) and fin-rate term (``--fin-rate-weight`` per degree beyond 1 deg
+    (``--rate-weight``, default 3), the heading term's weight (``--heading-weight``, default 3) and
+    the fin-rate term (``--fin-rate-weight`` per degree beyond 1 deg
     per step, default 0), the variance penalty
     (``--variance-weight``), the chance constraints (pitch 25 deg, depth 0.5-99 m, at 2 sigma) and
     the training-range constraint, with the PID as the fallback of a step whose every candidate
@@ -226,6 +227,7 @@ def build_controller(name: str, schedule: Any, cfg: dict[str, Any]) -> Any:
     else:
         backend = SurrogateModel(cfg["model_dirs"][name[len("mpc-"):]], variance=True)
     objective = TrackingObjective(fin_rate_weight=cfg["fin_rate_weight"], rate_weight=cfg.get("rate_weight", 0.3),
+                                  w_heading=cfg.get("heading_weight", 1.0),
                                   uncertainty_weight=cfg["variance_weight"] if backend.has_variance else 0.0)
     mpc = make_mpc(backend, horizon=cfg["horizon"], candidates=cfg["candidates"], iterations=cfg["iterations"],
                    seed=cfg["seed"], objective=objective, name=name, time_budget=cfg["time_budget"],
@@ -384,8 +386,9 @@ def main(argv: "list[str] | None" = None) -> int:
     ap.add_argument("--noise-beta", type=float, default=2.0, help="iCEM's coloured-noise exponent (default 2)")
     ap.add_argument("--fin-rate-weight", type=float, default=0.0,
                     help="cost per deg of fin change per step beyond 1 deg (default 0)")
-    ap.add_argument("--fin-step-deg", type=float, default=1.2,
-                    help="the planner's rate limit on the planned fins [deg per step] (default 1.2; 0: none)")
+    ap.add_argument("--fin-step-deg", type=float, default=1.0,
+                    help="the planner's rate limit on the planned fins [deg per step] (default 1; 0: none)")
+    ap.add_argument("--heading-weight", type=float, default=3.0, help="weight of the heading term (default 3)")
     ap.add_argument("--rate-weight", type=float, default=3.0,
                     help="weight of the squared change of the applied actions per step (default 3)")
     ap.add_argument("--variance-weight", type=float, default=0.5,
@@ -469,9 +472,11 @@ def main(argv: "list[str] | None" = None) -> int:
         "horizon": args.horizon, "horizon_seconds": args.horizon * SAMPLE_TIME, "iterations": args.iterations,
         "time_budget": args.time_budget, "noise_beta": args.noise_beta, "fin_rate_weight": args.fin_rate_weight,
         "fin_step_deg": args.fin_step_deg or None, "rate_weight": args.rate_weight,
-        "variance_weight": args.variance_weight, "threads": args.threads, "workers": args.workers,
+        "heading_weight": args.heading_weight, "variance_weight": args.variance_weight, "threads": args.threads,
+        "workers": args.workers,
         "params": args.params,
-        "objective": TrackingObjective(fin_rate_weight=args.fin_rate_weight, rate_weight=args.rate_weight).to_dict(),
+        "objective": TrackingObjective(fin_rate_weight=args.fin_rate_weight, rate_weight=args.rate_weight,
+                                       w_heading=args.heading_weight).to_dict(),
         "inner_loop": RATE_DAMPING.to_dict()}
     doc: dict[str, Any] = {
         "benchmark": "planning", "quick": args.quick, "config": cfg, "machine": machine_info(),

@@ -43,7 +43,8 @@ def test_bench_planning_tiny(tmp_path, capsys) -> None:
             "named", "bars", "files", "wall_seconds"} <= set(doc)
     cfg = doc["config"]
     assert cfg["tuning_seeds"] == [1000] and cfg["reporting_seeds"] == [0, 1]
-    assert cfg["fin_step_deg"] == 1.2 and cfg["rate_weight"] == cfg["objective"]["rate_weight"] == 3.0
+    assert cfg["fin_step_deg"] == 1.0 and cfg["objective"]["w_heading"] == 3.0
+    assert cfg["rate_weight"] == cfg["objective"]["rate_weight"] == 3.0
     splits = {n: s["split"] for n, s in doc["schedules"].items()}
     assert splits == {"random_1000": "tuning", "random_0": "reporting", "random_1": "reporting", "quick": "named"}
     assert doc["models"]["greybox"]["rollout_seconds"] > 0
