@@ -57,7 +57,8 @@ class PathAutopilot:
     :param params: the vehicle's parameter set (as :class:`PIDAutopilot`)
     :param speed: the speed set-point [m/s]
     :param guidance: the guidance law (default: ALOS with :class:`LOSGuidance`'s defaults)
-    :param pilot: the autopilot (default ``PIDAutopilot(dt, params)``)
+    :param pilot: the autopilot (default ``PIDAutopilot(dt, params)``; any controller, e.g. an MPC,
+        with ``rate_feedforward=False`` where it is no PID)
     :param rate_feedforward: add the path's turn rate through the heading reference
     :raises ValueError: for a bad path, ``dt`` or a speed outside (0, 3] m/s
     """
@@ -65,7 +66,7 @@ class PathAutopilot:
     name = "alos"
 
     def __init__(self, path: Any, dt: float, params: Any = None, speed: float = 1.5,
-                 guidance: "LOSGuidance | None" = None, pilot: "PIDAutopilot | None" = None,
+                 guidance: "LOSGuidance | None" = None, pilot: Any = None,
                  rate_feedforward: bool = True) -> None:
         if not (isinstance(speed, (int, float)) and math.isfinite(speed) and 0.0 < speed <= 3.0):
             raise ValueError(f"speed must be a number in (0, 3] m/s, got {speed!r}")
