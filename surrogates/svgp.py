@@ -395,12 +395,12 @@ class SVGP(SavedModel):
 
         c = self.config
         rows = rng.choice(X.shape[0], size=min(X.shape[0], START_ROWS), replace=False)
-        helper = MOGP(MOGPConfig(narx=self.narx, Q=c.Q, inference="fitc", num_inducing=c.num_inducing,
-                                 noise_floor=c.noise_floor), self.device)
-        helper.data = TrainingData.from_arrays(self.narx, X[rows], Y[rows], self.device)
-        helper.inference = make_inference(helper.config, helper.data)
-        h = helper.initial_hyper(rng)
-        Z = inducing_inputs(helper.data.X[0].cpu().numpy(), c.num_inducing, c.Q, rng, self.device)
+        fitc = MOGP(MOGPConfig(narx=self.narx, Q=c.Q, inference="fitc", num_inducing=c.num_inducing,
+                               noise_floor=c.noise_floor), self.device)
+        fitc.data = TrainingData.from_arrays(self.narx, X[rows], Y[rows], self.device)
+        fitc.inference = make_inference(fitc.config, fitc.data)
+        h = fitc.initial_hyper(rng)
+        Z = inducing_inputs(fitc.data.X[0].cpu().numpy(), c.num_inducing, c.Q, rng, self.device)
         return h, Z
 
     def _train(self, data: TrainingData, h0: Hyper, Z0: Tensor, gen: torch.Generator,
