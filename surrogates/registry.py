@@ -287,8 +287,9 @@ _ANCHOR_SETTINGS = frozenset({"max_iter", "num_inducing", "epochs", "minibatch",
 #: (the benchmarks' quick budget takes the variational path at every size: the exact one costs
 #: minutes per L-BFGS run near its 1 000-row limit)
 _ANCHOR_QUICK: dict[str, Any] = {"num_inducing": 96, "epochs": 10}
-_ANCHOR_BUDGETS: dict[str, dict[str, Any]] = {"quick": {**_ANCHOR_QUICK, "inference": "variational"}, "full": {"num_inducing": 192, "epochs": 8},
-                   "loop": _ANCHOR_QUICK, "sweep": {"max_iter": 20, "epochs": 20}}
+_ANCHOR_BUDGETS: dict[str, dict[str, Any]] = {
+    "quick": {**_ANCHOR_QUICK, "inference": "variational"}, "full": {"num_inducing": 192, "epochs": 8},
+    "loop": _ANCHOR_QUICK, "sweep": {"max_iter": 20, "epochs": 20}}
 #: the variational MOGP: epochs over the training rows (its minibatch follows the rows: svgp.default_batch)
 _SVGP_SETTINGS = frozenset({"Q", "num_inducing", "batch_size", "epochs", "lr"})
 _SVGP_BUDGETS = {"quick": {"epochs": 20}, "full": {"epochs": 30}, "loop": {"epochs": 20}, "sweep": {"epochs": 10}}
