@@ -45,15 +45,15 @@ import torch
 
 from remus_env.dataset import Dataset
 
-from .calibration import HorizonCalibration, tables_from_dict
+from .calibration import HorizonCalibration
 from .device import DeviceLike, resolve_device
 from .exact_gp import ExactInference
 from .hyperprior import HyperPrior
 from .inference import Inference, TrainingData, package
 from .kernels import Hyper
 from .linalg import LOG_2PI, CholeskyError, _one_blas_thread, robust_cholesky
-from .narx import NARXConfig, Scaler, check_model_channels, common_sample_time, training_data
-from .persistence import ModelFileError, SavedModel, checked_tensor, read_training
+from .narx import NARXConfig, Scaler, common_sample_time, training_data
+from .persistence import ModelFileError, SavedModel, checked_tensor
 from .sparse_gp import FITCInference, PITCInference
 
 __all__ = ["MOGP", "MOGPConfig", "INFERENCE", "make_inference", "CholeskyError", "robust_cholesky", "LOG_2PI",
@@ -708,12 +708,7 @@ class MOGP(SavedModel):
             raise ModelFileError(f"{where}: incompatible MOGP configuration ({e})") from None
         model = cls(config, device)
         try:
-            if meta.get("scaler") is None:
-                raise ValueError("model.json has no scaler: the model could not scale a record")
-            model.scaler = Scaler.from_dict(meta["scaler"])
-            check_model_channels(config.narx, model.scaler)
-            training = read_training(meta)
-            model.calibration = tables_from_dict(meta.get("calibration"), "calibration", model.scaler.outputs)
+            training = model.restore_scaled(meta, config.narx)
         except (TypeError, ValueError) as e:
             raise ModelFileError(f"{where}: {e}") from None
         try:

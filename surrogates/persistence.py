@@ -33,11 +33,14 @@ import re
 import warnings
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import torch
 
 from remus_env.files import atomic_write_pair, pair_lock, previous_version
+
+if TYPE_CHECKING:
+    from .narx import Scaler
 
 SCHEMA = "remus100-gym/model"
 SCHEMA_VERSION = 1
@@ -306,6 +309,8 @@ class SavedModel:
     meta: Mapping[str, Any] = MappingProxyType({})
     #: how the model was trained: kind or preset, settings, budget, timings, calibration records
     provenance: Mapping[str, Any] = MappingProxyType({})
+    #: how the model scales records (None until trained or loaded)
+    scaler: "Scaler | None"
 
     def state(self) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
         raise NotImplementedError
@@ -326,6 +331,25 @@ class SavedModel:
         self.sample_time = training["sample_time"]
         trained_device = training.get("device")
         self.trained_device = trained_device if isinstance(trained_device, str) else None
+
+    def restore_scaled(self, meta: Mapping[str, Any], narx: Any) -> dict[str, Any]:
+        """Set what a kind that scales its records keeps of ``model.json``: the scaler (required;
+        its channels checked against ``narx``) and the horizon calibrations; return the checked
+        training record (:func:`read_training`).
+
+        :raises ValueError: naming the problem (the kind's ``from_state`` words it as a
+            :class:`ModelFileError`)
+        """
+        from .calibration import tables_from_dict
+        from .narx import Scaler, check_model_channels
+
+        if meta.get("scaler") is None:
+            raise ValueError("model.json has no scaler: the model could not scale a record")
+        self.scaler = Scaler.from_dict(meta["scaler"])
+        check_model_channels(narx, self.scaler)
+        training = read_training(dict(meta))
+        self.calibration = tables_from_dict(meta.get("calibration"), "calibration", self.scaler.outputs)
+        return training
 
     def warm_start(self) -> dict[str, Any]:
         """Settings that start a new model of this kind from this trained one (a refit on more

@@ -54,13 +54,13 @@ import torch
 
 from remus_env.dataset import Dataset
 
-from .calibration import HorizonCalibration, tables_from_dict
+from .calibration import HorizonCalibration
 from .device import DeviceLike, resolve_device
 from .inference import TrainingData, package
 from .kernels import Hyper, components, prior_cov
 from .linalg import LOG_2PI, _one_blas_thread
-from .narx import NARXConfig, Scaler, check_model_channels, common_sample_time, training_data
-from .persistence import ModelFileError, SavedModel, checked_tensor, read_training
+from .narx import NARXConfig, Scaler, common_sample_time, training_data
+from .persistence import ModelFileError, SavedModel, checked_tensor
 from .sparse_gp import Kfu, Kuu, inducing_inputs
 
 Tensor = torch.Tensor
@@ -574,12 +574,7 @@ class SVGP(SavedModel):
             raise ModelFileError(f"{where}: incompatible SVGP configuration ({e})") from None
         model = cls(config, device)
         try:
-            if meta.get("scaler") is None:
-                raise ValueError("model.json has no scaler: the model could not scale a record")
-            model.scaler = Scaler.from_dict(meta["scaler"])
-            check_model_channels(config.narx, model.scaler)
-            training = read_training(meta)
-            model.calibration = tables_from_dict(meta.get("calibration"), "calibration", model.scaler.outputs)
+            training = model.restore_scaled(meta, config.narx)
             elbo, rows = training.get("elbo"), training.get("rows")
             if isinstance(elbo, bool) or not isinstance(elbo, (int, float)) or not math.isfinite(elbo):
                 raise ValueError(f"training.elbo must be a number, got {str(elbo)[:40]!r}")

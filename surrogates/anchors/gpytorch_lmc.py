@@ -49,11 +49,11 @@ import torch
 
 from remus_env.dataset import Dataset
 
-from ..calibration import HorizonCalibration, tables_from_dict
+from ..calibration import HorizonCalibration
 from ..device import DeviceLike, resolve_device
 from ..inference import package
-from ..narx import NARXConfig, Scaler, check_model_channels, common_sample_time, training_data
-from ..persistence import ModelFileError, SavedModel, checked_tensor, read_training
+from ..narx import NARXConfig, Scaler, common_sample_time, training_data
+from ..persistence import ModelFileError, SavedModel, checked_tensor
 from . import require
 
 KIND = "gpytorch_lmc"
@@ -452,12 +452,7 @@ class GPyTorchLMC(SavedModel):
             raise ModelFileError(f"{where}: incompatible {KIND} configuration ({e})") from None
         model = cls(config, device)
         try:
-            if meta.get("scaler") is None:
-                raise ValueError("model.json has no scaler: the model could not scale a record")
-            model.scaler = Scaler.from_dict(meta["scaler"])
-            check_model_channels(config.narx, model.scaler)
-            training = read_training(meta)
-            model.calibration = tables_from_dict(meta.get("calibration"), "calibration", model.scaler.outputs)
+            training = model.restore_scaled(meta, config.narx)
             inference = meta.get("inference")
             if inference not in ("exact", "variational"):
                 raise ValueError(f"'inference' must be 'exact' or 'variational', got {str(inference)[:40]!r}")
